@@ -1,0 +1,359 @@
+//! The `fmc` commands as library functions: options in, a report out. `main` only parses
+//! arguments, calls these, prints, and maps errors to exit codes.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde_json::json;
+
+use crate::backend::{Precision, cpu};
+use crate::config::{self, KSpec};
+use crate::error::{Error, Result};
+use crate::metrics::{RolloutRecord, Trace, UavRecord};
+use crate::output::Dataset;
+use crate::output::parquet::{rollouts_batch, traces_batch, uavs_batch, write_parquet};
+use crate::plan::Plan;
+use crate::summary::summarize;
+use crate::topology;
+
+/// Rollouts per part file: bounds memory and what an interrupted run can lose.
+pub const CHUNK_ROLLOUTS: u32 = 1024;
+
+/// Options of `fmc run`.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// The run file.
+    pub file: PathBuf,
+    /// Output folder; default `results/<name>-<timestamp>/`.
+    pub out: Option<PathBuf>,
+    /// Overrides `run.rollouts`.
+    pub rollouts: Option<u32>,
+    /// Overrides `run.seed`.
+    pub seed: Option<u64>,
+    /// Float precision.
+    pub precision: Precision,
+    /// Worker threads (default: all cores).
+    pub threads: Option<usize>,
+    /// Replace an existing dataset folder.
+    pub force: bool,
+}
+
+/// What `fmc run` did.
+#[derive(Debug)]
+pub struct RunReport {
+    /// The dataset folder.
+    pub dir: PathBuf,
+    /// The text to print.
+    pub text: String,
+    /// Every rollout row, in (point, rollout) order.
+    pub rollouts: Vec<RolloutRecord>,
+}
+
+/// Loads a run file and applies command-line overrides, re-validating the result.
+pub fn load_with_overrides(file: &Path, rollouts: Option<u32>, seed: Option<u64>) -> Result<Plan> {
+    let mut cfg = config::load(file)?;
+    if let Some(r) = rollouts {
+        if r == 0 {
+            return Err(Error::Flag {
+                flag: "--rollouts",
+                message: "must be ≥ 1".into(),
+            });
+        }
+        cfg.run.rollouts = r;
+    }
+    if let Some(s) = seed {
+        cfg.run.seed = s;
+    }
+    Ok(Plan::new(cfg))
+}
+
+/// UTC time as `YYYYmmddTHHMMSSZ` (no date crate: days-to-civil of Howard Hinnant).
+pub fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+/// Runs a configuration on the CPU backend and writes the dataset.
+pub fn run(opts: &RunOptions) -> Result<RunReport> {
+    let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
+    let threads = match opts.threads {
+        Some(0) => {
+            return Err(Error::Flag {
+                flag: "--threads",
+                message: "must be ≥ 1".into(),
+            });
+        }
+        Some(t) => t,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Flag {
+            flag: "--threads",
+            message: e.to_string(),
+        })?;
+    let dir = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(format!("{}-{}", plan.config.name, utc_stamp())));
+    let ds = Dataset::create(&dir, opts.force)?;
+
+    let precision = opts.precision;
+    let metadata: Vec<(String, String)> = vec![
+        ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
+        ("fmc.config_hash".into(), plan.config_hash.clone()),
+        ("fmc.seed".into(), plan.config.run.seed.to_string()),
+        ("fmc.backend".into(), cpu::BACKEND.into()),
+        ("fmc.precision".into(), precision.as_str().into()),
+        ("fmc.config".into(), plan.config_toml.clone()),
+    ];
+    let mut manifest = json!({
+        "fmc_version": env!("CARGO_PKG_VERSION"),
+        "name": plan.config.name,
+        "source_file": opts.file.display().to_string(),
+        "config_hash": plan.config_hash,
+        "seed": plan.config.run.seed,
+        "backend": cpu::BACKEND,
+        "backend_detail": format!("rayon, {threads} threads"),
+        "precision": precision.as_str(),
+        "created_utc": utc_stamp(),
+        "status": "running",
+        "points": 1,
+        "rollouts_per_point": plan.rollouts(),
+        "steps": plan.steps,
+        "uavs": plan.n,
+        "edges": plan.edges.len(),
+        "obstacles": plan.config.obstacles.len(),
+        "agent_steps": plan.agent_steps(),
+        "config": plan.config,
+        "config_toml": plan.config_toml,
+        "tables": { "rollouts": "rollouts/*.parquet", "uavs": "uavs/*.parquet", "traces": "traces/*.parquet" },
+    });
+    ds.write_manifest(&manifest)?;
+
+    let started = Instant::now();
+    let point = 0u32;
+    let mut all = Vec::with_capacity(plan.rollouts() as usize);
+    let mut files = 0usize;
+    let mut start = 0u32;
+    while start < plan.rollouts() {
+        let end = start.saturating_add(CHUNK_ROLLOUTS).min(plan.rollouts());
+        let results = pool.install(|| cpu::run_batch(&plan, precision, point, start..end));
+        let mut rows: Vec<RolloutRecord> = Vec::with_capacity(results.len());
+        let mut uavs: Vec<UavRecord> = Vec::with_capacity(results.len() * plan.n);
+        let mut trace = Trace::default();
+        for mut r in results {
+            rows.push(r.rollout);
+            uavs.append(&mut r.uavs);
+            if let Some(t) = r.trace.as_mut() {
+                trace.append(t);
+            }
+        }
+        let name = format!("part-p{point:05}-r{start:010}.parquet");
+        write_parquet(
+            &ds.part_path("rollouts", &name),
+            &rollouts_batch(&rows),
+            &metadata,
+        )?;
+        write_parquet(&ds.part_path("uavs", &name), &uavs_batch(&uavs), &metadata)?;
+        files += 2;
+        if !trace.is_empty() {
+            write_parquet(&ds.part_path("traces", &name), &traces_batch(&trace), &metadata)?;
+            files += 1;
+        }
+        all.extend(rows);
+        start = end;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    manifest["status"] = json!("complete");
+    manifest["elapsed_s"] = json!(elapsed);
+    manifest["files"] = json!(files);
+    ds.write_manifest(&manifest)?;
+
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
+        "backend: cpu ({precision}, {threads} threads; no GPU backend in this build, so the CPU path ran)"
+    );
+    let _ = writeln!(
+        text,
+        "run {}: {} UAVs, {} rollouts × {} steps of {} s = {:.3e} agent-steps in {:.2} s ({:.3e} agent-steps/s)",
+        plan.config.name,
+        plan.n,
+        plan.rollouts(),
+        plan.steps,
+        plan.config.run.dt_s,
+        plan.agent_steps(),
+        elapsed,
+        plan.agent_steps() / elapsed.max(1e-9)
+    );
+    text.push('\n');
+    text.push_str(&summarize(&all, plan.n, !plan.config.obstacles.is_empty()));
+    let _ = writeln!(
+        text,
+        "\n{:<22}{}/ (rollouts/, uavs/, traces/, manifest.json)",
+        "dataset",
+        dir.display()
+    );
+    Ok(RunReport {
+        dir,
+        text,
+        rollouts: all,
+    })
+}
+
+/// `fmc check`: the resolved plan and the topology analysis, as text.
+pub fn check(file: &Path) -> Result<String> {
+    let plan = load_with_overrides(file, None, None)?;
+    let c = &plan.config;
+    let mut o = String::new();
+    let _ = writeln!(o, "{}: valid", file.display());
+    let _ = writeln!(o, "{:<12}{}", "name", c.name);
+    let _ = writeln!(
+        o,
+        "{:<12}{} UAVs, {} edges, {} obstacles",
+        "formation",
+        plan.n,
+        plan.edges.len(),
+        c.obstacles.len()
+    );
+    let _ = writeln!(
+        o,
+        "{:<12}1 point × {} rollouts × {} steps ({} s at dt {} s) × {} UAVs = {:.3e} agent-steps",
+        "work",
+        plan.rollouts(),
+        plan.steps,
+        c.run.duration_s,
+        c.run.dt_s,
+        plan.n,
+        plan.agent_steps()
+    );
+    let _ = writeln!(
+        o,
+        "{:<12}NSB {} (active set {}), aux term {}, k {}, γ {}, seed {}, position jitter σ {} m",
+        "readings",
+        if c.nsb.enabled { "on" } else { "off" },
+        c.nsb.active_set.as_str(),
+        if c.obstacle_field.aux { "on" } else { "off" },
+        match c.iapf.k {
+            KSpec::Auto => "auto (eq 11 per edge)".to_string(),
+            KSpec::Value(k) => k.to_string(),
+        },
+        c.consensus.gamma,
+        c.run.seed,
+        c.randomize.initial_position_sigma_m
+    );
+    let _ = writeln!(
+        o,
+        "\nedges (i receives from j)\n  {:>4} {:>4} {:>8} {:>10} {:>12}  field at the desired length",
+        "i", "j", "a_ij", "k_ij 1/s", "desired m"
+    );
+    let a = &c.iapf;
+    for e in &plan.edges {
+        let d = e.desired_length;
+        let zone = if d <= a.d_min_m {
+            "inside d_min!"
+        } else if d <= a.r1_m {
+            "repulsive part of D"
+        } else if d <= a.r2_m {
+            "deadband (r1, r2]: no IAPF"
+        } else if d <= a.d_max_m {
+            "attractive part of D: IAPF acts at rest"
+        } else {
+            "beyond d_max: no IAPF"
+        };
+        let _ = writeln!(
+            o,
+            "  {:>4} {:>4} {:>8} {:>10.5} {:>12.3}  {zone}",
+            e.to + 1,
+            e.from + 1,
+            e.weight,
+            e.k,
+            d
+        );
+    }
+    let weighted: Vec<(usize, usize, f64)> = plan.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
+    let an = topology::analyse(plan.n, &weighted, c.consensus.gamma);
+    let _ = writeln!(o, "\ntopology");
+    if an.roots.is_empty() {
+        let _ = writeln!(
+            o,
+            "  directed spanning tree: NO — consensus cannot bring the formation together"
+        );
+    } else {
+        let roots: Vec<String> = an.roots.iter().map(|r| format!("U{r}")).collect();
+        let _ = writeln!(
+            o,
+            "  directed spanning tree: yes (possible roots: {})",
+            roots.join(" ")
+        );
+    }
+    let ev: Vec<String> = an
+        .eigenvalues
+        .iter()
+        .map(|m| {
+            if m.im.abs() < 1e-9 {
+                format!("{:.4}", m.re)
+            } else {
+                format!("{:.4}{:+.4}i", m.re, m.im)
+            }
+        })
+        .collect();
+    let _ = writeln!(o, "  Laplacian eigenvalues (L = D − A): {}", ev.join(", "));
+    let _ = writeln!(o, "  critical gain γ_c = {:.4}", an.gamma_critical);
+    let verdict = if c.consensus.gamma > an.gamma_critical && an.decay_rate < 0.0 {
+        format!(
+            "γ = {} > γ_c: the double-integrator consensus (22) converges (slowest closed-loop root Re = {:.4} 1/s)",
+            c.consensus.gamma, an.decay_rate
+        )
+    } else {
+        format!(
+            "γ = {} ≤ γ_c: the double-integrator consensus (22) does NOT converge",
+            c.consensus.gamma
+        )
+    };
+    let _ = writeln!(o, "  {verdict}");
+    let _ = writeln!(
+        o,
+        "  (the autopilot lag and limits of the UAV model make this necessary, not sufficient)"
+    );
+    // Initial pairs already inside the safety distance.
+    let init = plan.initial_states(0, 0);
+    let mut close = Vec::new();
+    for i in 0..plan.n {
+        for j in i + 1..plan.n {
+            let d = crate::step::norm(crate::step::sub(init[i].pos, init[j].pos));
+            if d < a.d_min_m {
+                close.push(format!("U{}–U{} {:.3} m", i + 1, j + 1, d));
+            }
+        }
+    }
+    if !close.is_empty() {
+        let _ = writeln!(
+            o,
+            "\nnote: initial pairs closer than d_min = {} m: {}",
+            a.d_min_m,
+            close.join(", ")
+        );
+    }
+    Ok(o)
+}

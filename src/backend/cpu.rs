@@ -1,0 +1,234 @@
+//! The CPU backend: each rollout runs the five stages of [`crate::step`] for every step, rollouts
+//! in parallel with rayon. A rollout's numbers depend only on (seed, point, rollout), never on
+//! the thread that ran it. The step loop allocates nothing.
+
+use rayon::prelude::*;
+use std::ops::Range;
+
+use super::Precision;
+use crate::metrics::{RolloutRecord, RolloutResult, Status, Trace, UavRecord};
+use crate::plan::{Model, Plan};
+use crate::step::fuse::fuse;
+use crate::step::integrate::integrate;
+use crate::step::metrics::{RolloutAcc, observe};
+use crate::step::obstacle_terms::obstacle_terms;
+use crate::step::pair_terms::pair_terms;
+use crate::step::{Real, Terms, UavState, is_finite3, norm};
+
+/// Name in the `backend` column.
+pub const BACKEND: &str = "cpu";
+
+/// Runs rollouts `range` of sweep point `point` in parallel on the current rayon pool.
+pub fn run_batch(plan: &Plan, precision: Precision, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
+    match precision {
+        Precision::F32 => run_typed::<f32>(plan, point, range),
+        Precision::F64 => run_typed::<f64>(plan, point, range),
+    }
+}
+
+fn run_typed<R: Real>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
+    let model = plan.model::<R>();
+    range
+        .into_par_iter()
+        .map(|r| simulate(plan, &model, point, r))
+        .collect()
+}
+
+/// Converts a state to precision R.
+pub fn to_precision<R: Real>(s: &[UavState<f64>]) -> Vec<UavState<R>> {
+    s.iter()
+        .map(|u| UavState {
+            pos: u.pos.map(R::of),
+            vel: u.vel.map(R::of),
+        })
+        .collect()
+}
+
+/// Advances every UAV of one rollout by one synchronous step (stages 1-4) and stores each
+/// UAV's ‖a‖ in `effort`. `t_prev` is the time of the state `s` holds on entry.
+pub fn step<R: Real>(
+    model: &Model<R>,
+    s: &mut [UavState<R>],
+    terms: &mut [Terms<R>],
+    effort: &mut [R],
+    t_prev: R,
+) {
+    let (p, sw) = (&model.params, &model.switches);
+    for i in 0..s.len() {
+        let mut t = pair_terms(p, sw, &model.graph, s, i);
+        obstacle_terms(p, sw, &model.obstacles, t_prev, &s[i], &mut t.vt);
+        terms[i] = t;
+    }
+    // Every term above read the previous state; now each UAV moves on its own terms.
+    for i in 0..s.len() {
+        let vcmd = fuse(p, sw, &s[i], &terms[i]);
+        effort[i] = integrate(p, &mut s[i], vcmd);
+    }
+}
+
+/// Runs one rollout to the horizon (or until it goes non-finite).
+pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32) -> RolloutResult {
+    let n = plan.n;
+    let dt = plan.config.run.dt_s;
+    let mut s = to_precision::<R>(&plan.initial_states(point, rollout));
+    let mut terms = vec![Terms::default(); n];
+    let mut effort = vec![R::zero(); n];
+    let mut acc = RolloutAcc::new(n, model.obstacles.len());
+    let out = &plan.config.output;
+    let mut trace = (rollout < out.trace_rollouts).then(Trace::default);
+    let every = u64::from(out.trace_every_steps);
+    let p = &model.params;
+
+    observe(
+        &mut acc,
+        p,
+        &model.graph,
+        &model.obstacles,
+        &plan.windows,
+        0,
+        R::zero(),
+        &s,
+        &effort,
+    );
+    if let Some(tr) = trace.as_mut() {
+        sample(tr, plan, point, rollout, 0.0, &s, acc.fe_last.f64());
+    }
+    let mut status = Status::Ok;
+    let mut completed = 0;
+    for k in 1..=plan.steps {
+        step(model, &mut s, &mut terms, &mut effort, R::of((k - 1) as f64 * dt));
+        if !s.iter().all(|u| is_finite3(u.pos) && is_finite3(u.vel)) {
+            status = Status::Nonfinite;
+            break;
+        }
+        completed = k;
+        let t = k as f64 * dt;
+        observe(
+            &mut acc,
+            p,
+            &model.graph,
+            &model.obstacles,
+            &plan.windows,
+            k,
+            R::of(t),
+            &s,
+            &effort,
+        );
+        if let Some(tr) = trace.as_mut() {
+            if k % every == 0 {
+                sample(tr, plan, point, rollout, t, &s, acc.fe_last.f64());
+            }
+        }
+    }
+    finish(
+        plan,
+        point,
+        rollout,
+        R::NAME,
+        BACKEND,
+        status,
+        completed,
+        &acc,
+        trace,
+    )
+}
+
+/// Turns accumulators into records (shared by every backend).
+pub fn finish<R: Real>(
+    plan: &Plan,
+    point: u32,
+    rollout: u32,
+    precision: &'static str,
+    backend: &'static str,
+    status: Status,
+    completed: u64,
+    acc: &RolloutAcc<R>,
+    trace: Option<Trace>,
+) -> RolloutResult {
+    let dt = plan.config.run.dt_s;
+    let recovery = match acc.last_close_step {
+        None => 0.0,
+        Some(s) if s == acc.last_step => f64::INFINITY,
+        Some(s) => (s + 1) as f64 * dt,
+    };
+    let final_fe = if acc.fe_final_samples > 0 {
+        acc.fe_final_sum.f64() / acc.fe_final_samples as f64
+    } else {
+        acc.fe_last.f64()
+    };
+    let rollout_rec = RolloutRecord {
+        point,
+        rollout,
+        seed: plan.config.run.seed,
+        backend,
+        precision,
+        status,
+        steps_completed: completed,
+        min_separation_m: acc.min_separation.f64(),
+        collisions: acc.collisions,
+        safety_violations: acc.safety_violations,
+        min_obstacle_clearance_m: (!plan.config.obstacles.is_empty()).then(|| acc.min_clearance.f64()),
+        obstacle_hits: acc.obstacle_hits,
+        obstacle_violations: acc.obstacle_violations,
+        recovery_time_s: recovery,
+        formation_error_final_m: final_fe,
+        formation_error_rms_m: (acc.fe_sq_sum.f64() / acc.fe_samples.max(1) as f64).sqrt(),
+        formation_error_max_m: acc.fe_max.f64(),
+        control_effort: acc.uav.iter().map(|u| u.effort.f64()).sum(),
+    };
+    let uavs = acc
+        .uav
+        .iter()
+        .enumerate()
+        .map(|(i, u)| UavRecord {
+            point,
+            rollout,
+            uav: i as u32 + 1,
+            min_separation_m: u.min_separation.f64(),
+            control_effort: u.effort.f64(),
+            max_speed_deviation_mps: u.max_speed_deviation.f64(),
+        })
+        .collect();
+    RolloutResult {
+        rollout: rollout_rec,
+        uavs,
+        trace,
+    }
+}
+
+/// Appends one trace sample (every UAV at time t).
+fn sample<R: Real>(
+    tr: &mut Trace,
+    plan: &Plan,
+    point: u32,
+    rollout: u32,
+    t: f64,
+    s: &[UavState<R>],
+    fe: f64,
+) {
+    let n = s.len();
+    let refs: Vec<[f64; 3]> = (0..n)
+        .map(|i| std::array::from_fn(|k| s[i].pos[k].f64() - plan.offsets[i][k]))
+        .collect();
+    let mean: [f64; 3] = std::array::from_fn(|k| refs.iter().map(|r| r[k]).sum::<f64>() / n as f64);
+    for (i, u) in s.iter().enumerate() {
+        let v = u.vel.map(|x| x.f64());
+        tr.point.push(point);
+        tr.rollout.push(rollout);
+        tr.uav.push(i as u32 + 1);
+        tr.t.push(t);
+        for k in 0..3 {
+            tr.pos[k].push(u.pos[k].f64());
+            tr.vel[k].push(v[k]);
+        }
+        tr.speed.push(norm(v));
+        tr.pitch_deg.push(v[2].atan2(v[0].hypot(v[1])).to_degrees());
+        tr.heading_deg.push(v[1].atan2(v[0]).to_degrees());
+        tr.formation_error_m.push(fe);
+        tr.reference_deviation_m.push(norm([
+            refs[i][0] - mean[0],
+            refs[i][1] - mean[1],
+            refs[i][2] - mean[2],
+        ]));
+    }
+}

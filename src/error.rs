@@ -1,0 +1,69 @@
+//! The library's error type. Every variant says what went wrong and what to do; `exit_code`
+//! maps it to the process exit status (2 for bad input, 1 for a failed check or run).
+
+use std::path::PathBuf;
+
+/// Errors of the library; `main` turns them into a message and an exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The run file could not be read.
+    #[error("{path}: cannot read the run file: {source}")]
+    ReadConfig {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The run file is invalid (syntax, unknown key, wrong type, out-of-range value).
+    #[error("{0}")]
+    Config(#[from] crate::config::ConfigError),
+    /// A command-line flag has a bad value.
+    #[error("{flag}: {message}")]
+    Flag {
+        /// The flag, as typed (`--out`).
+        flag: &'static str,
+        /// What is wrong and what to do.
+        message: String,
+    },
+    /// The output folder cannot be created or written.
+    #[error("--out {path}: {message}")]
+    Output {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong and what to do.
+        message: String,
+    },
+    /// Writing a result file failed after the run started.
+    #[error("writing {path}: {message}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        message: String,
+    },
+    /// Reading a dataset failed.
+    #[error("{path}: {message}")]
+    Dataset {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+impl Error {
+    /// Process exit code: 2 for input the user must fix, 1 for failures while running.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::ReadConfig { .. }
+            | Error::Config(_)
+            | Error::Flag { .. }
+            | Error::Output { .. }
+            | Error::Dataset { .. } => 2,
+            Error::Write { .. } => 1,
+        }
+    }
+}
+
+/// Result alias of the library.
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,19 @@
+//! formation-mc: Monte Carlo evaluation of multi-UAV formation collision-avoidance strategies.
+//!
+//! The modules follow the data flow: [`config`] (run files) → [`plan`] (what to run) →
+//! [`backend`] (stepping the [`step`] stages) → [`metrics`] (records) → [`output`] (Parquet),
+//! with [`topology`] and [`rng`] beside them and [`app`] tying them into the `fmc` commands.
+
+pub mod app;
+pub mod backend;
+pub mod config;
+pub mod error;
+pub mod metrics;
+pub mod output;
+pub mod plan;
+pub mod rng;
+pub mod step;
+pub mod summary;
+pub mod topology;
+
+pub use error::{Error, Result};

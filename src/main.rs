@@ -1,0 +1,116 @@
+//! `fmc`: thin command-line front end of the formation-mc library.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use fmc::app;
+use fmc::backend::Precision;
+
+#[derive(Parser)]
+#[command(
+    name = "fmc",
+    version,
+    about = "Monte Carlo safety evaluation of multi-UAV formation controllers (IAPF + consensus + NSB)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PrecisionArg {
+    F32,
+    F64,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum BackendArg {
+    Cpu,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario and write its dataset (Parquet + manifest.json).
+    #[command(
+        after_help = "Example:\n  fmc run sweeps/paper.toml --rollouts 1000 --out results/paper --force"
+    )]
+    Run {
+        /// The run file (TOML; see docs/config.md).
+        file: PathBuf,
+        /// Output folder [default: results/<name>-<timestamp>/].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Rollouts per point (overrides run.rollouts).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        rollouts: Option<u32>,
+        /// Run seed (overrides run.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Backend.
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: BackendArg,
+        /// Float precision of the step; f64 is the reference.
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: PrecisionArg,
+        /// Worker threads [default: all cores].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+        /// Replace an existing dataset folder.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Validate a run file and explain its plan and communication topology.
+    #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
+    Check {
+        /// The run file.
+        file: PathBuf,
+    },
+}
+
+fn print(text: &str) {
+    // A closed pipe (`fmc check x | head`) is a normal end, not an error.
+    let _ = std::io::stdout().write_all(text.as_bytes());
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run {
+            file,
+            out,
+            rollouts,
+            seed,
+            backend: BackendArg::Cpu,
+            precision,
+            threads,
+            force,
+        } => {
+            let opts = app::RunOptions {
+                file,
+                out,
+                rollouts,
+                seed,
+                precision: match precision {
+                    PrecisionArg::F32 => Precision::F32,
+                    PrecisionArg::F64 => Precision::F64,
+                },
+                threads: threads.map(|t| t as usize),
+                force,
+            };
+            app::run(&opts).map(|r| r.text)
+        }
+        Command::Check { file } => app::check(&file),
+    };
+    match result {
+        Ok(text) => {
+            print(&text);
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code() as u8)
+        }
+    }
+}

@@ -1,0 +1,146 @@
+//! Result records: what a backend hands to the output writer, one per rollout and per UAV,
+//! plus sampled traces. The writer cannot tell the backends apart except by `backend`.
+
+/// How a rollout ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    /// Ran the whole horizon.
+    Ok,
+    /// A state went non-finite; the rollout stopped there and its metrics cover what ran.
+    Nonfinite,
+}
+
+impl Status {
+    /// Column value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Nonfinite => "nonfinite",
+        }
+    }
+}
+
+/// One row of `rollouts/`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutRecord {
+    /// Sweep point index.
+    pub point: u32,
+    /// Rollout index within the point.
+    pub rollout: u32,
+    /// Run seed.
+    pub seed: u64,
+    /// "cpu" or "gpu".
+    pub backend: &'static str,
+    /// "f32" or "f64".
+    pub precision: &'static str,
+    /// How it ended.
+    pub status: Status,
+    /// Steps that ran.
+    pub steps_completed: u64,
+    /// MODEL.md section 9, in SI units.
+    pub min_separation_m: f64,
+    /// Pair events below the collision distance.
+    pub collisions: u32,
+    /// Pair events below d_min.
+    pub safety_violations: u32,
+    /// Smallest obstacle surface distance; None without obstacles.
+    pub min_obstacle_clearance_m: Option<f64>,
+    /// Events inside an obstacle.
+    pub obstacle_hits: u32,
+    /// Events within d_min,o of an obstacle.
+    pub obstacle_violations: u32,
+    /// First time after which every neighbour distance stays above r1; 0 if never at or below,
+    /// +∞ if still at or below at the end.
+    pub recovery_time_s: f64,
+    /// Mean formation error over the last 10% of the horizon.
+    pub formation_error_final_m: f64,
+    /// RMS formation error over the horizon.
+    pub formation_error_rms_m: f64,
+    /// Max formation error after settle_s.
+    pub formation_error_max_m: f64,
+    /// Σ over UAVs of ∫‖a‖ dt.
+    pub control_effort: f64,
+}
+
+/// One row of `uavs/`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UavRecord {
+    /// Sweep point index.
+    pub point: u32,
+    /// Rollout index.
+    pub rollout: u32,
+    /// UAV number, from 1 as in the run file.
+    pub uav: u32,
+    /// Smallest distance to any other UAV, m.
+    pub min_separation_m: f64,
+    /// ∫‖a‖ dt, m/s.
+    pub control_effort: f64,
+    /// Largest deviation of its speed from the formation's mean speed, m/s.
+    pub max_speed_deviation_mps: f64,
+}
+
+/// Sampled trajectory rows of `traces/`, column by column.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trace {
+    /// Sweep point of every row.
+    pub point: Vec<u32>,
+    /// Rollout of every row.
+    pub rollout: Vec<u32>,
+    /// UAV number (from 1).
+    pub uav: Vec<u32>,
+    /// Time, s.
+    pub t: Vec<f64>,
+    /// Position, m.
+    pub pos: [Vec<f64>; 3],
+    /// Velocity, m/s.
+    pub vel: [Vec<f64>; 3],
+    /// Speed, m/s.
+    pub speed: Vec<f64>,
+    /// Flight-path angle, degrees.
+    pub pitch_deg: Vec<f64>,
+    /// Heading, degrees.
+    pub heading_deg: Vec<f64>,
+    /// Formation error of the rollout at that time, m.
+    pub formation_error_m: Vec<f64>,
+    /// Distance of this UAV's reference point p_i − off_i from the mean reference point, m.
+    pub reference_deviation_m: Vec<f64>,
+}
+
+impl Trace {
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+    /// Appends another trace's rows.
+    pub fn append(&mut self, other: &mut Trace) {
+        self.point.append(&mut other.point);
+        self.rollout.append(&mut other.rollout);
+        self.uav.append(&mut other.uav);
+        self.t.append(&mut other.t);
+        for k in 0..3 {
+            self.pos[k].append(&mut other.pos[k]);
+            self.vel[k].append(&mut other.vel[k]);
+        }
+        self.speed.append(&mut other.speed);
+        self.pitch_deg.append(&mut other.pitch_deg);
+        self.heading_deg.append(&mut other.heading_deg);
+        self.formation_error_m.append(&mut other.formation_error_m);
+        self.reference_deviation_m
+            .append(&mut other.reference_deviation_m);
+    }
+}
+
+/// Everything one rollout produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RolloutResult {
+    /// The `rollouts/` row.
+    pub rollout: RolloutRecord,
+    /// The `uavs/` rows.
+    pub uavs: Vec<UavRecord>,
+    /// Sampled trace, when this rollout is traced.
+    pub trace: Option<Trace>,
+}

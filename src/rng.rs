@@ -1,0 +1,145 @@
+//! Threefry2x32-20 (Salmon et al., SC'11), the counter-based generator shared with WGSL.
+//!
+//! Only 32-bit add, rotate and xor are used, so `shaders/shared/threefry.wgsl` computes the same
+//! words bit for bit. How keys and counters are laid out (MODEL.md section 10) is written down in
+//! `docs/model.md`, "Random numbers"; the constants below are that layout.
+
+/// Rotation constants of Threefry2x32 (Random123 `R_32x2_*`).
+const ROT: [u32; 8] = [13, 15, 26, 6, 17, 29, 16, 24];
+/// Key-schedule parity constant (Threefish `C240`, 32-bit).
+const PARITY: u32 = 0x1BD1_1BDA;
+
+/// Threefry2x32 with 20 rounds: a keyed bijection of the 64-bit counter `ctr`.
+#[inline]
+pub fn threefry2x32_20(ctr: [u32; 2], key: [u32; 2]) -> [u32; 2] {
+    let ks = [key[0], key[1], PARITY ^ key[0] ^ key[1]];
+    let mut x0 = ctr[0].wrapping_add(ks[0]);
+    let mut x1 = ctr[1].wrapping_add(ks[1]);
+    for r in 0..20 {
+        x0 = x0.wrapping_add(x1);
+        x1 = x1.rotate_left(ROT[r % 8]);
+        x1 ^= x0;
+        if r % 4 == 3 {
+            let s = r / 4 + 1;
+            x0 = x0.wrapping_add(ks[s % 3]);
+            x1 = x1.wrapping_add(ks[(s + 1) % 3]).wrapping_add(s as u32);
+        }
+    }
+    [x0, x1]
+}
+
+/// Random stream identifiers: each purpose draws from its own key, so adding a new kind of
+/// randomness never shifts the numbers an existing one sees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Stream {
+    /// Initial conditions (position jitter); counter word = `uav << 4 | draw`.
+    Initial = 0,
+}
+
+/// Counter word 1 marker used only to derive keys, never as a drawing counter of a stream.
+const KEY_DERIVATION_TAG: u32 = 0xFFFF_FFFF;
+
+/// The key of one (seed, sweep point, stream): Threefry of (point, stream ^ tag) under the seed.
+/// A bijection in `point` for fixed seed and stream, so distinct points never share a key.
+pub fn stream_key(seed: u64, point: u32, stream: Stream) -> [u32; 2] {
+    let seed_key = [seed as u32, (seed >> 32) as u32];
+    threefry2x32_20([point, KEY_DERIVATION_TAG ^ stream as u32], seed_key)
+}
+
+/// Uniform in [0, 1) from the top 24 bits: `f32(x >> 8) * 2^-24` (exact in f32 and f64).
+#[inline]
+pub fn uniform(x: u32) -> f64 {
+    f64::from(x >> 8) * (1.0 / 16_777_216.0)
+}
+
+/// Two independent standard normals from two words (Box-Muller on (0, 1] × [0, 1)).
+#[inline]
+pub fn normal_pair(w: [u32; 2]) -> [f64; 2] {
+    let u1 = 1.0 - uniform(w[0]); // (0, 1]: the log is finite
+    let u2 = uniform(w[1]);
+    let r = (-2.0 * u1.ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    [r * c, r * s]
+}
+
+/// Counter word for the initial-conditions stream: draw `draw` (0..16) of UAV `uav`.
+#[inline]
+pub fn initial_word(uav: u32, draw: u32) -> u32 {
+    debug_assert!(draw < 16 && uav < (1 << 28));
+    (uav << 4) | draw
+}
+
+/// Three standard normals for UAV `uav` of rollout `rollout` (initial position jitter).
+pub fn initial_position_normals(key: [u32; 2], rollout: u32, uav: u32) -> [f64; 3] {
+    let a = normal_pair(threefry2x32_20([rollout, initial_word(uav, 0)], key));
+    let b = normal_pair(threefry2x32_20([rollout, initial_word(uav, 1)], key));
+    [a[0], a[1], b[0]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kat() -> Vec<([u32; 2], [u32; 2], [u32; 2])> {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/threefry2x32_20.kat");
+        let text = std::fs::read_to_string(path)
+            .or_else(|_| std::fs::read_to_string("tests/data/threefry2x32_20.kat"))
+            .expect("known-answer vectors: ../shared/data or tests/data");
+        text.lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+            .map(|l| {
+                let w: Vec<u32> = l
+                    .split_whitespace()
+                    .filter(|t| *t != "->")
+                    .map(|t| u32::from_str_radix(t, 16).unwrap())
+                    .collect();
+                assert_eq!(w.len(), 6, "bad KAT line {l}");
+                ([w[0], w[1]], [w[2], w[3]], [w[4], w[5]])
+            })
+            .collect()
+    }
+
+    #[test]
+    fn known_answer_vectors() {
+        let v = kat();
+        assert!(v.len() >= 3, "expected at least 3 known-answer vectors");
+        for (ctr, key, out) in v {
+            assert_eq!(threefry2x32_20(ctr, key), out, "ctr {ctr:08x?} key {key:08x?}");
+        }
+    }
+
+    #[test]
+    fn uniform_range_and_resolution() {
+        assert_eq!(uniform(0), 0.0);
+        assert!(uniform(u32::MAX) < 1.0);
+        assert_eq!(uniform(u32::MAX), 1.0 - 2f64.powi(-24));
+        assert_eq!(uniform(1 << 8), 2f64.powi(-24));
+    }
+
+    #[test]
+    fn normals_have_unit_moments() {
+        let key = stream_key(7, 0, Stream::Initial);
+        let n = 200_000u32;
+        let (mut s1, mut s2) = (0.0, 0.0);
+        for r in 0..n / 2 {
+            for z in normal_pair(threefry2x32_20([r, 0], key)) {
+                s1 += z;
+                s2 += z * z;
+            }
+        }
+        let mean = s1 / f64::from(n);
+        let var = s2 / f64::from(n) - mean * mean;
+        // Standard errors: mean 1/sqrt(n) ≈ 0.0022, variance sqrt(2/n) ≈ 0.0032; 5 sigma bounds.
+        assert!(mean.abs() < 0.011, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.016, "variance {var}");
+    }
+
+    #[test]
+    fn keys_differ_by_point_seed_and_stream() {
+        let a = stream_key(1, 0, Stream::Initial);
+        assert_ne!(a, stream_key(1, 1, Stream::Initial));
+        assert_ne!(a, stream_key(2, 0, Stream::Initial));
+        assert_eq!(a, stream_key(1, 0, Stream::Initial));
+    }
+}

@@ -1,0 +1,129 @@
+//! The one-screen summary printed after a run, and the small statistics it needs.
+
+use std::fmt::Write;
+
+use crate::metrics::{RolloutRecord, Status};
+
+/// Quantile q in [0, 1] of `v` by linear interpolation between order statistics (Hyndman & Fan
+/// type 7, the default of numpy, DuckDB's `quantile_cont` and R). NaN for an empty slice.
+pub fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let h = (s.len() - 1) as f64 * q.clamp(0.0, 1.0);
+    let lo = h.floor() as usize;
+    let hi = h.ceil() as usize;
+    if lo == hi || s[lo] == s[hi] {
+        s[lo]
+    } else {
+        s[lo] + (h - lo as f64) * (s[hi] - s[lo])
+    }
+}
+
+/// A number for the summary: fixed decimals, "inf" for infinity, "-" for NaN.
+pub fn num(x: f64, decimals: usize) -> String {
+    if x.is_nan() {
+        "-".into()
+    } else if x.is_infinite() {
+        if x > 0.0 { "inf".into() } else { "-inf".into() }
+    } else {
+        format!("{x:.decimals$}")
+    }
+}
+
+fn spread(label: &str, unit: &str, v: &[f64], d: usize) -> String {
+    format!(
+        "{label:<22}min {} · p5 {} · p50 {} · p95 {} · max {} {unit}\n",
+        num(quantile(v, 0.0), d),
+        num(quantile(v, 0.05), d),
+        num(quantile(v, 0.5), d),
+        num(quantile(v, 0.95), d),
+        num(quantile(v, 1.0), d)
+    )
+}
+
+/// The summary of one point's rollouts.
+pub fn summarize(rows: &[RolloutRecord], n_uavs: usize, has_obstacles: bool) -> String {
+    let mut out = String::new();
+    let n = rows.len();
+    let ok = rows.iter().filter(|r| r.status == Status::Ok).count();
+    let _ = writeln!(out, "{:<22}{n} ({ok} ok, {} nonfinite)", "rollouts", n - ok);
+    let count = |f: &dyn Fn(&RolloutRecord) -> u32| {
+        (
+            rows.iter().filter(|r| f(r) > 0).count(),
+            rows.iter().map(|r| u64::from(f(r))).sum::<u64>(),
+        )
+    };
+    let (c_roll, c_ev) = count(&|r| r.collisions);
+    let _ = writeln!(
+        out,
+        "{:<22}{c_roll} of {n} rollouts ({c_ev} events below the collision distance)",
+        "collisions"
+    );
+    let (s_roll, s_ev) = count(&|r| r.safety_violations);
+    let _ = writeln!(
+        out,
+        "{:<22}{s_roll} of {n} rollouts ({s_ev} events below d_min)",
+        "safety violations"
+    );
+    let col = |f: &dyn Fn(&RolloutRecord) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
+    out.push_str(&spread("min separation", "m", &col(&|r| r.min_separation_m), 3));
+    if has_obstacles {
+        let (h_roll, h_ev) = count(&|r| r.obstacle_hits);
+        let _ = writeln!(
+            out,
+            "{:<22}{h_roll} of {n} rollouts ({h_ev} events)",
+            "obstacle hits"
+        );
+        out.push_str(&spread(
+            "obstacle clearance",
+            "m",
+            &col(&|r| r.min_obstacle_clearance_m.unwrap_or(f64::NAN)),
+            2,
+        ));
+    }
+    let rec = col(&|r| r.recovery_time_s);
+    let never = rec.iter().filter(|x| x.is_infinite()).count();
+    out.push_str(&spread("recovery time", "s", &rec, 2));
+    if never > 0 {
+        let _ = writeln!(
+            out,
+            "{:<22}{never} rollouts end with a neighbour still within r1",
+            ""
+        );
+    }
+    out.push_str(&spread(
+        "formation error final",
+        "m",
+        &col(&|r| r.formation_error_final_m),
+        3,
+    ));
+    out.push_str(&spread(
+        "formation error max",
+        "m",
+        &col(&|r| r.formation_error_max_m),
+        3,
+    ));
+    let effort: Vec<f64> = col(&|r| r.control_effort / n_uavs as f64);
+    let mean = effort.iter().sum::<f64>() / effort.len().max(1) as f64;
+    let _ = writeln!(out, "{:<22}{} m/s per UAV (mean)", "control effort", num(mean, 1));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_by_hand() {
+        let v = [3.0, 1.0, 2.0, 4.0];
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 4.0);
+        assert_eq!(quantile(&v, 0.5), 2.5);
+        assert!((quantile(&v, 0.05) - 1.15).abs() < 1e-12);
+        assert!(quantile(&[], 0.5).is_nan());
+        assert_eq!(quantile(&[f64::INFINITY, 1.0], 1.0), f64::INFINITY);
+    }
+}
