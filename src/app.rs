@@ -249,8 +249,9 @@ pub fn check(file: &Path) -> Result<String> {
     );
     let _ = writeln!(
         o,
-        "{:<12}NSB {} (active set {}), aux term {}, k {}, γ {}, seed {}, position jitter σ {} m",
+        "{:<12}IAPF {}, NSB {} (active set {}), aux term {}, k {}, γ {}, seed {}, position jitter σ {} m",
         "readings",
+        if c.iapf.enabled { "on" } else { "off" },
         if c.nsb.enabled { "on" } else { "off" },
         c.nsb.active_set.as_str(),
         if c.obstacle_field.aux { "on" } else { "off" },
@@ -290,6 +291,23 @@ pub fn check(file: &Path) -> Result<String> {
             e.k,
             d
         );
+    }
+    if !c.obstacles.is_empty() {
+        let _ = writeln!(o, "\nobstacles (centre at t = 0, radius, velocity)");
+        for (k, ob) in c.obstacles.iter().enumerate() {
+            let _ = writeln!(
+                o,
+                "  {:>3}  ({:.1}, {:.1}, {:.1}) m  r {} m  v ({}, {}, {}) m/s",
+                k + 1,
+                ob.center_m[0],
+                ob.center_m[1],
+                ob.center_m[2],
+                ob.radius_m,
+                ob.velocity_mps[0],
+                ob.velocity_mps[1],
+                ob.velocity_mps[2]
+            );
+        }
     }
     let weighted: Vec<(usize, usize, f64)> = plan.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
     let an = topology::analyse(plan.n, &weighted, c.consensus.gamma);
@@ -336,12 +354,19 @@ pub fn check(file: &Path) -> Result<String> {
         o,
         "  (the autopilot lag and limits of the UAV model make this necessary, not sufficient)"
     );
+    if c.metrics.settle_s >= c.run.duration_s {
+        let _ = writeln!(
+            o,
+            "\nnote: metrics.settle_s = {} s is not inside the {} s horizon: formation_error_max_m will be NaN",
+            c.metrics.settle_s, c.run.duration_s
+        );
+    }
     // Initial pairs already inside the safety distance.
-    let init = plan.initial_states(0, 0);
+    let init = &plan.positions; // before jitter
     let mut close = Vec::new();
     for i in 0..plan.n {
         for j in i + 1..plan.n {
-            let d = crate::step::norm(crate::step::sub(init[i].pos, init[j].pos));
+            let d = crate::step::norm(crate::step::sub(init[i], init[j]));
             if d < a.d_min_m {
                 close.push(format!("U{}–U{} {:.3} m", i + 1, j + 1, d));
             }

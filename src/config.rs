@@ -172,6 +172,8 @@ pub enum KSpec {
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct IapfSection {
+    /// Inter-UAV potential on (false: no V_ij at all, a consensus-only baseline).
+    pub enabled: bool,
     /// ‖ρ‖_min, m.
     pub d_min_m: f64,
     /// Lower edge of the deadband, m.
@@ -191,6 +193,7 @@ pub struct IapfSection {
 impl Default for IapfSection {
     fn default() -> Self {
         Self {
+            enabled: true,
             d_min_m: 2.0,
             r1_m: 3.5,
             r2_m: 4.5,
@@ -569,39 +572,46 @@ fn improve_message(msg: &str) -> String {
     msg.to_string()
 }
 
-/// Dotted path of the deepest key whose span holds `offset`.
+/// Dotted path of the key whose key or value span holds `offset` most tightly. Every entry is
+/// searched, because a `[table]` header's span need not cover the keys below it.
 fn path_at(table: &toml::de::DeTable, offset: usize) -> Option<String> {
-    fn walk(v: &toml::de::DeValue, offset: usize, path: &mut String) {
+    fn consider(best: &mut Option<(usize, String)>, span: std::ops::Range<usize>, offset: usize, p: &str) {
+        if span.contains(&offset) && best.as_ref().is_none_or(|(w, _)| span.len() <= *w) {
+            *best = Some((span.len(), p.to_string()));
+        }
+    }
+    fn walk(v: &toml::de::DeValue, offset: usize, path: &str, best: &mut Option<(usize, String)>) {
         match v {
             toml::de::DeValue::Table(t) => {
                 for (k, val) in t.iter() {
-                    let ks = k.span();
-                    let vs = val.span();
-                    if ks.contains(&offset) || vs.contains(&offset) || (ks.start..vs.end).contains(&offset) {
-                        if !path.is_empty() {
-                            path.push('.');
-                        }
-                        path.push_str(k.get_ref());
-                        walk(val.get_ref(), offset, path);
-                        return;
+                    let p = if path.is_empty() {
+                        k.get_ref().to_string()
+                    } else {
+                        format!("{path}.{}", k.get_ref())
+                    };
+                    consider(best, k.span(), offset, &p);
+                    if !matches!(
+                        val.get_ref(),
+                        toml::de::DeValue::Table(_) | toml::de::DeValue::Array(_)
+                    ) {
+                        consider(best, val.span(), offset, &p);
                     }
+                    walk(val.get_ref(), offset, &p, best);
                 }
             }
             toml::de::DeValue::Array(a) => {
                 for (i, val) in a.iter().enumerate() {
-                    if val.span().contains(&offset) {
-                        path.push_str(&format!("[{i}]"));
-                        walk(val.get_ref(), offset, path);
-                        return;
-                    }
+                    let p = format!("{path}[{i}]");
+                    consider(best, val.span(), offset, &p);
+                    walk(val.get_ref(), offset, &p, best);
                 }
             }
             _ => {}
         }
     }
-    let mut path = String::new();
-    walk(&toml::de::DeValue::Table(table.clone()), offset, &mut path);
-    (!path.is_empty()).then_some(path)
+    let mut best = None;
+    walk(&toml::de::DeValue::Table(table.clone()), offset, "", &mut best);
+    best.map(|(_, p)| p)
 }
 
 /// Byte span of a dotted key path in the document (the key itself, else the value).
@@ -1046,15 +1056,6 @@ impl RunConfig {
 
         positive("metrics.collision_distance_m", self.metrics.collision_distance_m)?;
         non_negative("metrics.settle_s", self.metrics.settle_s)?;
-        if self.metrics.settle_s >= self.run.duration_s {
-            return Err(invalid(
-                "metrics.settle_s",
-                format!(
-                    "{} s is not inside the horizon run.duration_s = {} s",
-                    self.metrics.settle_s, self.run.duration_s
-                ),
-            ));
-        }
         non_negative(
             "randomize.initial_position_sigma_m",
             self.randomize.initial_position_sigma_m,

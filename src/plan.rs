@@ -176,6 +176,7 @@ impl Plan {
             collision_distance: r(c.metrics.collision_distance_m),
         };
         let switches = Switches {
+            iapf: c.iapf.enabled,
             aux: c.obstacle_field.aux,
             nsb: c.nsb.enabled,
             active_set: c.nsb.active_set,

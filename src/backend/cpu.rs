@@ -114,10 +114,10 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
             &s,
             &effort,
         );
-        if let Some(tr) = trace.as_mut() {
-            if k % every == 0 {
-                sample(tr, plan, point, rollout, t, &s, acc.fe_last.f64());
-            }
+        if let Some(tr) = trace.as_mut()
+            && k % every == 0
+        {
+            sample(tr, plan, point, rollout, t, &s, acc.fe_last.f64());
         }
     }
     finish(
@@ -173,7 +173,12 @@ pub fn finish<R: Real>(
         recovery_time_s: recovery,
         formation_error_final_m: final_fe,
         formation_error_rms_m: (acc.fe_sq_sum.f64() / acc.fe_samples.max(1) as f64).sqrt(),
-        formation_error_max_m: acc.fe_max.f64(),
+        // NaN when no sample reached t ≥ settle_s (a horizon shorter than settle_s).
+        formation_error_max_m: if acc.last_step >= plan.windows.settle_from_step {
+            acc.fe_max.f64()
+        } else {
+            f64::NAN
+        },
         control_effort: acc.uav.iter().map(|u| u.effort.f64()).sum(),
     };
     let uavs = acc

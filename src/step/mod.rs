@@ -169,6 +169,8 @@ unsafe impl bytemuck::Pod for Params<f32> {}
 /// The behaviour switches of MODEL.md (the readings a sweep compares).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Switches {
+    /// Inter-UAV IAPF (9) on.
+    pub iapf: bool,
     /// Auxiliary obstacle term (13) on.
     pub aux: bool,
     /// NSB projection on (off: plain sum).

@@ -50,7 +50,9 @@ pub fn pair_terms<R: Real>(
         let d = norm(rel);
         let u = unit_from(rel, d, i, j);
         // (9): a_ij [ (b/c) g − k_ij d ] u_ij on D, saturated inside d_min.
-        t.vt = add(t.vt, scale(u, iapf_magnitude(d, p, ep.k, ep.weight)));
+        if sw.iapf {
+            t.vt = add(t.vt, scale(u, iapf_magnitude(d, p, ep.k, ep.weight)));
+        }
         // (28): P_i = Σ_{j∈A_i} a_ij u_ij.
         if in_active_set(d, p, sw.active_set) {
             t.p = add(t.p, scale(u, ep.weight));

@@ -112,11 +112,11 @@ mod tests {
     #[test]
     fn stable_g_is_finite_where_naive_overflows() {
         assert!(!g_naive(1000.0, 2.0, 0.1).is_finite());
-        let v = g(1000.0, 2.0, 0.1);
+        let v = g(1000.0f64, 2.0, 0.1);
         assert!(v.is_finite() && v >= 0.0);
         let v32 = g(1000.0f32, 2.0, 0.1);
         assert!(v32.is_finite() && v32 >= 0.0);
-        assert!(g(2.0 + 1e-9, 2.0, 1.0).is_finite());
+        assert!(g(2.0f64 + 1e-9, 2.0, 1.0).is_finite());
     }
 
     #[test]

@@ -1,0 +1,368 @@
+//! `fmc` end to end: a real process, its exit code, its messages, and the Parquet it writes,
+//! read back with arrow-rs.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use arrow_array::{Array, RecordBatch, StringArray, UInt32Array};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+fn fmc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args(args)
+        .output()
+        .expect("run fmc")
+}
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+/// `sweeps/paper.toml` with a shorter horizon and fewer rollouts, written into `dir`.
+fn short_paper(dir: &Path, duration: f64, rollouts: u32) -> PathBuf {
+    let text = std::fs::read_to_string(repo("sweeps/paper.toml")).unwrap();
+    let mut doc: toml::Table = text.parse().unwrap();
+    let run = doc["run"].as_table_mut().unwrap();
+    run.insert("duration_s".into(), toml::Value::Float(duration));
+    run.insert("rollouts".into(), toml::Value::Integer(rollouts.into()));
+    let path = dir.join("paper-short.toml");
+    std::fs::write(&path, toml::to_string(&doc).unwrap()).unwrap();
+    path
+}
+
+/// Every batch of every part file of `table`, in file-name order, with the first file's metadata.
+fn read_table(dir: &Path, table: &str) -> (Vec<RecordBatch>, Vec<(String, String)>) {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join(table))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "no part files in {table}/");
+    let mut batches = Vec::new();
+    let mut meta = Vec::new();
+    for (k, f) in files.iter().enumerate() {
+        let b = ParquetRecordBatchReaderBuilder::try_new(File::open(f).unwrap()).unwrap();
+        if k == 0 {
+            meta = b
+                .metadata()
+                .file_metadata()
+                .key_value_metadata()
+                .map(|kv| {
+                    kv.iter()
+                        .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
+                        .collect()
+                })
+                .unwrap_or_default();
+        }
+        for batch in b.build().unwrap() {
+            batches.push(batch.unwrap());
+        }
+    }
+    (batches, meta)
+}
+
+fn rows(b: &[RecordBatch]) -> usize {
+    b.iter().map(|x| x.num_rows()).sum()
+}
+
+#[test]
+fn end_to_end_paper_run_reads_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = short_paper(tmp.path(), 20.0, 8);
+    let out = tmp.path().join("ds");
+    let o = fmc(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for needle in [
+        "backend: cpu",
+        "rollouts",
+        "collisions",
+        "min separation",
+        "recovery time",
+        "formation error",
+        "dataset",
+    ] {
+        assert!(stdout.contains(needle), "summary lacks {needle:?}:\n{stdout}");
+    }
+
+    let manifest: serde_json::Value =
+        serde_json::from_reader(File::open(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["status"], "complete");
+    assert_eq!(manifest["rollouts_per_point"], 8);
+    let hash = manifest["config_hash"].as_str().unwrap().to_string();
+    assert_eq!(hash.len(), 64);
+
+    let (r, meta) = read_table(&out, "rollouts");
+    assert_eq!(rows(&r), 8);
+    let get = |k: &str| meta.iter().find(|(a, _)| a == k).map(|(_, v)| v.clone());
+    assert_eq!(get("fmc.config_hash").as_deref(), Some(hash.as_str()));
+    assert_eq!(get("fmc.backend").as_deref(), Some("cpu"));
+    assert_eq!(get("fmc.seed").as_deref(), Some("1"));
+    // The embedded configuration is complete: it parses back to the same hash's run.
+    let embedded = get("fmc.config").unwrap();
+    fmc::config::parse(&embedded, "embedded").unwrap();
+    let schema = r[0].schema();
+    for col in [
+        "point",
+        "rollout",
+        "seed",
+        "backend",
+        "precision",
+        "status",
+        "min_separation_m",
+        "collisions",
+        "safety_violations",
+        "min_obstacle_clearance_m",
+        "obstacle_hits",
+        "obstacle_violations",
+        "recovery_time_s",
+        "formation_error_final_m",
+        "formation_error_rms_m",
+        "formation_error_max_m",
+        "control_effort",
+    ] {
+        assert!(schema.field_with_name(col).is_ok(), "rollouts/ lacks {col}");
+    }
+    let status = r[0]
+        .column_by_name("status")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<StringArray>()
+        .unwrap();
+    assert!((0..status.len()).all(|i| status.value(i) == "ok"));
+    let idx = r[0]
+        .column_by_name("rollout")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<UInt32Array>()
+        .unwrap();
+    assert_eq!(idx.values().to_vec(), (0..8).collect::<Vec<u32>>());
+    let clearance = r[0].column_by_name("min_obstacle_clearance_m").unwrap();
+    assert_eq!(clearance.null_count(), 8, "no obstacles: clearance is null");
+
+    let (u, _) = read_table(&out, "uavs");
+    assert_eq!(rows(&u), 8 * 5);
+    // One traced rollout, every 5 steps of 0.02 s over 20 s, t = 0 included: 201 samples × 5 UAVs.
+    let (t, _) = read_table(&out, "traces");
+    assert_eq!(rows(&t), 201 * 5);
+    // Nothing temporary is left behind.
+    for table in ["rollouts", "uavs", "traces"] {
+        for e in std::fs::read_dir(out.join(table)).unwrap() {
+            let name = e.unwrap().file_name().into_string().unwrap();
+            assert!(
+                name.ends_with(".parquet") && !name.starts_with('.'),
+                "stray file {table}/{name}"
+            );
+        }
+    }
+}
+
+#[test]
+fn same_seed_gives_identical_parquet_rows_with_one_and_two_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = short_paper(tmp.path(), 10.0, 12);
+    let mut tables = Vec::new();
+    for threads in ["1", "2"] {
+        let out = tmp.path().join(format!("t{threads}"));
+        let o = fmc(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--threads",
+            threads,
+            "--seed",
+            "99",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        tables.push((read_table(&out, "rollouts").0, read_table(&out, "uavs").0));
+    }
+    assert_eq!(tables[0], tables[1]);
+}
+
+/// Runs `fmc run` on `text`, expects exit 2 with `needle` in stderr and no output folder.
+fn rejects(text: &str, needle: &str) {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("bad.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path().join("out");
+    let o = fmc(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "expected exit 2 for {needle:?}; stderr: {err}"
+    );
+    assert!(err.contains(needle), "stderr lacks {needle:?}: {err}");
+    assert!(err.contains("bad.toml"), "stderr does not name the file: {err}");
+    assert!(!out.exists(), "output folder was created for bad input");
+    // `check` agrees.
+    let c = fmc(&["check", file.to_str().unwrap()]);
+    assert_eq!(c.status.code(), Some(2));
+}
+
+const HEAD: &str = "name = \"bad\"\n";
+
+fn explicit(offsets: &str, positions: &str, edges: &str) -> String {
+    format!("{HEAD}[formation]\noffsets_m = {offsets}\npositions_m = {positions}\nedges = {edges}\n")
+}
+
+#[test]
+fn bad_input_is_refused_with_exit_2_and_nothing_written() {
+    let paper = format!("{HEAD}[formation]\npreset = \"paper\"\n");
+    rejects(&format!("{paper}[run\n"), "bad.toml:4:");
+    rejects(
+        &format!("{paper}[iapf]\ndmin_m = 2.0\n"),
+        "did you mean `d_min_m`",
+    );
+    rejects(&format!("{paper}[iapf]\ndmin_m = 2.0\n"), "bad.toml:5:1");
+    rejects(&format!("{paper}[run]\nrollouts = \"many\"\n"), "run.rollouts");
+    rejects(&format!("{paper}[run]\ndt_s = 0.0\n"), "run.dt_s: must be > 0");
+    rejects(&format!("{paper}[run]\ndt_s = -0.01\n"), "bad.toml:5:1: run.dt_s");
+    rejects(
+        &format!("{paper}[iapf]\nr1_m = 5.0\n"),
+        "d_min_m < r1_m < r2_m < d_max_m",
+    );
+    rejects(
+        &format!("{paper}[nsb]\nactive_set = \"repulsiv\"\n"),
+        "did you mean \"repulsive\"",
+    );
+    let off = "[[0.0, 0.0, 0.0], [-4.0, 4.0, 0.0], [-4.0, -4.0, 0.0]]";
+    rejects(
+        &explicit(
+            off,
+            "\"from-offsets\"",
+            "[{ from = 1, to = 2, weight = -1.0 }, { from = 1, to = 3, weight = 1.0 }]",
+        ),
+        "weight: must be ≥ 0",
+    );
+    rejects(
+        &explicit(off, "\"from-offsets\"", "[{ from = 1, to = 4, weight = 1.0 }]"),
+        "UAV 4 does not exist",
+    );
+    rejects(
+        &explicit(off, "\"from-offsets\"", "[{ from = 2, to = 2, weight = 1.0 }]"),
+        "self-loop",
+    );
+    rejects(
+        &explicit(
+            off,
+            "[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]",
+            "[{ from = 1, to = 2, weight = 1.0 }]",
+        ),
+        "3 offsets for 2 UAVs",
+    );
+    let tree = "[{ from = 1, to = 2, weight = 1.0 }, { from = 3, to = 2, weight = 1.0 }]";
+    rejects(
+        &explicit(off, "\"from-offsets\"", tree),
+        "no directed spanning tree",
+    );
+    rejects(&format!("{paper}[formation]\n"), "bad.toml");
+    rejects(
+        &format!("{HEAD}[formation]\npreset = \"paper\"\nedges = []\n"),
+        "cannot be given together with formation.preset",
+    );
+
+    // The same graph is accepted when the user says so.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("ok.toml");
+    std::fs::write(
+        &file,
+        explicit(off, "\"from-offsets\"", tree) + "allow_disconnected = true\n[run]\nduration_s = 1.0\n",
+    )
+    .unwrap();
+    let o = fmc(&["check", file.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("directed spanning tree: NO"));
+}
+
+#[test]
+fn bad_files_and_folders_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("nope.toml");
+    let o = fmc(&[
+        "run",
+        missing.to_str().unwrap(),
+        "--out",
+        tmp.path().join("o").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("nope.toml: cannot read the run file"));
+    assert!(!tmp.path().join("o").exists());
+
+    let file = short_paper(tmp.path(), 1.0, 1);
+    // --out below a regular file cannot be created.
+    let blocker = tmp.path().join("a-file");
+    std::fs::write(&blocker, "x").unwrap();
+    let o = fmc(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        blocker.join("sub").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--out"));
+
+    // An existing folder is refused without --force, replaced with it, and a folder that is not
+    // a dataset is never deleted.
+    let out = tmp.path().join("ds");
+    assert!(
+        fmc(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .status
+            .success()
+    );
+    let again = fmc(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already exists"));
+    assert!(
+        fmc(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--force"
+        ])
+        .status
+        .success()
+    );
+    let precious = tmp.path().join("precious");
+    std::fs::create_dir(&precious).unwrap();
+    std::fs::write(precious.join("thesis.tex"), "x").unwrap();
+    let o = fmc(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        precious.to_str().unwrap(),
+        "--force",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(precious.join("thesis.tex").exists());
+
+    // A bad flag value is clap's exit 2 too.
+    let o = fmc(&["run", file.to_str().unwrap(), "--rollouts", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn check_explains_the_paper_topology() {
+    let o = fmc(&["check", repo("sweeps/paper.toml").to_str().unwrap()]);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success());
+    for needle in [
+        "5 UAVs, 10 edges",
+        "directed spanning tree: yes",
+        "Laplacian eigenvalues",
+        "γ_c",
+        "converges",
+        "agent-steps",
+        "U2–U3 1.980 m",
+    ] {
+        assert!(s.contains(needle), "check output lacks {needle:?}:\n{s}");
+    }
+}

@@ -1,0 +1,13 @@
+//! The one integration-test binary (one binary keeps link time down): the model's behaviour on
+//! the paper scenario, and the `fmc` command line end to end.
+
+mod cli;
+mod model;
+
+use fmc::config::parse;
+use fmc::plan::Plan;
+
+/// A plan from run-file text.
+pub fn plan(toml: &str) -> Plan {
+    Plan::new(parse(toml, "test.toml").unwrap_or_else(|e| panic!("{e}")))
+}

@@ -1,0 +1,168 @@
+//! Behaviour of the model on the paper scenario (MODEL.md sections 5, 6 and 8).
+//!
+//! Horizons and bounds, and why:
+//! - Consensus alone: the slowest closed-loop root of (22) on the paper graph with γ = 2 has
+//!   Re ≈ −0.52 1/s (`fmc check`), a time constant under 2 s, and the autopilot lag τ = 0.5 s adds
+//!   little. After 60 s (> 30 time constants) the formation error must be below 1 mm, from about
+//!   4 m at t = 0 (the paper starts the UAVs compressed to about half the desired offsets).
+//! - Default reading: "within a few seconds" is read as 5 s for every neighbour distance to be
+//!   back above r1 for good; "settles" as a formation error below 0.25 m for all of t ≥ 20 s (a
+//!   few per cent of the 8 m side). The error cannot reach 0 under k = 0.0061, whose IAPF balance
+//!   (4 m) differs from the desired 5.66 m edges (`fmc check` lists that).
+//! - `all`: the literal (27) removes every neighbour direction from the consensus term, so the
+//!   formation error must grow: above its value at t = 0 and ten times the default reading's.
+
+use fmc::backend::Precision;
+use fmc::backend::cpu::{self, run_batch, simulate, to_precision};
+use fmc::metrics::{RolloutRecord, Status};
+use fmc::step::metrics::formation_error;
+use fmc::step::{Terms, UavState};
+
+use crate::plan;
+
+fn paper(duration: f64, extra: &str) -> String {
+    paper_n(duration, 1, extra)
+}
+
+fn paper_n(duration: f64, rollouts: u32, extra: &str) -> String {
+    format!(
+        "name = \"t\"\n[run]\nduration_s = {duration}\nrollouts = {rollouts}\n[formation]\npreset = \"paper\"\n{extra}"
+    )
+}
+
+fn one(toml: &str) -> RolloutRecord {
+    let p = plan(toml);
+    let m = p.model::<f64>();
+    let r = simulate(&p, &m, 0, 0).rollout;
+    assert_eq!(r.status, Status::Ok);
+    r
+}
+
+fn initial_formation_error() -> f64 {
+    let p = plan(&paper(60.0, ""));
+    formation_error(&p.model::<f64>().graph, &p.initial_states(0, 0))
+}
+
+#[test]
+fn consensus_alone_converges_on_the_paper_topology() {
+    let e0 = initial_formation_error();
+    let r = one(&paper(60.0, "[iapf]\nenabled = false\n[nsb]\nenabled = false\n"));
+    println!(
+        "formation error: t=0 {e0:.4} m, final {:.3e} m, max after 20 s {:.3e} m",
+        r.formation_error_final_m, r.formation_error_max_m
+    );
+    assert!(e0 > 1.0, "the paper starts compressed: e(0) = {e0}");
+    assert!(
+        r.formation_error_final_m < 1e-3,
+        "final formation error {}",
+        r.formation_error_final_m
+    );
+    assert!(
+        r.formation_error_max_m < 0.05,
+        "max after 20 s {}",
+        r.formation_error_max_m
+    );
+    assert_eq!(r.collisions, 0);
+}
+
+#[test]
+fn literal_active_set_all_lets_the_formation_drift() {
+    let e0 = initial_formation_error();
+    let all = one(&paper(60.0, "[nsb]\nactive_set = \"all\"\n"));
+    let def = one(&paper(60.0, ""));
+    println!(
+        "final formation error: all {:.3} m, repulsive {:.3} m, e(0) {e0:.3} m",
+        all.formation_error_final_m, def.formation_error_final_m
+    );
+    assert!(
+        all.formation_error_final_m > e0,
+        "all: {} vs e(0) {e0}",
+        all.formation_error_final_m
+    );
+    assert!(all.formation_error_final_m > 10.0 * def.formation_error_final_m);
+}
+
+#[test]
+fn default_reading_recovers_within_seconds_and_settles() {
+    let r = one(&paper(60.0, ""));
+    println!(
+        "recovery {:.2} s, min separation {:.3} m, formation error max after 20 s {:.4} m, final {:.4} m",
+        r.recovery_time_s, r.min_separation_m, r.formation_error_max_m, r.formation_error_final_m
+    );
+    assert!(
+        r.recovery_time_s > 0.0 && r.recovery_time_s < 5.0,
+        "recovery {}",
+        r.recovery_time_s
+    );
+    assert!(
+        r.formation_error_max_m < 0.25,
+        "max after settle {}",
+        r.formation_error_max_m
+    );
+    assert_eq!(r.collisions, 0, "no pair comes within 1 m");
+}
+
+#[test]
+fn f32_and_f64_agree_over_a_short_horizon() {
+    // Tolerance: positions are ~1e3 m, where one f32 rounding is up to 6.1e-5 m; the step adds
+    // v·dt every step, so 250 steps (5 s) accumulate at most ~250 roundings ≈ 0.015 m, plus the
+    // state-dependent terms amplified by the stiff repulsion near d_min in the first second.
+    // We allow 0.03 m in position and 0.05 m/s in velocity, and check every step.
+    let p = plan(&paper(5.0, "[randomize]\ninitial_position_sigma_m = 0.1\n"));
+    let (m64, m32) = (p.model::<f64>(), p.model::<f32>());
+    for rollout in 0..4 {
+        let init = p.initial_states(0, rollout);
+        let mut a: Vec<UavState<f64>> = init.clone();
+        let mut b: Vec<UavState<f32>> = to_precision(&init);
+        let (mut ta, mut tb) = (vec![Terms::default(); p.n], vec![Terms::default(); p.n]);
+        let (mut ea, mut eb) = (vec![0.0; p.n], vec![0.0f32; p.n]);
+        let (mut worst_p, mut worst_v) = (0.0f64, 0.0f64);
+        for k in 0..p.steps {
+            let t = k as f64 * p.config.run.dt_s;
+            cpu::step(&m64, &mut a, &mut ta, &mut ea, t);
+            cpu::step(&m32, &mut b, &mut tb, &mut eb, t as f32);
+            for i in 0..p.n {
+                for c in 0..3 {
+                    let dp = (a[i].pos[c] - f64::from(b[i].pos[c])).abs();
+                    let dv = (a[i].vel[c] - f64::from(b[i].vel[c])).abs();
+                    assert!(
+                        dp <= 0.03,
+                        "rollout {rollout} step {k} uav {i} pos[{c}]: f64 {} f32 {} |Δ| {dp} > 0.03",
+                        a[i].pos[c],
+                        b[i].pos[c]
+                    );
+                    assert!(
+                        dv <= 0.05,
+                        "rollout {rollout} step {k} uav {i} vel[{c}]: f64 {} f32 {} |Δ| {dv} > 0.05",
+                        a[i].vel[c],
+                        b[i].vel[c]
+                    );
+                    worst_p = worst_p.max(dp);
+                    worst_v = worst_v.max(dv);
+                }
+            }
+        }
+        println!("rollout {rollout}: largest |Δpos| {worst_p:.2e} m, |Δvel| {worst_v:.2e} m/s");
+    }
+}
+
+#[test]
+fn same_rollouts_whatever_the_thread_count() {
+    let p = plan(&paper_n(
+        30.0,
+        24,
+        "[randomize]\ninitial_position_sigma_m = 0.3\n",
+    ));
+    let run = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| run_batch(&p, Precision::F64, 0, 0..p.rollouts()))
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.len(), 24);
+    assert_eq!(one, two);
+    // And the jitter really varies between rollouts.
+    assert_ne!(one[0].rollout.min_separation_m, one[1].rollout.min_separation_m);
+}
