@@ -154,6 +154,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     let point = 0u32;
     let mut all = Vec::with_capacity(plan.rollouts() as usize);
     let mut files = 0usize;
+    let mut effort_sum = vec![0.0f64; plan.n];
     let mut start = 0u32;
     while start < plan.rollouts() {
         let end = start.saturating_add(CHUNK_ROLLOUTS).min(plan.rollouts());
@@ -162,6 +163,9 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let mut uavs: Vec<UavRecord> = Vec::with_capacity(results.len() * plan.n);
         let mut trace = Trace::default();
         for mut r in results {
+            for u in &r.uavs {
+                effort_sum[u.uav as usize - 1] += u.control_effort;
+            }
             rows.push(r.rollout);
             uavs.append(&mut r.uavs);
             if let Some(t) = r.trace.as_mut() {
@@ -207,7 +211,11 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         plan.agent_steps() / elapsed.max(1e-9)
     );
     text.push('\n');
-    text.push_str(&summarize(&all, plan.n, !plan.config.obstacles.is_empty()));
+    let effort_mean: Vec<f64> = effort_sum
+        .iter()
+        .map(|e| e / f64::from(plan.rollouts()))
+        .collect();
+    text.push_str(&summarize(&all, &effort_mean, !plan.config.obstacles.is_empty()));
     let _ = writeln!(
         text,
         "\n{:<22}{}/ (rollouts/, uavs/, traces/, manifest.json)",

@@ -44,8 +44,9 @@ fn spread(label: &str, unit: &str, v: &[f64], d: usize) -> String {
     )
 }
 
-/// The summary of one point's rollouts.
-pub fn summarize(rows: &[RolloutRecord], n_uavs: usize, has_obstacles: bool) -> String {
+/// The summary of one point's rollouts; `uav_effort` is each UAV's mean control effort.
+pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool) -> String {
+    let n_uavs = uav_effort.len().max(1);
     let mut out = String::new();
     let n = rows.len();
     let ok = rows.iter().filter(|r| r.status == Status::Ok).count();
@@ -109,6 +110,14 @@ pub fn summarize(rows: &[RolloutRecord], n_uavs: usize, has_obstacles: bool) -> 
     let effort: Vec<f64> = col(&|r| r.control_effort / n_uavs as f64);
     let mean = effort.iter().sum::<f64>() / effort.len().max(1) as f64;
     let _ = writeln!(out, "{:<22}{} m/s per UAV (mean)", "control effort", num(mean, 1));
+    if uav_effort.len() <= 12 {
+        let each: Vec<String> = uav_effort
+            .iter()
+            .enumerate()
+            .map(|(i, e)| format!("U{} {}", i + 1, num(*e, 1)))
+            .collect();
+        let _ = writeln!(out, "{:<22}{}", "  by UAV (mean)", each.join(" · "));
+    }
     out
 }
 
