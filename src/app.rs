@@ -20,6 +20,18 @@ use crate::topology;
 /// Rollouts per part file: bounds memory and what an interrupted run can lose.
 pub const CHUNK_ROLLOUTS: u32 = 1024;
 
+/// Which backend `fmc run` uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BackendChoice {
+    /// A hardware GPU when there is one, else the CPU.
+    #[default]
+    Auto,
+    /// Any GPU adapter, software ones (lavapipe) included; the CPU if none works.
+    Gpu,
+    /// The CPU path.
+    Cpu,
+}
+
 /// Options of `fmc run`.
 #[derive(Clone, Debug, Default)]
 pub struct RunOptions {
@@ -31,7 +43,9 @@ pub struct RunOptions {
     pub rollouts: Option<u32>,
     /// Overrides `run.seed`.
     pub seed: Option<u64>,
-    /// Float precision.
+    /// Backend.
+    pub backend: BackendChoice,
+    /// Float precision of the CPU path (the GPU path runs f32).
     pub precision: Precision,
     /// Worker threads (default: all cores).
     pub threads: Option<usize>,
@@ -117,13 +131,56 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         .unwrap_or_else(|| PathBuf::from("results").join(format!("{}-{}", plan.config.name, utc_stamp())));
     let ds = Dataset::create(&dir, opts.force)?;
 
-    let precision = opts.precision;
+    let mut notes = Vec::new();
+    let mut gpu = match opts.backend {
+        BackendChoice::Cpu => None,
+        BackendChoice::Auto | BackendChoice::Gpu => {
+            match crate::gpu::runner::GpuContext::new(opts.backend == BackendChoice::Gpu) {
+                Ok(ctx) => Some(ctx),
+                Err(e) => {
+                    if opts.backend == BackendChoice::Gpu {
+                        eprintln!("warning: --backend gpu: {e}; running on the CPU instead");
+                    }
+                    notes.push(format!("{e}"));
+                    None
+                }
+            }
+        }
+    };
+    let precision = if gpu.is_some() {
+        Precision::F32
+    } else {
+        opts.precision
+    };
+    let backend_line = match &gpu {
+        Some(ctx) => format!(
+            "backend: gpu ({} via {}, driver {}{}, f32)",
+            ctx.adapter.name,
+            ctx.adapter.api,
+            ctx.adapter.driver,
+            if ctx.adapter.software {
+                ", software adapter"
+            } else {
+                ""
+            }
+        ),
+        None => format!(
+            "backend: cpu ({precision}, {threads} threads{})",
+            notes.first().map(|n| format!("; {n}")).unwrap_or_default()
+        ),
+    };
+    eprintln!("{backend_line}");
+    let adapter = gpu
+        .as_ref()
+        .map(|c| format!("{} ({}, {})", c.adapter.name, c.adapter.api, c.adapter.driver));
     let metadata: Vec<(String, String)> = vec![
         ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
         ("fmc.config_hash".into(), plan.config_hash.clone()),
         ("fmc.seed".into(), plan.config.run.seed.to_string()),
-        ("fmc.backend".into(), cpu::BACKEND.into()),
-        ("fmc.precision".into(), precision.as_str().into()),
+        (
+            "fmc.adapter".into(),
+            adapter.clone().unwrap_or_else(|| "none".into()),
+        ),
         ("fmc.config".into(), plan.config_toml.clone()),
     ];
     let mut manifest = json!({
@@ -132,8 +189,9 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         "source_file": opts.file.display().to_string(),
         "config_hash": plan.config_hash,
         "seed": plan.config.run.seed,
-        "backend": cpu::BACKEND,
-        "backend_detail": format!("rayon, {threads} threads"),
+        "backend": if gpu.is_some() { "gpu" } else { "cpu" },
+        "adapter": adapter,
+        "backend_detail": backend_line,
         "precision": precision.as_str(),
         "created_utc": utc_stamp(),
         "status": "running",
@@ -158,7 +216,23 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     let mut start = 0u32;
     while start < plan.rollouts() {
         let end = start.saturating_add(CHUNK_ROLLOUTS).min(plan.rollouts());
-        let results = pool.install(|| cpu::run_batch(&plan, precision, point, start..end));
+        let results = match gpu.as_ref().map(|ctx| ctx.run_batch(&plan, point, start..end)) {
+            Some(Ok(r)) => r,
+            Some(Err(e)) => {
+                // Never lose finished work: the chunks already written stay, the rest runs on the CPU.
+                eprintln!("warning: {e}; finishing rollouts {start}.. on the CPU path");
+                gpu = None;
+                pool.install(|| cpu::run_batch(&plan, opts.precision, point, start..end))
+            }
+            None => pool.install(|| cpu::run_batch(&plan, opts.precision, point, start..end)),
+        };
+        let chunk_backend = results.first().map_or("cpu", |r| r.rollout.backend);
+        let mut metadata = metadata.clone();
+        metadata.push(("fmc.backend".into(), chunk_backend.into()));
+        metadata.push((
+            "fmc.precision".into(),
+            results.first().map_or("f64", |r| r.rollout.precision).into(),
+        ));
         let mut rows: Vec<RolloutRecord> = Vec::with_capacity(results.len());
         let mut uavs: Vec<UavRecord> = Vec::with_capacity(results.len() * plan.n);
         let mut trace = Trace::default();
@@ -194,10 +268,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     ds.write_manifest(&manifest)?;
 
     let mut text = String::new();
-    let _ = writeln!(
-        text,
-        "backend: cpu ({precision}, {threads} threads; no GPU backend in this build, so the CPU path ran)"
-    );
+    let _ = writeln!(text, "{backend_line}");
     let _ = writeln!(
         text,
         "run {}: {} UAVs, {} rollouts × {} steps of {} s = {:.3e} agent-steps in {:.2} s ({:.3e} agent-steps/s)",

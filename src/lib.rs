@@ -8,6 +8,7 @@ pub mod app;
 pub mod backend;
 pub mod config;
 pub mod error;
+pub mod gpu;
 pub mod metrics;
 pub mod output;
 pub mod plan;

@@ -27,6 +27,11 @@ enum PrecisionArg {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum BackendArg {
+    /// A hardware GPU when there is one, else the CPU.
+    Auto,
+    /// Any GPU adapter, software ones (lavapipe) included; the CPU if none works.
+    Gpu,
+    /// The CPU path (rayon).
     Cpu,
 }
 
@@ -49,7 +54,7 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
         /// Backend.
-        #[arg(long, value_enum, default_value = "cpu")]
+        #[arg(long, value_enum, default_value = "auto")]
         backend: BackendArg,
         /// Float precision of the step; f64 is the reference.
         #[arg(long, value_enum, default_value = "f64")]
@@ -82,7 +87,7 @@ fn main() -> ExitCode {
             out,
             rollouts,
             seed,
-            backend: BackendArg::Cpu,
+            backend,
             precision,
             threads,
             force,
@@ -92,6 +97,11 @@ fn main() -> ExitCode {
                 out,
                 rollouts,
                 seed,
+                backend: match backend {
+                    BackendArg::Auto => app::BackendChoice::Auto,
+                    BackendArg::Gpu => app::BackendChoice::Gpu,
+                    BackendArg::Cpu => app::BackendChoice::Cpu,
+                },
                 precision: match precision {
                     PrecisionArg::F32 => Precision::F32,
                     PrecisionArg::F64 => Precision::F64,

@@ -201,8 +201,8 @@ pub fn finish<R: Real>(
     }
 }
 
-/// Appends one trace sample (every UAV at time t).
-fn sample<R: Real>(
+/// Appends one trace sample (every UAV at time t); shared with the GPU backend.
+pub fn sample<R: Real>(
     tr: &mut Trace,
     plan: &Plan,
     point: u32,

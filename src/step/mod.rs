@@ -113,6 +113,8 @@ macro_rules! pod_layouts {
     )*};
 }
 pod_layouts!(UavState, EdgeParams, Obstacle, Terms);
+pod_layouts!(UavAcc);
+use metrics::UavAcc;
 
 /// Scalar parameters of the step, in the run's precision (MODEL.md sections 2-7).
 #[repr(C)]

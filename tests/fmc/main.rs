@@ -2,6 +2,7 @@
 //! the paper scenario, and the `fmc` command line end to end.
 
 mod cli;
+mod gpu;
 mod model;
 
 use fmc::config::parse;

@@ -1,0 +1,48 @@
+// Stage 4, twin of src/step/integrate.rs: orders (32), autopilot lag and limits, Euler step.
+
+fn orders(vcmd: vec3<f32>) -> vec3<f32> {
+    let speed = clamp(length(vcmd), params.v_min, params.v_max);
+    let psi = atan2(vcmd.y, vcmd.x);
+    let theta = clamp(atan2(vcmd.z, sqrt(vcmd.x * vcmd.x + vcmd.y * vcmd.y)), -params.theta_max, params.theta_max);
+    return vec3<f32>(speed * cos(theta) * cos(psi), speed * cos(theta) * sin(psi), speed * sin(theta));
+}
+
+fn limited_acceleration(vel: vec3<f32>, order: vec3<f32>) -> vec3<f32> {
+    let a = (order - vel) * (1.0 / params.tau);
+    let s = length(vel);
+    if (s > 0.0) {
+        let vh = vel * (1.0 / s);
+        let at = dot(a, vh);
+        var an = a - vh * at;
+        let an_norm = length(an);
+        if (an_norm > params.a_n_max) {
+            an = an * (params.a_n_max / an_norm);
+        }
+        return vh * clamp(at, -params.a_t_max, params.a_t_max) + an;
+    }
+    let n = length(a);
+    if (n > params.a_t_max) {
+        return a * (params.a_t_max / n);
+    }
+    return a;
+}
+
+// Advances the state by dt; returns ‖a‖.
+fn integrate(me: ptr<function, UavState>, vcmd: vec3<f32>) -> f32 {
+    let order = orders(vcmd);
+    let a = limited_acceleration(v3((*me).vel), order);
+    var v = v3((*me).vel) + a * params.dt;
+    let s = length(v);
+    if (s > params.v_max) {
+        v = v * (params.v_max / s);
+    } else if (s < params.v_min) {
+        if (s > 0.0) {
+            v = v * (params.v_min / s);
+        } else {
+            v = order * (params.v_min / length(order));
+        }
+    }
+    (*me).vel = a3(v);
+    (*me).pos = a3(v3((*me).pos) + v * params.dt);
+    return length(a);
+}

@@ -1,0 +1,30 @@
+// Stage 2, twin of src/step/obstacle_terms.rs: obstacle IAPF with the auxiliary term (12)-(15).
+
+fn obstacle_center(o: Obstacle, t: f32) -> vec3<f32> {
+    return v3(o.center) + v3(o.vel) * t;
+}
+
+fn obstacle_unit(rel: vec3<f32>, r: f32) -> vec3<f32> {
+    if (r > 0.0) {
+        return rel * (1.0 / r);
+    }
+    return vec3<f32>(0.0, 0.0, 1.0);
+}
+
+fn closing_speed(me: UavState, o: Obstacle, u: vec3<f32>) -> f32 {
+    return -dot(v3(me.vel) - v3(o.vel), u);
+}
+
+fn obstacle_terms(me: UavState, t: f32) -> vec3<f32> {
+    var vt = vec3<f32>(0.0);
+    let aux = (dispatch.switches & SW_AUX) != 0u;
+    for (var k = 0u; k < dispatch.m; k++) {
+        let o = obstacles[k];
+        let rel = v3(me.pos) - obstacle_center(o, t);
+        let r = length(rel);
+        let u = obstacle_unit(rel, r);
+        let d_o = r - o.radius;
+        vt += u * obstacle_magnitude(d_o, closing_speed(me, o, u), aux);
+    }
+    return vt;
+}

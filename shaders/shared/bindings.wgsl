@@ -1,0 +1,33 @@
+// Bindings of the fused step kernel (shaders/step.wgsl); the runner in src/gpu/ creates them
+// in this order. Arrays are indexed rollout-major: UAV i of rollout r is [r * n + i].
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<uniform> dispatch: Dispatch;
+// Graph in CSR form by receiver: row_start (n + 1 entries) then the sender of every edge.
+@group(0) @binding(2) var<storage, read> graph: array<u32>;
+@group(0) @binding(3) var<storage, read> edges: array<EdgeParams>;
+@group(0) @binding(4) var<storage, read> obstacles: array<Obstacle>;
+@group(0) @binding(5) var<storage, read_write> states: array<UavState>;
+@group(0) @binding(6) var<storage, read_write> terms: array<Terms>;
+@group(0) @binding(7) var<storage, read_write> racc: array<RolloutAcc>;
+@group(0) @binding(8) var<storage, read_write> uacc: array<UavAcc>;
+// Per rollout: one event-flag word per unordered pair, then one per (UAV, obstacle), then each
+// UAV's ‖a‖ of the last step (as f32 bits).
+@group(0) @binding(9) var<storage, read_write> scratch: array<u32>;
+
+fn row_begin(i: u32) -> u32 {
+    return graph[i];
+}
+
+fn row_end(i: u32) -> u32 {
+    return graph[i + 1u];
+}
+
+fn edge_src(e: u32) -> u32 {
+    return graph[dispatch.n + 1u + e];
+}
+
+fn scratch_stride() -> u32 {
+    let n = dispatch.n;
+    return n * (n - 1u) / 2u + n * dispatch.m + n;
+}

@@ -1,0 +1,44 @@
+// The fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
+// (stages 1-5 of src/step/ per step, as src/backend/cpu.rs::simulate does), reading and writing
+// only its own slice of the buffers. The host dispatches chunks of steps and reads back the
+// accumulators at the end.
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let r = gid.x;
+    if (r >= dispatch.rollouts) {
+        return;
+    }
+    if (racc[r].status == STATUS_NONFINITE) {
+        return;
+    }
+    let n = dispatch.n;
+    let base = r * n;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    for (var s = 0u; s < dispatch.steps; s++) {
+        let k = dispatch.step0 + s; // the step being taken: state k-1 → k
+        let t_prev = f32(k - 1u) * params.dt;
+        for (var i = 0u; i < n; i++) {
+            var t = pair_terms(base, i);
+            t.vt = a3(v3(t.vt) + obstacle_terms(states[base + i], t_prev));
+            terms[base + i] = t;
+        }
+        var finite = true;
+        for (var i = 0u; i < n; i++) {
+            var me = states[base + i];
+            let vcmd = fuse(me, terms[base + i]);
+            let a = integrate(&me, vcmd);
+            states[base + i] = me;
+            scratch[ebase + i] = bitcast<u32>(a);
+            for (var c = 0u; c < 3u; c++) {
+                finite = finite && is_finite(me.pos[c]) && is_finite(me.vel[c]);
+            }
+        }
+        if (!finite) {
+            racc[r].status = STATUS_NONFINITE;
+            return;
+        }
+        racc[r].completed = k;
+        observe(r, k, f32(k) * params.dt);
+    }
+}

@@ -1,0 +1,481 @@
+//! The wgpu runner: device, pipeline and bind-group layout built once per run and reused for
+//! every batch; buffers per batch; steps dispatched in chunks (no dispatch runs long enough to
+//! trip a watchdog, and traces are sampled between chunks); only accumulators (and the traced
+//! rollouts' states) are read back. Results go into the same records as the CPU backend's.
+
+use std::ops::Range;
+
+use bytemuck::Pod;
+use wgpu::util::DeviceExt;
+
+use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, switch_bits};
+use crate::backend::cpu::{finish, sample, to_precision};
+use crate::metrics::{RolloutResult, Status, Trace};
+use crate::plan::Plan;
+use crate::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
+use crate::step::{Terms, UavState};
+
+/// Name in the `backend` column.
+pub const BACKEND: &str = "gpu";
+/// Agent-steps per dispatch (about 0.1-1 s on lavapipe, milliseconds on a discrete GPU).
+const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
+/// Set to make the runner fail on purpose (tests of the CPU fallback).
+pub const FAIL_ENV: &str = "FMC_GPU_FAIL";
+
+/// Why the GPU path could not run (the caller falls back to the CPU).
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter, or none that fits the request.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// Device creation, validation, out-of-memory or a lost device.
+    #[error("GPU failure: {0}")]
+    Device(String),
+}
+
+/// Description of the adapter that ran, for the output line and metadata.
+#[derive(Clone, Debug)]
+pub struct AdapterDesc {
+    /// Adapter name.
+    pub name: String,
+    /// Driver and its version.
+    pub driver: String,
+    /// Backend API (Vulkan, Metal, Dx12).
+    pub api: String,
+    /// Whether it is a software rasterizer (lavapipe, WARP).
+    pub software: bool,
+}
+
+/// A device with the step pipeline, built once.
+#[derive(Debug)]
+pub struct GpuContext {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::ComputePipeline,
+    /// The adapter in use.
+    pub adapter: AdapterDesc,
+}
+
+fn dev_err(e: impl std::fmt::Display) -> GpuError {
+    GpuError::Device(e.to_string())
+}
+
+/// Opens an adapter: `WGPU_ADAPTER_NAME` picks by name; otherwise the first hardware adapter,
+/// or (when `allow_software`) a software one such as lavapipe.
+pub fn open_device(allow_software: bool) -> Result<(wgpu::Device, wgpu::Queue, AdapterDesc), GpuError> {
+    if std::env::var_os(FAIL_ENV).is_some() {
+        return Err(GpuError::Device(format!("{FAIL_ENV} is set: failing on purpose")));
+    }
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
+    let mut candidates: Vec<wgpu::Adapter> = adapters
+        .into_iter()
+        .filter(|a| {
+            let info = a.get_info();
+            let software = info.device_type == wgpu::DeviceType::Cpu;
+            match &wanted {
+                Some(w) => info.name.to_lowercase().contains(w),
+                None => allow_software || !software,
+            }
+        })
+        .collect();
+    candidates.sort_by_key(|a| match a.get_info().device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    });
+    let Some(adapter) = candidates.into_iter().next() else {
+        return Err(GpuError::NoAdapter(match wanted {
+            Some(w) => format!("none named like {w:?} (WGPU_ADAPTER_NAME)"),
+            None if allow_software => "no Vulkan, Metal or DX12 adapter found".into(),
+            None => "no hardware Vulkan, Metal or DX12 adapter found".into(),
+        }));
+    };
+    let info = adapter.get_info();
+    let desc = AdapterDesc {
+        name: info.name.clone(),
+        driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+        api: format!("{:?}", info.backend),
+        software: info.device_type == wgpu::DeviceType::Cpu,
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("fmc"),
+        required_features: wgpu::Features::empty(),
+        required_limits: adapter.limits(),
+        ..Default::default()
+    }))
+    .map_err(dev_err)?;
+    Ok((device, queue, desc))
+}
+
+impl GpuContext {
+    /// Opens a device and compiles the step kernel.
+    pub fn new(allow_software: bool) -> Result<Self, GpuError> {
+        let (device, queue, adapter) = open_device(allow_software)?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("step.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(super::step_source().into()),
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("step"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(dev_err(e));
+        }
+        Ok(Self {
+            device,
+            queue,
+            pipeline,
+            adapter,
+        })
+    }
+
+    fn storage<T: Pod>(&self, label: &str, data: &[T]) -> wgpu::Buffer {
+        // Bindings cannot be empty: pad with one zeroed element.
+        let pad = [T::zeroed()];
+        let contents: &[u8] = if data.is_empty() {
+            bytemuck::cast_slice(&pad)
+        } else {
+            bytemuck::cast_slice(data)
+        };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    fn read<T: Pod>(&self, src: &wgpu::Buffer, offset: u64, count: usize) -> Result<Vec<T>, GpuError> {
+        let size = (count * std::mem::size_of::<T>()) as u64;
+        if size == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(src, offset, &staging, 0, size);
+        self.queue.submit([enc.finish()]);
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(dev_err)?;
+        rx.recv().map_err(dev_err)?.map_err(dev_err)?;
+        let out = bytemuck::cast_slice::<u8, T>(&slice.get_mapped_range().map_err(dev_err)?).to_vec();
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// Runs rollouts `range` of point `point` on the GPU, in f32.
+    pub fn run_batch(
+        &self,
+        plan: &Plan,
+        point: u32,
+        range: Range<u32>,
+    ) -> Result<Vec<RolloutResult>, GpuError> {
+        Ok(self.run_inner(plan, point, range, None)?.0)
+    }
+
+    /// Steps the given initial states (rollout after rollout, n each) over the plan's horizon and
+    /// returns the final states: the per-step comparison with the CPU twin uses this.
+    pub fn run_from_states(
+        &self,
+        plan: &Plan,
+        init: &[UavState<f32>],
+    ) -> Result<Vec<UavState<f32>>, GpuError> {
+        let count = (init.len() / plan.n.max(1)) as u32;
+        Ok(self.run_inner(plan, 0, 0..count, Some(init))?.1)
+    }
+
+    fn run_inner(
+        &self,
+        plan: &Plan,
+        point: u32,
+        range: Range<u32>,
+        init: Option<&[UavState<f32>]>,
+    ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
+        let model = plan.model::<f32>();
+        let n = plan.n;
+        let m = model.obstacles.len();
+        let rollouts: Vec<u32> = range.collect();
+        let count = rollouts.len();
+        let npairs = n * n.saturating_sub(1) / 2;
+        let stride = npairs + n * m + n;
+
+        // Initial states and the t = 0 sample, computed on the host with the CPU twin in f32.
+        let mut states: Vec<UavState<f32>> = Vec::with_capacity(count * n);
+        let mut racc: Vec<RolloutAcc> = Vec::with_capacity(count);
+        let mut uacc: Vec<UavAcc<f32>> = Vec::with_capacity(count * n);
+        let mut scratch: Vec<u32> = Vec::with_capacity(count * stride);
+        let mut traces: Vec<Option<Trace>> = Vec::with_capacity(count);
+        let zero = vec![0.0f32; n];
+        for (idx, &r) in rollouts.iter().enumerate() {
+            let s = match init {
+                Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
+                None => to_precision::<f32>(&plan.initial_states(point, r)),
+            };
+            let mut acc = CpuAcc::<f32>::new(n, m);
+            observe(
+                &mut acc,
+                &model.params,
+                &model.graph,
+                &model.obstacles,
+                &plan.windows,
+                0,
+                0.0,
+                &s,
+                &zero,
+            );
+            let mut tr = (r < plan.config.output.trace_rollouts).then(Trace::default);
+            if let Some(t) = tr.as_mut() {
+                sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
+            }
+            traces.push(tr);
+            racc.push(RolloutAcc::from_cpu(&acc));
+            uacc.extend_from_slice(&acc.uav);
+            scratch.extend(
+                acc.pair_flags
+                    .iter()
+                    .chain(&acc.obstacle_flags)
+                    .map(|&f| u32::from(f)),
+            );
+            scratch.extend(std::iter::repeat_n(0u32, n));
+            states.extend_from_slice(&s);
+        }
+        let traced = traces.iter().take_while(|t| t.is_some()).count();
+
+        let scope_v = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let scope_m = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let params = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("params"),
+            contents: bytemuck::bytes_of(&model.params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let dispatch_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dispatch"),
+            size: std::mem::size_of::<Dispatch>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut graph: Vec<u32> = model.graph.row_start.clone();
+        graph.extend_from_slice(&model.graph.src);
+        let b_graph = self.storage("graph", &graph);
+        let b_edges = self.storage("edges", &model.graph.edge);
+        let b_obst = self.storage("obstacles", &model.obstacles);
+        let b_states = self.storage("states", &states);
+        let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); count * n]);
+        let b_racc = self.storage("racc", &racc);
+        let b_uacc = self.storage("uacc", &uacc);
+        let b_scratch = self.storage("scratch", &scratch);
+        let layout = self.pipeline.get_bind_group_layout(0);
+        let entries: Vec<wgpu::BindGroupEntry> = [
+            &params,
+            &dispatch_buf,
+            &b_graph,
+            &b_edges,
+            &b_obst,
+            &b_states,
+            &b_terms,
+            &b_racc,
+            &b_uacc,
+            &b_scratch,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("step"),
+            layout: &layout,
+            entries: &entries,
+        });
+        if let Some(e) = pollster::block_on(scope_m.pop()) {
+            return Err(dev_err(e));
+        }
+        if let Some(e) = pollster::block_on(scope_v.pop()) {
+            return Err(dev_err(e));
+        }
+
+        let every = u64::from(plan.config.output.trace_every_steps);
+        let per_dispatch = (AGENT_STEPS_PER_DISPATCH / (count as u64 * n as u64).max(1)).max(1);
+        let chunk = if traced > 0 {
+            every.min(per_dispatch).max(1)
+        } else {
+            per_dispatch
+        };
+        let chunk = if traced > 0 && every % chunk != 0 {
+            1
+        } else {
+            chunk
+        };
+        let mut d = Dispatch {
+            n: n as u32,
+            m: m as u32,
+            rollouts: count as u32,
+            step0: 1,
+            steps: 0,
+            switches: switch_bits(&model.switches),
+            final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
+            settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
+        };
+        let groups = (count as u32).div_ceil(64);
+        let mut k = 1u64;
+        while k <= plan.steps {
+            let steps = chunk.min(plan.steps - k + 1);
+            d.step0 = k as u32;
+            d.steps = steps as u32;
+            self.queue.write_buffer(&dispatch_buf, 0, bytemuck::bytes_of(&d));
+            let mut enc = self.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(&self.pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(groups, 1, 1);
+            }
+            self.queue.submit([enc.finish()]);
+            k += steps;
+            let done = k - 1;
+            if traced > 0 && done.is_multiple_of(every) {
+                let s: Vec<UavState<f32>> = self.read(&b_states, 0, traced * n)?;
+                let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, traced)?;
+                for (t, tr) in traces.iter_mut().take(traced).enumerate() {
+                    if accs[t].status != STATUS_NONFINITE {
+                        let tr = tr.as_mut().expect("traced");
+                        sample(
+                            tr,
+                            plan,
+                            point,
+                            rollouts[t],
+                            done as f64 * plan.config.run.dt_s,
+                            &s[t * n..(t + 1) * n],
+                            f64::from(accs[t].fe_last),
+                        );
+                    }
+                }
+            } else {
+                self.device
+                    .poll(wgpu::PollType::wait_indefinitely())
+                    .map_err(dev_err)?;
+            }
+        }
+
+        let racc: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
+        let uacc: Vec<UavAcc<f32>> = self.read(&b_uacc, 0, count * n)?;
+        let finals: Vec<UavState<f32>> = if init.is_some() {
+            self.read(&b_states, 0, count * n)?
+        } else {
+            Vec::new()
+        };
+        let mut out = Vec::with_capacity(count);
+        for (idx, (&r, tr)) in rollouts.iter().zip(traces).enumerate() {
+            let g = &racc[idx];
+            let mut acc = CpuAcc::<f32>::new(n, m);
+            g.to_cpu(&mut acc);
+            acc.uav.copy_from_slice(&uacc[idx * n..(idx + 1) * n]);
+            let status = if g.status == STATUS_NONFINITE {
+                Status::Nonfinite
+            } else {
+                Status::Ok
+            };
+            out.push(finish(
+                plan,
+                point,
+                r,
+                "f32",
+                BACKEND,
+                status,
+                u64::from(g.completed),
+                &acc,
+                tr,
+            ));
+        }
+        Ok((out, finals))
+    }
+}
+
+/// Runs Threefry2x32-20 on the device for (ctr, key) quadruples (tests).
+pub fn threefry_on_device(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    inputs: &[[u32; 4]],
+) -> Result<Vec<[u32; 2]>, GpuError> {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some("threefry_kat.wgsl"),
+        source: wgpu::ShaderSource::Wgsl(super::threefry_source().into()),
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some("threefry"),
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    });
+    let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("in"),
+        contents: bytemuck::cast_slice(inputs),
+        usage: wgpu::BufferUsages::STORAGE,
+    });
+    let size = (inputs.len() * 8) as u64;
+    let output = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("out"),
+        size,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let staging = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("staging"),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: input.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: output.as_entire_binding(),
+            },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups((inputs.len() as u32).div_ceil(64), 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&output, 0, &staging, 0, size);
+    queue.submit([enc.finish()]);
+    let slice = staging.slice(..);
+    slice.map_async(wgpu::MapMode::Read, |_| {});
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(dev_err)?;
+    let out = bytemuck::cast_slice::<u8, [u32; 2]>(&slice.get_mapped_range().map_err(dev_err)?).to_vec();
+    Ok(out)
+}
