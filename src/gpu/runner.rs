@@ -116,18 +116,7 @@ impl GpuContext {
     pub fn new(allow_software: bool) -> Result<Self, GpuError> {
         let (device, queue, adapter) = open_device(allow_software)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("step.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(super::step_source().into()),
-        });
-        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("step"),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let pipeline = compute_pipeline(&device, "step.wgsl", super::step_source());
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
@@ -412,24 +401,29 @@ impl GpuContext {
     }
 }
 
+/// A compute pipeline of the `main` entry point of WGSL `source`, layout inferred.
+fn compute_pipeline(device: &wgpu::Device, label: &str, source: String) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    })
+}
+
 /// Runs Threefry2x32-20 on the device for (ctr, key) quadruples (tests).
 pub fn threefry_on_device(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
     inputs: &[[u32; 4]],
 ) -> Result<Vec<[u32; 2]>, GpuError> {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some("threefry_kat.wgsl"),
-        source: wgpu::ShaderSource::Wgsl(super::threefry_source().into()),
-    });
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("threefry"),
-        layout: None,
-        module: &module,
-        entry_point: Some("main"),
-        compilation_options: Default::default(),
-        cache: None,
-    });
+    let pipeline = compute_pipeline(device, "threefry_kat.wgsl", super::threefry_source());
     let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some("in"),
         contents: bytemuck::cast_slice(inputs),
