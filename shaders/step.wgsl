@@ -1,7 +1,21 @@
 // The fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
 // (stages 1-5 of src/step/ per step, as src/backend/cpu.rs::simulate does), reading and writing
 // only its own slice of the buffers. The host dispatches chunks of steps and reads back the
-// accumulators at the end.
+// accumulators (and the trace samples of traced rollouts) at the end of each chunk.
+
+fn record_sample(r: u32, k: u32) {
+    let n = dispatch.n;
+    let slot = k / dispatch.trace_every - dispatch.trace_slot0;
+    let w = (slot * dispatch.traced + r) * (6u * n + 1u);
+    for (var i = 0u; i < n; i++) {
+        let s = states[r * n + i];
+        for (var c = 0u; c < 3u; c++) {
+            trace[w + 6u * i + c] = s.pos[c];
+            trace[w + 6u * i + 3u + c] = s.vel[c];
+        }
+    }
+    trace[w + 6u * n] = racc[r].fe_last;
+}
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -40,5 +54,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         racc[r].completed = k;
         observe(r, k, f32(k) * params.dt);
+        if (r < dispatch.traced && k % dispatch.trace_every == 0u) {
+            record_sample(r, k);
+        }
     }
 }

@@ -105,10 +105,9 @@ pub fn utc_stamp() -> String {
     )
 }
 
-/// Runs a configuration on the CPU backend and writes the dataset.
-pub fn run(opts: &RunOptions) -> Result<RunReport> {
-    let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
-    let threads = match opts.threads {
+/// A rayon pool of `threads` workers (default: all cores) and its size.
+pub fn thread_pool(threads: Option<usize>) -> Result<(rayon::ThreadPool, usize)> {
+    let threads = match threads {
         Some(0) => {
             return Err(Error::Flag {
                 flag: "--threads",
@@ -125,6 +124,13 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             flag: "--threads",
             message: e.to_string(),
         })?;
+    Ok((pool, threads))
+}
+
+/// Runs a configuration and writes the dataset.
+pub fn run(opts: &RunOptions) -> Result<RunReport> {
+    let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
+    let (pool, threads) = thread_pool(opts.threads)?;
     let dir = opts
         .out
         .clone()

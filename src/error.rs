@@ -41,6 +41,12 @@ pub enum Error {
         /// The underlying error.
         message: String,
     },
+    /// A command that needs a GPU found none that works.
+    #[error("{message}")]
+    Gpu {
+        /// What failed and what to do.
+        message: String,
+    },
     /// Reading a dataset failed.
     #[error("{path}: {message}")]
     Dataset {
@@ -59,7 +65,8 @@ impl Error {
             | Error::Config(_)
             | Error::Flag { .. }
             | Error::Output { .. }
-            | Error::Dataset { .. } => 2,
+            | Error::Dataset { .. }
+            | Error::Gpu { .. } => 2,
             Error::Write { .. } => 1,
         }
     }

@@ -13,8 +13,10 @@ pub mod metrics;
 pub mod output;
 pub mod plan;
 pub mod rng;
+pub mod stats;
 pub mod step;
 pub mod summary;
 pub mod topology;
+pub mod verify;
 
 pub use error::{Error, Result};

@@ -25,6 +25,15 @@ enum PrecisionArg {
     F64,
 }
 
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F32 => Precision::F32,
+            PrecisionArg::F64 => Precision::F64,
+        }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum BackendArg {
     /// A hardware GPU when there is one, else the CPU.
@@ -66,6 +75,27 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Run a scenario on the GPU and the CPU and compare: one step, a short horizon, statistics.
+    #[command(
+        after_help = "Exit status: 0 when the backends agree within the stated tolerances, 1 when they\ndo not, 2 for bad input or no GPU adapter.\n\nExample:\n  fmc verify sweeps/paper.toml --rollouts 1000"
+    )]
+    Verify {
+        /// The run file.
+        file: PathBuf,
+        /// Rollouts of the statistical comparison (overrides run.rollouts).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        rollouts: Option<u32>,
+        /// Run seed (overrides run.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Precision of the CPU side (the GPU runs f32): f32 compares the twins like for like;
+        /// f64 also shows what single precision itself changes.
+        #[arg(long, value_enum, default_value = "f32")]
+        precision: PrecisionArg,
+        /// Worker threads of the CPU side [default: all cores].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -102,16 +132,39 @@ fn main() -> ExitCode {
                     BackendArg::Gpu => app::BackendChoice::Gpu,
                     BackendArg::Cpu => app::BackendChoice::Cpu,
                 },
-                precision: match precision {
-                    PrecisionArg::F32 => Precision::F32,
-                    PrecisionArg::F64 => Precision::F64,
-                },
+                precision: precision.into(),
                 threads: threads.map(|t| t as usize),
                 force,
             };
             app::run(&opts).map(|r| r.text)
         }
         Command::Check { file } => app::check(&file),
+        Command::Verify {
+            file,
+            rollouts,
+            seed,
+            precision,
+            threads,
+        } => {
+            let opts = fmc::verify::VerifyOptions {
+                file,
+                rollouts,
+                seed,
+                precision: precision.into(),
+                threads: threads.map(|t| t as usize),
+            };
+            match fmc::verify::verify(&opts) {
+                Ok(r) => {
+                    print(&r.text);
+                    return if r.agree {
+                        ExitCode::SUCCESS
+                    } else {
+                        ExitCode::from(1)
+                    };
+                }
+                Err(e) => Err(e),
+            }
+        }
     };
     match result {
         Ok(text) => {

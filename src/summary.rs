@@ -3,24 +3,7 @@
 use std::fmt::Write;
 
 use crate::metrics::{RolloutRecord, Status};
-
-/// Quantile q in [0, 1] of `v` by linear interpolation between order statistics (Hyndman & Fan
-/// type 7, the default of numpy, DuckDB's `quantile_cont` and R). NaN for an empty slice.
-pub fn quantile(v: &[f64], q: f64) -> f64 {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-    if s.is_empty() {
-        return f64::NAN;
-    }
-    s.sort_by(f64::total_cmp);
-    let h = (s.len() - 1) as f64 * q.clamp(0.0, 1.0);
-    let lo = h.floor() as usize;
-    let hi = h.ceil() as usize;
-    if lo == hi || s[lo] == s[hi] {
-        s[lo]
-    } else {
-        s[lo] + (h - lo as f64) * (s[hi] - s[lo])
-    }
-}
+use crate::stats::quantile;
 
 /// A number for the summary: fixed decimals, "inf" for infinity, "-" for NaN.
 pub fn num(x: f64, decimals: usize) -> String {
@@ -119,20 +102,4 @@ pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool
         let _ = writeln!(out, "{:<22}{}", "  by UAV (mean)", each.join(" · "));
     }
     out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn quantiles_by_hand() {
-        let v = [3.0, 1.0, 2.0, 4.0];
-        assert_eq!(quantile(&v, 0.0), 1.0);
-        assert_eq!(quantile(&v, 1.0), 4.0);
-        assert_eq!(quantile(&v, 0.5), 2.5);
-        assert!((quantile(&v, 0.05) - 1.15).abs() < 1e-12);
-        assert!(quantile(&[], 0.5).is_nan());
-        assert_eq!(quantile(&[f64::INFINITY, 1.0], 1.0), f64::INFINITY);
-    }
 }

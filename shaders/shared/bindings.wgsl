@@ -31,3 +31,8 @@ fn scratch_stride() -> u32 {
     let n = dispatch.n;
     return n * (n - 1u) / 2u + n * dispatch.m + n;
 }
+
+// Trace samples of rollouts 0..dispatch.traced taken during this dispatch: for sample number
+// q = step / trace_every, slot q − trace_slot0, rollout r, the words
+// [((slot * traced) + r) * (6n + 1) ..]: each UAV's pos and vel, then the formation error.
+@group(0) @binding(10) var<storage, read_write> trace: array<f32>;

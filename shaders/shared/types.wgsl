@@ -57,6 +57,10 @@ struct Dispatch {
     switches: u32,
     final_from_step: u32,
     settle_from_step: u32,
+    traced: u32,
+    trace_every: u32,
+    trace_slot0: u32,
+    pad: u32,
 }
 
 // Per-rollout accumulators (the GPU form of step::metrics::RolloutAcc).

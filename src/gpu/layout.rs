@@ -42,6 +42,20 @@ pub struct Dispatch {
     pub final_from_step: u32,
     /// Metric window: max formation error from this step.
     pub settle_from_step: u32,
+    /// Rollouts 0..traced of the batch record trace samples.
+    pub traced: u32,
+    /// A sample every this many steps.
+    pub trace_every: u32,
+    /// Sample number (step / trace_every) stored in slot 0 of the trace buffer this dispatch.
+    pub trace_slot0: u32,
+    /// Padding to a multiple of 16 bytes (uniform layout).
+    pub pad: u32,
+}
+
+/// f32 words per traced rollout and sample: each UAV's position and velocity, then the
+/// formation error.
+pub fn trace_words(n: usize) -> usize {
+    6 * n + 1
 }
 
 /// The switches as bits.

@@ -8,7 +8,7 @@ use std::ops::Range;
 use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
-use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, switch_bits};
+use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, switch_bits, trace_words};
 use crate::backend::cpu::{finish, sample, to_precision};
 use crate::metrics::{RolloutResult, Status, Trace};
 use crate::plan::Plan;
@@ -19,6 +19,8 @@ use crate::step::{Terms, UavState};
 pub const BACKEND: &str = "gpu";
 /// Agent-steps per dispatch (about 0.1-1 s on lavapipe, milliseconds on a discrete GPU).
 const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
+/// Largest trace buffer (bytes); long chunks with many traced rollouts are shortened to fit.
+const TRACE_BUFFER_BYTES: u64 = 64 << 20;
 /// Set to make the runner fail on purpose (tests of the CPU fallback).
 pub const FAIL_ENV: &str = "FMC_GPU_FAIL";
 
@@ -54,6 +56,8 @@ pub struct GpuContext {
     pipeline: wgpu::ComputePipeline,
     /// The adapter in use.
     pub adapter: AdapterDesc,
+    /// Agent-steps per dispatch (chunk length = this / (rollouts × UAVs)).
+    pub agent_steps_per_dispatch: u64,
 }
 
 fn dev_err(e: impl std::fmt::Display) -> GpuError {
@@ -125,6 +129,7 @@ impl GpuContext {
             queue,
             pipeline,
             adapter,
+            agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
         })
     }
 
@@ -272,6 +277,21 @@ impl GpuContext {
         let b_racc = self.storage("racc", &racc);
         let b_uacc = self.storage("uacc", &uacc);
         let b_scratch = self.storage("scratch", &scratch);
+
+        // Chunk length: bounded by the work per dispatch and by the trace buffer.
+        let every = u64::from(plan.config.output.trace_every_steps).max(1);
+        let words = trace_words(n);
+        let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1)).max(1);
+        if traced > 0 {
+            let max_samples = (TRACE_BUFFER_BYTES / 4 / (traced * words) as u64).max(1);
+            chunk = chunk.min(max_samples * every).max(1);
+        }
+        let slots = if traced > 0 {
+            chunk.div_ceil(every) as usize + 1
+        } else {
+            1
+        };
+        let b_trace = self.storage("trace", &vec![0.0f32; slots * traced.max(1) * words]);
         let layout = self.pipeline.get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry> = [
             &params,
@@ -284,6 +304,7 @@ impl GpuContext {
             &b_racc,
             &b_uacc,
             &b_scratch,
+            &b_trace,
         ]
         .iter()
         .enumerate()
@@ -304,18 +325,6 @@ impl GpuContext {
             return Err(dev_err(e));
         }
 
-        let every = u64::from(plan.config.output.trace_every_steps);
-        let per_dispatch = (AGENT_STEPS_PER_DISPATCH / (count as u64 * n as u64).max(1)).max(1);
-        let chunk = if traced > 0 {
-            every.min(per_dispatch).max(1)
-        } else {
-            per_dispatch
-        };
-        let chunk = if traced > 0 && every % chunk != 0 {
-            1
-        } else {
-            chunk
-        };
         let mut d = Dispatch {
             n: n as u32,
             m: m as u32,
@@ -325,6 +334,10 @@ impl GpuContext {
             switches: switch_bits(&model.switches),
             final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
             settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
+            traced: traced as u32,
+            trace_every: every as u32,
+            trace_slot0: 0,
+            pad: 0,
         };
         let groups = (count as u32).div_ceil(64);
         let mut k = 1u64;
@@ -332,6 +345,7 @@ impl GpuContext {
             let steps = chunk.min(plan.steps - k + 1);
             d.step0 = k as u32;
             d.steps = steps as u32;
+            d.trace_slot0 = k.div_ceil(every) as u32;
             self.queue.write_buffer(&dispatch_buf, 0, bytemuck::bytes_of(&d));
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
@@ -341,22 +355,36 @@ impl GpuContext {
                 pass.dispatch_workgroups(groups, 1, 1);
             }
             self.queue.submit([enc.finish()]);
-            k += steps;
-            let done = k - 1;
-            if traced > 0 && done.is_multiple_of(every) {
-                let s: Vec<UavState<f32>> = self.read(&b_states, 0, traced * n)?;
+            let last = k + steps - 1;
+            // Samples q with k ≤ q·every ≤ last were written to slots q − trace_slot0.
+            let (q0, q1) = (k.div_ceil(every), last / every);
+            if traced > 0 && q1 >= q0 {
+                let got = (q1 - q0 + 1) as usize;
+                let buf: Vec<f32> = self.read(&b_trace, 0, got * traced * words)?;
                 let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, traced)?;
-                for (t, tr) in traces.iter_mut().take(traced).enumerate() {
-                    if accs[t].status != STATUS_NONFINITE {
+                for (slot, q) in (q0..=q1).enumerate() {
+                    let step = q * every;
+                    for (t, tr) in traces.iter_mut().take(traced).enumerate() {
+                        // A rollout that went non-finite stopped before this sample.
+                        if accs[t].status == STATUS_NONFINITE && u64::from(accs[t].completed) < step {
+                            continue;
+                        }
+                        let w = &buf[(slot * traced + t) * words..][..words];
+                        let s: Vec<UavState<f32>> = (0..n)
+                            .map(|i| UavState {
+                                pos: [w[6 * i], w[6 * i + 1], w[6 * i + 2]],
+                                vel: [w[6 * i + 3], w[6 * i + 4], w[6 * i + 5]],
+                            })
+                            .collect();
                         let tr = tr.as_mut().expect("traced");
                         sample(
                             tr,
                             plan,
                             point,
                             rollouts[t],
-                            done as f64 * plan.config.run.dt_s,
-                            &s[t * n..(t + 1) * n],
-                            f64::from(accs[t].fe_last),
+                            step as f64 * plan.config.run.dt_s,
+                            &s,
+                            f64::from(w[6 * n]),
                         );
                     }
                 }
@@ -365,6 +393,7 @@ impl GpuContext {
                     .poll(wgpu::PollType::wait_indefinitely())
                     .map_err(dev_err)?;
             }
+            k += steps;
         }
 
         let racc: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;

@@ -12,6 +12,7 @@ use fmc::step::metrics::UavAcc;
 use fmc::step::{EdgeParams, Obstacle, Params, Terms, UavState};
 
 use crate::plan;
+use fmc::verify::{check_one_step, probe_states};
 
 fn module(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let m = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
@@ -115,7 +116,11 @@ fn repr_c_structs_match_their_wgsl_twins() {
             steps,
             switches,
             final_from_step,
-            settle_from_step
+            settle_from_step,
+            traced,
+            trace_every,
+            trace_slot0,
+            pad
         ]
     );
     check_layout!(
@@ -198,34 +203,6 @@ fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
     }
 }
 
-/// Random states around the paper formation: the separations cover every zone of D.
-fn random_states(n: usize, count: usize) -> Vec<UavState<f32>> {
-    let key = fmc::rng::stream_key(7, 0, fmc::rng::Stream::Initial);
-    let p = plan("name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper\"\n");
-    let mut out = Vec::new();
-    for r in 0..count as u32 {
-        for i in 0..n as u32 {
-            let a = fmc::rng::normal_pair(fmc::rng::threefry2x32_20([r, i * 4], key));
-            let b = fmc::rng::normal_pair(fmc::rng::threefry2x32_20([r, i * 4 + 1], key));
-            let c = fmc::rng::normal_pair(fmc::rng::threefry2x32_20([r, i * 4 + 2], key));
-            let base = p.positions[i as usize];
-            out.push(UavState {
-                pos: [
-                    (base[0] + 2.0 * a[0]) as f32,
-                    (base[1] + 2.0 * a[1]) as f32,
-                    (base[2] + 2.0 * b[0]) as f32,
-                ],
-                vel: [
-                    (27.6 + 4.0 * b[1]) as f32,
-                    (27.6 + 4.0 * c[0]) as f32,
-                    (2.0 * c[1]) as f32,
-                ],
-            });
-        }
-    }
-    out
-}
-
 #[test]
 fn one_gpu_step_matches_the_cpu_step_on_random_states() {
     if !gpu_or_skip("one_gpu_step") {
@@ -243,42 +220,181 @@ fn one_gpu_step_matches_the_cpu_step_on_random_states() {
         let p = plan(&format!(
             "name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper\"\n{obstacles}"
         ));
-        let init = random_states(p.n, 256);
+        let init = probe_states(&p, 256);
         let ctx = GpuContext::new(true).unwrap();
         let gpu = ctx.run_from_states(&p, &init).unwrap();
-        let (m32, m64) = (p.model::<f32>(), p.model::<f64>());
-        for r in 0..256 {
-            let mut a = init[r * p.n..(r + 1) * p.n].to_vec();
-            let mut b: Vec<UavState<f64>> = a
-                .iter()
-                .map(|s| UavState {
-                    pos: s.pos.map(f64::from),
-                    vel: s.vel.map(f64::from),
-                })
-                .collect();
-            let (mut ta, mut tb) = (vec![Terms::default(); p.n], vec![Terms::default(); p.n]);
-            cpu::step(&m32, &mut a, &mut ta, &mut vec![0.0; p.n], 0.0);
-            cpu::step(&m64, &mut b, &mut tb, &mut vec![0.0; p.n], 0.0);
-            for i in 0..p.n {
-                let g = gpu[r * p.n + i];
-                for c in 0..3 {
-                    for (what, gv, cv, dv) in [
-                        ("pos", g.pos[c], a[i].pos[c], b[i].pos[c]),
-                        ("vel", g.vel[c], a[i].vel[c], b[i].vel[c]),
-                    ] {
-                        assert!(
-                            (gv - cv).abs() <= 2e-4,
-                            "rollout {r} uav {i} {what}[{c}]: gpu {gv} cpu f32 {cv} |Δ| {} > 2e-4",
-                            (gv - cv).abs()
-                        );
-                        assert!(
-                            (f64::from(gv) - dv).abs() <= 1e-3,
-                            "rollout {r} uav {i} {what}[{c}]: gpu {gv} f64 {dv}"
-                        );
-                    }
+        let c = check_one_step(&p, &init, &gpu);
+        assert_eq!(c.components, 256 * p.n * 6);
+        assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
+        // Random states almost never sit within 1 mm of a boundary; a handful at most.
+        assert!(c.flips <= 6, "{} branch flips on random states", c.flips);
+        assert!(
+            c.max_vs_f32 > 0.0,
+            "the comparison saw no arithmetic difference at all"
+        );
+    }
+}
+
+/// One GPU step from each hand-made state against the CPU twins (tolerances of `fmc::verify`).
+fn step_cases(p: &fmc::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::verify::StepCheck {
+    let init: Vec<UavState<f32>> = cases.concat();
+    let ctx = GpuContext::new(true).unwrap();
+    let gpu = ctx.run_from_states(p, &init).unwrap();
+    let c = check_one_step(p, &init, &gpu);
+    assert_eq!(c.components, cases.len() * p.n * 6);
+    assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
+    c
+}
+
+#[test]
+fn one_gpu_step_matches_the_cpu_step_on_hand_made_edge_cases() {
+    if !gpu_or_skip("edge_cases") {
+        return;
+    }
+    let base = "name = \"t\"\n[run]\nduration_s = 0.02\n";
+    let paper = format!("{base}[formation]\npreset = \"paper\"\n");
+    for set in ["repulsive", "domain"] {
+        let p = plan(&format!("{paper}[nsb]\nactive_set = \"{set}\"\n"));
+        let a = &p.config.iapf;
+        let v0 = p.initial_velocity.map(|x| x as f32);
+        let start: Vec<UavState<f32>> = p
+            .positions
+            .iter()
+            .map(|x| UavState {
+                pos: x.map(|c| c as f32),
+                vel: v0,
+            })
+            .collect();
+        // Receiver i and sender j of the first edge; j placed at distance d from i along w.
+        let (i, j) = (p.edges[0].to, p.edges[0].from);
+        let w = [0.6f32, 0.64, 0.48]; // unit length
+        let at = |d: f64| {
+            let mut s = start.clone();
+            s[j].pos = std::array::from_fn(|c| s[i].pos[c] - d as f32 * w[c]);
+            s
+        };
+        // Off every boundary by ≥ 1 cm: no branch may flip.
+        let off: Vec<_> = [
+            0.5 * a.d_min_m,
+            a.d_min_m - 0.01,
+            a.d_min_m + 0.01,
+            a.r1_m - 0.01,
+            a.r1_m + 0.01,
+            a.r2_m - 0.01,
+            a.r2_m + 0.01,
+            a.d_max_m - 0.01,
+            a.d_max_m + 0.01,
+            0.0, // coincident UAVs: the fixed ±z direction
+        ]
+        .into_iter()
+        .map(at)
+        .collect();
+        let c = step_cases(&p, &off);
+        assert_eq!(c.flips, 0, "{set}: flips off the boundaries");
+        // On the boundaries (d_min, r1, r2, d_max, and 1e-4 m from them): either side is right.
+        let on: Vec<_> = [a.d_min_m, a.r1_m, a.r2_m, a.d_max_m]
+            .into_iter()
+            .flat_map(|b| [b, b + 1e-4, b - 1e-4])
+            .map(at)
+            .collect();
+        step_cases(&p, &on);
+        // Speeds at, inside and outside the band, and pitched beyond the limit.
+        let u = &p.config.uav;
+        let mut speeds = Vec::new();
+        for v in [u.v_min_mps - 0.5, u.v_min_mps, u.v_max_mps, u.v_max_mps + 0.5] {
+            for pitch in [0.0, u.theta_max_deg, u.theta_max_deg + 5.0] {
+                let th = (pitch as f32).to_radians();
+                let mut s = start.clone();
+                for x in &mut s {
+                    x.vel = [v as f32 * th.cos(), 0.0, v as f32 * th.sin()];
                 }
+                speeds.push(s);
             }
         }
+        assert_eq!(
+            step_cases(&p, &speeds).flips,
+            0,
+            "{set}: flips at the speed limits"
+        );
+    }
+
+    // ‖P‖ ≈ 0: UAV 1 between two active neighbours exactly opposite (P = 0, identity projector),
+    // and one active neighbour of weight 1e-5 (‖P‖² = 1e-10 > NSB_EPS: a well-defined projection).
+    for weight in ["1.0", "1e-5"] {
+        let p = plan(&format!(
+            "{base}[formation]\noffsets_m = [[0.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, -10.0, 0.0]]\nreference_m = [1000.0, 1000.0, 1000.0]\nallow_disconnected = true\nedges = [{{ from = 2, to = 1, weight = {weight} }}, {{ from = 3, to = 1, weight = 1.0 }}]\n"
+        ));
+        let v = [27.6f32, 0.0, 0.0];
+        let mut s = vec![
+            UavState {
+                pos: [1000.0, 1000.0, 1000.0],
+                vel: v,
+            },
+            UavState {
+                pos: [1000.0, 1003.0, 1000.0],
+                vel: v,
+            },
+            UavState {
+                pos: [1000.0, 997.0, 1000.0],
+                vel: v,
+            },
+        ];
+        if weight != "1.0" {
+            s[2].pos = [1000.0, 980.0, 1000.0]; // beyond d_max: only the light neighbour is active
+        }
+        assert_eq!(step_cases(&p, &[s]).flips, 0);
+    }
+
+    // Obstacles: UAV 1 at surface distance d_o of a sphere (at rest, closing or opening at 20 m/s).
+    let p0 = plan(&paper);
+    let me = p0.positions[0];
+    let w = [0.0, 0.6, 0.8];
+    let of = &plan(&format!("{paper}[obstacle_field]\nb = 1000.0\nc = 100.0\n"))
+        .config
+        .obstacle_field;
+    let (od_min, od_max) = (of.d_min_m, of.d_max_m);
+    let (r, mut off, mut on) = (10.0, Vec::new(), Vec::new());
+    for (d_o, speed, boundary) in [
+        (-1.0, 0.0, false),
+        (od_min - 0.01, 0.0, false),
+        (od_min, 0.0, true),
+        (od_min + 0.01, 0.0, false),
+        (50.0, -20.0, false),
+        (50.0, 20.0, false),
+        (50.0, 0.0, false),
+        (od_max - 1.0, 20.0, false),
+        (od_max, 0.0, true),
+        (od_max + 1.0, 0.0, false),
+    ] {
+        let c: Vec<f64> = (0..3).map(|k| me[k] + (r + d_o) * w[k]).collect();
+        let v: Vec<f64> = (0..3).map(|k| -speed * w[k]).collect();
+        let p = plan(&format!(
+            "{paper}[obstacle_field]\nb = 1000.0\nc = 100.0\n[[obstacles]]\ncenter_m = [{}, {}, {}]\nradius_m = {r}\nvelocity_mps = [{}, {}, {}]\n",
+            c[0], c[1], c[2], v[0], v[1], v[2]
+        ));
+        let s: Vec<UavState<f32>> = p
+            .positions
+            .iter()
+            .map(|x| UavState {
+                pos: x.map(|c| c as f32),
+                vel: p.initial_velocity.map(|x| x as f32),
+            })
+            .collect();
+        if boundary {
+            on.push((p, s))
+        } else {
+            off.push((p, s))
+        }
+    }
+    for (p, s) in &off {
+        assert_eq!(
+            step_cases(p, std::slice::from_ref(s)).flips,
+            0,
+            "obstacle case off the boundaries"
+        );
+    }
+    for (p, s) in &on {
+        step_cases(p, std::slice::from_ref(s));
     }
 }
 
@@ -355,4 +471,122 @@ fn a_failing_gpu_falls_back_to_the_cpu_with_a_warning() {
         serde_json::from_reader(std::fs::File::open(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["backend"], "cpu");
     assert_eq!(m["status"], "complete");
+}
+
+#[test]
+fn gpu_traces_match_the_cpu_traces_across_dispatches() {
+    if !gpu_or_skip("gpu_traces") {
+        return;
+    }
+    // 3 traced rollouts of 5, a sample every 7 steps, and dispatches of 13 steps: samples fall
+    // at every offset within a dispatch and some dispatches hold none or two. Times, UAVs and
+    // rollouts must match exactly; states within the short-horizon tolerance (4 s).
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 4.0\nrollouts = 5\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.1\n[output]\ntrace_rollouts = 3\ntrace_every_steps = 7\n",
+    );
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.agent_steps_per_dispatch = 13 * 5 * 5;
+    let g = ctx.run_batch(&p, 0, 0..5).unwrap();
+    let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..5);
+    for (r, (g, c)) in g.iter().zip(&c).enumerate() {
+        assert_eq!(g.trace.is_some(), r < 3);
+        let (Some(gt), Some(ct)) = (&g.trace, &c.trace) else {
+            continue;
+        };
+        // t = 0 and every 7th of 200 steps: 1 + 28 samples × 5 UAVs.
+        assert_eq!(gt.t.len(), 29 * 5);
+        assert_eq!((&gt.t, &gt.uav, &gt.rollout), (&ct.t, &ct.uav, &ct.rollout));
+        for k in 0..3 {
+            for (a, b) in gt.pos[k]
+                .iter()
+                .zip(&ct.pos[k])
+                .chain(gt.vel[k].iter().zip(&ct.vel[k]))
+            {
+                assert!((a - b).abs() < 0.03, "rollout {r}: {a} vs {b}");
+            }
+        }
+        for (a, b) in gt.formation_error_m.iter().zip(&ct.formation_error_m) {
+            assert!((a - b).abs() < 0.03, "rollout {r}: formation error {a} vs {b}");
+        }
+    }
+}
+
+#[test]
+fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
+    if !gpu_or_skip("fmc_verify") {
+        return;
+    }
+    // 1000 jittered rollouts of 60 s (3000 steps, 20× the short horizon, long enough for f32
+    // trajectories to part in detail) on each backend; the statistics of `fmc verify` must agree.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("v.toml");
+    std::fs::write(
+        &file,
+        "name = \"v\"\n[run]\nduration_s = 60.0\nrollouts = 1000\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args(["verify", file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{text}");
+    assert!(
+        o.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for want in [
+        "1. one step from 320 states",
+        "2. short horizon, 64 rollouts × 150 steps",
+        "3. statistics, 1000 rollouts × 3000 steps",
+        "P(safety violation)",
+        "min separation m         p50",
+        "formation error final m  KS D",
+        "verdict: the GPU and CPU paths agree",
+    ] {
+        assert!(text.contains(want), "missing {want:?}");
+    }
+    assert!(!text.contains("DISAGREE"));
+    for line in text
+        .lines()
+        .filter(|l| l.contains("min separation m") || l.contains("P("))
+    {
+        assert!(line.contains(" agree ("), "{line}");
+    }
+    // Without a GPU, verify cannot compare: exit 2 and a message that says what to install.
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args(["verify", file.to_str().unwrap()])
+        .env(fmc::gpu::runner::FAIL_ENV, "1")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("mesa-vulkan-drivers"));
+}
+
+#[test]
+fn the_statistical_comparison_can_tell_different_samples_apart() {
+    // The checks of `fmc verify` must be able to fail: shift min separation by 25 cm in one set (its p50 interval is ±5 cm here),
+    // and raise the collision rate from 0 to 10%, on otherwise equal samples.
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 400\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
+    );
+    let a: Vec<_> = cpu::run_batch(&p, fmc::backend::Precision::F64, 0, 0..400)
+        .into_iter()
+        .map(|r| r.rollout)
+        .collect();
+    let (same, ok) = fmc::verify::compare_statistics(&a, &a, false);
+    assert!(ok, "{same}");
+    let mut b = a.clone();
+    for r in &mut b {
+        r.min_separation_m += 0.25;
+    }
+    let (t, ok) = fmc::verify::compare_statistics(&a, &b, false);
+    assert!(!ok && t.contains("DISAGREE"), "{t}");
+    let mut b = a.clone();
+    for r in b.iter_mut().step_by(10) {
+        r.collisions = 1;
+    }
+    let (t, ok) = fmc::verify::compare_statistics(&a, &b, false);
+    assert!(!ok, "{t}");
 }
