@@ -12,9 +12,12 @@ use crate::config::{self, KSpec};
 use crate::error::{Error, Result};
 use crate::metrics::{RolloutRecord, Trace, UavRecord};
 use crate::output::Dataset;
-use crate::output::parquet::{rollouts_batch, traces_batch, uavs_batch, write_parquet};
+use crate::output::parquet::{
+    rollouts_batch, sweep_column_type, traces_batch, uavs_batch, with_sweep_columns, write_parquet,
+};
 use crate::plan::Plan;
 use crate::summary::summarize;
+use crate::sweep::Study;
 use crate::topology;
 
 /// Rollouts per part file: bounds memory and what an interrupted run can lose.
@@ -30,6 +33,72 @@ pub enum BackendChoice {
     Gpu,
     /// The CPU path.
     Cpu,
+}
+
+/// One shard of a run split over machines: the work units u with u mod count = index.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    /// 0-based shard index.
+    pub index: u32,
+    /// Number of shards.
+    pub count: u32,
+}
+
+impl Shard {
+    /// Parses `K/N` (0 ≤ K < N); `flag` names where the text came from.
+    pub fn parse(text: &str, flag: &'static str) -> Result<Self> {
+        let bad = |m: String| Error::Flag { flag, message: m };
+        let (k, n) = text.split_once('/').ok_or_else(|| {
+            bad(format!(
+                "{text:?}: write K/N, for example 0/4 (shards are numbered from 0)"
+            ))
+        })?;
+        let k: u32 = k
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("{text:?}: K is not a whole number")))?;
+        let n: u32 = n
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("{text:?}: N is not a whole number")))?;
+        if n == 0 || k >= n {
+            return Err(bad(format!(
+                "{text:?}: need 0 ≤ K < N (shards are numbered 0 … N−1)"
+            )));
+        }
+        Ok(Self { index: k, count: n })
+    }
+
+    /// The shard from the environment when `--shard` is not given: Slurm job arrays
+    /// (`SLURM_ARRAY_TASK_ID` − `SLURM_ARRAY_TASK_MIN` of `SLURM_ARRAY_TASK_COUNT`) or a
+    /// Kubernetes Indexed Job (`JOB_COMPLETION_INDEX` of `FMC_SHARD_COUNT`).
+    pub fn from_env(get: impl Fn(&str) -> Option<String>) -> Result<Option<Self>> {
+        let num = |name: &'static str| -> Result<Option<u32>> {
+            get(name)
+                .map(|v| {
+                    v.trim().parse::<u32>().map_err(|_| Error::Flag {
+                        flag: name,
+                        message: format!("{v:?} is not a whole number"),
+                    })
+                })
+                .transpose()
+        };
+        if let (Some(id), Some(count)) = (num("SLURM_ARRAY_TASK_ID")?, num("SLURM_ARRAY_TASK_COUNT")?) {
+            let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
+            let k = id.checked_sub(min).unwrap_or(u32::MAX);
+            return Self::parse(&format!("{k}/{count}"), "SLURM_ARRAY_TASK_ID").map(Some);
+        }
+        if let Some(id) = num("JOB_COMPLETION_INDEX")? {
+            let Some(count) = num("FMC_SHARD_COUNT")? else {
+                return Err(Error::Flag {
+                    flag: "JOB_COMPLETION_INDEX",
+                    message: "is set but FMC_SHARD_COUNT is not: set it to the Job's completions".into(),
+                });
+            };
+            return Self::parse(&format!("{id}/{count}"), "JOB_COMPLETION_INDEX").map(Some);
+        }
+        Ok(None)
+    }
 }
 
 /// Options of `fmc run`.
@@ -51,6 +120,14 @@ pub struct RunOptions {
     pub threads: Option<usize>,
     /// Replace an existing dataset folder.
     pub force: bool,
+    /// Continue a dataset: keep its finished chunks, run the rest.
+    pub resume: bool,
+    /// Run one shard of the work (sharded runs always skip what is finished).
+    pub shard: Option<Shard>,
+    /// No progress output.
+    pub quiet: bool,
+    /// Rollouts per part file (default [`CHUNK_ROLLOUTS`]).
+    pub chunk_rollouts: Option<u32>,
 }
 
 /// What `fmc run` did.
@@ -60,8 +137,6 @@ pub struct RunReport {
     pub dir: PathBuf,
     /// The text to print.
     pub text: String,
-    /// Every rollout row, in (point, rollout) order.
-    pub rollouts: Vec<RolloutRecord>,
 }
 
 /// Loads a run file and applies command-line overrides, re-validating the result.
@@ -127,15 +202,107 @@ pub fn thread_pool(threads: Option<usize>) -> Result<(rayon::ThreadPool, usize)>
     Ok((pool, threads))
 }
 
-/// Runs a configuration and writes the dataset.
+/// One part file's worth of work: rollouts `start..end` of point `point`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Unit {
+    /// Sweep point.
+    pub point: u32,
+    /// First rollout.
+    pub start: u32,
+    /// One past the last rollout.
+    pub end: u32,
+}
+
+impl Unit {
+    /// The part file name shared by the three tables.
+    pub fn file_name(&self) -> String {
+        format!("part-p{:05}-r{:010}.parquet", self.point, self.start)
+    }
+}
+
+/// The work units of a study in order: points, then chunks of `chunk` rollouts.
+pub fn units(study: &Study, chunk: u32) -> Vec<Unit> {
+    let mut u = Vec::new();
+    for p in &study.points {
+        let mut start = 0;
+        while start < p.plan.rollouts() {
+            let end = start.saturating_add(chunk).min(p.plan.rollouts());
+            u.push(Unit {
+                point: p.index,
+                start,
+                end,
+            });
+            start = end;
+        }
+    }
+    u
+}
+
+/// Whether `unit`'s files are all in `dir`, written for the study with `hash`.
+fn unit_finished(dir: &Path, unit: &Unit, traced: bool, hash: &str) -> bool {
+    let name = unit.file_name();
+    let rollouts = dir.join("rollouts").join(&name);
+    let ok = crate::output::parquet::read_metadata(&rollouts)
+        .is_some_and(|m| m.iter().any(|(k, v)| k == "fmc.config_hash" && v == hash));
+    ok && dir.join("uavs").join(&name).is_file() && (!traced || dir.join("traces").join(&name).is_file())
+}
+
+/// Per point: the rollouts this invocation ran (the first `cap` of them kept for quantiles).
+#[derive(Debug, Default)]
+struct PointTally {
+    rows: Vec<RolloutRecord>,
+    ran: u64,
+    effort_sum: Vec<f64>,
+}
+
+/// Runs a run file (every sweep point) and writes the dataset.
 pub fn run(opts: &RunOptions) -> Result<RunReport> {
-    let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
+    let study = crate::sweep::load(
+        &opts.file,
+        crate::sweep::Overrides {
+            rollouts: opts.rollouts,
+            seed: opts.seed,
+        },
+    )?;
     let (pool, threads) = thread_pool(opts.threads)?;
+    let shard = match opts.shard {
+        Some(s) => Some(s),
+        None => Shard::from_env(|k| std::env::var(k).ok())?,
+    };
+    if (opts.resume || shard.is_some()) && opts.out.is_none() {
+        return Err(Error::Flag {
+            flag: if opts.resume { "--resume" } else { "--shard" },
+            message: "needs --out DIR: the folder every part of the run writes into".into(),
+        });
+    }
+    if opts.resume && opts.force {
+        return Err(Error::Flag {
+            flag: "--resume",
+            message: "and --force contradict each other: --force starts over, --resume continues".into(),
+        });
+    }
+    if opts.chunk_rollouts == Some(0) {
+        return Err(Error::Flag {
+            flag: "--chunk-rollouts",
+            message: "must be ≥ 1".into(),
+        });
+    }
+    let first = &study.points[0].plan;
     let dir = opts
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from("results").join(format!("{}-{}", plan.config.name, utc_stamp())));
-    let ds = Dataset::create(&dir, opts.force)?;
+        .unwrap_or_else(|| PathBuf::from("results").join(format!("{}-{}", first.config.name, utc_stamp())));
+    let joining = opts.resume || shard.is_some();
+    let (ds, previous) = if joining {
+        Dataset::join(&dir, &study.hash)?
+    } else {
+        (Dataset::create(&dir, opts.force)?, None)
+    };
+    // A resumed dataset keeps the chunking it was started with (file names depend on it).
+    let chunk = previous
+        .as_ref()
+        .and_then(|m| m["chunk_rollouts"].as_u64())
+        .map_or(opts.chunk_rollouts.unwrap_or(CHUNK_ROLLOUTS), |c| c as u32);
 
     let mut notes = Vec::new();
     let mut gpu = match opts.backend {
@@ -175,66 +342,131 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             notes.first().map(|n| format!("; {n}")).unwrap_or_default()
         ),
     };
-    eprintln!("{backend_line}");
+    if !opts.quiet {
+        eprintln!("{backend_line}");
+    }
     let adapter = gpu
         .as_ref()
         .map(|c| format!("{} ({}, {})", c.adapter.name, c.adapter.api, c.adapter.driver));
-    let metadata: Vec<(String, String)> = vec![
-        ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
-        ("fmc.config_hash".into(), plan.config_hash.clone()),
-        ("fmc.seed".into(), plan.config.run.seed.to_string()),
-        (
-            "fmc.adapter".into(),
-            adapter.clone().unwrap_or_else(|| "none".into()),
-        ),
-        ("fmc.config".into(), plan.config_toml.clone()),
-    ];
+
+    // Sweep columns: one per swept key, typed over all points.
+    let column_types: Vec<arrow_schema::DataType> = study
+        .keys
+        .iter()
+        .enumerate()
+        .map(|(k, _)| sweep_column_type(study.points.iter().map(|p| &p.values[k].1)))
+        .collect();
+    let points_json: Vec<serde_json::Value> = study
+        .points
+        .iter()
+        .map(|p| {
+            let values: serde_json::Map<String, serde_json::Value> = p
+                .values
+                .iter()
+                .map(|(k, v)| (k.clone(), serde_json::to_value(v).unwrap_or_default()))
+                .collect();
+            json!({
+                "point": p.index,
+                "values": values,
+                "rollouts": p.plan.rollouts(),
+                "config_hash": p.plan.config_hash,
+            })
+        })
+        .collect();
+    let all_units = units(&study, chunk);
+    let mine: Vec<Unit> = all_units
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| shard.is_none_or(|s| *i as u64 % u64::from(s.count) == u64::from(s.index)))
+        .map(|(_, u)| *u)
+        .collect();
+    let traced = |u: &Unit| u.start < study.points[u.point as usize].plan.config.output.trace_rollouts;
+    // What is already there (resume, or another run of this shard), and stray temporary files.
+    let mut todo = Vec::with_capacity(mine.len());
+    let mut skipped = 0u64;
+    for u in &mine {
+        for t in crate::output::TABLES {
+            let _ = std::fs::remove_file(dir.join(t).join(format!(".{}.tmp", u.file_name())));
+        }
+        if joining && unit_finished(&dir, u, traced(u), &study.hash) {
+            skipped += u64::from(u.end - u.start);
+        } else {
+            todo.push(*u);
+        }
+    }
+    let my_rollouts: u64 = mine.iter().map(|u| u64::from(u.end - u.start)).sum();
+    let manifest_name = match shard {
+        Some(s) => format!("manifest-shard-{}-of-{}.json", s.index, s.count),
+        None => "manifest.json".to_string(),
+    };
     let mut manifest = json!({
         "fmc_version": env!("CARGO_PKG_VERSION"),
-        "name": plan.config.name,
+        "name": first.config.name,
         "source_file": opts.file.display().to_string(),
-        "config_hash": plan.config_hash,
-        "seed": plan.config.run.seed,
+        "config_hash": study.hash,
+        "seed": first.config.run.seed,
         "backend": if gpu.is_some() { "gpu" } else { "cpu" },
         "adapter": adapter,
         "backend_detail": backend_line,
         "precision": precision.as_str(),
         "created_utc": utc_stamp(),
         "status": "running",
-        "points": 1,
-        "rollouts_per_point": plan.rollouts(),
-        "steps": plan.steps,
-        "uavs": plan.n,
-        "edges": plan.edges.len(),
-        "obstacles": plan.config.obstacles.len(),
-        "agent_steps": plan.agent_steps(),
-        "config": plan.config,
-        "config_toml": plan.config_toml,
+        "shard": shard.map(|s| json!({"index": s.index, "count": s.count})),
+        "chunk_rollouts": chunk,
+        "sweep_keys": study.keys,
+        "points": points_json,
+        "rollouts_total": study.rollouts(),
+        "rollouts_this_manifest": my_rollouts,
+        "steps": first.steps,
+        "uavs": first.n,
+        "agent_steps": study.agent_steps(),
+        "config_toml": if study.points.len() == 1 { json!(first.config_toml) } else { json!(null) },
         "tables": { "rollouts": "rollouts/*.parquet", "uavs": "uavs/*.parquet", "traces": "traces/*.parquet" },
     });
-    ds.write_manifest(&manifest)?;
+    ds.write_named_manifest(&manifest_name, &manifest)?;
 
     let started = Instant::now();
-    let point = 0u32;
-    let mut all = Vec::with_capacity(plan.rollouts() as usize);
+    let mut progress =
+        crate::progress::Progress::new(my_rollouts, study.points.len() as u64, skipped, opts.quiet);
+    let cap = (200_000 / study.points.len()).max(200);
+    let mut tallies: Vec<PointTally> = (0..study.points.len()).map(|_| PointTally::default()).collect();
     let mut files = 0usize;
-    let mut effort_sum = vec![0.0f64; plan.n];
-    let mut start = 0u32;
-    while start < plan.rollouts() {
-        let end = start.saturating_add(CHUNK_ROLLOUTS).min(plan.rollouts());
-        let results = match gpu.as_ref().map(|ctx| ctx.run_batch(&plan, point, start..end)) {
+    let mut agent_steps_run = 0.0f64;
+    for u in &todo {
+        let point = &study.points[u.point as usize];
+        let plan = &point.plan;
+        let results = match gpu
+            .as_ref()
+            .map(|ctx| ctx.run_batch(plan, u.point, u.start..u.end))
+        {
             Some(Ok(r)) => r,
             Some(Err(e)) => {
                 // Never lose finished work: the chunks already written stay, the rest runs on the CPU.
-                eprintln!("warning: {e}; finishing rollouts {start}.. on the CPU path");
+                eprintln!(
+                    "warning: {e}; finishing rollouts {}.. of point {} on the CPU path",
+                    u.start, u.point
+                );
                 gpu = None;
-                pool.install(|| cpu::run_batch(&plan, opts.precision, point, start..end))
+                pool.install(|| cpu::run_batch(plan, opts.precision, u.point, u.start..u.end))
             }
-            None => pool.install(|| cpu::run_batch(&plan, opts.precision, point, start..end)),
+            None => pool.install(|| cpu::run_batch(plan, opts.precision, u.point, u.start..u.end)),
         };
-        let chunk_backend = results.first().map_or("cpu", |r| r.rollout.backend);
-        let mut metadata = metadata.clone();
-        metadata.push(("fmc.backend".into(), chunk_backend.into()));
+        let mut metadata: Vec<(String, String)> = vec![
+            ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
+            ("fmc.config_hash".into(), study.hash.clone()),
+            ("fmc.point_config_hash".into(), plan.config_hash.clone()),
+            ("fmc.seed".into(), plan.config.run.seed.to_string()),
+            ("fmc.point".into(), u.point.to_string()),
+            (
+                "fmc.adapter".into(),
+                adapter.clone().unwrap_or_else(|| "none".into()),
+            ),
+            ("fmc.config".into(), plan.config_toml.clone()),
+        ];
+        metadata.push((
+            "fmc.backend".into(),
+            results.first().map_or("cpu", |r| r.rollout.backend).into(),
+        ));
         metadata.push((
             "fmc.precision".into(),
             results.first().map_or("f64", |r| r.rollout.precision).into(),
@@ -242,9 +474,11 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let mut rows: Vec<RolloutRecord> = Vec::with_capacity(results.len());
         let mut uavs: Vec<UavRecord> = Vec::with_capacity(results.len() * plan.n);
         let mut trace = Trace::default();
+        let tally = &mut tallies[u.point as usize];
+        tally.effort_sum.resize(plan.n, 0.0);
         for mut r in results {
-            for u in &r.uavs {
-                effort_sum[u.uav as usize - 1] += u.control_effort;
+            for x in &r.uavs {
+                tally.effort_sum[x.uav as usize - 1] += x.control_effort;
             }
             rows.push(r.rollout);
             uavs.append(&mut r.uavs);
@@ -252,66 +486,158 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 trace.append(t);
             }
         }
-        let name = format!("part-p{point:05}-r{start:010}.parquet");
-        write_parquet(
-            &ds.part_path("rollouts", &name),
-            &rollouts_batch(&rows),
-            &metadata,
-        )?;
-        write_parquet(&ds.part_path("uavs", &name), &uavs_batch(&uavs), &metadata)?;
-        files += 2;
+        let name = u.file_name();
+        // Traces and UAVs first, rollouts last: a unit counts as finished once its rollouts file exists.
         if !trace.is_empty() {
             write_parquet(&ds.part_path("traces", &name), &traces_batch(&trace), &metadata)?;
             files += 1;
         }
-        all.extend(rows);
-        start = end;
+        write_parquet(&ds.part_path("uavs", &name), &uavs_batch(&uavs), &metadata)?;
+        let columns: Vec<(String, arrow_schema::DataType, toml::Value)> = point
+            .values
+            .iter()
+            .zip(&column_types)
+            .map(|((k, v), t)| (k.clone(), t.clone(), v.clone()))
+            .collect();
+        write_parquet(
+            &ds.part_path("rollouts", &name),
+            &with_sweep_columns(rollouts_batch(&rows), &columns),
+            &metadata,
+        )?;
+        files += 2;
+        agent_steps_run += plan.n as f64 * plan.steps as f64 * f64::from(u.end - u.start);
+        tally.ran += rows.len() as u64;
+        let room = cap.saturating_sub(tally.rows.len());
+        tally.rows.extend(rows.into_iter().take(room));
+        let point_done = u.end == plan.rollouts();
+        progress.advance(u64::from(u.end - u.start), point_done);
     }
+    progress.finish();
     let elapsed = started.elapsed().as_secs_f64();
     manifest["status"] = json!("complete");
     manifest["elapsed_s"] = json!(elapsed);
-    manifest["files"] = json!(files);
-    ds.write_manifest(&manifest)?;
+    manifest["files_written"] = json!(files);
+    manifest["rollouts_skipped_as_finished"] = json!(skipped);
+    ds.write_named_manifest(&manifest_name, &manifest)?;
 
     let mut text = String::new();
     let _ = writeln!(text, "{backend_line}");
     let _ = writeln!(
         text,
-        "run {}: {} UAVs, {} rollouts × {} steps of {} s = {:.3e} agent-steps in {:.2} s ({:.3e} agent-steps/s)",
-        plan.config.name,
-        plan.n,
-        plan.rollouts(),
-        plan.steps,
-        plan.config.run.dt_s,
-        plan.agent_steps(),
+        "run {}: {} point{} × {} UAVs{}: {} rollouts run, {} already finished; {:.3e} agent-steps in {:.2} s ({:.3e} agent-steps/s)",
+        first.config.name,
+        study.points.len(),
+        if study.points.len() == 1 { "" } else { "s" },
+        first.n,
+        shard
+            .map(|s| format!(", shard {}/{}", s.index, s.count))
+            .unwrap_or_default(),
+        my_rollouts - skipped,
+        skipped,
+        agent_steps_run,
         elapsed,
-        plan.agent_steps() / elapsed.max(1e-9)
+        agent_steps_run / elapsed.max(1e-9)
     );
-    text.push('\n');
-    let effort_mean: Vec<f64> = effort_sum
-        .iter()
-        .map(|e| e / f64::from(plan.rollouts()))
-        .collect();
-    text.push_str(&summarize(&all, &effort_mean, !plan.config.obstacles.is_empty()));
+    text.push_str(&point_summaries(&study, &tallies));
     let _ = writeln!(
         text,
-        "\n{:<22}{}/ (rollouts/, uavs/, traces/, manifest.json)",
+        "\n{:<22}{}/ (rollouts/, uavs/, traces/, {manifest_name})",
         "dataset",
         dir.display()
     );
-    Ok(RunReport {
-        dir,
-        text,
-        rollouts: all,
-    })
+    Ok(RunReport { dir, text })
+}
+
+/// The end-of-run summary: the full summary of each point for a few points, one line each for many.
+fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
+    let mut o = String::new();
+    let ran: Vec<usize> = (0..tallies.len()).filter(|&i| tallies[i].ran > 0).collect();
+    let label = |i: usize| {
+        let v: Vec<String> = study.points[i]
+            .values
+            .iter()
+            .map(|(k, v)| format!("{k} = {}", crate::sweep::show(v)))
+            .collect();
+        v.join(", ")
+    };
+    if ran.len() <= 4 {
+        for &i in &ran {
+            let t = &tallies[i];
+            let plan = &study.points[i].plan;
+            if study.points.len() > 1 {
+                let _ = writeln!(o, "\npoint {i}: {}", label(i));
+            } else {
+                o.push('\n');
+            }
+            if (t.rows.len() as u64) < t.ran {
+                let _ = writeln!(o, "(summary of the first {} of {} rollouts)", t.rows.len(), t.ran);
+            }
+            let effort: Vec<f64> = t.effort_sum.iter().map(|e| e / t.ran as f64).collect();
+            o.push_str(&summarize(&t.rows, &effort, !plan.config.obstacles.is_empty()));
+        }
+    } else {
+        let _ = writeln!(
+            o,
+            "\n{:>6} {:>9} {:>13} {:>16} {:>13}  values",
+            "point", "rollouts", "P(collision)", "min sep p50 m", "final e p50"
+        );
+        for &i in ran.iter().take(60) {
+            let t = &tallies[i];
+            let coll = t.rows.iter().filter(|r| r.collisions > 0).count();
+            let ms: Vec<f64> = t.rows.iter().map(|r| r.min_separation_m).collect();
+            let fe: Vec<f64> = t.rows.iter().map(|r| r.formation_error_final_m).collect();
+            let _ = writeln!(
+                o,
+                "{:>6} {:>9} {:>13.3} {:>16.3} {:>13.3}  {}",
+                i,
+                t.ran,
+                coll as f64 / t.rows.len().max(1) as f64,
+                crate::stats::quantile(&ms, 0.5),
+                crate::stats::quantile(&fe, 0.5),
+                label(i)
+            );
+        }
+        if ran.len() > 60 {
+            let _ = writeln!(
+                o,
+                "… {} more points (fmc stats DIR --by point for all)",
+                ran.len() - 60
+            );
+        }
+    }
+    o
 }
 
 /// `fmc check`: the resolved plan and the topology analysis, as text.
 pub fn check(file: &Path) -> Result<String> {
-    let plan = load_with_overrides(file, None, None)?;
+    let study = crate::sweep::load(file, crate::sweep::Overrides::default())?;
+    let plan = &study.points[0].plan;
     let c = &plan.config;
     let mut o = String::new();
     let _ = writeln!(o, "{}: valid", file.display());
+    if !study.keys.is_empty() {
+        let _ = writeln!(
+            o,
+            "{:<12}{} points over {}: {} rollouts, {:.3e} agent-steps in all",
+            "sweep",
+            study.points.len(),
+            study.keys.join(", "),
+            study.rollouts(),
+            study.agent_steps()
+        );
+        for p in study.points.iter().take(20) {
+            let v: Vec<String> = p
+                .values
+                .iter()
+                .map(|(k, v)| format!("{k} = {}", crate::sweep::show(v)))
+                .collect();
+            let _ = writeln!(o, "  point {:>4}: {}", p.index, v.join(", "));
+        }
+        if study.points.len() > 20 {
+            let _ = writeln!(o, "  … {} more points", study.points.len() - 20);
+        }
+        let _ = writeln!(o, "(the plan below is point 0's)");
+    }
     let _ = writeln!(o, "{:<12}{}", "name", c.name);
     let _ = writeln!(
         o,

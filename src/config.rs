@@ -57,6 +57,10 @@ pub struct RunConfig {
     /// Optional trajectory traces.
     #[serde(default)]
     pub output: OutputSection,
+    /// The `[sweep]` table, expanded into points by [`crate::sweep`]; never part of a point's
+    /// own configuration (not serialized, so not in its hash).
+    #[serde(default, skip_serializing)]
+    pub sweep: Option<toml::Table>,
 }
 
 /// `[run]`.
@@ -363,6 +367,10 @@ impl Default for MetricsSection {
 pub struct RandomizeSection {
     /// Standard deviation of the Gaussian jitter of each initial position coordinate, m.
     pub initial_position_sigma_m: f64,
+    /// Standard deviation of the Gaussian jitter of each UAV's initial speed, m/s.
+    pub initial_speed_sigma_mps: f64,
+    /// Standard deviation of the Gaussian jitter of each UAV's initial heading, degrees.
+    pub initial_heading_sigma_deg: f64,
 }
 
 /// `[output]`.
@@ -1056,10 +1064,10 @@ impl RunConfig {
 
         positive("metrics.collision_distance_m", self.metrics.collision_distance_m)?;
         non_negative("metrics.settle_s", self.metrics.settle_s)?;
-        non_negative(
-            "randomize.initial_position_sigma_m",
-            self.randomize.initial_position_sigma_m,
-        )?;
+        let r = &self.randomize;
+        non_negative("randomize.initial_position_sigma_m", r.initial_position_sigma_m)?;
+        non_negative("randomize.initial_speed_sigma_mps", r.initial_speed_sigma_mps)?;
+        non_negative("randomize.initial_heading_sigma_deg", r.initial_heading_sigma_deg)?;
         if self.output.trace_every_steps == 0 {
             return Err(invalid("output.trace_every_steps", "must be ≥ 1"));
         }

@@ -12,10 +12,12 @@ pub mod gpu;
 pub mod metrics;
 pub mod output;
 pub mod plan;
+pub mod progress;
 pub mod rng;
 pub mod stats;
 pub mod step;
 pub mod summary;
+pub mod sweep;
 pub mod topology;
 pub mod verify;
 

@@ -74,6 +74,20 @@ enum Command {
         /// Replace an existing dataset folder.
         #[arg(long)]
         force: bool,
+        /// Continue the dataset in --out: keep its finished part files (same config hash only),
+        /// remove stray temporary files, run the rest.
+        #[arg(long)]
+        resume: bool,
+        /// Run shard K of N (0 ≤ K < N) of the (point, chunk) work into --out; without it,
+        /// SLURM_ARRAY_TASK_ID/SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/FMC_SHARD_COUNT.
+        #[arg(long, value_name = "K/N")]
+        shard: Option<String>,
+        /// No progress output on stderr.
+        #[arg(long, short)]
+        quiet: bool,
+        /// Rollouts per part file [default: 1024]; a resumed dataset keeps its own.
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        chunk_rollouts: Option<u32>,
     },
     /// Run a scenario on the GPU and the CPU and compare: one step, a short horizon, statistics.
     #[command(
@@ -121,7 +135,12 @@ fn main() -> ExitCode {
             precision,
             threads,
             force,
-        } => {
+            resume,
+            shard,
+            quiet,
+            chunk_rollouts,
+        } => (|| {
+            let shard = shard.map(|s| app::Shard::parse(&s, "--shard")).transpose()?;
             let opts = app::RunOptions {
                 file,
                 out,
@@ -135,9 +154,13 @@ fn main() -> ExitCode {
                 precision: precision.into(),
                 threads: threads.map(|t| t as usize),
                 force,
+                resume,
+                shard,
+                quiet,
+                chunk_rollouts,
             };
             app::run(&opts).map(|r| r.text)
-        }
+        })(),
         Command::Check { file } => app::check(&file),
         Command::Verify {
             file,

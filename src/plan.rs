@@ -5,7 +5,7 @@
 use sha2::{Digest, Sha256};
 
 use crate::config::{KSpec, Positions, RunConfig, rotate_offset};
-use crate::rng::{Stream, initial_position_normals, stream_key};
+use crate::rng::{Stream, initial_position_normals, initial_speed_heading_normals, stream_key};
 use crate::step::metrics::Windows;
 use crate::step::potential::k_auto;
 use crate::step::{EdgeParams, Graph, Obstacle, Params, Real, Switches, UavState};
@@ -128,23 +128,35 @@ impl Plan {
         self.n as f64 * self.steps as f64 * f64::from(self.rollouts())
     }
 
-    /// Initial states of one rollout, drawn from (seed, point, rollout) only (MODEL.md section 10).
+    /// Initial states of one rollout, drawn from (seed, point, rollout) only (MODEL.md section 10):
+    /// position jitter (draws 0-1), then speed and heading jitter (draw 2) of each UAV.
     pub fn initial_states(&self, point: u32, rollout: u32) -> Vec<UavState<f64>> {
-        let sigma = self.config.randomize.initial_position_sigma_m;
+        let r = &self.config.randomize;
         let key = stream_key(self.config.run.seed, point, Stream::Initial);
+        let f = &self.config.formation;
         (0..self.n)
             .map(|i| {
                 let mut pos = self.positions[i];
-                if sigma > 0.0 {
+                if r.initial_position_sigma_m > 0.0 {
                     let z = initial_position_normals(key, rollout, i as u32);
                     for k in 0..3 {
-                        pos[k] += sigma * z[k];
+                        pos[k] += r.initial_position_sigma_m * z[k];
                     }
                 }
-                UavState {
-                    pos,
-                    vel: self.initial_velocity,
-                }
+                let vel = if r.initial_speed_sigma_mps > 0.0 || r.initial_heading_sigma_deg > 0.0 {
+                    let z = initial_speed_heading_normals(key, rollout, i as u32);
+                    let v = f.initial_speed_mps + r.initial_speed_sigma_mps * z[0];
+                    let psi = (f.initial_heading_deg + r.initial_heading_sigma_deg * z[1]).to_radians();
+                    let theta = f.initial_pitch_deg.to_radians();
+                    [
+                        v * theta.cos() * psi.cos(),
+                        v * theta.cos() * psi.sin(),
+                        v * theta.sin(),
+                    ]
+                } else {
+                    self.initial_velocity
+                };
+                UavState { pos, vel }
             })
             .collect()
     }

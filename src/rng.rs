@@ -33,8 +33,10 @@ pub fn threefry2x32_20(ctr: [u32; 2], key: [u32; 2]) -> [u32; 2] {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u32)]
 pub enum Stream {
-    /// Initial conditions (position jitter); counter word = `uav << 4 | draw`.
+    /// Initial conditions (position, speed and heading jitter); counter word = `uav << 4 | draw`.
     Initial = 0,
+    /// Sampling of sweep ranges (`sample = "random" | "lhs"`); counter `[sample, sweep_word]`.
+    Sweep = 1,
 }
 
 /// Counter word 1 marker used only to derive keys, never as a drawing counter of a stream.
@@ -75,6 +77,18 @@ pub fn initial_position_normals(key: [u32; 2], rollout: u32, uav: u32) -> [f64; 
     let a = normal_pair(threefry2x32_20([rollout, initial_word(uav, 0)], key));
     let b = normal_pair(threefry2x32_20([rollout, initial_word(uav, 1)], key));
     [a[0], a[1], b[0]]
+}
+
+/// Two standard normals for UAV `uav` of rollout `rollout`: speed and heading jitter (draw 2).
+pub fn initial_speed_heading_normals(key: [u32; 2], rollout: u32, uav: u32) -> [f64; 2] {
+    normal_pair(threefry2x32_20([rollout, initial_word(uav, 2)], key))
+}
+
+/// Counter word 0 of the sweep-sampling stream is the sample, word 1 this: dimension `dim`,
+/// with `perm` set for the Latin-hypercube permutation keys.
+#[inline]
+pub fn sweep_word(dim: u32, perm: bool) -> u32 {
+    (dim << 1) | u32::from(perm)
 }
 
 #[cfg(test)]

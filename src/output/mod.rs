@@ -61,7 +61,12 @@ impl Dataset {
                 return Err(out_err("exists and is not a folder".into()));
             }
             let empty = fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
-            if !empty && !dir.join("manifest.json").is_file() {
+            let has_manifest = fs::read_dir(dir).into_iter().flatten().flatten().any(|e| {
+                e.file_name()
+                    .to_str()
+                    .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
+            });
+            if !empty && !has_manifest {
                 return Err(out_err(
                     "exists and does not look like an fmc dataset (no manifest.json); --force only replaces fmc datasets".into(),
                 ));
@@ -81,6 +86,61 @@ impl Dataset {
         })
     }
 
+    /// Opens `dir` to continue a dataset (`--resume`, shards): creates it when missing; an
+    /// existing folder must hold an fmc manifest with config hash `hash` (any shard's manifest
+    /// will do), or be empty. Returns the dataset and the manifest found.
+    pub fn join(dir: &Path, hash: &str) -> Result<(Self, Option<serde_json::Value>)> {
+        let out_err = |message: String| Error::Output {
+            path: dir.to_path_buf(),
+            message,
+        };
+        let mut found = None;
+        if dir.exists() {
+            let entries: Vec<PathBuf> = fs::read_dir(dir)
+                .map_err(|e| out_err(format!("cannot read it: {e}")))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .collect();
+            let manifests: Vec<&PathBuf> = entries
+                .iter()
+                .filter(|p| {
+                    p.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
+                })
+                .collect();
+            if manifests.is_empty() && !entries.is_empty() {
+                return Err(out_err(
+                    "exists and is not an fmc dataset (no manifest*.json); choose another folder".into(),
+                ));
+            }
+            for m in manifests {
+                let v: serde_json::Value = fs::read(m)
+                    .ok()
+                    .and_then(|b| serde_json::from_slice(&b).ok())
+                    .ok_or_else(|| out_err(format!("{} is not readable JSON", m.display())))?;
+                if v["config_hash"].as_str() != Some(hash) {
+                    return Err(out_err(format!(
+                        "was made by a different configuration ({} has config hash {}, this run file gives {hash}); \
+                         use a new --out, or --force without --resume to start over",
+                        m.display(),
+                        v["config_hash"].as_str().unwrap_or("none")
+                    )));
+                }
+                found = Some(v);
+            }
+        }
+        fs::create_dir_all(dir).map_err(|e| out_err(format!("cannot create it: {e}")))?;
+        for t in TABLES {
+            fs::create_dir_all(dir.join(t)).map_err(|e| out_err(format!("cannot create {t}/: {e}")))?;
+        }
+        Ok((
+            Self {
+                dir: dir.to_path_buf(),
+            },
+            found,
+        ))
+    }
+
     /// Path of a part file of `table`.
     pub fn part_path(&self, table: &str, name: &str) -> PathBuf {
         self.dir.join(table).join(name)
@@ -88,7 +148,12 @@ impl Dataset {
 
     /// Writes `manifest.json` atomically.
     pub fn write_manifest(&self, manifest: &serde_json::Value) -> Result<()> {
-        let path = self.dir.join("manifest.json");
+        self.write_named_manifest("manifest.json", manifest)
+    }
+
+    /// Writes a manifest (`manifest.json`, or a shard's `manifest-shard-K-of-N.json`) atomically.
+    pub fn write_named_manifest(&self, name: &str, manifest: &serde_json::Value) -> Result<()> {
+        let path = self.dir.join(name);
         write_atomic(&path, |f| {
             serde_json::to_writer_pretty(&mut *f, manifest).map_err(|e| Error::Write {
                 path: path.clone(),

@@ -186,3 +186,64 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
         Ok(())
     })
 }
+
+/// Arrow type of a swept key's column: numbers → Float64, booleans → Boolean, strings (or a mix
+/// of kinds, such as `iapf.k = [0.0061, "auto"]`) → Utf8.
+pub fn sweep_column_type<'a>(values: impl IntoIterator<Item = &'a toml::Value>) -> DataType {
+    let mut kinds = values.into_iter().map(|v| match v {
+        toml::Value::Float(_) | toml::Value::Integer(_) => DataType::Float64,
+        toml::Value::Boolean(_) => DataType::Boolean,
+        _ => DataType::Utf8,
+    });
+    let first = kinds.next().unwrap_or(DataType::Utf8);
+    if kinds.all(|k| k == first) {
+        first
+    } else {
+        DataType::Utf8
+    }
+}
+
+/// `batch` with one constant column per swept key (named by its dotted path) appended.
+pub fn with_sweep_columns(batch: RecordBatch, columns: &[(String, DataType, toml::Value)]) -> RecordBatch {
+    let n = batch.num_rows();
+    let mut fields: Vec<Field> = batch
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| f.as_ref().clone())
+        .collect();
+    let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
+    for (name, t, v) in columns {
+        fields.push(field(name, t.clone()));
+        cols.push(match (t, v) {
+            (DataType::Float64, toml::Value::Float(x)) => f64_col(std::iter::repeat_n(*x, n)),
+            (DataType::Float64, toml::Value::Integer(x)) => f64_col(std::iter::repeat_n(*x as f64, n)),
+            (DataType::Boolean, toml::Value::Boolean(b)) => {
+                Arc::new(arrow_array::BooleanArray::from(vec![*b; n]))
+            }
+            (_, v) => {
+                let s = crate::sweep::show(v);
+                str_col(std::iter::repeat_n(s.as_str(), n))
+            }
+        });
+    }
+    RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).expect("columns match the schema")
+}
+
+/// The key-value metadata of a Parquet file (None if it cannot be read as Parquet).
+pub fn read_metadata(path: &Path) -> Option<Vec<(String, String)>> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let f = std::fs::File::open(path).ok()?;
+    let r = SerializedFileReader::new(f).ok()?;
+    Some(
+        r.metadata()
+            .file_metadata()
+            .key_value_metadata()
+            .map(|kv| {
+                kv.iter()
+                    .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
+                    .collect()
+            })
+            .unwrap_or_default(),
+    )
+}

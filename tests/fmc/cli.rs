@@ -94,7 +94,8 @@ fn end_to_end_paper_run_reads_back() {
     let manifest: serde_json::Value =
         serde_json::from_reader(File::open(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["status"], "complete");
-    assert_eq!(manifest["rollouts_per_point"], 8);
+    assert_eq!(manifest["points"][0]["rollouts"], 8);
+    assert_eq!(manifest["rollouts_total"], 8);
     let hash = manifest["config_hash"].as_str().unwrap().to_string();
     assert_eq!(hash.len(), 64);
 

@@ -4,6 +4,7 @@
 mod cli;
 mod gpu;
 mod model;
+mod sweep;
 
 use fmc::config::parse;
 use fmc::plan::Plan;

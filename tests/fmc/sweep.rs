@@ -1,0 +1,352 @@
+//! Sweeps end to end: shards, resume after SIGKILL, thread and chunk independence, sweep
+//! columns, and bad sweep input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use arrow_array::{Array, RecordBatch};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+fn fmc_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_fmc"));
+    c.args(args);
+    for v in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_COUNT",
+        "SLURM_ARRAY_TASK_MIN",
+        "JOB_COMPLETION_INDEX",
+        "FMC_SHARD_COUNT",
+    ] {
+        c.env_remove(v);
+    }
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run fmc")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A 2 × 2 grid, 12 rollouts a point, one traced rollout, 4 s.
+const GRID: &str = "name = \"g\"\n[run]\nduration_s = 4.0\nrollouts = 12\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\ninitial_speed_sigma_mps = 0.5\ninitial_heading_sigma_deg = 2.0\n[output]\ntrace_rollouts = 1\ntrace_every_steps = 10\n[sweep]\n\"nsb.active_set\" = [\"repulsive\", \"domain\"]\n\"consensus.gamma\" = [1.5, 3.0]\n";
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Every row of `table` as text, sorted: the dataset's content whatever its file layout.
+fn rows(dir: &Path, table: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir.join(table)).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "parquet") {
+            continue;
+        }
+        let r = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&p).unwrap())
+            .unwrap()
+            .build()
+            .unwrap();
+        for b in r {
+            let b: RecordBatch = b.unwrap();
+            for i in 0..b.num_rows() {
+                let cells: Vec<String> = b
+                    .columns()
+                    .iter()
+                    .zip(b.schema().fields())
+                    .map(|(c, f)| format!("{}={:?}", f.name(), c.slice(i, 1)))
+                    .collect();
+                out.push(cells.join("|"));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn dataset(dir: &Path) -> Vec<Vec<String>> {
+    ["rollouts", "uavs", "traces"]
+        .iter()
+        .map(|t| rows(dir, t))
+        .collect()
+}
+
+#[test]
+fn a_sweep_run_whole_equals_the_same_sweep_run_as_three_shards() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "g.toml", GRID);
+    let f = file.to_str().unwrap();
+    let whole = tmp.path().join("whole");
+    ok(&fmc_env(
+        &[
+            "run",
+            f,
+            "--out",
+            whole.to_str().unwrap(),
+            "--chunk-rollouts",
+            "5",
+            "-q",
+        ],
+        &[],
+    ));
+    let split = tmp.path().join("split");
+    let s = split.to_str().unwrap();
+    // Shard 0 by flag, shard 1 as a Slurm array task (ids 1..3), shard 2 as a Kubernetes index.
+    ok(&fmc_env(
+        &[
+            "run",
+            f,
+            "--out",
+            s,
+            "--chunk-rollouts",
+            "5",
+            "--shard",
+            "0/3",
+            "-q",
+        ],
+        &[],
+    ));
+    ok(&fmc_env(
+        &["run", f, "--out", s, "--chunk-rollouts", "5", "-q"],
+        &[
+            ("SLURM_ARRAY_TASK_ID", "2"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+        ],
+    ));
+    ok(&fmc_env(
+        &["run", f, "--out", s, "--chunk-rollouts", "5", "-q"],
+        &[("JOB_COMPLETION_INDEX", "2"), ("FMC_SHARD_COUNT", "3")],
+    ));
+    let (a, b) = (dataset(&whole), dataset(&split));
+    assert_eq!(a[0].len(), 4 * 12, "4 points × 12 rollouts");
+    assert_eq!(a[1].len(), 4 * 12 * 5);
+    assert_eq!(
+        a[2].len(),
+        4 * 21 * 5,
+        "one traced rollout per point, 200 steps / 10 + 1 samples"
+    );
+    assert_eq!(a, b);
+    for k in 0..3 {
+        assert!(split.join(format!("manifest-shard-{k}-of-3.json")).is_file());
+    }
+    // Sweep values are columns named by their dotted paths, and listed in the manifest.
+    assert!(
+        a[0][0].contains("nsb.active_set=StringArray")
+            && a[0][0].contains("consensus.gamma=PrimitiveArray<Float64>"),
+        "{}",
+        a[0][0]
+    );
+    let m: serde_json::Value =
+        serde_json::from_reader(std::fs::File::open(whole.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["points"][3]["values"]["nsb.active_set"], "domain");
+    assert_eq!(m["points"][3]["values"]["consensus.gamma"], 3.0);
+    // `fmc check` shows the expanded plan before anything runs.
+    let c = ok(&fmc_env(&["check", f], &[]));
+    assert!(
+        c.contains("4 points over nsb.active_set, consensus.gamma: 48 rollouts"),
+        "{c}"
+    );
+}
+
+#[test]
+fn rows_do_not_depend_on_threads_or_chunk_size() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "g.toml", GRID);
+    let f = file.to_str().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    ok(&fmc_env(
+        &[
+            "run",
+            f,
+            "--out",
+            a.to_str().unwrap(),
+            "--threads",
+            "1",
+            "--chunk-rollouts",
+            "3",
+            "-q",
+        ],
+        &[],
+    ));
+    ok(&fmc_env(
+        &["run", f, "--out", b.to_str().unwrap(), "--threads", "2", "-q"],
+        &[],
+    ));
+    assert_eq!(dataset(&a), dataset(&b));
+    assert_eq!(std::fs::read_dir(a.join("rollouts")).unwrap().count(), 16);
+}
+
+#[test]
+fn a_run_killed_part_way_resumes_to_the_same_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    // 40 chunks of 2 rollouts × 300 s on one thread: about a second, so the kill lands mid-run.
+    let text = "name = \"k\"\n[run]\nduration_s = 300.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\n[sweep]\n\"consensus.gamma\" = [1.5, 3.0]\n";
+    let file = write(tmp.path(), "k.toml", text);
+    let f = file.to_str().unwrap();
+    let whole = tmp.path().join("whole");
+    ok(&fmc_env(
+        &[
+            "run",
+            f,
+            "--out",
+            whole.to_str().unwrap(),
+            "--chunk-rollouts",
+            "2",
+            "--threads",
+            "1",
+            "-q",
+        ],
+        &[],
+    ));
+    let out = tmp.path().join("killed");
+    let o = out.to_str().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args([
+            "run",
+            f,
+            "--out",
+            o,
+            "--chunk-rollouts",
+            "2",
+            "--threads",
+            "1",
+            "-q",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let parts = |d: &Path| {
+        std::fs::read_dir(d.join("rollouts"))
+            .map(|r| {
+                r.filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .path()
+                        .extension()
+                        .is_some_and(|x| x == "parquet")
+                })
+                .count()
+            })
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while parts(&out) < 3 {
+        assert!(t0.elapsed().as_secs() < 120, "the run wrote nothing in 2 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before = parts(&out);
+    assert!(
+        before < 40,
+        "the run finished before the kill ({before} parts): make it longer"
+    );
+    // A stray temporary file, as a kill during a write leaves, must be cleaned up.
+    std::fs::write(
+        out.join("rollouts").join(".part-p00001-r0000000038.parquet.tmp"),
+        b"junk",
+    )
+    .unwrap();
+    let text = ok(&fmc_env(&["run", f, "--out", o, "--resume", "-q"], &[]));
+    assert!(text.contains("already finished"), "{text}");
+    assert!(!text.contains(" 0 already finished"), "nothing was kept: {text}");
+    assert_eq!(dataset(&whole), dataset(&out));
+    assert!(
+        !out.join("rollouts")
+            .join(".part-p00001-r0000000038.parquet.tmp")
+            .exists()
+    );
+    // Resuming a finished dataset runs nothing; a different configuration is refused.
+    let again = ok(&fmc_env(&["run", f, "--out", o, "--resume", "-q"], &[]));
+    assert!(again.contains(": 0 rollouts run, 80 already finished"), "{again}");
+    let other = write(
+        tmp.path(),
+        "other.toml",
+        &std::fs::read_to_string(&file).unwrap().replace("300.0", "250.0"),
+    );
+    let r = fmc_env(&["run", other.to_str().unwrap(), "--out", o, "--resume"], &[]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("different configuration"));
+}
+
+/// `fmc run` on `text` exits 2 with `needles` in stderr and writes nothing.
+fn rejects(text: &str, extra: &[&str], needles: &[&str]) {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "bad.toml", text);
+    let out = tmp.path().join("out");
+    let mut args = vec!["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let o = fmc_env(&args, &[]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{text}\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "{n:?} not in: {err}");
+    }
+    assert!(!out.exists(), "something was written for: {text}");
+}
+
+#[test]
+fn bad_sweep_input_is_named_at_its_line_with_exit_2() {
+    let base = "name = \"b\"\n[run]\nduration_s = 1.0\n[formation]\npreset = \"paper\"\n[sweep]\n";
+    rejects(
+        &format!("{base}\"consensus.gama\" = [1.0, 2.0]\n"),
+        &[],
+        &["bad.toml:7:1", "unknown dotted path", "consensus.gamma"],
+    );
+    rejects(
+        &format!("{base}\"consensus.gamma\" = []\n"),
+        &[],
+        &["bad.toml:7", "empty list"],
+    );
+    rejects(
+        &format!(
+            "{base}sample = \"lhs\"\nsamples = 4\n\"obstacle_field.c\" = {{ min = 200.0, max = 10.0 }}\n"
+        ),
+        &[],
+        &["bad.toml:9", "min 200 > max 10"],
+    );
+    rejects(
+        &format!(
+            "{base}sample = \"random\"\nsamples = 0\n\"obstacle_field.c\" = {{ min = 1.0, max = 10.0 }}\n"
+        ),
+        &[],
+        &["bad.toml:8", "samples", "≥ 1"],
+    );
+    rejects(
+        &format!("{base}\"obstacle_field.c\" = {{ min = 1.0, max = 10.0 }}\n"),
+        &[],
+        &["needs sample"],
+    );
+    rejects(
+        &format!("{base}\"consensus.gamma\" = [2.0, \"fast\"]\n"),
+        &[],
+        &["bad.toml:7", "point 1", "consensus.gamma"],
+    );
+    rejects(
+        &format!("{base}\"iapf.r1_m\" = [3.0, 5.0]\n"),
+        &[],
+        &["bad.toml:7", "point 1 (iapf.r1_m = 5.0)"],
+    );
+    rejects(&format!("{base}\"iapf\" = [1.0]\n"), &[], &["names a section"]);
+    rejects(
+        &format!("{base}\"consensus.gamma\" = [2.0]\n"),
+        &["--shard", "3/3"],
+        &["--shard", "0 ≤ K < N"],
+    );
+    rejects(
+        &format!("{base}\"consensus.gamma\" = [2.0]\n"),
+        &["--shard", "x"],
+        &["--shard", "K/N"],
+    );
+}
