@@ -482,7 +482,7 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
     // at every offset within a dispatch and some dispatches hold none or two. Times, UAVs and
     // rollouts must match exactly; states within the short-horizon tolerance (4 s).
     let p = plan(
-        "name = \"t\"\n[run]\nduration_s = 4.0\nrollouts = 5\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.1\n[output]\ntrace_rollouts = 3\ntrace_every_steps = 7\n",
+        "name = \"t\"\n[run]\nduration_s = 4.0\nrollouts = 5\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.1\ninitial_speed_sigma_mps = 0.5\ninitial_heading_sigma_deg = 2.0\n[output]\ntrace_rollouts = 3\ntrace_every_steps = 7\n",
     );
     let mut ctx = GpuContext::new(true).unwrap();
     ctx.agent_steps_per_dispatch = 13 * 5 * 5;
@@ -496,6 +496,13 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
         // t = 0 and every 7th of 200 steps: 1 + 28 samples × 5 UAVs.
         assert_eq!(gt.t.len(), 29 * 5);
         assert_eq!((&gt.t, &gt.uav, &gt.rollout), (&ct.t, &ct.uav, &ct.rollout));
+        // The random draws (position, speed and heading jitter) are the same bit for bit: the
+        // t = 0 samples are identical, and the speeds really vary between UAVs.
+        for k in 0..3 {
+            assert_eq!(gt.pos[k][..5], ct.pos[k][..5], "rollout {r}: initial positions");
+            assert_eq!(gt.vel[k][..5], ct.vel[k][..5], "rollout {r}: initial velocities");
+        }
+        assert!(gt.speed[0] != gt.speed[1] && gt.heading_deg[0] != gt.heading_deg[1]);
         for k in 0..3 {
             for (a, b) in gt.pos[k]
                 .iter()
