@@ -121,13 +121,7 @@ pub fn check_one_step(plan: &Plan, init: &[UavState<f32>], gpu: &[UavState<f32>]
     let mut out = StepCheck::default();
     for (r, (s0, g)) in init.chunks(n).zip(gpu.chunks(n)).enumerate() {
         let mut a = s0.to_vec();
-        let b0: Vec<UavState<f64>> = s0
-            .iter()
-            .map(|s| UavState {
-                pos: s.pos.map(f64::from),
-                vel: s.vel.map(f64::from),
-            })
-            .collect();
+        let b0: Vec<UavState<f64>> = cpu::to_precision(s0);
         let mut b = b0.clone();
         cpu::step(
             &m32,
@@ -219,13 +213,7 @@ fn horizon_deviation<R: crate::step::Real>(
     let n = plan.n;
     let (mut dp, mut dv) = (0.0f64, 0.0f64);
     for (s0, g) in init.chunks(n).zip(gpu.chunks(n)) {
-        let mut s: Vec<UavState<R>> = s0
-            .iter()
-            .map(|u| UavState {
-                pos: u.pos.map(|x| R::of(f64::from(x))),
-                vel: u.vel.map(|x| R::of(f64::from(x))),
-            })
-            .collect();
+        let mut s: Vec<UavState<R>> = cpu::to_precision(s0);
         let (mut terms, mut effort) = (vec![Terms::default(); n], vec![R::zero(); n]);
         for k in 1..=plan.steps {
             cpu::step(
@@ -405,11 +393,14 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
     );
     let mut agree = true;
 
-    // 1. One step from identical states.
-    let one = with_steps(&plan, 1);
-    let mut init: Vec<UavState<f32>> = (0..plan.rollouts().min(64))
+    // The scenario's own initial states (up to 64 rollouts), shared by checks 1 and 2.
+    let starts: Vec<UavState<f32>> = (0..plan.rollouts().min(64))
         .flat_map(|r| cpu::to_precision::<f32>(&plan.initial_states(0, r)))
         .collect();
+
+    // 1. One step from identical states.
+    let one = with_steps(&plan, 1);
+    let mut init = starts.clone();
     init.extend(probe_states(&plan, PROBES));
     let gpu = ctx.run_from_states(&one, &init).map_err(gpu_err)?;
     let sc = check_one_step(&one, &init, &gpu);
@@ -436,9 +427,7 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
     // 2. Short horizon.
     let steps = ((SHORT_HORIZON_S / plan.config.run.dt_s).round() as u64).clamp(1, plan.steps);
     let short = with_steps(&plan, steps);
-    let init: Vec<UavState<f32>> = (0..plan.rollouts().min(64))
-        .flat_map(|r| cpu::to_precision::<f32>(&plan.initial_states(0, r)))
-        .collect();
+    let init = starts;
     let gpu = ctx.run_from_states(&short, &init).map_err(gpu_err)?;
     let (p32, v32) = horizon_deviation::<f32>(&short, &init, &gpu);
     let (p64, v64) = horizon_deviation::<f64>(&short, &init, &gpu);

@@ -34,12 +34,12 @@ fn run_typed<R: Real>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<Rollout
         .collect()
 }
 
-/// Converts a state to precision R.
-pub fn to_precision<R: Real>(s: &[UavState<f64>]) -> Vec<UavState<R>> {
+/// Converts states of any precision to precision R.
+pub fn to_precision<R: Real>(s: &[UavState<impl Real>]) -> Vec<UavState<R>> {
     s.iter()
         .map(|u| UavState {
-            pos: u.pos.map(R::of),
-            vel: u.vel.map(R::of),
+            pos: u.pos.map(|x| R::of(x.f64())),
+            vel: u.vel.map(|x| R::of(x.f64())),
         })
         .collect()
 }

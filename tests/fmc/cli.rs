@@ -45,16 +45,7 @@ fn read_table(dir: &Path, table: &str) -> (Vec<RecordBatch>, Vec<(String, String
     for (k, f) in files.iter().enumerate() {
         let b = ParquetRecordBatchReaderBuilder::try_new(File::open(f).unwrap()).unwrap();
         if k == 0 {
-            meta = b
-                .metadata()
-                .file_metadata()
-                .key_value_metadata()
-                .map(|kv| {
-                    kv.iter()
-                        .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
-                        .collect()
-                })
-                .unwrap_or_default();
+            meta = fmc::output::parquet::read_metadata(f).expect("readable Parquet metadata");
         }
         for batch in b.build().unwrap() {
             batches.push(batch.unwrap());
