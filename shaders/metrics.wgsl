@@ -53,7 +53,7 @@ fn observe(r: u32, step: u32, t: f32) {
     let m = dispatch.m;
     for (var i = 0u; i < n; i++) {
         for (var k = 0u; k < m; k++) {
-            let o = obstacles[k];
+            let o = obstacles[r * m + k];
             let d_o = length(v3(states[base + i].pos) - obstacle_center(o, t)) - o.radius;
             acc.min_clearance = min(acc.min_clearance, d_o);
             let w = obase + i * m + k;

@@ -15,11 +15,12 @@ fn closing_speed(me: UavState, o: Obstacle, u: vec3<f32>) -> f32 {
     return -dot(v3(me.vel) - v3(o.vel), u);
 }
 
-fn obstacle_terms(me: UavState, t: f32) -> vec3<f32> {
+// Obstacles of the invocation's rollout start at obstacles[obase].
+fn obstacle_terms(me: UavState, t: f32, obase: u32) -> vec3<f32> {
     var vt = vec3<f32>(0.0);
     let aux = (dispatch.switches & SW_AUX) != 0u;
     for (var k = 0u; k < dispatch.m; k++) {
-        let o = obstacles[k];
+        let o = obstacles[obase + k];
         let rel = v3(me.pos) - obstacle_center(o, t);
         let r = length(rel);
         let u = obstacle_unit(rel, r);

@@ -18,7 +18,7 @@ fn in_active_set(d: f32) -> bool {
     return d <= params.r1;
 }
 
-fn pair_terms(base: u32, i: u32) -> Terms {
+fn pair_terms(base: u32, i: u32, key: vec2<u32>, step: u32) -> Terms {
     let me = states[base + i];
     var vt = vec3<f32>(0.0);
     var p = vec3<f32>(0.0);
@@ -26,7 +26,11 @@ fn pair_terms(base: u32, i: u32) -> Terms {
     for (var e = row_begin(i); e < row_end(i); e++) {
         let j = edge_src(e);
         let ep = edges[e];
-        let other = states[base + j];
+        let got = receive(key, e, step, states[base + j]);
+        if (!got.ok) {
+            continue;
+        }
+        let other = got.s;
         let rel = v3(me.pos) - v3(other.pos);
         let d = length(rel);
         let u = unit_from(rel, d, i, j);

@@ -29,12 +29,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = dispatch.n;
     let base = r * n;
     let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    // The rollout's link key (rng::rollout_key), once per dispatch.
+    let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     for (var s = 0u; s < dispatch.steps; s++) {
         let k = dispatch.step0 + s; // the step being taken: state k-1 → k
         let t_prev = f32(k - 1u) * params.dt;
         for (var i = 0u; i < n; i++) {
-            var t = pair_terms(base, i);
-            t.vt = a3(v3(t.vt) + obstacle_terms(states[base + i], t_prev));
+            var t = pair_terms(base, i, key, k);
+            t.vt = a3(v3(t.vt) + obstacle_terms(states[base + i], t_prev, r * dispatch.m));
             terms[base + i] = t;
         }
         var finite = true;

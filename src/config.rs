@@ -371,6 +371,51 @@ pub struct RandomizeSection {
     pub initial_speed_sigma_mps: f64,
     /// Standard deviation of the Gaussian jitter of each UAV's initial heading, degrees.
     pub initial_heading_sigma_deg: f64,
+    /// Measurement noise: σ of each coordinate of every neighbour position a UAV receives, per
+    /// step and edge, m.
+    pub neighbour_position_sigma_m: f64,
+    /// Measurement noise: σ of each component of every neighbour velocity received, m/s.
+    pub neighbour_velocity_sigma_mps: f64,
+    /// Probability that an edge's message is lost in a step (the term is dropped that step).
+    pub link_loss_probability: f64,
+    /// σ of the Gaussian jitter of each listed obstacle's centre, per rollout, m.
+    pub obstacle_center_sigma_m: f64,
+    /// σ of a Gaussian velocity added to every obstacle (listed and random), per rollout, m/s.
+    pub obstacle_velocity_sigma_mps: f64,
+    /// Random spheres in a corridor around the nominal path, drawn per rollout.
+    pub random_obstacles: RandomObstacles,
+}
+
+/// `[randomize.random_obstacles]`: `count` spheres per rollout, centres uniform in a cylinder
+/// around the nominal path (from the initial formation centre along the initial velocity).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomObstacles {
+    /// Spheres per rollout (0: none).
+    pub count: u32,
+    /// Radius range, m.
+    pub radius_min_m: f64,
+    /// Radius range, m.
+    pub radius_max_m: f64,
+    /// Distance along the path of the centres, m.
+    pub along_min_m: f64,
+    /// Distance along the path of the centres, m.
+    pub along_max_m: f64,
+    /// Radius of the cylinder around the path the centres lie in, m.
+    pub corridor_radius_m: f64,
+}
+
+impl Default for RandomObstacles {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            radius_min_m: 5.0,
+            radius_max_m: 20.0,
+            along_min_m: 300.0,
+            along_max_m: 3000.0,
+            corridor_radius_m: 50.0,
+        }
+    }
 }
 
 /// `[output]`.
@@ -1068,6 +1113,53 @@ impl RunConfig {
         non_negative("randomize.initial_position_sigma_m", r.initial_position_sigma_m)?;
         non_negative("randomize.initial_speed_sigma_mps", r.initial_speed_sigma_mps)?;
         non_negative("randomize.initial_heading_sigma_deg", r.initial_heading_sigma_deg)?;
+        non_negative(
+            "randomize.neighbour_position_sigma_m",
+            r.neighbour_position_sigma_m,
+        )?;
+        non_negative(
+            "randomize.neighbour_velocity_sigma_mps",
+            r.neighbour_velocity_sigma_mps,
+        )?;
+        finite("randomize.link_loss_probability", r.link_loss_probability)?;
+        if !(0.0..=1.0).contains(&r.link_loss_probability) {
+            return Err(invalid(
+                "randomize.link_loss_probability",
+                format!("must be in [0, 1], got {}", r.link_loss_probability),
+            ));
+        }
+        non_negative("randomize.obstacle_center_sigma_m", r.obstacle_center_sigma_m)?;
+        non_negative(
+            "randomize.obstacle_velocity_sigma_mps",
+            r.obstacle_velocity_sigma_mps,
+        )?;
+        let ro = &r.random_obstacles;
+        non_negative("randomize.random_obstacles.radius_min_m", ro.radius_min_m)?;
+        non_negative("randomize.random_obstacles.along_min_m", ro.along_min_m)?;
+        non_negative(
+            "randomize.random_obstacles.corridor_radius_m",
+            ro.corridor_radius_m,
+        )?;
+        finite("randomize.random_obstacles.radius_max_m", ro.radius_max_m)?;
+        finite("randomize.random_obstacles.along_max_m", ro.along_max_m)?;
+        if ro.radius_max_m < ro.radius_min_m {
+            return Err(invalid(
+                "randomize.random_obstacles.radius_max_m",
+                format!(
+                    "must be ≥ radius_min_m = {}, got {}",
+                    ro.radius_min_m, ro.radius_max_m
+                ),
+            ));
+        }
+        if ro.along_max_m < ro.along_min_m {
+            return Err(invalid(
+                "randomize.random_obstacles.along_max_m",
+                format!(
+                    "must be ≥ along_min_m = {}, got {}",
+                    ro.along_min_m, ro.along_max_m
+                ),
+            ));
+        }
         if self.output.trace_every_steps == 0 {
             return Err(invalid("output.trace_every_steps", "must be ≥ 1"));
         }

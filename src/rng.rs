@@ -37,6 +37,12 @@ pub enum Stream {
     Initial = 0,
     /// Sampling of sweep ranges (`sample = "random" | "lhs"`); counter `[sample, sweep_word]`.
     Sweep = 1,
+    /// Link loss and measurement noise, drawn every step: key [`rollout_key`], counter
+    /// `[step, link_word(edge, draw)]`.
+    Link = 2,
+    /// Randomized obstacles (jitter, random spheres, velocities), per rollout: counter
+    /// `[rollout, obstacle << 4 | draw]`.
+    Obstacles = 3,
 }
 
 /// Counter word 1 marker used only to derive keys, never as a drawing counter of a stream.
@@ -82,6 +88,19 @@ pub fn initial_position_normals(key: [u32; 2], rollout: u32, uav: u32) -> [f64; 
 /// Two standard normals for UAV `uav` of rollout `rollout`: speed and heading jitter (draw 2).
 pub fn initial_speed_heading_normals(key: [u32; 2], rollout: u32, uav: u32) -> [f64; 2] {
     normal_pair(threefry2x32_20([rollout, initial_word(uav, 2)], key))
+}
+
+/// The key of one rollout's per-step stream: Threefry of `[rollout, 0]` under the point's
+/// stream key, so the counter is free for (step, edge, draw). Computed once per rollout.
+pub fn rollout_key(seed: u64, point: u32, rollout: u32, stream: Stream) -> [u32; 2] {
+    threefry2x32_20([rollout, 0], stream_key(seed, point, stream))
+}
+
+/// Counter word 1 of the link stream: draw `draw` (0: loss, 1-3: noise pairs) of edge `edge`.
+#[inline]
+pub fn link_word(edge: u32, draw: u32) -> u32 {
+    debug_assert!(draw < 4 && edge < (1 << 30));
+    (edge << 2) | draw
 }
 
 /// Counter word 0 of the sweep-sampling stream is the sample, word 1 this: dimension `dim`,

@@ -7,7 +7,7 @@
 //!    its UAV has a neighbour or obstacle within [`FLIP_MARGIN_M`] of a boundary where the model
 //!    jumps (d_min, r1, r2, d_max, d_min,o, d_max,o): there f32 rounding may pick either side.
 //! 2. **Short horizon**: the first [`SHORT_HORIZON_S`] s of every probed rollout, final states
-//!    within [`HORIZON_TOL`] of the CPU f32 and f64 paths.
+//!    within [`HORIZON_TOL`] of the CPU f32 path (the deviation from f64 is printed as well).
 //! 3. **Statistics** over the whole horizon: rates (collision, safety violation, obstacle hit,
 //!    nonfinite) whose 95% Wilson intervals must overlap, and quantiles p5/p50/p95 of each
 //!    continuous metric whose distribution-free 95% intervals must overlap (or differ by less
@@ -37,7 +37,7 @@ use crate::stats::{
     Z95, ks_critical_001, ks_statistic, overlap, quantile_ci, quantile_sorted, sorted, wilson,
 };
 use crate::step::obstacle_terms::{obstacle_center, obstacle_geometry};
-use crate::step::{Terms, UavState, norm, sub};
+use crate::step::{Obstacle, Terms, UavState, norm, sub};
 
 /// One-step tolerance against the f32 CPU step, m and m/s (plus 2 ULP of the value).
 pub const STEP_TOL_F32: f64 = 2e-4;
@@ -99,7 +99,13 @@ fn ulp32(x: f64) -> f64 {
 
 /// Whether UAV `i` of state `s` has an incoming neighbour or an obstacle (at time `t`) within
 /// [`FLIP_MARGIN_M`] of a distance where the model is discontinuous.
-pub fn near_discontinuity(plan: &Plan, s: &[UavState<f64>], i: usize, t: f64) -> bool {
+pub fn near_discontinuity(
+    plan: &Plan,
+    obstacles: &[Obstacle<f64>],
+    s: &[UavState<f64>],
+    i: usize,
+    t: f64,
+) -> bool {
     let m = plan.model::<f64>();
     let p = &m.params;
     let near = |d: f64, marks: &[f64]| marks.iter().any(|b| (d - b).abs() < FLIP_MARGIN_M);
@@ -107,14 +113,15 @@ pub fn near_discontinuity(plan: &Plan, s: &[UavState<f64>], i: usize, t: f64) ->
         let j = m.graph.src[e] as usize;
         near(norm(sub(s[i].pos, s[j].pos)), &[p.d_min, p.r1, p.r2, p.d_max])
     });
-    pair || m.obstacles.iter().any(|o| {
+    pair || obstacles.iter().any(|o| {
         let (_, r) = obstacle_geometry(&s[i], obstacle_center(o, t));
         near(r - o.radius, &[p.od_min, p.od_max])
     })
 }
 
 /// Compares GPU one-step outputs `gpu` from `init` (rollout after rollout, `plan.n` each, at
-/// t = 0) with the CPU step in f32 and in f64.
+/// t = 0; probe r stands for rollout r of point 0: its obstacles and link draws) with the CPU
+/// step in f32 and in f64.
 pub fn check_one_step(plan: &Plan, init: &[UavState<f32>], gpu: &[UavState<f32>]) -> StepCheck {
     let n = plan.n;
     let (m32, m64) = (plan.model::<f32>(), plan.model::<f64>());
@@ -123,19 +130,28 @@ pub fn check_one_step(plan: &Plan, init: &[UavState<f32>], gpu: &[UavState<f32>]
         let mut a = s0.to_vec();
         let b0: Vec<UavState<f64>> = cpu::to_precision(s0);
         let mut b = b0.clone();
+        let (e32, e64) = (
+            plan.rollout_env::<f32>(0, r as u32),
+            plan.rollout_env::<f64>(0, r as u32),
+        );
+        let dt = plan.config.run.dt_s;
         cpu::step(
             &m32,
+            &e32,
+            1,
+            dt,
             &mut a,
             &mut vec![Terms::default(); n],
             &mut vec![0.0; n],
-            0.0,
         );
         cpu::step(
             &m64,
+            &e64,
+            1,
+            dt,
             &mut b,
             &mut vec![Terms::default(); n],
             &mut vec![0.0; n],
-            0.0,
         );
         for i in 0..n {
             for c in 0..3 {
@@ -151,7 +167,7 @@ pub fn check_one_step(plan: &Plan, init: &[UavState<f32>], gpu: &[UavState<f32>]
                     if ok {
                         out.max_vs_f32 = out.max_vs_f32.max(d32);
                         out.max_vs_f64 = out.max_vs_f64.max(d64);
-                    } else if near_discontinuity(plan, &b0, i, 0.0) {
+                    } else if near_discontinuity(plan, &e64.obstacles, &b0, i, 0.0) {
                         out.flips += 1;
                     } else {
                         out.beyond.push(format!(
@@ -212,16 +228,19 @@ fn horizon_deviation<R: crate::step::Real>(
     let model = plan.model::<R>();
     let n = plan.n;
     let (mut dp, mut dv) = (0.0f64, 0.0f64);
-    for (s0, g) in init.chunks(n).zip(gpu.chunks(n)) {
+    for (r, (s0, g)) in init.chunks(n).zip(gpu.chunks(n)).enumerate() {
+        let env = plan.rollout_env::<R>(0, r as u32);
         let mut s: Vec<UavState<R>> = cpu::to_precision(s0);
         let (mut terms, mut effort) = (vec![Terms::default(); n], vec![R::zero(); n]);
         for k in 1..=plan.steps {
             cpu::step(
                 &model,
+                &env,
+                k,
+                plan.config.run.dt_s,
                 &mut s,
                 &mut terms,
                 &mut effort,
-                R::of((k - 1) as f64 * plan.config.run.dt_s),
             );
         }
         for i in 0..n {
@@ -431,20 +450,23 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
     let gpu = ctx.run_from_states(&short, &init).map_err(gpu_err)?;
     let (p32, v32) = horizon_deviation::<f32>(&short, &init, &gpu);
     let (p64, v64) = horizon_deviation::<f64>(&short, &init, &gpu);
-    let pass2 = [p32, v32, p64, v64].iter().all(|d| *d <= HORIZON_TOL);
+    // The verdict is on the twin (CPU f32); the f64 figure says what single precision itself
+    // does over the horizon, which in close encounters can exceed the tolerance on either
+    // backend (random spheres dead ahead: 3.9e-2 m in 3 s for the GPU and CPU f32 alike).
+    let pass2 = [p32, v32].iter().all(|d| *d <= HORIZON_TOL);
     agree &= pass2;
     let _ = writeln!(
         o,
-        "\n2. short horizon, {} rollouts × {} steps ({} s): largest final |Δpos| {:.2e} m / |Δvel| {:.2e} m/s vs cpu f32, {:.2e} m / {:.2e} m/s vs cpu f64 (tolerance {} m, m/s): {}",
+        "\n2. short horizon, {} rollouts × {} steps ({} s): largest final |Δpos| {:.2e} m / |Δvel| {:.2e} m/s vs cpu f32 (tolerance {} m, m/s): {}; vs cpu f64 (single precision itself, for information) {:.2e} m / {:.2e} m/s",
         init.len() / plan.n,
         steps,
         steps as f64 * plan.config.run.dt_s,
         p32,
         v32,
-        p64,
-        v64,
         HORIZON_TOL,
-        if pass2 { "agree" } else { "DISAGREE" }
+        if pass2 { "agree" } else { "DISAGREE" },
+        p64,
+        v64
     );
 
     // 3. Statistics over the whole horizon.

@@ -6,6 +6,7 @@
 // Graph in CSR form by receiver: row_start (n + 1 entries) then the sender of every edge.
 @group(0) @binding(2) var<storage, read> graph: array<u32>;
 @group(0) @binding(3) var<storage, read> edges: array<EdgeParams>;
+// Obstacles per rollout: rollout r's m obstacles at [r * m ..] (randomized per rollout).
 @group(0) @binding(4) var<storage, read> obstacles: array<Obstacle>;
 @group(0) @binding(5) var<storage, read_write> states: array<UavState>;
 @group(0) @binding(6) var<storage, read_write> terms: array<Terms>;

@@ -45,6 +45,8 @@ struct Params {
     a_t_max: f32,
     a_n_max: f32,
     collision_distance: f32,
+    link_pos_sigma: f32,
+    link_vel_sigma: f32,
 }
 
 // What one dispatch does (GPU only): which rollouts, which steps, which switches.
@@ -60,6 +62,10 @@ struct Dispatch {
     traced: u32,
     trace_every: u32,
     trace_slot0: u32,
+    rollout0: u32,
+    link_key0: u32,
+    link_key1: u32,
+    loss_threshold: u32,
     pad: u32,
 }
 
@@ -94,6 +100,7 @@ const SW_AUX: u32 = 2u;
 const SW_NSB: u32 = 4u;
 const SW_SET_DOMAIN: u32 = 8u;
 const SW_SET_ALL: u32 = 16u;
+const SW_LINK: u32 = 32u;
 const NO_STEP: u32 = 0xffffffffu;
 const STATUS_NONFINITE: u32 = 1u;
 

@@ -7,7 +7,7 @@ use std::ops::Range;
 
 use super::Precision;
 use crate::metrics::{RolloutRecord, RolloutResult, Status, Trace, UavRecord};
-use crate::plan::{Model, Plan};
+use crate::plan::{Model, Plan, RolloutEnv};
 use crate::step::fuse::fuse;
 use crate::step::integrate::integrate;
 use crate::step::metrics::{RolloutAcc, observe};
@@ -44,19 +44,22 @@ pub fn to_precision<R: Real>(s: &[UavState<impl Real>]) -> Vec<UavState<R>> {
         .collect()
 }
 
-/// Advances every UAV of one rollout by one synchronous step (stages 1-4) and stores each
-/// UAV's ‖a‖ in `effort`. `t_prev` is the time of the state `s` holds on entry.
+/// Takes step `k` (state k − 1 → k) of one rollout: every UAV at once (stages 0-4), each
+/// UAV's ‖a‖ stored in `effort`.
 pub fn step<R: Real>(
     model: &Model<R>,
+    env: &RolloutEnv<R>,
+    k: u64,
+    dt: f64,
     s: &mut [UavState<R>],
     terms: &mut [Terms<R>],
     effort: &mut [R],
-    t_prev: R,
 ) {
     let (p, sw) = (&model.params, &model.switches);
+    let t_prev = R::of((k - 1) as f64 * dt);
     for i in 0..s.len() {
-        let mut t = pair_terms(p, sw, &model.graph, s, i);
-        obstacle_terms(p, sw, &model.obstacles, t_prev, &s[i], &mut t.vt);
+        let mut t = pair_terms(p, sw, &model.graph, &env.link, k as u32, s, i);
+        obstacle_terms(p, sw, &env.obstacles, t_prev, &s[i], &mut t.vt);
         terms[i] = t;
     }
     // Every term above read the previous state; now each UAV moves on its own terms.
@@ -71,9 +74,10 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
     let n = plan.n;
     let dt = plan.config.run.dt_s;
     let mut s = to_precision::<R>(&plan.initial_states(point, rollout));
+    let env = plan.rollout_env::<R>(point, rollout);
     let mut terms = vec![Terms::default(); n];
     let mut effort = vec![R::zero(); n];
-    let mut acc = RolloutAcc::new(n, model.obstacles.len());
+    let mut acc = RolloutAcc::new(n, env.obstacles.len());
     let out = &plan.config.output;
     let mut trace = (rollout < out.trace_rollouts).then(Trace::default);
     let every = u64::from(out.trace_every_steps);
@@ -83,7 +87,7 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
         &mut acc,
         p,
         &model.graph,
-        &model.obstacles,
+        &env.obstacles,
         &plan.windows,
         0,
         R::zero(),
@@ -96,7 +100,7 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
     let mut status = Status::Ok;
     let mut completed = 0;
     for k in 1..=plan.steps {
-        step(model, &mut s, &mut terms, &mut effort, R::of((k - 1) as f64 * dt));
+        step(model, &env, k, dt, &mut s, &mut terms, &mut effort);
         if !s.iter().all(|u| is_finite3(u.pos) && is_finite3(u.vel)) {
             status = Status::Nonfinite;
             break;
@@ -107,7 +111,7 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
             &mut acc,
             p,
             &model.graph,
-            &model.obstacles,
+            &env.obstacles,
             &plan.windows,
             k,
             R::of(t),

@@ -17,6 +17,8 @@ pub const SW_NSB: u32 = 4;
 pub const SW_SET_DOMAIN: u32 = 8;
 /// Active set `all`.
 pub const SW_SET_ALL: u32 = 16;
+/// Link loss or measurement noise on (stage 0 draws).
+pub const SW_LINK: u32 = 32;
 /// `last_close_step` when no neighbour was ever within r1.
 pub const NO_STEP: u32 = u32::MAX;
 /// `status` of a rollout that went non-finite.
@@ -48,6 +50,14 @@ pub struct Dispatch {
     pub trace_every: u32,
     /// Sample number (step / trace_every) stored in slot 0 of the trace buffer this dispatch.
     pub trace_slot0: u32,
+    /// Rollout index of the batch's first invocation (for the per-rollout link key).
+    pub rollout0: u32,
+    /// The point's key of the link stream (`rng::stream_key(seed, point, Link)`).
+    pub link_key0: u32,
+    /// Second word of that key.
+    pub link_key1: u32,
+    /// Link-loss threshold on the 24-bit uniform (`step::link::loss_threshold`).
+    pub loss_threshold: u32,
     /// Padding to a multiple of 16 bytes (uniform layout).
     pub pad: u32,
 }

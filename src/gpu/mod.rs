@@ -21,8 +21,9 @@ const SHARED: [(&str, &str); 3] = [
 ];
 
 /// Stage files, each the twin of `src/step/<name>.rs`, then the kernel.
-const STAGES: [(&str, &str); 7] = [
+const STAGES: [(&str, &str); 8] = [
     ("potential.wgsl", include_str!("../../shaders/potential.wgsl")),
+    ("link.wgsl", include_str!("../../shaders/link.wgsl")),
     ("pair_terms.wgsl", include_str!("../../shaders/pair_terms.wgsl")),
     (
         "obstacle_terms.wgsl",

@@ -8,12 +8,12 @@ use std::ops::Range;
 use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
-use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, switch_bits, trace_words};
+use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, SW_LINK, switch_bits, trace_words};
 use crate::backend::cpu::{finish, sample, to_precision};
 use crate::metrics::{RolloutResult, Status, Trace};
 use crate::plan::Plan;
 use crate::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
-use crate::step::{Terms, UavState};
+use crate::step::{Obstacle, Terms, UavState};
 
 /// Name in the `backend` column.
 pub const BACKEND: &str = "gpu";
@@ -58,6 +58,9 @@ pub struct GpuContext {
     pub adapter: AdapterDesc,
     /// Agent-steps per dispatch (chunk length = this / (rollouts × UAVs)).
     pub agent_steps_per_dispatch: u64,
+    /// On a software adapter, keep dispatches short enough for its loop limit (tests turn this
+    /// off to see the after-the-fact check catch a cut-short invocation).
+    pub software_step_cap: bool,
 }
 
 fn dev_err(e: impl std::fmt::Display) -> GpuError {
@@ -130,6 +133,7 @@ impl GpuContext {
             pipeline,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
+            software_step_cap: true,
         })
     }
 
@@ -206,7 +210,7 @@ impl GpuContext {
     ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
         let model = plan.model::<f32>();
         let n = plan.n;
-        let m = model.obstacles.len();
+        let m = plan.obstacles_per_rollout();
         let rollouts: Vec<u32> = range.collect();
         let count = rollouts.len();
         let npairs = n * n.saturating_sub(1) / 2;
@@ -218,18 +222,20 @@ impl GpuContext {
         let mut uacc: Vec<UavAcc<f32>> = Vec::with_capacity(count * n);
         let mut scratch: Vec<u32> = Vec::with_capacity(count * stride);
         let mut traces: Vec<Option<Trace>> = Vec::with_capacity(count);
+        let mut obstacles: Vec<Obstacle<f32>> = Vec::with_capacity(count * m);
         let zero = vec![0.0f32; n];
         for (idx, &r) in rollouts.iter().enumerate() {
             let s = match init {
                 Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
                 None => to_precision::<f32>(&plan.initial_states(point, r)),
             };
+            let env = plan.rollout_env::<f32>(point, r);
             let mut acc = CpuAcc::<f32>::new(n, m);
             observe(
                 &mut acc,
                 &model.params,
                 &model.graph,
-                &model.obstacles,
+                &env.obstacles,
                 &plan.windows,
                 0,
                 0.0,
@@ -241,6 +247,7 @@ impl GpuContext {
                 sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
             }
             traces.push(tr);
+            obstacles.extend_from_slice(&env.obstacles);
             racc.push(RolloutAcc::from_cpu(&acc));
             uacc.extend_from_slice(&acc.uav);
             scratch.extend(
@@ -271,7 +278,7 @@ impl GpuContext {
         graph.extend_from_slice(&model.graph.src);
         let b_graph = self.storage("graph", &graph);
         let b_edges = self.storage("edges", &model.graph.edge);
-        let b_obst = self.storage("obstacles", &model.obstacles);
+        let b_obst = self.storage("obstacles", &obstacles);
         let b_states = self.storage("states", &states);
         let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); count * n]);
         let b_racc = self.storage("racc", &racc);
@@ -282,6 +289,9 @@ impl GpuContext {
         let every = u64::from(plan.config.output.trace_every_steps).max(1);
         let words = trace_words(n);
         let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1)).max(1);
+        if self.adapter.software && self.software_step_cap {
+            chunk = chunk.min(software_step_cap(plan, m));
+        }
         if traced > 0 {
             let max_samples = (TRACE_BUFFER_BYTES / 4 / (traced * words) as u64).max(1);
             chunk = chunk.min(max_samples * every).max(1);
@@ -325,18 +335,26 @@ impl GpuContext {
             return Err(dev_err(e));
         }
 
+        // The link model is the same for every rollout but its key (derived in the kernel from
+        // the point's key and the rollout index, as rng::rollout_key does).
+        let link = plan.rollout_env::<f32>(point, 0).link;
+        let link_key = crate::rng::stream_key(plan.config.run.seed, point, crate::rng::Stream::Link);
         let mut d = Dispatch {
             n: n as u32,
             m: m as u32,
             rollouts: count as u32,
             step0: 1,
             steps: 0,
-            switches: switch_bits(&model.switches),
+            switches: switch_bits(&model.switches) | if link.active { SW_LINK } else { 0 },
             final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
             settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
             traced: traced as u32,
             trace_every: every as u32,
             trace_slot0: 0,
+            rollout0: rollouts.first().copied().unwrap_or(0),
+            link_key0: link_key[0],
+            link_key1: link_key[1],
+            loss_threshold: link.loss_threshold,
             pad: 0,
         };
         let groups = (count as u32).div_ceil(64);
@@ -356,12 +374,26 @@ impl GpuContext {
             }
             self.queue.submit([enc.finish()]);
             let last = k + steps - 1;
+            // Every dispatch is checked: each rollout either took all its steps or went
+            // non-finite. (llvmpipe silently ends an invocation after ~65535 loop iterations;
+            // any driver that cuts a rollout short must fail loudly, never shorten it.)
+            let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
+            if let Some((idx, a)) = accs
+                .iter()
+                .enumerate()
+                .find(|(_, a)| a.status != STATUS_NONFINITE && u64::from(a.completed) != last)
+            {
+                return Err(GpuError::Device(format!(
+                    "the adapter stopped rollout {} at step {} of a dispatch that ends at step {last}; \
+                     its results are discarded (a driver limit on loop iterations per invocation?)",
+                    rollouts[idx], a.completed
+                )));
+            }
             // Samples q with k ≤ q·every ≤ last were written to slots q − trace_slot0.
             let (q0, q1) = (k.div_ceil(every), last / every);
             if traced > 0 && q1 >= q0 {
                 let got = (q1 - q0 + 1) as usize;
                 let buf: Vec<f32> = self.read(&b_trace, 0, got * traced * words)?;
-                let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, traced)?;
                 for (slot, q) in (q0..=q1).enumerate() {
                     let step = q * every;
                     for (t, tr) in traces.iter_mut().take(traced).enumerate() {
@@ -388,10 +420,6 @@ impl GpuContext {
                         );
                     }
                 }
-            } else {
-                self.device
-                    .poll(wgpu::PollType::wait_indefinitely())
-                    .map_err(dev_err)?;
             }
             k += steps;
         }
@@ -428,6 +456,21 @@ impl GpuContext {
         }
         Ok((out, finals))
     }
+}
+
+/// Loop iterations one invocation may run on a software adapter: half of llvmpipe's limit
+/// (gallivm ends an invocation's loops after 65535 iterations in all, silently).
+const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
+
+/// Most steps per dispatch on a software adapter, from a generous count of the kernel's loop
+/// iterations per step (measured on llvmpipe: about 190 for the paper scenario, 210 with two
+/// obstacles; the estimate gives 230 and 310). Every dispatch is also checked after the fact.
+fn software_step_cap(plan: &Plan, m: usize) -> u64 {
+    let n = plan.n as u64;
+    let edges = plan.edges.len() as u64;
+    let pairs = n * n.saturating_sub(1) / 2;
+    let per_step = 8 * (n + edges + pairs + n * m as u64) + 30;
+    (SOFTWARE_LOOP_BUDGET / per_step).max(1)
 }
 
 /// A compute pipeline of the `main` entry point of WGSL `source`, layout inferred.

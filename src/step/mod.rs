@@ -11,6 +11,7 @@
 
 pub mod fuse;
 pub mod integrate;
+pub mod link;
 pub mod metrics;
 pub mod obstacle_terms;
 pub mod pair_terms;
@@ -160,6 +161,10 @@ pub struct Params<R> {
     pub a_n_max: R,
     /// Collision distance, m.
     pub collision_distance: R,
+    /// σ of received neighbour positions (measurement noise), m.
+    pub link_pos_sigma: R,
+    /// σ of received neighbour velocities, m/s.
+    pub link_vel_sigma: R,
 }
 
 #[allow(unsafe_code)]

@@ -4,6 +4,7 @@
 //! (28) when j is in the active set, and the consensus term of (22) on reference points
 //! ρ_iF = p_i − off_i.
 
+use super::link::{Link, receive};
 use super::potential::iapf_magnitude;
 use super::{Graph, Params, Real, Switches, Terms, UavState, add, norm, scale, sub};
 use crate::config::ActiveSet;
@@ -31,12 +32,15 @@ pub fn in_active_set<R: Real>(d: R, p: &Params<R>, set: ActiveSet) -> bool {
     }
 }
 
-/// Stage 1 for UAV i, reading the previous step's states `s`.
+/// Stage 1 for UAV i in step `step`, reading the previous step's states `s` as received over
+/// each edge (stage 0, [`receive`]: lost messages drop the edge's terms).
 #[inline]
 pub fn pair_terms<R: Real>(
     p: &Params<R>,
     sw: &Switches,
     g: &Graph<R>,
+    link: &Link<R>,
+    step: u32,
     s: &[UavState<R>],
     i: usize,
 ) -> Terms<R> {
@@ -45,7 +49,9 @@ pub fn pair_terms<R: Real>(
     for e in g.row(i) {
         let j = g.src[e] as usize;
         let ep = g.edge[e];
-        let other = s[j];
+        let Some(other) = receive(link, e as u32, step, s[j]) else {
+            continue;
+        };
         let rel = sub(me.pos, other.pos);
         let d = norm(rel);
         let u = unit_from(rel, d, i, j);

@@ -101,7 +101,9 @@ fn repr_c_structs_match_their_wgsl_twins() {
             theta_max,
             a_t_max,
             a_n_max,
-            collision_distance
+            collision_distance,
+            link_pos_sigma,
+            link_vel_sigma
         ]
     );
     check_layout!(
@@ -120,6 +122,10 @@ fn repr_c_structs_match_their_wgsl_twins() {
             traced,
             trace_every,
             trace_slot0,
+            rollout0,
+            link_key0,
+            link_key1,
+            loss_threshold,
             pad
         ]
     );
@@ -545,7 +551,7 @@ fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
     );
     for want in [
         "1. one step from 320 states",
-        "2. short horizon, 64 rollouts × 150 steps",
+        "2. short horizon, 64 rollouts × 150 steps (3 s): largest final",
         "3. statistics, 1000 rollouts × 3000 steps",
         "P(safety violation)",
         "min separation m         p50",
@@ -596,4 +602,102 @@ fn the_statistical_comparison_can_tell_different_samples_apart() {
     }
     let (t, ok) = fmc::verify::compare_statistics(&a, &b, false);
     assert!(!ok, "{t}");
+}
+
+/// Link loss, measurement noise and randomized obstacles (every draw of issue 4), for the GPU tests.
+const RANDOMIZED: &str = "[randomize]\ninitial_position_sigma_m = 0.2\nneighbour_position_sigma_m = 0.3\nneighbour_velocity_sigma_mps = 0.2\nlink_loss_probability = 0.2\nobstacle_center_sigma_m = 3.0\nobstacle_velocity_sigma_mps = 2.0\n[randomize.random_obstacles]\ncount = 3\nradius_min_m = 3.0\nradius_max_m = 6.0\nalong_min_m = 20.0\nalong_max_m = 80.0\ncorridor_radius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
+
+#[test]
+fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon() {
+    if !gpu_or_skip("randomized") {
+        return;
+    }
+    let p = plan(&format!(
+        "name = \"t\"\n[run]\nduration_s = 0.02\nrollouts = 64\n[formation]\npreset = \"paper-obstacles\"\n{RANDOMIZED}"
+    ));
+    assert!(p.rollout_env::<f32>(0, 0).link.active);
+    // One step from probe states: the same loss decisions and noise words on both sides (a
+    // different loss decision would move a velocity by far more than the tolerance).
+    let init = probe_states(&p, 256);
+    let ctx = GpuContext::new(true).unwrap();
+    let gpu = ctx.run_from_states(&p, &init).unwrap();
+    let c = check_one_step(&p, &init, &gpu);
+    assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
+    assert!(c.flips <= 6);
+    // 3 s, 64 rollouts: min separation and obstacle clearance within 5 mm, as without draws.
+    let p = plan(&format!(
+        "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper-obstacles\"\n{RANDOMIZED}"
+    ));
+    let g = ctx.run_batch(&p, 0, 0..64).unwrap();
+    let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..64);
+    let mut clearances = Vec::new();
+    for (g, c) in g.iter().zip(&c) {
+        let (g, c) = (&g.rollout, &c.rollout);
+        assert_eq!(
+            (g.status, c.status),
+            (fmc::metrics::Status::Ok, fmc::metrics::Status::Ok)
+        );
+        assert!(
+            (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
+            "{g:?}\n{c:?}"
+        );
+        let (gc, cc) = (
+            g.min_obstacle_clearance_m.unwrap(),
+            c.min_obstacle_clearance_m.unwrap(),
+        );
+        assert!((gc - cc).abs() < 5e-3, "clearance {gc} vs {cc}");
+        clearances.push(cc);
+    }
+    // The random spheres lie ahead within reach: clearances differ between rollouts.
+    clearances.sort_by(f64::total_cmp);
+    assert!(clearances[63] - clearances[0] > 1.0, "{clearances:?}");
+}
+
+#[test]
+fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
+    if !gpu_or_skip("long_dispatches") {
+        return;
+    }
+    // 500 steps in one dispatch (the default size), with and without obstacles and per-step
+    // draws: every rollout takes every step, as on the CPU. (llvmpipe ends an invocation after
+    // about 65535 loop iterations; before the runner kept software dispatches short, these
+    // rollouts silently stopped after 345, 312 and 81 steps.)
+    let mut ctx = GpuContext::new(true).unwrap();
+    for (preset, extra) in [
+        ("paper", ""),
+        ("paper-obstacles", ""),
+        (
+            "paper-obstacles",
+            "[randomize]\nneighbour_position_sigma_m = 0.3\nlink_loss_probability = 0.1\n",
+        ),
+    ] {
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = 10.0\nrollouts = 2\n[formation]\npreset = \"{preset}\"\n{extra}"
+        ));
+        let g = ctx.run_batch(&p, 0, 0..2).unwrap();
+        let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..2);
+        for (g, c) in g.iter().zip(&c) {
+            assert_eq!(
+                (g.rollout.status, g.rollout.steps_completed),
+                (c.rollout.status, 500),
+                "{preset} {extra}"
+            );
+            assert!((g.rollout.formation_error_final_m - c.rollout.formation_error_final_m).abs() < 5e-3);
+        }
+    }
+    // Without the cap, llvmpipe cuts the invocations short, and the runner must say so.
+    if ctx.adapter.software && ctx.adapter.name.contains("llvmpipe") {
+        ctx.software_step_cap = false;
+        let p =
+            plan("name = \"t\"\n[run]\nduration_s = 20.0\nrollouts = 2\n[formation]\npreset = \"paper\"\n");
+        let e = ctx
+            .run_batch(&p, 0, 0..2)
+            .expect_err("llvmpipe should stop these invocations early");
+        assert!(e.to_string().contains("stopped rollout"), "{e}");
+    } else {
+        eprintln!(
+            "\n!!!!! the cut-short check needs llvmpipe; {} does not cut invocations short !!!!!\n",
+            ctx.adapter.name
+        );
+    }
 }

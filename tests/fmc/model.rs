@@ -117,10 +117,11 @@ fn f32_and_f64_agree_over_a_short_horizon() {
         let (mut ta, mut tb) = (vec![Terms::default(); p.n], vec![Terms::default(); p.n]);
         let (mut ea, mut eb) = (vec![0.0; p.n], vec![0.0f32; p.n]);
         let (mut worst_p, mut worst_v) = (0.0f64, 0.0f64);
+        let (env64, env32) = (p.rollout_env::<f64>(0, rollout), p.rollout_env::<f32>(0, rollout));
+        let dt = p.config.run.dt_s;
         for k in 0..p.steps {
-            let t = k as f64 * p.config.run.dt_s;
-            cpu::step(&m64, &mut a, &mut ta, &mut ea, t);
-            cpu::step(&m32, &mut b, &mut tb, &mut eb, t as f32);
+            cpu::step(&m64, &env64, k + 1, dt, &mut a, &mut ta, &mut ea);
+            cpu::step(&m32, &env32, k + 1, dt, &mut b, &mut tb, &mut eb);
             for i in 0..p.n {
                 for c in 0..3 {
                     let dp = (a[i].pos[c] - f64::from(b[i].pos[c])).abs();
@@ -165,4 +166,51 @@ fn same_rollouts_whatever_the_thread_count() {
     assert_eq!(one, two);
     // And the jitter really varies between rollouts.
     assert_ne!(one[0].rollout.min_separation_m, one[1].rollout.min_separation_m);
+}
+
+#[test]
+fn losing_every_message_is_flying_with_no_neighbours_and_noise_makes_a_difference() {
+    // p = 1: every edge's terms drop every step, which is the same flight as a graph whose
+    // weights are all zero (every term of (9), (22), (28) scales with a_ij); bit for bit in f64.
+    let lost = one(&paper(20.0, "[randomize]\nlink_loss_probability = 1.0\n"));
+    let s3 = 3f64.sqrt();
+    let edges: Vec<String> = [
+        (1, 2),
+        (1, 3),
+        (2, 1),
+        (3, 1),
+        (2, 4),
+        (3, 5),
+        (4, 2),
+        (5, 3),
+        (4, 5),
+        (5, 4),
+    ]
+    .iter()
+    .map(|(to, from)| format!("{{ from = {from}, to = {to}, weight = 0.0 }}"))
+    .collect();
+    let silent = one(&format!(
+        "name = \"t\"\n[run]\nduration_s = 20.0\nrollouts = 1\n[formation]\nallow_disconnected = true\noffsets_m = [[0.0, 0.0, 0.0], [{a}, 2.0, -4.0], [{a}, -2.0, -4.0], [{b}, 4.0, -8.0], [{b}, -4.0, -8.0]]\npositions_m = [[1037.5, 1033.4, 999.0], [1035.6, 1032.9, 997.0], [1037.0, 1031.5, 997.0], [1034.9, 1032.2, 995.0], [1036.3, 1030.8, 995.0]]\nedges = [{}]\n",
+        edges.join(", "),
+        a = -2.0 * s3,
+        b = -4.0 * s3
+    ));
+    assert_eq!(lost.min_separation_m, silent.min_separation_m);
+    assert_eq!(lost.formation_error_final_m, silent.formation_error_final_m);
+    assert_eq!(lost.control_effort, silent.control_effort);
+    // p = 0 and σ = 0 draw nothing: the default flight exactly.
+    let base = one(&paper(20.0, ""));
+    let zero = one(&paper(
+        20.0,
+        "[randomize]\nlink_loss_probability = 0.0\nneighbour_position_sigma_m = 0.0\n",
+    ));
+    assert_eq!(base, zero);
+    // Noise on what neighbours receive keeps the formation from settling as tightly.
+    let noisy = one(&paper(20.0, "[randomize]\nneighbour_position_sigma_m = 0.5\n"));
+    assert!(
+        noisy.formation_error_final_m > base.formation_error_final_m + 0.01,
+        "noise σ 0.5 m: final error {} vs {} without",
+        noisy.formation_error_final_m,
+        base.formation_error_final_m
+    );
 }
