@@ -4,6 +4,7 @@
 //! [`backend`] (stepping the [`step`] stages) → [`metrics`] (records) → [`output`] (Parquet),
 //! with [`topology`] and [`rng`] beside them and [`app`] tying them into the `fmc` commands.
 
+pub mod analytics;
 pub mod app;
 pub mod backend;
 pub mod config;

@@ -35,6 +35,13 @@ impl From<PrecisionArg> for Precision {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum FormatArg {
+    Table,
+    Csv,
+    Json,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum BackendArg {
     /// A hardware GPU when there is one, else the CPU.
     Auto,
@@ -110,6 +117,20 @@ enum Command {
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
     },
+    /// Statistics of a dataset: rates with Wilson intervals, quantiles, effort, per group.
+    #[command(
+        after_help = "Examples:\n  fmc stats results/paper\n  fmc stats results/sweep --by nsb.active_set --by iapf.k --format json"
+    )]
+    Stats {
+        /// The dataset folder (what `fmc run --out` wrote).
+        dir: PathBuf,
+        /// Group by these columns of rollouts/ (repeatable) [default: point].
+        #[arg(long)]
+        by: Vec<String>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: FormatArg,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -162,6 +183,15 @@ fn main() -> ExitCode {
             app::run(&opts).map(|r| r.text)
         })(),
         Command::Check { file } => app::check(&file),
+        Command::Stats { dir, by, format } => fmc::analytics::stats(
+            &dir,
+            &by,
+            match format {
+                FormatArg::Table => fmc::analytics::Format::Table,
+                FormatArg::Csv => fmc::analytics::Format::Csv,
+                FormatArg::Json => fmc::analytics::Format::Json,
+            },
+        ),
         Command::Verify {
             file,
             rollouts,

@@ -247,3 +247,10 @@ pub fn read_metadata(path: &Path) -> Option<Vec<(String, String)>> {
             .unwrap_or_default(),
     )
 }
+
+/// The number of rows of a Parquet file, from its footer (None if it cannot be read).
+pub fn parquet_rows(path: &Path) -> Option<i64> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let r = SerializedFileReader::new(std::fs::File::open(path).ok()?).ok()?;
+    Some(r.metadata().file_metadata().num_rows())
+}

@@ -1,6 +1,7 @@
 //! The one integration-test binary (one binary keeps link time down): the model's behaviour on
 //! the paper scenario, and the `fmc` command line end to end.
 
+mod analytics;
 mod cli;
 mod gpu;
 mod model;
