@@ -7,6 +7,7 @@
 pub mod analytics;
 pub mod app;
 pub mod backend;
+pub mod bench;
 pub mod config;
 pub mod error;
 pub mod gpu;

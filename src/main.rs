@@ -34,7 +34,14 @@ impl From<PrecisionArg> for Precision {
     }
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum BenchBackendArg {
+    Cpu,
+    Gpu,
+    All,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum FormatArg {
     Table,
     Csv,
@@ -131,6 +138,39 @@ enum Command {
         #[arg(long, value_enum, default_value = "table")]
         format: FormatArg,
     },
+    /// Measure agent-steps per second of the step on the CPU and/or GPU (not a test).
+    #[command(
+        after_help = "Examples:\n  fmc bench --backend all --rollouts 4096 --obstacles 2 --precision f32\n  fmc bench --uavs 100 --rollouts 256 --steps 200 --format json"
+    )]
+    Bench {
+        /// Which backends.
+        #[arg(long, value_enum, default_value = "all")]
+        backend: BenchBackendArg,
+        /// UAVs: 5 is the paper scenario, any other count a wedge with a bidirectional ring.
+        #[arg(long, default_value_t = 5)]
+        uavs: usize,
+        /// Random spheres ahead of the formation.
+        #[arg(long, default_value_t = 2)]
+        obstacles: u32,
+        /// Rollouts per timed run.
+        #[arg(long, default_value_t = 4096)]
+        rollouts: u32,
+        /// Steps per rollout.
+        #[arg(long, default_value_t = 500)]
+        steps: u64,
+        /// Timed runs after one warm-up.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Precision of the CPU path.
+        #[arg(long, value_enum, default_value = "f32")]
+        precision: PrecisionArg,
+        /// CPU threads [default: all cores].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: FormatArg,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -183,6 +223,28 @@ fn main() -> ExitCode {
             app::run(&opts).map(|r| r.text)
         })(),
         Command::Check { file } => app::check(&file),
+        Command::Bench {
+            backend,
+            uavs,
+            obstacles,
+            rollouts,
+            steps,
+            repeats,
+            precision,
+            threads,
+            format,
+        } => fmc::bench::bench(&fmc::bench::BenchOptions {
+            cpu: backend != BenchBackendArg::Gpu,
+            gpu: backend != BenchBackendArg::Cpu,
+            uavs,
+            obstacles,
+            rollouts,
+            steps,
+            repeats,
+            precision: precision.into(),
+            threads: threads.map(|t| t as usize),
+            json: format == FormatArg::Json,
+        }),
         Command::Stats { dir, by, format } => fmc::analytics::stats(
             &dir,
             &by,

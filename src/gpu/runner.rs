@@ -61,6 +61,8 @@ pub struct GpuContext {
     /// On a software adapter, keep dispatches short enough for its loop limit (tests turn this
     /// off to see the after-the-fact check catch a cut-short invocation).
     pub software_step_cap: bool,
+    /// Dispatches submitted so far (for `fmc bench`).
+    pub dispatches: std::sync::atomic::AtomicU64,
 }
 
 fn dev_err(e: impl std::fmt::Display) -> GpuError {
@@ -134,6 +136,7 @@ impl GpuContext {
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
             software_step_cap: true,
+            dispatches: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -373,6 +376,7 @@ impl GpuContext {
                 pass.dispatch_workgroups(groups, 1, 1);
             }
             self.queue.submit([enc.finish()]);
+            self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let last = k + steps - 1;
             // Every dispatch is checked: each rollout either took all its steps or went
             // non-finite. (llvmpipe silently ends an invocation after ~65535 loop iterations;

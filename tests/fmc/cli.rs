@@ -358,3 +358,51 @@ fn check_explains_the_paper_topology() {
         assert!(s.contains(needle), "check output lacks {needle:?}:\n{s}");
     }
 }
+
+#[test]
+fn fmc_bench_reports_rates_for_each_backend_it_ran() {
+    // A functional check of the command (figures are benchmarks, never asserted): the JSON has
+    // one row per backend with consistent fields, and bad sizes are refused.
+    let o = fmc(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--rollouts",
+        "8",
+        "--steps",
+        "20",
+        "--repeats",
+        "3",
+        "--format",
+        "json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(d["scenario"]["uavs"], 5);
+    assert_eq!(d["scenario"]["obstacles"], 2);
+    let r = &d["results"][0];
+    assert_eq!(r["runs"], 3);
+    assert_eq!(r["agent_steps_per_run"], 5.0 * 20.0 * 8.0);
+    let a = &r["agent_steps_per_s"];
+    assert!(
+        a["min"].as_f64().unwrap() <= a["median"].as_f64().unwrap()
+            && a["median"].as_f64().unwrap() <= a["max"].as_f64().unwrap()
+    );
+    let o = fmc(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--uavs",
+        "12",
+        "--rollouts",
+        "4",
+        "--steps",
+        "10",
+        "--repeats",
+        "1",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("12 UAVs, 24 edges"));
+    let o = fmc(&["bench", "--uavs", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--uavs"));
+}
