@@ -8,6 +8,7 @@ pub mod analytics;
 pub mod app;
 pub mod backend;
 pub mod bench;
+pub mod claims;
 pub mod config;
 pub mod error;
 pub mod gpu;

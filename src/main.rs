@@ -171,6 +171,21 @@ enum Command {
         #[arg(long, value_enum, default_value = "table")]
         format: FormatArg,
     },
+    /// Measure the paper's Section V claims under each NSB reading and print them as Markdown.
+    #[command(
+        after_help = "Example (how docs/validation.md is made):\n  fmc claims --rollouts 100 --out docs/validation.md"
+    )]
+    Claims {
+        /// Rollouts per scenario and reading.
+        #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(2..))]
+        rollouts: u32,
+        /// CPU threads [default: all cores].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+        /// Write the Markdown to this file instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -223,6 +238,25 @@ fn main() -> ExitCode {
             app::run(&opts).map(|r| r.text)
         })(),
         Command::Check { file } => app::check(&file),
+        Command::Claims {
+            rollouts,
+            threads,
+            out,
+        } => fmc::claims::claims(&fmc::claims::ClaimsOptions {
+            rollouts,
+            threads: threads.map(|t| t as usize),
+        })
+        .and_then(|md| match out {
+            None => Ok(md),
+            Some(path) => fmc::output::write_atomic(&path, |f| {
+                use std::io::Write as _;
+                f.write_all(md.as_bytes()).map_err(|e| fmc::Error::Write {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })
+            })
+            .map(|()| format!("wrote {}\n", path.display())),
+        }),
         Command::Bench {
             backend,
             uavs,

@@ -406,3 +406,34 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--uavs"));
 }
+
+#[test]
+fn fmc_claims_measures_every_claim_under_every_reading() {
+    // Two rollouts keep it short; the outcome is whatever the model gives (docs/validation.md
+    // holds the 100-rollout table), so only the structure is checked here.
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("v.md");
+    let o = fmc(&["claims", "--rollouts", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(&out).unwrap();
+    for needle in [
+        "| repulsive |",
+        "| domain |",
+        "| all |",
+        "| on |",
+        "| off |",
+        "Claim 3",
+        "of 2 |",
+    ] {
+        assert!(md.contains(needle), "{needle:?} missing:\n{md}");
+    }
+    for line in md
+        .lines()
+        .filter(|l| l.starts_with("| repulsive") || l.starts_with("| on"))
+    {
+        assert!(
+            line.contains("holds") || line.contains("does not hold") || line.contains("partly"),
+            "{line}"
+        );
+    }
+}
