@@ -19,8 +19,10 @@ pub struct BenchOptions {
     pub cpu: bool,
     /// Run the GPU path (any adapter, software included).
     pub gpu: bool,
-    /// UAVs (5: the paper scenario; otherwise a wedge with a bidirectional ring).
+    /// UAVs (5 with the ring default: the paper scenario; otherwise a wedge, `[formation.shape]`).
     pub uavs: usize,
+    /// Topology of a generated formation (`ring`, `k-nearest`, `tree`, `random-spanning`, `complete`).
+    pub topology: String,
     /// Random spheres ahead of the formation.
     pub obstacles: u32,
     /// Rollouts per batch.
@@ -45,35 +47,13 @@ pub fn bench_config(o: &BenchOptions) -> String {
         o.steps as f64 * dt,
         o.rollouts
     );
-    if o.uavs == 5 {
+    if o.uavs == 5 && o.topology == "paper" {
         t.push_str("[formation]\npreset = \"paper\"\n");
     } else {
-        // A wedge: UAV 1 leads, then pairs 6 m back and 6 m out per row; a bidirectional ring.
-        let offsets: Vec<String> = (0..o.uavs)
-            .map(|k| {
-                let row = k.div_ceil(2) as f64;
-                let side = if k % 2 == 1 { 1.0 } else { -1.0 };
-                format!(
-                    "[{}, {}, 0.0]",
-                    -6.0 * row,
-                    if k == 0 { 0.0 } else { side * 6.0 * row }
-                )
-            })
-            .collect();
-        let edges: Vec<String> = (0..o.uavs)
-            .flat_map(|k| {
-                let j = (k + 1) % o.uavs;
-                [
-                    format!("{{ from = {}, to = {} , weight = 1.0 }}", j + 1, k + 1),
-                    format!("{{ from = {}, to = {} , weight = 1.0 }}", k + 1, j + 1),
-                ]
-            })
-            .collect();
         let _ = write!(
             t,
-            "[formation]\noffsets_m = [{}]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nedges = [{}]\n[iapf]\nk = \"auto\"\n",
-            offsets.join(", "),
-            edges.join(", ")
+            "[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {} }}\ntopology = {{ kind = \"{}\" }}\nallow_disconnected = true\n[iapf]\nk = \"auto\"\n",
+            o.uavs, o.topology
         );
     }
     let _ = write!(

@@ -145,6 +145,12 @@ pub struct FormationSection {
     pub initial_pitch_deg: f64,
     /// Accept a graph without a directed spanning tree.
     pub allow_disconnected: bool,
+    /// A generated shape (sets `offsets_m`); excludes `preset` and `offsets_m`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shape: Option<crate::formation::ShapeSpec>,
+    /// A generated topology (sets `edges`); excludes `preset` and `edges`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub topology: Option<crate::formation::TopologySpec>,
 }
 
 impl Default for FormationSection {
@@ -159,6 +165,8 @@ impl Default for FormationSection {
             initial_heading_deg: 45.0,
             initial_pitch_deg: 0.0,
             allow_disconnected: false,
+            shape: None,
+            topology: None,
         }
     }
 }
@@ -843,6 +851,51 @@ impl RunConfig {
     /// configuration can be written out and read back to the same run.
     pub fn resolve(mut self) -> std::result::Result<Self, Invalid> {
         let f = &mut self.formation;
+        if let Some(s) = f.shape.take() {
+            if f.preset.is_some() || f.offsets_m.is_some() {
+                return Err(invalid(
+                    "formation.shape",
+                    "cannot be given together with formation.preset or formation.offsets_m; keep one",
+                ));
+            }
+            if s.count == 0 || s.count > 100_000 {
+                return Err(invalid(
+                    "formation.shape.count",
+                    format!("must be in 1 ..= 100000, got {}", s.count),
+                ));
+            }
+            if !(s.spacing_m.is_finite() && s.spacing_m > 0.0) {
+                return Err(invalid(
+                    "formation.shape.spacing_m",
+                    format!("must be > 0, got {}", s.spacing_m),
+                ));
+            }
+            f.offsets_m = Some(crate::formation::offsets(&s));
+        }
+        if let Some(t) = f.topology.take() {
+            if f.preset.is_some() || f.edges.is_some() {
+                return Err(invalid(
+                    "formation.topology",
+                    "cannot be given together with formation.preset or formation.edges; keep one",
+                ));
+            }
+            if !(t.weight.is_finite() && t.weight > 0.0) {
+                return Err(invalid(
+                    "formation.topology.weight",
+                    format!("must be > 0, got {}", t.weight),
+                ));
+            }
+            if t.k == 0 {
+                return Err(invalid("formation.topology.k", "must be ≥ 1"));
+            }
+            let offsets = f.offsets_m.as_ref().ok_or_else(|| {
+                invalid(
+                    "formation.topology",
+                    "needs the offsets: give formation.shape or formation.offsets_m",
+                )
+            })?;
+            f.edges = Some(crate::formation::edges(&t, offsets));
+        }
         if let Some(p) = f.preset.take() {
             for (given, key) in [
                 (f.offsets_m.is_some(), "formation.offsets_m"),

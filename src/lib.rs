@@ -11,6 +11,7 @@ pub mod bench;
 pub mod claims;
 pub mod config;
 pub mod error;
+pub mod formation;
 pub mod gpu;
 pub mod metrics;
 pub mod output;

@@ -146,9 +146,14 @@ enum Command {
         /// Which backends.
         #[arg(long, value_enum, default_value = "all")]
         backend: BenchBackendArg,
-        /// UAVs: 5 is the paper scenario, any other count a wedge with a bidirectional ring.
+        /// UAVs: with --topology paper (the default) and 5 UAVs the paper scenario; otherwise a
+        /// wedge of this many UAVs.
         #[arg(long, default_value_t = 5)]
         uavs: usize,
+        /// Topology of a generated wedge: ring, k-nearest, tree, random-spanning, complete
+        /// [default: paper for 5 UAVs, else ring].
+        #[arg(long)]
+        topology: Option<String>,
         /// Random spheres ahead of the formation.
         #[arg(long, default_value_t = 2)]
         obstacles: u32,
@@ -260,6 +265,7 @@ fn main() -> ExitCode {
         Command::Bench {
             backend,
             uavs,
+            topology,
             obstacles,
             rollouts,
             steps,
@@ -268,6 +274,7 @@ fn main() -> ExitCode {
             threads,
             format,
         } => fmc::bench::bench(&fmc::bench::BenchOptions {
+            topology: topology.unwrap_or_else(|| if uavs == 5 { "paper".into() } else { "ring".into() }),
             cpu: backend != BenchBackendArg::Gpu,
             gpu: backend != BenchBackendArg::Cpu,
             uavs,

@@ -43,6 +43,9 @@ pub enum Stream {
     /// Randomized obstacles (jitter, random spheres, velocities), per rollout: counter
     /// `[rollout, obstacle << 4 | draw]`.
     Obstacles = 3,
+    /// Random topologies (`random-spanning`): key of point 0 under the topology's own seed,
+    /// counter `[uav, 0]`.
+    Topology = 4,
 }
 
 /// Counter word 1 marker used only to derive keys, never as a drawing counter of a stream.

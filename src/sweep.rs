@@ -138,12 +138,16 @@ pub fn parse(text: &str, file: &str, o: Overrides) -> std::result::Result<Study,
         message,
     };
     // The schema: every path of a fully written configuration.
+    // Keys written in the file count too: generated sections (formation.shape, .topology) are
+    // consumed by resolution and so absent from the resolved configuration.
     let schema: toml::Table = toml::Table::try_from(&base).expect("a config serializes");
+    let mut raw: toml::Table = toml::from_str(text).expect("parsed above");
+    raw.remove("sweep");
     let mut paths = Vec::new();
     leaves(&schema, "", &mut paths);
-    let raw: toml::Table = toml::from_str(text).expect("parsed above");
-    let mut raw = raw;
-    raw.remove("sweep");
+    leaves(&raw, "", &mut paths);
+    paths.sort();
+    paths.dedup();
 
     let mut sample: Option<String> = None;
     let mut samples: Option<u32> = None;
@@ -176,7 +180,7 @@ pub fn parse(text: &str, file: &str, o: Overrides) -> std::result::Result<Study,
                         "cannot be swept (lists of tables and the name are not sweep keys)".into(),
                     ));
                 }
-                let current = lookup(&schema, key);
+                let current = lookup(&schema, key).or_else(|| lookup(&raw, key));
                 let axis = match v {
                     toml::Value::Array(list) => {
                         if list.is_empty() {

@@ -437,3 +437,43 @@ fn fmc_claims_measures_every_claim_under_every_reading() {
         );
     }
 }
+
+#[test]
+fn generated_formations_run_and_their_size_can_be_swept() {
+    // sweeps/formation-size.toml, shortened: 4 wedge sizes with a ring, 2 rollouts of 2 s.
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo("sweeps/formation-size.toml"))
+        .unwrap()
+        .replace("duration_s = 60.0", "duration_s = 2.0")
+        .replace("rollouts = 100", "rollouts = 2");
+    let file = tmp.path().join("fs.toml");
+    std::fs::write(&file, text).unwrap();
+    let out = tmp.path().join("o");
+    let o = fmc(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (u, _) = read_table(&out, "uavs");
+    let rows: usize = u.iter().map(|b| b.num_rows()).sum();
+    assert_eq!(
+        rows,
+        2 * (5 + 10 + 20 + 50),
+        "one uavs row per rollout and UAV at every size"
+    );
+    // A shape together with explicit offsets is refused at its line.
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        "name = \"b\"\n[formation]\noffsets_m = [[0.0, 0.0, 0.0], [-6.0, 6.0, 0.0]]\nshape = { kind = \"line\", count = 2 }\ntopology = { kind = \"ring\" }\n",
+    )
+    .unwrap();
+    let o = fmc(&["check", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("formation.shape"));
+}
