@@ -34,6 +34,20 @@ impl From<PrecisionArg> for Precision {
     }
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum PlotKindArg {
+    /// Top view and altitude of a traced rollout (Figs. 12-13).
+    Trajectories,
+    /// Neighbour distances with d_min, r1, r2 (Fig. 10).
+    Separations,
+    /// Formation error over time.
+    FormationError,
+    /// Speed, pitch, heading over time (Figs. 9, 11).
+    Speed,
+    /// Mean control effort per UAV.
+    Effort,
+}
+
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum BenchBackendArg {
     Cpu,
@@ -191,6 +205,35 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Draw a chart of a dataset into a PNG or SVG file.
+    #[command(
+        after_help = "Examples:\n  fmc plot results/paper --kind trajectories --out paper-top.png\n  fmc plot results/paper --kind separations --out fig10.svg"
+    )]
+    Plot {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// What to draw.
+        #[arg(long, value_enum)]
+        kind: PlotKindArg,
+        /// Output file, .png or .svg.
+        #[arg(long)]
+        out: PathBuf,
+        /// Sweep point.
+        #[arg(long, default_value_t = 0)]
+        point: u32,
+        /// Rollout (a traced one) for the time-series kinds.
+        #[arg(long, default_value_t = 0)]
+        rollout: u32,
+    },
+    /// Write one self-contained HTML report (configuration, statistics, plots) of a dataset.
+    #[command(after_help = "Example:\n  fmc report results/paper   # writes results/paper/report.html")]
+    Report {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// Output file [default: DIR/report.html].
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -243,6 +286,26 @@ fn main() -> ExitCode {
             app::run(&opts).map(|r| r.text)
         })(),
         Command::Check { file } => app::check(&file),
+        Command::Report { dir, out } => {
+            fmc::report::report(&dir, out.as_deref()).map(|p| format!("wrote {}\n", p.display()))
+        }
+        Command::Plot {
+            dir,
+            kind,
+            out,
+            point,
+            rollout,
+        } => {
+            use fmc::plot::Kind;
+            let kind = match kind {
+                PlotKindArg::Trajectories => Kind::Trajectories,
+                PlotKindArg::Separations => Kind::Separations,
+                PlotKindArg::FormationError => Kind::FormationError,
+                PlotKindArg::Speed => Kind::Speed,
+                PlotKindArg::Effort => Kind::Effort,
+            };
+            fmc::plot::plot(&dir, kind, point, rollout, &out).map(|()| format!("wrote {}\n", out.display()))
+        }
         Command::Claims {
             rollouts,
             threads,

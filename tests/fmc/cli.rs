@@ -477,3 +477,176 @@ fn generated_formations_run_and_their_size_can_be_swept() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("formation.shape"));
 }
+
+#[test]
+fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = short_paper(tmp.path(), 4.0, 3);
+    let out = tmp.path().join("d");
+    assert!(
+        fmc(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "-q"
+        ])
+        .status
+        .success()
+    );
+    let d = out.to_str().unwrap();
+    for kind in [
+        "trajectories",
+        "separations",
+        "formation-error",
+        "speed",
+        "effort",
+    ] {
+        let png = tmp.path().join(format!("{kind}.png"));
+        let svg = tmp.path().join(format!("{kind}.svg"));
+        for f in [&png, &svg] {
+            let o = fmc(&["plot", d, "--kind", kind, "--out", f.to_str().unwrap()]);
+            assert!(
+                o.status.success(),
+                "{kind}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+        let b = std::fs::read(&png).unwrap();
+        assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{kind}: not a PNG");
+        let (w, h) = (
+            u32::from_be_bytes(b[16..20].try_into().unwrap()),
+            u32::from_be_bytes(b[20..24].try_into().unwrap()),
+        );
+        assert_eq!((w, h), (1000, 700), "{kind}");
+        // Not blank: a blank 1000 × 700 white PNG compresses to a few kB.
+        assert!(b.len() > 20_000, "{kind}: {} bytes", b.len());
+        let s = std::fs::read_to_string(&svg).unwrap();
+        assert!(
+            s.contains("width=\"1000\"") && s.contains("height=\"700\""),
+            "{kind}"
+        );
+        assert!(
+            s.contains("<polyline") || s.contains("<rect"),
+            "{kind}: nothing drawn"
+        );
+    }
+    // Bad requests: exit 2 with the reason.
+    let o = fmc(&[
+        "plot",
+        d,
+        "--kind",
+        "speed",
+        "--out",
+        tmp.path().join("x.jpg").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains(".svg or .png"));
+    let o = fmc(&[
+        "plot",
+        d,
+        "--kind",
+        "speed",
+        "--rollout",
+        "2",
+        "--out",
+        tmp.path().join("x.png").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no trace of point 0, rollout 2"));
+}
+
+/// Chromium for the report test: CI installs it; elsewhere a missing one is a loud SKIP.
+fn chromium() -> Option<&'static str> {
+    for c in ["/usr/bin/chromium", "/usr/bin/chromium-browser"] {
+        if Path::new(c).exists() {
+            return Some(c);
+        }
+    }
+    if std::env::var_os("CI").is_some() {
+        panic!("chromium is missing under CI: scripts/install-test-deps installs it");
+    }
+    eprintln!("\n!!!!! SKIPPED the browser test of fmc report: apt-get install chromium !!!!!\n");
+    None
+}
+
+#[test]
+fn the_report_is_self_contained_and_renders_in_a_real_browser() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = short_paper(tmp.path(), 4.0, 3);
+    let out = tmp.path().join("d");
+    assert!(
+        fmc(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "-q"
+        ])
+        .status
+        .success()
+    );
+    let o = fmc(&["report", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let html_path = out.join("report.html");
+    let html = std::fs::read_to_string(&html_path).unwrap();
+    assert!(html.contains("<title>fmc report: paper</title>"));
+    assert_eq!(html.matches("<figure class=\"plot\"").count(), 5);
+    // Self-contained: nothing fetched from anywhere.
+    for bad in ["src=\"http", "href=\"http", "<link ", "@import", "url("] {
+        assert!(!html.contains(bad), "external reference {bad:?} in the report");
+    }
+    let Some(chrome) = chromium() else { return };
+    let url = format!("file://{}", html_path.display());
+    let flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--virtual-time-budget=5000",
+    ];
+    let profile = tmp.path().join("profile");
+    let user_dir = format!("--user-data-dir={}", profile.display());
+    // The DOM after load: the page's own check marks every chart laid out with a non-empty box.
+    let dom = Command::new(chrome)
+        .args(flags)
+        .arg(&user_dir)
+        .args(["--dump-dom", &url])
+        .output()
+        .unwrap();
+    let dom_text = String::from_utf8_lossy(&dom.stdout);
+    assert!(
+        dom_text.contains("data-rendered=\"ok\""),
+        "the page did not render its charts:\n{}",
+        String::from_utf8_lossy(&dom.stderr)
+    );
+    assert!(dom_text.contains("<title>fmc report: paper</title>"));
+    // A screenshot that is not blank.
+    let shot = tmp.path().join("shot.png");
+    let s = Command::new(chrome)
+        .args(flags)
+        .arg(&user_dir)
+        .args([
+            &format!("--screenshot={}", shot.display()),
+            "--window-size=1200,2000",
+            &url,
+        ])
+        .output()
+        .unwrap();
+    let png = std::fs::read(&shot)
+        .unwrap_or_else(|_| panic!("no screenshot: {}", String::from_utf8_lossy(&s.stderr)));
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(
+        png.len() > 30_000,
+        "screenshot of {} bytes looks blank",
+        png.len()
+    );
+}
