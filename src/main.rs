@@ -46,6 +46,10 @@ enum PlotKindArg {
     Speed,
     /// Mean control effort per UAV.
     Effort,
+    /// A metric over two swept keys (--x, --y).
+    Heatmap,
+    /// A metric over one swept key (--x) with its 95% band.
+    Line,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
@@ -224,6 +228,16 @@ enum Command {
         /// Rollout (a traced one) for the time-series kinds.
         #[arg(long, default_value_t = 0)]
         rollout: u32,
+        /// Swept key along x (heatmap, line).
+        #[arg(long)]
+        x: Option<String>,
+        /// Swept key along y (heatmap).
+        #[arg(long)]
+        y: Option<String>,
+        /// Metric of heatmap and line: p_collision, p_safety_violation, p_obstacle_hit, or
+        /// <metric>.<p1|p5|p50|p95> such as min_separation_m.p5.
+        #[arg(long, default_value = "p_collision")]
+        metric: String,
     },
     /// Write one self-contained HTML report (configuration, statistics, plots) of a dataset.
     #[command(after_help = "Example:\n  fmc report results/paper   # writes results/paper/report.html")]
@@ -295,6 +309,9 @@ fn main() -> ExitCode {
             out,
             point,
             rollout,
+            x,
+            y,
+            metric,
         } => {
             use fmc::plot::Kind;
             let kind = match kind {
@@ -303,8 +320,12 @@ fn main() -> ExitCode {
                 PlotKindArg::FormationError => Kind::FormationError,
                 PlotKindArg::Speed => Kind::Speed,
                 PlotKindArg::Effort => Kind::Effort,
+                PlotKindArg::Heatmap => Kind::Heatmap,
+                PlotKindArg::Line => Kind::Line,
             };
-            fmc::plot::plot(&dir, kind, point, rollout, &out).map(|()| format!("wrote {}\n", out.display()))
+            let axes = fmc::plot::Axes { x, y, metric };
+            fmc::plot::plot(&dir, kind, point, rollout, &axes, &out)
+                .map(|()| format!("wrote {}\n", out.display()))
         }
         Command::Claims {
             rollouts,

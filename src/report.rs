@@ -127,7 +127,7 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         if kind != Kind::Effort && !has_traces {
             continue;
         }
-        let svg = plot::render_svg(kind, dir, 0, 0)?;
+        let svg = plot::render_svg(kind, dir, 0, 0, &plot::Axes::default())?;
         let _ = writeln!(
             h,
             "<figure class=\"plot\" id=\"plot-{label}\">{svg}<figcaption>{label}</figcaption></figure>"

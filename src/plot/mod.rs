@@ -30,6 +30,22 @@ pub enum Kind {
     Speed,
     /// Mean control effort per UAV over all rollouts (bar chart).
     Effort,
+    /// A metric over two swept keys (`--x`, `--y`), one cell per combination.
+    Heatmap,
+    /// A metric over one swept key (`--x`) with its 95% band.
+    Line,
+}
+
+/// Which keys and metric the sweep kinds draw.
+#[derive(Clone, Debug, Default)]
+pub struct Axes {
+    /// Swept key (column of `rollouts/`) along x.
+    pub x: Option<String>,
+    /// Swept key along y (heat map).
+    pub y: Option<String>,
+    /// `p_collision`, `p_safety_violation`, `p_obstacle_hit`, or `<metric>.<p1|p5|p50|p95>`
+    /// such as `min_separation_m.p5`.
+    pub metric: String,
 }
 
 impl Kind {
@@ -214,9 +230,183 @@ fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<(
     Ok(())
 }
 
-fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, root: &Area) -> Result<()> {
+/// (value, low, high) of `metric` in one `fmc stats` group: a rate with its Wilson interval, or
+/// a quantile with the p5..p95 range of its metric as the band.
+fn metric_of(g: &serde_json::Value, metric: &str) -> Option<(f64, f64, f64)> {
+    if metric.starts_with("p_") {
+        let r = &g[metric];
+        return Some((r["p"].as_f64()?, r["lo"].as_f64()?, r["hi"].as_f64()?));
+    }
+    let (m, level) = metric.split_once('.')?;
+    let q = &g["quantiles"][m];
+    Some((q[level].as_f64()?, q["p5"].as_f64()?, q["p95"].as_f64()?))
+}
+
+fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
+    let flag = |f: &'static str, m: &str| Error::Flag {
+        flag: f,
+        message: m.to_string(),
+    };
+    let x = axes.x.clone().ok_or_else(|| {
+        flag(
+            "--x",
+            "the sweep kinds need --x KEY (a swept column, e.g. consensus.gamma)",
+        )
+    })?;
+    let mut by = vec![x.clone()];
+    if kind == Kind::Heatmap {
+        by.push(
+            axes.y
+                .clone()
+                .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
+        );
+    }
+    let doc: serde_json::Value = serde_json::from_str(&crate::analytics::stats(
+        dir,
+        &by,
+        crate::analytics::Format::Json,
+    )?)
+    .expect("stats JSON");
+    let groups = doc["groups"].as_array().cloned().unwrap_or_default();
+    let val = |g: &serde_json::Value| {
+        metric_of(g, &axes.metric).ok_or_else(|| {
+            flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))
+        })
+    };
+    let label = |v: &serde_json::Value| match v {
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    };
+    if kind == Kind::Line {
+        let mut pts = Vec::new();
+        for g in &groups {
+            let xv = g["group"][&x].as_f64().ok_or_else(|| {
+                flag(
+                    "--x",
+                    "a line chart needs a numeric key; use a heat map for strings",
+                )
+            })?;
+            pts.push((xv, val(g)?));
+        }
+        let xs = range(pts.iter().map(|p| p.0));
+        let ys = range(pts.iter().flat_map(|p| [p.1.1, p.1.2]));
+        let mut c = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "{} (band: {})",
+                    axes.metric,
+                    if axes.metric.starts_with("p_") {
+                        "95% Wilson"
+                    } else {
+                        "p5..p95"
+                    }
+                ),
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xs, ys)
+            .map_err(plot_err)?;
+        c.configure_mesh()
+            .x_desc(x.as_str())
+            .y_desc(axes.metric.as_str())
+            .draw()
+            .map_err(plot_err)?;
+        let band: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|p| (p.0, p.1.2))
+            .chain(pts.iter().rev().map(|p| (p.0, p.1.1)))
+            .collect();
+        c.draw_series([Polygon::new(band, BLUE.mix(0.2).filled())])
+            .map_err(plot_err)?;
+        c.draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.0, p.1.0)),
+            BLUE.stroke_width(2),
+        ))
+        .map_err(plot_err)?;
+        c.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1.0), 4, BLUE.filled())))
+            .map_err(plot_err)?;
+        return Ok(());
+    }
+    let y = by[1].clone();
+    let mut xv: Vec<serde_json::Value> = Vec::new();
+    let mut yv: Vec<serde_json::Value> = Vec::new();
+    for g in &groups {
+        for (list, k) in [(&mut xv, &x), (&mut yv, &y)] {
+            if !list.contains(&g["group"][k]) {
+                list.push(g["group"][k].clone());
+            }
+        }
+    }
+    let cells: Vec<(usize, usize, f64)> = groups
+        .iter()
+        .map(|g| {
+            let i = xv.iter().position(|v| *v == g["group"][&x]).expect("listed");
+            let j = yv.iter().position(|v| *v == g["group"][&y]).expect("listed");
+            val(g).map(|v| (i, j, v.0))
+        })
+        .collect::<Result<_>>()?;
+    let (lo, hi) = cells
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+            (a.min(c.2), b.max(c.2))
+        });
+    let mut c = ChartBuilder::on(root)
+        .caption(
+            format!("{}: blue {lo:.3} … red {hi:.3}", axes.metric),
+            ("sans-serif", 18),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0f64..xv.len() as f64, 0f64..yv.len() as f64)
+        .map_err(plot_err)?;
+    let (xl, yl) = (xv.clone(), yv.clone());
+    c.configure_mesh()
+        .disable_mesh()
+        .x_desc(x.as_str())
+        .y_desc(y.as_str())
+        .x_labels(xv.len() * 2 + 1)
+        .y_labels(yv.len() * 2 + 1)
+        .x_label_formatter(&|v| {
+            let k = v.floor() as usize;
+            if (v - k as f64 - 0.5).abs() < 1e-9 && k < xl.len() {
+                label(&xl[k])
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|v| {
+            let k = v.floor() as usize;
+            if (v - k as f64 - 0.5).abs() < 1e-9 && k < yl.len() {
+                label(&yl[k])
+            } else {
+                String::new()
+            }
+        })
+        .draw()
+        .map_err(plot_err)?;
+    for (i, j, v) in &cells {
+        let t = if hi > lo { (v - lo) / (hi - lo) } else { 0.5 };
+        let col = RGBColor((40.0 + 215.0 * t) as u8, 60, (255.0 - 215.0 * t) as u8);
+        let (x0, y0) = (*i as f64, *j as f64);
+        c.draw_series([Rectangle::new([(x0, y0), (x0 + 1.0, y0 + 1.0)], col.filled())])
+            .map_err(plot_err)?;
+        c.draw_series([Text::new(
+            format!("{v:.3}"),
+            (x0 + 0.4, y0 + 0.5),
+            ("sans-serif", 14).into_font().color(&WHITE),
+        )])
+        .map_err(plot_err)?;
+    }
+    Ok(())
+}
+
+fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Area) -> Result<()> {
     root.fill(&WHITE).map_err(plot_err)?;
     match kind {
+        Kind::Heatmap | Kind::Line => sweep_chart(kind, dir, axes, root),
         Kind::Trajectories => {
             let tr = read_trace(dir, point, rollout)?;
             let (top, alt) = root.split_horizontally(SIZE.0 / 2);
@@ -396,7 +586,7 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, root: &Area) -> Result
 }
 
 /// Draws `kind` for (point, rollout) of the dataset `dir` into `out` (.svg or .png).
-pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, out: &Path) -> Result<()> {
+pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, axes: &Axes, out: &Path) -> Result<()> {
     let ext = out
         .extension()
         .and_then(|e| e.to_str())
@@ -410,7 +600,7 @@ pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, out: &Path) -> Res
     if !dir.is_dir() {
         return Err(err(dir, "no such folder; give the folder `fmc run --out` wrote"));
     }
-    let svg = render_svg(kind, dir, point, rollout)?;
+    let svg = render_svg(kind, dir, point, rollout, axes)?;
     let bytes = if ext.as_deref() == Some("png") {
         svg_to_png(&svg)?
     } else {
@@ -426,11 +616,11 @@ pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, out: &Path) -> Res
 }
 
 /// The chart as SVG text.
-pub fn render_svg(kind: Kind, dir: &Path, point: u32, rollout: u32) -> Result<String> {
+pub fn render_svg(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes) -> Result<String> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
-        draw(kind, dir, point, rollout, &root)?;
+        draw(kind, dir, point, rollout, axes, &root)?;
         root.present().map_err(plot_err)?;
     }
     Ok(svg)

@@ -650,3 +650,93 @@ fn the_report_is_self_contained_and_renders_in_a_real_browser() {
         png.len()
     );
 }
+
+#[test]
+fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("g.toml");
+    std::fs::write(
+        &file,
+        "name = \"g\"\n[run]\nduration_s = 2.0\nrollouts = 6\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[sweep]\n\"consensus.gamma\" = [1.5, 3.0]\n\"nsb.active_set\" = [\"repulsive\", \"domain\"]\n",
+    )
+    .unwrap();
+    let out = tmp.path().join("d");
+    assert!(
+        fmc(&[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "-q"
+        ])
+        .status
+        .success()
+    );
+    let d = out.to_str().unwrap();
+    for (args, name) in [
+        (
+            vec![
+                "--kind",
+                "heatmap",
+                "--x",
+                "consensus.gamma",
+                "--y",
+                "nsb.active_set",
+                "--metric",
+                "min_separation_m.p50",
+            ],
+            "hm",
+        ),
+        (vec!["--kind", "line", "--x", "consensus.gamma"], "line"),
+    ] {
+        for ext in ["png", "svg"] {
+            let f = tmp.path().join(format!("{name}.{ext}"));
+            let mut a = vec!["plot", d];
+            a.extend_from_slice(&args);
+            a.extend_from_slice(&["--out", f.to_str().unwrap()]);
+            let o = fmc(&a);
+            assert!(
+                o.status.success(),
+                "{name}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            let b = std::fs::read(&f).unwrap();
+            if ext == "png" {
+                assert_eq!(
+                    (
+                        u32::from_be_bytes(b[16..20].try_into().unwrap()),
+                        u32::from_be_bytes(b[20..24].try_into().unwrap())
+                    ),
+                    (1000, 700)
+                );
+                assert!(b.len() > 10_000, "{name}: {} bytes", b.len());
+            } else {
+                let s = String::from_utf8(b).unwrap();
+                assert!(s.contains("width=\"1000\"") && (s.contains("<rect") || s.contains("<polyline")));
+            }
+        }
+    }
+    // A string key on a line chart, a missing --y, an unknown metric: exit 2.
+    for (args, needle) in [
+        (vec!["--kind", "line", "--x", "nsb.active_set"], "numeric key"),
+        (vec!["--kind", "heatmap", "--x", "consensus.gamma"], "--y"),
+        (
+            vec!["--kind", "line", "--x", "consensus.gamma", "--metric", "speed"],
+            "not a metric",
+        ),
+    ] {
+        let f = tmp.path().join("bad.svg");
+        let mut a = vec!["plot", d];
+        a.extend_from_slice(&args);
+        a.extend_from_slice(&["--out", f.to_str().unwrap()]);
+        let o = fmc(&a);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains(needle),
+            "{needle}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
