@@ -50,8 +50,10 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
         ov,
     )?;
     let aux = sweep::parse(
-        &format!("{AVOID}\n[sweep]\n\"obstacle_field.aux\" = [true, false]\n"),
-        "sweeps/paper-obstacles-avoid.toml + [sweep] obstacle_field.aux",
+        &format!(
+            "{AVOID}\n[sweep]\n\"nsb.active_set\" = [\"repulsive\", \"domain\", \"all\"]\n\"obstacle_field.aux\" = [true, false]\n"
+        ),
+        "sweeps/paper-obstacles-avoid.toml + [sweep] nsb.active_set × obstacle_field.aux",
         ov,
     )?;
     let mut md = String::new();
@@ -127,61 +129,73 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
         "\nThe paper reports 4.8 s with its 6-DOF model; ours is the point-mass model of MODEL.md section 7.\n"
     );
 
-    // Claims 3 and 4: the auxiliary term and the triangle after avoidance.
+    // Claims 3 and 4: the auxiliary term and the triangle after avoidance, under each reading.
     let _ = writeln!(
         md,
         "## The auxiliary term gives larger obstacle clearance (Fig. 14); the triangle is kept after avoidance\n\n\
-         | aux term | P(obstacle hit) | clearance p5 m | clearance p50 m | final formation error p95 m | claim 4 (p95 < {TRIANGLE_KEPT_M} m) |\n|---|---|---|---|---|---|"
+         | NSB reading | aux term | P(obstacle hit) | clearance p5 m | clearance p50 m | final formation error p95 m | claim 4 (p95 < {TRIANGLE_KEPT_M} m) |\n|---|---|---|---|---|---|---|"
     );
-    let mut p50 = Vec::new();
-    for p in &aux.points {
-        let res = run_point(p, &pool);
-        let hits = res.iter().filter(|r| r.rollout.obstacle_hits > 0).count() as u64;
-        let (lo, hi) = wilson(hits, res.len() as u64);
-        let cl = sorted(
-            &res.iter()
-                .map(|r| r.rollout.min_obstacle_clearance_m.unwrap_or(f64::NAN))
-                .collect::<Vec<_>>(),
-        );
-        let fe = sorted(
-            &res.iter()
-                .map(|r| r.rollout.formation_error_final_m)
-                .collect::<Vec<_>>(),
-        );
-        p50.push((quantile_sorted(&cl, 0.5), quantile_ci(&cl, 0.5)));
-        let _ = writeln!(
-            md,
-            "| {} | {hits}/{} [{lo:.3}, {hi:.3}] | {} | {} | {} | {} |",
-            if sweep::show(&p.values[0].1) == "true" {
-                "on"
-            } else {
-                "off"
-            },
-            res.len(),
-            pct(&cl, 0.05),
-            pct(&cl, 0.5),
-            pct(&fe, 0.95),
-            if quantile_sorted(&fe, 0.95) < TRIANGLE_KEPT_M {
-                "holds"
-            } else {
-                "does not hold"
-            },
-        );
+    // Points come as (reading, aux on), (reading, aux off) for each reading in turn.
+    let mut verdicts = Vec::new();
+    for pair in aux.points.chunks(2) {
+        let mut p50 = Vec::new();
+        for p in pair {
+            let res = run_point(p, &pool);
+            let hits = res.iter().filter(|r| r.rollout.obstacle_hits > 0).count() as u64;
+            let (lo, hi) = wilson(hits, res.len() as u64);
+            let cl = sorted(
+                &res.iter()
+                    .map(|r| r.rollout.min_obstacle_clearance_m.unwrap_or(f64::NAN))
+                    .collect::<Vec<_>>(),
+            );
+            let fe = sorted(
+                &res.iter()
+                    .map(|r| r.rollout.formation_error_final_m)
+                    .collect::<Vec<_>>(),
+            );
+            p50.push((quantile_sorted(&cl, 0.5), quantile_ci(&cl, 0.5)));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {hits}/{} [{lo:.3}, {hi:.3}] | {} | {} | {} | {} |",
+                sweep::show(&p.values[0].1),
+                if sweep::show(&p.values[1].1) == "true" {
+                    "on"
+                } else {
+                    "off"
+                },
+                res.len(),
+                pct(&cl, 0.05),
+                pct(&cl, 0.5),
+                pct(&fe, 0.95),
+                if quantile_sorted(&fe, 0.95) < TRIANGLE_KEPT_M {
+                    "holds"
+                } else {
+                    "does not hold"
+                },
+            );
+        }
+        let verdict = if p50[0].1.0 > p50[1].1.1 {
+            "holds: the median clearance with the term is larger and the 95% intervals do not overlap"
+        } else if p50[0].0 > p50[1].0 {
+            "not shown: the median is larger with the term, but the 95% intervals overlap"
+        } else {
+            "does not hold: the median clearance is not larger with the term"
+        };
+        verdicts.push(format!(
+            "- {}: {verdict} ({:.1} m vs {:.1} m).",
+            sweep::show(&pair[0].values[0].1),
+            p50[0].0,
+            p50[1].0
+        ));
     }
-    let verdict = if p50[0].1.0 > p50[1].1.1 {
-        "holds: the median clearance with the term is larger and the 95% intervals do not overlap"
-    } else if p50[0].0 > p50[1].0 {
-        "not shown: the median is larger with the term, but the 95% intervals overlap"
-    } else {
-        "does not hold: the median clearance is not larger with the term"
-    };
     let _ = writeln!(
         md,
-        "\nClaim 3 (median clearance larger with the auxiliary term): {verdict} ({:.1} m vs {:.1} m).\n\n\
+        "\nClaim 3 (median clearance larger with the auxiliary term), by NSB reading:\n{}\n\n\
          With the paper's own obstacle gains (b_o = c_o = 0.1, `sweeps/paper-obstacles.toml`) the field is far too weak to turn \
          a UAV at 39 m/s and every rollout flies through both spheres (MODEL.md section 3); the comparison above uses gains that \
-         avoid (b_o = 1000, c_o = 100, found with the tool, see that file).",
-        p50[0].0, p50[1].0
+         avoid (b_o = 1000, c_o = 100, found with the tool, see that file). Each row is its own sweep point, so its rollouts \
+         draw their own initial jitter.",
+        verdicts.join("\n")
     );
     Ok(md)
 }

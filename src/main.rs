@@ -152,9 +152,9 @@ enum Command {
         /// Group by these columns of rollouts/ (repeatable) [default: point].
         #[arg(long)]
         by: Vec<String>,
-        /// Output format.
-        #[arg(long, value_enum, default_value = "table")]
-        format: FormatArg,
+        /// Output format [default: table on a terminal, json otherwise].
+        #[arg(long, value_enum)]
+        format: Option<FormatArg>,
     },
     /// Measure agent-steps per second of the step on the CPU and/or GPU (not a test).
     #[command(
@@ -373,7 +373,14 @@ fn main() -> ExitCode {
         Command::Stats { dir, by, format } => fmc::analytics::stats(
             &dir,
             &by,
-            match format {
+            match format.unwrap_or_else(|| {
+                use std::io::IsTerminal;
+                if std::io::stdout().is_terminal() {
+                    FormatArg::Table
+                } else {
+                    FormatArg::Json
+                }
+            }) {
                 FormatArg::Table => fmc::analytics::Format::Table,
                 FormatArg::Csv => fmc::analytics::Format::Csv,
                 FormatArg::Json => fmc::analytics::Format::Json,

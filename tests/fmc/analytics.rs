@@ -84,9 +84,23 @@ fn duckdb_pyarrow_and_polars_compute_what_fmc_stats_says() {
                 && q["p50"].as_f64().unwrap() <= q["p95"].as_f64().unwrap()
         );
     }
+    // Not a terminal (a pipe, as here): JSON by default, for programs.
+    let piped: serde_json::Value =
+        serde_json::from_slice(&fmc(&["stats", out.to_str().unwrap()]).stdout).unwrap();
+    assert_eq!(piped["groups"].as_array().unwrap().len(), 3);
     // The table and CSV forms carry the same groups.
-    let t =
-        String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--by", "consensus.gamma"]).stdout).unwrap();
+    let t = String::from_utf8(
+        fmc(&[
+            "stats",
+            out.to_str().unwrap(),
+            "--by",
+            "consensus.gamma",
+            "--format",
+            "table",
+        ])
+        .stdout,
+    )
+    .unwrap();
     assert!(t.contains("P(collision)") && t.lines().count() == 5, "{t}");
     let c = String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "csv"]).stdout).unwrap();
     assert_eq!(c.lines().count(), 4, "{c}");
