@@ -327,6 +327,14 @@ pub fn stats(dir: &Path, by: &[String], format: Format) -> Result<String> {
     })
 }
 
+/// A group value as a table or CSV cell (strings unquoted).
+pub fn cell(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        v => v.to_string(),
+    }
+}
+
 fn num(v: &Value) -> String {
     match v {
         Value::Number(n) => n.as_f64().map_or("-".into(), |x| format!("{x:.4}")),
@@ -363,13 +371,7 @@ fn csv(doc: &Value, by: &[String]) -> String {
         .join(",")
         + "\n";
     for g in doc["groups"].as_array().expect("groups") {
-        let mut row: Vec<String> = by
-            .iter()
-            .map(|k| match &g["group"][k] {
-                Value::String(s) => s.clone(),
-                v => v.to_string(),
-            })
-            .collect();
+        let mut row: Vec<String> = by.iter().map(|k| cell(&g["group"][k])).collect();
         row.push(g["rollouts"].to_string());
         for r in ["p_collision", "p_safety_violation", "p_obstacle_hit"] {
             for f in ["p", "lo", "hi"] {
@@ -437,13 +439,7 @@ fn table(doc: &Value, by: &[String]) -> String {
     rows.push(head);
     for g in doc["groups"].as_array().expect("groups") {
         let q = &g["quantiles"];
-        let mut row: Vec<String> = by
-            .iter()
-            .map(|k| match &g["group"][k] {
-                Value::String(s) => s.clone(),
-                v => v.to_string(),
-            })
-            .collect();
+        let mut row: Vec<String> = by.iter().map(|k| cell(&g["group"][k])).collect();
         row.push(g["rollouts"].to_string());
         row.push(rate(&g["p_collision"]));
         row.push(rate(&g["p_safety_violation"]));

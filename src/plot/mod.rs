@@ -199,6 +199,32 @@ fn color(k: usize) -> RGBColor {
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
+/// One line per UAV of columns (xcol, ycol) of the trace, with a legend.
+fn uav_lines<'a, 'b: 'a>(
+    c: &mut ChartContext<
+        'a,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    tr: &Trace,
+    xcol: usize,
+    ycol: usize,
+) -> Result<()> {
+    for (k, (u, s)) in tr.uav.iter().enumerate() {
+        let col = color(k);
+        c.draw_series(LineSeries::new(s.iter().map(|r| (r[xcol], r[ycol])), &col))
+            .map_err(plot_err)?
+            .label(format!("U{u}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    Ok(())
+}
+
 /// Time series of one column for every UAV on one panel.
 fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<()> {
     let xs = range(tr.uav.values().flatten().map(|r| r[0]));
@@ -215,19 +241,7 @@ fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<(
         .y_desc(y)
         .draw()
         .map_err(plot_err)?;
-    for (k, (u, s)) in tr.uav.iter().enumerate() {
-        let col_ = color(k);
-        c.draw_series(LineSeries::new(s.iter().map(|r| (r[0], r[col])), &col_))
-            .map_err(plot_err)?
-            .label(format!("U{u}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col_));
-    }
-    c.configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_err)?;
-    Ok(())
+    uav_lines(&mut c, tr, 0, col)
 }
 
 /// (value, low, high) of `metric` in one `fmc stats` group: a rate with its Wilson interval, or
@@ -273,10 +287,7 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
             flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))
         })
     };
-    let label = |v: &serde_json::Value| match v {
-        serde_json::Value::String(s) => s.clone(),
-        other => other.to_string(),
-    };
+    let label = crate::analytics::cell;
     if kind == Kind::Line {
         let mut pts = Vec::new();
         for g in &groups {
@@ -427,18 +438,7 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
                 .y_desc("y, m")
                 .draw()
                 .map_err(plot_err)?;
-            for (k, (u, s)) in tr.uav.iter().enumerate() {
-                let col = color(k);
-                c.draw_series(LineSeries::new(s.iter().map(|r| (r[1], r[2])), &col))
-                    .map_err(plot_err)?
-                    .label(format!("U{u}"))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
-            }
-            c.configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(plot_err)?;
+            uav_lines(&mut c, &tr, 1, 2)?;
             series(&alt, &tr, 3, "altitude", "z, m")
         }
         Kind::FormationError => {
