@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use serde_json::json;
 
-use crate::backend::{Precision, cpu};
+use crate::backend::{CpuKernel, Precision, cpu};
 use crate::config::{self, KSpec};
 use crate::error::{Error, Result};
 use crate::metrics::{RolloutRecord, Trace, UavRecord};
@@ -116,6 +116,8 @@ pub struct RunOptions {
     pub backend: BackendChoice,
     /// Float precision of the CPU path (the GPU path runs f32).
     pub precision: Precision,
+    /// Which CPU step (default: the vectorized one up to 64 UAVs).
+    pub cpu_kernel: CpuKernel,
     /// Worker threads (default: all cores).
     pub threads: Option<usize>,
     /// Replace an existing dataset folder.
@@ -325,6 +327,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     } else {
         opts.precision
     };
+    let kernel = opts.cpu_kernel.resolve(first.n);
     let backend_line = match &gpu {
         Some(ctx) => format!(
             "backend: gpu ({} via {}, driver {}{}, f32)",
@@ -338,7 +341,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             }
         ),
         None => format!(
-            "backend: cpu ({precision}, {threads} threads{})",
+            "backend: cpu ({precision}, {} kernel, {threads} threads{})",
+            kernel.as_str(),
             notes.first().map(|n| format!("; {n}")).unwrap_or_default()
         ),
     };
@@ -409,6 +413,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         "adapter": adapter,
         "backend_detail": backend_line,
         "precision": precision.as_str(),
+        "cpu_kernel": kernel.as_str(),
         "created_utc": utc_stamp(),
         "status": "running",
         "shard": shard.map(|s| json!({"index": s.index, "count": s.count})),
@@ -447,9 +452,13 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                     u.start, u.point
                 );
                 gpu = None;
-                pool.install(|| cpu::run_batch(plan, opts.precision, u.point, u.start..u.end))
+                pool.install(|| {
+                    cpu::run_batch_with(plan, opts.precision, opts.cpu_kernel, u.point, u.start..u.end)
+                })
             }
-            None => pool.install(|| cpu::run_batch(plan, opts.precision, u.point, u.start..u.end)),
+            None => pool.install(|| {
+                cpu::run_batch_with(plan, opts.precision, opts.cpu_kernel, u.point, u.start..u.end)
+            }),
         };
         let mut metadata: Vec<(String, String)> = vec![
             ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
@@ -466,6 +475,17 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         metadata.push((
             "fmc.backend".into(),
             results.first().map_or("cpu", |r| r.rollout.backend).into(),
+        ));
+        // The CPU step that produced the chunk ("none" for a GPU chunk).
+        let cpu_chunk = results.first().is_none_or(|r| r.rollout.backend == cpu::BACKEND);
+        metadata.push((
+            "fmc.cpu_kernel".into(),
+            if cpu_chunk {
+                opts.cpu_kernel.resolve(plan.n).as_str()
+            } else {
+                "none"
+            }
+            .into(),
         ));
         metadata.push((
             "fmc.precision".into(),

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use serde_json::json;
 
-use crate::backend::{Precision, cpu};
+use crate::backend::{CpuKernel, Precision, cpu};
 use crate::error::{Error, Result};
 use crate::gpu::runner::GpuContext;
 use crate::plan::Plan;
@@ -33,6 +33,8 @@ pub struct BenchOptions {
     pub repeats: usize,
     /// CPU precision.
     pub precision: Precision,
+    /// CPU steps to measure, one row each.
+    pub kernels: Vec<CpuKernel>,
     /// CPU threads.
     pub threads: Option<usize>,
     /// JSON instead of a table.
@@ -115,15 +117,22 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         }));
     };
     if o.cpu {
-        let time = || {
-            let t = Instant::now();
-            let r = pool.install(|| cpu::run_batch(&plan, o.precision, 0, 0..o.rollouts));
-            std::hint::black_box(r);
-            t.elapsed().as_secs_f64()
-        };
-        time();
-        let secs: Vec<f64> = (0..o.repeats).map(|_| time()).collect();
-        report(format!("cpu {} ({threads} threads)", o.precision), secs, None);
+        for &k in &o.kernels {
+            let k = k.resolve(plan.n);
+            let time = || {
+                let t = Instant::now();
+                let r = pool.install(|| cpu::run_batch_with(&plan, o.precision, k, 0, 0..o.rollouts));
+                std::hint::black_box(r);
+                t.elapsed().as_secs_f64()
+            };
+            time();
+            let secs: Vec<f64> = (0..o.repeats).map(|_| time()).collect();
+            report(
+                format!("cpu {} {} ({threads} threads)", o.precision, k.as_str()),
+                secs,
+                None,
+            );
+        }
     }
     if o.gpu {
         let ctx = GpuContext::new(true).map_err(|e| Error::Gpu {

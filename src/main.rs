@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use fmc::app;
-use fmc::backend::Precision;
+use fmc::backend::{CpuKernel, Precision};
 
 #[derive(Parser)]
 #[command(
@@ -31,6 +31,34 @@ impl From<PrecisionArg> for Precision {
             PrecisionArg::F32 => Precision::F32,
             PrecisionArg::F64 => Precision::F64,
         }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum CpuKernelArg {
+    /// The vectorized step up to 64 UAVs, the plain step above.
+    Auto,
+    /// The vectorized step: rollouts in SIMD lanes.
+    Lanes,
+    /// The plain step, one rollout at a time (the WGSL twin).
+    Plain,
+    /// Both, one after the other (`fmc bench` only).
+    All,
+}
+
+impl CpuKernelArg {
+    fn kernel(self, flag: &'static str) -> Result<CpuKernel, fmc::Error> {
+        Ok(match self {
+            CpuKernelArg::Auto => CpuKernel::Auto,
+            CpuKernelArg::Lanes => CpuKernel::Lanes,
+            CpuKernelArg::Plain => CpuKernel::Plain,
+            CpuKernelArg::All => {
+                return Err(fmc::Error::Flag {
+                    flag,
+                    message: "`all` is for `fmc bench`; pick auto, lanes or plain".into(),
+                });
+            }
+        })
     }
 }
 
@@ -100,6 +128,9 @@ enum Command {
         /// Float precision of the step; f64 is the reference.
         #[arg(long, value_enum, default_value = "f64")]
         precision: PrecisionArg,
+        /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 64 UAVs).
+        #[arg(long, value_enum, default_value = "auto")]
+        cpu_kernel: CpuKernelArg,
         /// Worker threads [default: all cores].
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
@@ -187,6 +218,9 @@ enum Command {
         /// Precision of the CPU path.
         #[arg(long, value_enum, default_value = "f32")]
         precision: PrecisionArg,
+        /// CPU step: auto (lanes up to 64 UAVs), lanes, plain, or all (lanes and plain).
+        #[arg(long, value_enum, default_value = "auto")]
+        cpu_kernel: CpuKernelArg,
         /// CPU threads [default: all cores].
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
@@ -271,6 +305,7 @@ fn main() -> ExitCode {
             seed,
             backend,
             precision,
+            cpu_kernel,
             threads,
             force,
             resume,
@@ -290,6 +325,7 @@ fn main() -> ExitCode {
                     BackendArg::Cpu => app::BackendChoice::Cpu,
                 },
                 precision: precision.into(),
+                cpu_kernel: cpu_kernel.kernel("--cpu-kernel")?,
                 threads: threads.map(|t| t as usize),
                 force,
                 resume,
@@ -355,9 +391,14 @@ fn main() -> ExitCode {
             steps,
             repeats,
             precision,
+            cpu_kernel,
             threads,
             format,
         } => fmc::bench::bench(&fmc::bench::BenchOptions {
+            kernels: match cpu_kernel {
+                CpuKernelArg::All => vec![CpuKernel::Lanes, CpuKernel::Plain],
+                k => vec![k.kernel("--cpu-kernel").expect("not all")],
+            },
             topology: topology.unwrap_or_else(|| if uavs == 5 { "paper".into() } else { "ring".into() }),
             cpu: backend != BenchBackendArg::Gpu,
             gpu: backend != BenchBackendArg::Cpu,

@@ -5,7 +5,7 @@
 use rayon::prelude::*;
 use std::ops::Range;
 
-use super::Precision;
+use super::{CpuKernel, Precision, lanes};
 use crate::metrics::{RolloutRecord, RolloutResult, Status, Trace, UavRecord};
 use crate::plan::{Model, Plan, RolloutEnv};
 use crate::step::fuse::fuse;
@@ -18,11 +18,26 @@ use crate::step::{Real, Terms, UavState, is_finite3, norm};
 /// Name in the `backend` column.
 pub const BACKEND: &str = "cpu";
 
-/// Runs rollouts `range` of sweep point `point` in parallel on the current rayon pool.
+/// Runs rollouts `range` of sweep point `point` in parallel on the current rayon pool, with the
+/// kernel [`CpuKernel::Auto`] picks.
 pub fn run_batch(plan: &Plan, precision: Precision, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
-    match precision {
-        Precision::F32 => run_typed::<f32>(plan, point, range),
-        Precision::F64 => run_typed::<f64>(plan, point, range),
+    run_batch_with(plan, precision, CpuKernel::Auto, point, range)
+}
+
+/// [`run_batch`] with a chosen kernel. Both kernels give equal results within the tolerance
+/// `docs/performance.md` states (not bit for bit: see [`super::lanes`]).
+pub fn run_batch_with(
+    plan: &Plan,
+    precision: Precision,
+    kernel: CpuKernel,
+    point: u32,
+    range: Range<u32>,
+) -> Vec<RolloutResult> {
+    match (precision, kernel.resolve(plan.n)) {
+        (Precision::F32, CpuKernel::Lanes) => lanes::run_typed::<f32>(plan, point, range),
+        (Precision::F64, CpuKernel::Lanes) => lanes::run_typed::<f64>(plan, point, range),
+        (Precision::F32, _) => run_typed::<f32>(plan, point, range),
+        (Precision::F64, _) => run_typed::<f64>(plan, point, range),
     }
 }
 

@@ -2,6 +2,7 @@
 //! every backend starts from [`crate::plan::Plan::initial_states`].
 
 pub mod cpu;
+pub mod lanes;
 
 use std::fmt;
 
@@ -28,5 +29,36 @@ impl Precision {
 impl fmt::Display for Precision {
     fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+/// Which CPU step runs the rollouts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CpuKernel {
+    /// [`CpuKernel::Lanes`] up to [`lanes::MAX_UAVS`] UAVs, [`CpuKernel::Plain`] above.
+    #[default]
+    Auto,
+    /// The vectorized step, rollouts in SIMD lanes ([`lanes`]).
+    Lanes,
+    /// The plain step, one rollout at a time, the WGSL twin ([`cpu::step`]).
+    Plain,
+}
+
+impl CpuKernel {
+    /// The kernel that runs a formation of `n` UAVs.
+    pub fn resolve(self, n: usize) -> CpuKernel {
+        match self {
+            CpuKernel::Auto if n <= lanes::MAX_UAVS => CpuKernel::Lanes,
+            CpuKernel::Auto => CpuKernel::Plain,
+            k => k,
+        }
+    }
+    /// "auto", "lanes" or "plain".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CpuKernel::Auto => "auto",
+            CpuKernel::Lanes => "lanes",
+            CpuKernel::Plain => "plain",
+        }
     }
 }

@@ -5,7 +5,7 @@
 //! counts once, at t = 0.
 
 use super::obstacle_terms::{obstacle_center, obstacle_geometry};
-use super::{Graph, Obstacle, Params, Real, UavState, dot, norm, sub};
+use super::{Graph, Obstacle, Params, Real, UavState, dot, is_finite3, norm, sub};
 
 /// Bit of a pair flag: below the collision distance.
 const BELOW_COLLISION: u8 = 1;
@@ -82,7 +82,32 @@ pub struct RolloutAcc<R> {
     pub pair_flags: Vec<u8>,
     /// Event flags per (UAV, obstacle).
     pub obstacle_flags: Vec<u8>,
+    /// How the all-pairs metrics find their pairs.
+    pub pairs: PairMethod,
+    /// Pairs (i < j) with a flag set after the last sample (kept by [`PairMethod::Grid`]).
+    pub flagged: Vec<(u32, u32)>,
+    /// Scratch of [`PairMethod::Grid`]: (cell, UAV) sorted by cell.
+    pub order: Vec<([i32; 3], u32)>,
+    /// Scratch of [`PairMethod::Grid`]: (cell, start, end) runs of `order`.
+    pub cells: Vec<([i32; 3], u32, u32)>,
 }
+
+/// How [`observe`] finds the pairs of its all-pairs metrics (min separation, collision and
+/// safety events). Both give the same accumulators bit for bit; a test holds that.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PairMethod {
+    /// Every pair, every sample: n(n − 1)/2 distances.
+    Direct,
+    /// A uniform grid (`docs/performance.md`): only pairs closer than h, where h is the largest
+    /// of the event thresholds and every UAV's running min separation, can change an
+    /// accumulator, and all of them lie in the same or neighbouring cells of size h. At the
+    /// first sample, where the running minima are still +∞, h is bounded by each UAV's
+    /// distance to the next UAV.
+    Grid,
+}
+
+/// Formations above this many UAVs use [`PairMethod::Grid`].
+pub const GRID_ABOVE_UAVS: usize = 32;
 
 impl<R: Real> RolloutAcc<R> {
     /// Fresh accumulators for n UAVs and m obstacles.
@@ -105,8 +130,146 @@ impl<R: Real> RolloutAcc<R> {
             uav: vec![UavAcc::default(); n],
             pair_flags: vec![0; n * n.saturating_sub(1) / 2],
             obstacle_flags: vec![0; n * m],
+            pairs: if n > GRID_ABOVE_UAVS {
+                PairMethod::Grid
+            } else {
+                PairMethod::Direct
+            },
+            flagged: Vec::new(),
+            order: Vec::new(),
+            cells: Vec::new(),
         }
     }
+
+    /// Fresh accumulators that find pairs with `method`.
+    pub fn with_pairs(n: usize, m: usize, method: PairMethod) -> Self {
+        Self {
+            pairs: method,
+            ..Self::new(n, m)
+        }
+    }
+}
+
+/// Index of pair (i, j), i < j, in the row-major upper triangle of n UAVs.
+#[inline(always)]
+fn pair_index(n: usize, i: usize, j: usize) -> usize {
+    i * (2 * n - i - 1) / 2 + (j - i - 1)
+}
+
+/// Folds pair (i, j), i < j, at distance d into the accumulators.
+#[inline(always)]
+fn fold_pair<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, pair: usize, i: usize, j: usize, d: R) {
+    acc.min_separation = acc.min_separation.min(d);
+    acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
+    acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
+    let f = &mut acc.pair_flags[pair];
+    acc.collisions += u32::from(event(f, BELOW_COLLISION, d < p.collision_distance));
+    acc.safety_violations += u32::from(event(f, BELOW_SAFETY, d < p.d_min));
+}
+
+/// The all-pairs metrics through a uniform grid of cell size h (see [`PairMethod::Grid`]).
+/// Returns false, doing nothing, when a position is not finite or the grid would not fit in
+/// 32-bit cell coordinates (the direct method then decides).
+fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<R>]) -> bool {
+    let n = s.len();
+    if n < 2 || !s.iter().all(|u| is_finite3(u.pos)) {
+        return false;
+    }
+    let thresholds = p.collision_distance.f64().max(p.d_min.f64());
+    let running = acc.uav.iter().map(|u| u.min_separation.f64()).fold(0.0, f64::max);
+    let h = if running.is_finite() {
+        thresholds.max(running)
+    } else {
+        // First sample: no running minimum yet. Any other UAV bounds a UAV's nearest
+        // neighbour distance; the next one in index order will do.
+        let d = |i: usize, j: usize| {
+            (0..3)
+                .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
+                .sum::<f64>()
+        };
+        let bound = (0..n).map(|i| d(i, (i + 1) % n)).fold(0.0, f64::max).sqrt();
+        thresholds.max(bound)
+    };
+    // The margin covers the rounding of a computed distance just under h.
+    let h = h * (1.0 + 1e-6) + 1e-9;
+    let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
+    if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
+        return false;
+    }
+    // UAVs sorted by cell (x, y, z): a column (x, y) is a run, its cells consecutive in z.
+    let mut order = std::mem::take(&mut acc.order);
+    order.clear();
+    order.extend(s.iter().enumerate().map(|(i, u)| {
+        let c = cell_of(u);
+        ([c[0] as i32, c[1] as i32, c[2] as i32], i as u32)
+    }));
+    order.sort_by_key(|a| a.0);
+    let mut cells = std::mem::take(&mut acc.cells);
+    cells.clear();
+    for (k, (c, _)) in order.iter().enumerate() {
+        match cells.last_mut() {
+            Some(last) if last.0 == *c => last.2 = k as u32 + 1,
+            _ => cells.push((*c, k as u32, k as u32 + 1)),
+        }
+    }
+    let mut flagged = std::mem::take(&mut acc.flagged);
+    let previously = flagged.clone();
+    flagged.clear();
+    let mut visit = |acc: &mut RolloutAcc<R>, a: u32, b: u32| {
+        let (ia, ib) = (order[a as usize].1, order[b as usize].1);
+        let (i, j) = if ia < ib {
+            (ia as usize, ib as usize)
+        } else {
+            (ib as usize, ia as usize)
+        };
+        let d = norm(sub(s[i].pos, s[j].pos));
+        let pair = pair_index(n, i, j);
+        fold_pair(acc, p, pair, i, j, d);
+        if acc.pair_flags[pair] != 0 {
+            flagged.push((i as u32, j as u32));
+        }
+    };
+    // Each unordered pair of cells once: a cell with itself and with its 13 neighbours that
+    // come after it in (x, y, z) order, found as runs of the columns (x, y + 1), (x + 1, y − 1),
+    // (x + 1, y), (x + 1, y + 1) and the cell (x, y, z + 1).
+    for &(c, start, end) in &cells {
+        for a in start..end {
+            for b in a + 1..end {
+                visit(acc, a, b);
+            }
+        }
+        let forward: [([i32; 3], i32); 5] = [
+            ([c[0], c[1], c[2] + 1], 1),
+            ([c[0], c[1] + 1, c[2] - 1], 3),
+            ([c[0] + 1, c[1] - 1, c[2] - 1], 3),
+            ([c[0] + 1, c[1], c[2] - 1], 3),
+            ([c[0] + 1, c[1] + 1, c[2] - 1], 3),
+        ];
+        for (first, span) in forward {
+            let mut k = cells.partition_point(|x| x.0 < first);
+            let last = [first[0], first[1], first[2] + span - 1];
+            while k < cells.len() && cells[k].0 <= last {
+                let (_, ns, ne) = cells[k];
+                for a in start..end {
+                    for b in ns..ne {
+                        visit(acc, a, b);
+                    }
+                }
+                k += 1;
+            }
+        }
+    }
+    // A pair flagged before and not met now is at d ≥ h: below no threshold. Folding it again
+    // is idempotent for a pair that was met, so refold them all.
+    for (i, j) in previously {
+        let (i, j) = (i as usize, j as usize);
+        let d = norm(sub(s[i].pos, s[j].pos));
+        fold_pair(acc, p, pair_index(n, i, j), i, j, d);
+    }
+    acc.flagged = flagged;
+    acc.order = order;
+    acc.cells = cells;
+    true
 }
 
 /// Sets `bit` in `flags` when `below`; returns true on a not-below → below transition.
@@ -154,18 +317,21 @@ pub fn observe<R: Real>(
 ) {
     let n = s.len();
     // All pairs (not only neighbours): separations and pair events.
-    let mut pair = 0;
-    for i in 0..n {
-        for j in i + 1..n {
-            let d = norm(sub(s[i].pos, s[j].pos));
-            acc.min_separation = acc.min_separation.min(d);
-            acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
-            acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
-            let f = &mut acc.pair_flags[pair];
-            acc.collisions += u32::from(event(f, BELOW_COLLISION, d < p.collision_distance));
-            acc.safety_violations += u32::from(event(f, BELOW_SAFETY, d < p.d_min));
-            pair += 1;
+    if !(acc.pairs == PairMethod::Grid && pairs_by_grid(acc, p, s)) {
+        let mut pair = 0;
+        let mut flagged = std::mem::take(&mut acc.flagged);
+        flagged.clear();
+        for i in 0..n {
+            for j in i + 1..n {
+                let d = norm(sub(s[i].pos, s[j].pos));
+                fold_pair(acc, p, pair, i, j, d);
+                if acc.pair_flags[pair] != 0 && acc.pairs == PairMethod::Grid {
+                    flagged.push((i as u32, j as u32));
+                }
+                pair += 1;
+            }
         }
+        acc.flagged = flagged;
     }
     // Obstacles: surface clearance and events.
     let m = obstacles.len();
@@ -229,5 +395,88 @@ mod tests {
             .map(|&b| u32::from(event(&mut f, BELOW_COLLISION, b)))
             .sum();
         assert_eq!(n, 3, "starting below counts once, then each re-entry");
+    }
+
+    /// Random formations (UAVs scattered in a box, a few metres apart) moving by a random walk
+    /// large enough that pairs cross the collision and safety distances both ways, and a
+    /// wedge of 1000: the grid and the direct method give the same accumulators at every
+    /// sample.
+    #[test]
+    fn grid_pairs_equal_direct_pairs_on_random_moving_formations() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let p = Params::<f64> {
+            d_min: 2.0,
+            collision_distance: 1.0,
+            ..Default::default()
+        };
+        let w = Windows {
+            final_from_step: 0,
+            settle_from_step: 0,
+        };
+        let mut events = 0;
+        for (n, side, jump) in [
+            (40usize, 15.0, 0.8),
+            (150, 30.0, 0.6),
+            (400, 40.0, 0.4),
+            (600, 2000.0, 1.5),
+        ] {
+            let g = Graph::<f64> {
+                n,
+                row_start: vec![0; n + 1],
+                src: vec![],
+                edge: vec![],
+            };
+            let mut s: Vec<UavState<f64>> = (0..n)
+                .map(|k| UavState {
+                    pos: if side > 1000.0 {
+                        // Two arms along −x and −y, 8 m apart along each: a wedge's layout.
+                        let along = -8.0 * (k / 2) as f64;
+                        let jitter = 0.5 * (uniform() - 0.5);
+                        if k % 2 == 0 {
+                            [along, jitter, 1000.0]
+                        } else {
+                            [jitter, along, 1000.0]
+                        }
+                    } else {
+                        [
+                            side * uniform(),
+                            side * uniform(),
+                            1000.0 + side * uniform() * 0.3,
+                        ]
+                    },
+                    vel: [35.0, 0.0, 0.0],
+                })
+                .collect();
+            let mut direct = RolloutAcc::with_pairs(n, 0, PairMethod::Direct);
+            let mut grid = RolloutAcc::with_pairs(n, 0, PairMethod::Grid);
+            let effort = vec![0.0; n];
+            for step in 0..60u64 {
+                observe(&mut direct, &p, &g, &[], &w, step, 0.0, &s, &effort);
+                observe(&mut grid, &p, &g, &[], &w, step, 0.0, &s, &effort);
+                let mut a = grid.clone();
+                a.pairs = PairMethod::Direct;
+                a.flagged.clear();
+                a.order.clear();
+                a.cells.clear();
+                assert_eq!(a, direct, "n {n}, step {step}");
+                for u in &mut s {
+                    for c in 0..3 {
+                        u.pos[c] += jump * (2.0 * uniform() - 1.0);
+                    }
+                }
+            }
+            events += direct.collisions + direct.safety_violations;
+            assert!(
+                direct.collisions > 0 || n == 600,
+                "n {n}: no collision events to compare"
+            );
+        }
+        assert!(events > 100, "only {events} events");
     }
 }

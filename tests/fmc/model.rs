@@ -214,3 +214,131 @@ fn losing_every_message_is_flying_with_no_neighbours_and_noise_makes_a_differenc
         base.formation_error_final_m
     );
 }
+
+/// Lane step vs plain step from the same states (`fmc::backend::lanes`): every position,
+/// velocity and ‖a‖ within the stated tolerance, in f32 and f64.
+fn lanes_match_plain<R: fmc::backend::lanes::wide::Fast>(
+    p: &fmc::plan::Plan,
+    states: &[Vec<UavState<f32>>],
+) -> f64 {
+    use fmc::backend::lanes::{step_states, wide::L};
+    // Tolerance, derived before measuring: both steps compute every distance, direction and
+    // branch condition with the same operations, so they take the same branches; they differ in
+    // exp/expm1 (polynomials within 2-3 ulp of libm, so g within ~8 ulp relative) and in the
+    // orders (32) (ratios instead of atan2/sin/cos: a few ulp of the speed, ≤ 46 m/s). The
+    // autopilot passes Δorder into v scaled by dt/τ = 0.04, so |Δv| stays at a few ulp of v_max.
+    // We allow 8 ε v_max for velocities (f32: 4.4e-5 m/s), that times dt plus 2 ulp for
+    // positions, and 2·8 ε v_max / τ for ‖a‖.
+    let m = p.model::<R>();
+    let dt = p.config.run.dt_s;
+    let eps = R::epsilon().f64();
+    let v_max = p.config.uav.v_max_mps;
+    let tol_v = 8.0 * eps * v_max;
+    let tol_a = 2.0 * tol_v / p.config.uav.tau_s;
+    let ulp = |x: f64| 2.0 * eps * x.abs();
+    let mut worst: f64 = 0.0;
+    for (g, group) in states.chunks(L).enumerate() {
+        let lanes: Vec<Vec<UavState<R>>> = group.iter().map(|s| to_precision(s)).collect();
+        let envs: Vec<_> = (0..group.len())
+            .map(|l| p.rollout_env::<R>(0, (g * L + l) as u32))
+            .collect();
+        let got = step_states(&m, &envs, 1, dt, &lanes);
+        for (l, (s_lane, e_lane)) in got.iter().enumerate() {
+            let mut s = lanes[l].clone();
+            let mut e = vec![R::zero(); p.n];
+            cpu::step(
+                &m,
+                &envs[l],
+                1,
+                dt,
+                &mut s,
+                &mut vec![Terms::default(); p.n],
+                &mut e,
+            );
+            for i in 0..p.n {
+                for c in 0..3 {
+                    for (what, a, b, tol) in [
+                        ("pos", s_lane[i].pos[c], s[i].pos[c], tol_v * dt),
+                        ("vel", s_lane[i].vel[c], s[i].vel[c], tol_v),
+                    ] {
+                        let (a, b) = (a.f64(), b.f64());
+                        let d = (a - b).abs();
+                        assert!(
+                            d <= tol + ulp(b),
+                            "{} state {} UAV {i} {what}[{c}]: lanes {a} plain {b} |Δ| {d:.2e} > {:.2e}",
+                            R::NAME,
+                            g * L + l,
+                            tol + ulp(b)
+                        );
+                        worst = worst.max(d / (tol + ulp(b)));
+                    }
+                }
+                let (a, b) = (e_lane[i].f64(), e[i].f64());
+                assert!(
+                    (a - b).abs() <= tol_a + ulp(b),
+                    "{} state {} UAV {i} ‖a‖: lanes {a} plain {b}",
+                    R::NAME,
+                    g * L + l
+                );
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn lane_step_equals_plain_step_on_random_and_edge_states() {
+    use fmc::verify::probe_states;
+    let base = "name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper-obstacles\"\n";
+    let moving = "[randomize]\nobstacle_velocity_sigma_mps = 5.0\n[randomize.random_obstacles]\ncount = 3\nradius_min_m = 3.0\nradius_max_m = 6.0\nalong_min_m = 5.0\nalong_max_m = 40.0\ncorridor_radius_m = 8.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
+    let link = "[randomize]\nlink_loss_probability = 0.3\nneighbour_position_sigma_m = 0.5\nneighbour_velocity_sigma_mps = 0.3\n";
+    for (name, extra) in [
+        ("paper-obstacles", ""),
+        ("moving and random obstacles", moving),
+        ("link loss and noise", link),
+        ("NSB over the domain", "[nsb]\nactive_set = \"domain\"\n"),
+        ("NSB over all neighbours", "[nsb]\nactive_set = \"all\"\n"),
+        (
+            "no NSB, no aux term",
+            "[nsb]\nenabled = false\n[obstacle_field]\naux = false\n",
+        ),
+        ("no inter-UAV IAPF", "[iapf]\nenabled = false\n"),
+    ] {
+        let p = plan(&format!("{base}{extra}"));
+        let n = p.n;
+        let mut states: Vec<Vec<UavState<f32>>> = probe_states(&p, 96).chunks(n).map(<[_]>::to_vec).collect();
+        // Hand-made: coincident UAVs, speeds at and beyond the band, pitched past the limit,
+        // at rest, and straight up.
+        let base_state = states[0].clone();
+        let u = &p.config.uav;
+        let mut coincident = base_state.clone();
+        coincident[1].pos = coincident[0].pos;
+        states.push(coincident);
+        for v in [
+            0.0,
+            u.v_min_mps - 0.5,
+            u.v_min_mps,
+            u.v_max_mps,
+            u.v_max_mps + 0.5,
+        ] {
+            for pitch in [0.0, u.theta_max_deg, u.theta_max_deg + 5.0, 90.0] {
+                let th = (pitch as f32).to_radians();
+                let mut s = base_state.clone();
+                for x in &mut s {
+                    x.vel = [v as f32 * th.cos(), 0.0, v as f32 * th.sin()];
+                }
+                states.push(s);
+            }
+        }
+        let w32 = lanes_match_plain::<f32>(&p, &states);
+        let w64 = lanes_match_plain::<f64>(&p, &states);
+        println!(
+            "{name}: {} states, largest |Δ| / tolerance: f32 {w32:.3}, f64 {w64:.3}",
+            states.len()
+        );
+        assert!(
+            w32 > 0.0,
+            "the f32 comparison saw no difference at all: is it comparing anything?"
+        );
+    }
+}

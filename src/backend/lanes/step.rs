@@ -1,0 +1,371 @@
+//! Stages 0-4 of [`crate::step`] for a group of `L` rollouts at once, lanes = rollouts,
+//! structure of arrays. The same formulas in the same order as the plain step; what differs:
+//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials, and the orders (32) are computed
+//! without atan2/sin/cos (the clamped pitch and heading written as ratios of components, see
+//! [`orders`]). Every `if` of the plain step is both sides and a select.
+
+use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
+use crate::config::ActiveSet;
+use crate::plan::Model;
+use crate::step::fuse::NSB_EPS;
+use crate::step::link::{Link, receive};
+use crate::step::{Params, Real, UavState};
+
+/// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
+#[derive(Clone, Copy, Debug)]
+pub struct LaneObstacle<R> {
+    /// Centre at t = 0, m.
+    pub center: V3<R>,
+    /// Centre at the time of the last sample ([`LaneEnv::move_obstacles`]), m.
+    pub now: V3<R>,
+    /// Radius, m.
+    pub radius: W<R>,
+    /// Velocity, m/s.
+    pub vel: V3<R>,
+}
+
+/// The state of a group: UAV i of lane l is `pos[i][c].0[l]`.
+#[derive(Clone, Debug)]
+pub struct LaneState<R> {
+    /// Positions, per UAV.
+    pub pos: Vec<V3<R>>,
+    /// Velocities, per UAV.
+    pub vel: Vec<V3<R>>,
+}
+
+impl<R: Real> LaneState<R> {
+    /// UAV states of lane `l`.
+    pub fn lane(&self, l: usize) -> Vec<UavState<R>> {
+        (0..self.pos.len())
+            .map(|i| UavState {
+                pos: self.pos[i].map(|w| w.0[l]),
+                vel: self.vel[i].map(|w| w.0[l]),
+            })
+            .collect()
+    }
+    /// Packs one state vector per lane.
+    pub fn pack(lanes: &[Vec<UavState<R>>; super::wide::L]) -> Self {
+        let n = lanes[0].len();
+        let get = |i: usize, f: &dyn Fn(&UavState<R>) -> [R; 3]| -> V3<R> {
+            std::array::from_fn(|c| W(std::array::from_fn(|l| f(&lanes[l][i])[c])))
+        };
+        Self {
+            pos: (0..n).map(|i| get(i, &|u| u.pos)).collect(),
+            vel: (0..n).map(|i| get(i, &|u| u.vel)).collect(),
+        }
+    }
+    /// Lanes whose every component is finite.
+    #[inline(always)]
+    pub fn finite(&self) -> Mask {
+        let mut ok = Mask::splat(true);
+        for v in self.pos.iter().chain(&self.vel) {
+            for w in v {
+                ok = ok.and(w.finite());
+            }
+        }
+        ok
+    }
+}
+
+/// What a group's step needs besides its state.
+#[derive(Clone, Debug)]
+pub struct LaneEnv<R> {
+    /// Obstacles.
+    pub obstacles: Vec<LaneObstacle<R>>,
+    /// Link model of each lane.
+    pub links: [Link<R>; super::wide::L],
+    /// Whether any lane's link draws (all lanes of a sweep point agree).
+    pub link_active: bool,
+}
+
+impl<R: Real> LaneEnv<R> {
+    /// Moves every obstacle's `now` to time t (once per sample, not once per UAV).
+    #[inline(always)]
+    pub fn move_obstacles(&mut self, t: R) {
+        for o in &mut self.obstacles {
+            o.now = add3(o.center, scale3(o.vel, W::splat(t)));
+        }
+    }
+}
+
+/// Per-UAV terms of stages 1-2 (scratch).
+#[derive(Clone, Copy, Debug)]
+pub struct LaneTerms<R> {
+    /// Σ V before saturation.
+    pub vt: V3<R>,
+    /// NSB Jacobian.
+    pub p: V3<R>,
+    /// Consensus acceleration.
+    pub af: V3<R>,
+}
+
+impl<R: Real> Default for LaneTerms<R> {
+    fn default() -> Self {
+        let z = [W::zero(); 3];
+        Self { vt: z, p: z, af: z }
+    }
+}
+
+/// Constants of the step derived once per run.
+#[derive(Clone, Copy, Debug)]
+pub struct Derived<R> {
+    inv_c: R,
+    e_min: R,
+    inv_oc: R,
+    oe_min: R,
+    inv_tau: R,
+    tan_theta: R,
+    sin_theta: R,
+    cos_theta: R,
+}
+
+impl<R: Real> Derived<R> {
+    /// From the parameters (the same roundings the plain step makes).
+    pub fn new(p: &Params<R>) -> Self {
+        let (s, c) = p.theta_max.sin_cos();
+        Self {
+            inv_c: R::one() / p.c,
+            e_min: (-p.d_min / p.c).exp(),
+            inv_oc: R::one() / p.oc,
+            oe_min: (-p.od_min / p.oc).exp(),
+            inv_tau: R::one() / p.tau,
+            tan_theta: p.theta_max.tan(),
+            sin_theta: s,
+            cos_theta: c,
+        }
+    }
+}
+
+#[inline(always)]
+fn splat<R: Real>(x: R) -> W<R> {
+    W::splat(x)
+}
+
+/// g(d; d_min, c) of [`crate::step::potential::g`] with one exponential: with
+/// q = e^{(d_min − d)/c}, e^{−d/c} = q · e^{−d_min/c} (`e_min`) and expm1 is q − 1 or its series.
+#[inline(always)]
+fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
+    let x = (splat(d_min) - d) * inv_c;
+    let q = x.exp();
+    let m = x.exp_m1_given(q);
+    q * e_min / (m * m)
+}
+
+/// [`crate::step::potential::iapf_magnitude`].
+#[inline(always)]
+fn iapf_magnitude<R: Fast>(d: W<R>, p: &Params<R>, dv: &Derived<R>, k: R, weight: R) -> W<R> {
+    let field = (g(d, p.d_min, dv.inv_c, dv.e_min) * p.b_over_c - d * k) * weight;
+    let in_d = d.le(splat(p.r1)).or(d.gt(splat(p.r2)).and(d.le(splat(p.d_max))));
+    select(
+        d.le(splat(p.d_min)),
+        splat(weight * p.v_sat),
+        select(in_d, field, W::zero()),
+    )
+}
+
+/// [`crate::step::pair_terms::in_active_set`].
+#[inline(always)]
+fn in_active_set<R: Real>(d: W<R>, p: &Params<R>, set: ActiveSet) -> Mask {
+    match set {
+        ActiveSet::Repulsive => d.le(splat(p.r1)),
+        ActiveSet::Domain => d.le(splat(p.r1)).or(d.gt(splat(p.r2)).and(d.le(splat(p.d_max)))),
+        ActiveSet::All => Mask::splat(true),
+    }
+}
+
+/// Stage 0 for one edge and all lanes: the sender's state as received, and which lanes got it.
+#[inline(always)]
+fn received<R: Real>(env: &LaneEnv<R>, e: u32, step: u32, pos: V3<R>, vel: V3<R>) -> (V3<R>, V3<R>, Mask) {
+    if !env.link_active {
+        return (pos, vel, Mask::splat(true));
+    }
+    let (mut rp, mut rv, mut ok) = (pos, vel, Mask::splat(true));
+    for l in 0..super::wide::L {
+        let other = UavState {
+            pos: pos.map(|w| w.0[l]),
+            vel: vel.map(|w| w.0[l]),
+        };
+        match receive(&env.links[l], e, step, other) {
+            Some(u) => {
+                for c in 0..3 {
+                    rp[c].0[l] = u.pos[c];
+                    rv[c].0[l] = u.vel[c];
+                }
+            }
+            None => ok.set(l, false),
+        }
+    }
+    (rp, rv, ok)
+}
+
+/// Stages 1-2 for UAV i: [`crate::step::pair_terms::pair_terms`] then
+/// [`crate::step::obstacle_terms::obstacle_terms`].
+#[inline(always)]
+fn terms<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    step: u32,
+    s: &LaneState<R>,
+    i: usize,
+) -> LaneTerms<R> {
+    let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
+    let (me_p, me_v) = (s.pos[i], s.vel[i]);
+    let mut t = LaneTerms::default();
+    let one = splat(R::one());
+    for e in gr.row(i) {
+        let j = gr.src[e] as usize;
+        let ep = gr.edge[e];
+        let (op, ov, ok) = received(env, e as u32, step, s.pos[j], s.vel[j]);
+        let rel = sub3(me_p, op);
+        let d = norm3(rel);
+        let zs = if i < j { R::one() } else { -R::one() };
+        let u = select3(
+            d.gt(W::zero()),
+            scale3(rel, one / d),
+            [W::zero(), W::zero(), splat(zs)],
+        );
+        if sw.iapf {
+            let vt = add3(t.vt, scale3(u, iapf_magnitude(d, p, dv, ep.k, ep.weight)));
+            t.vt = select3(ok, vt, t.vt);
+        }
+        let pj = add3(t.p, scale3(u, splat(ep.weight)));
+        t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
+        let off = ep.rel_offset.map(splat);
+        let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
+        t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
+    }
+    for o in &env.obstacles {
+        // `now` is the centre at t_prev: the sample of step k − 1 moved it there.
+        let rel = sub3(me_p, o.now);
+        let r = norm3(rel);
+        let u = select3(r.gt(W::zero()), scale3(rel, one / r), [W::zero(), W::zero(), one]);
+        let d_o = r - o.radius;
+        let v_close = -dot3(sub3(me_v, o.vel), u);
+        let k = if sw.aux {
+            select(v_close.gt(W::zero()), (-one / v_close).exp(), W::zero())
+        } else {
+            W::zero()
+        };
+        let field = (one + k) * p.ob_over_c * g(d_o, p.od_min, dv.inv_oc, dv.oe_min);
+        let mag = select(
+            d_o.le(splat(p.od_min)),
+            splat(p.v_sat),
+            select(d_o.le(splat(p.od_max)), field, W::zero()),
+        );
+        t.vt = add3(t.vt, scale3(u, mag));
+    }
+    t
+}
+
+/// Stage 3, [`crate::step::fuse::fuse`]: the commanded velocity.
+#[inline(always)]
+fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R> {
+    let n = norm3(t.vt);
+    let vt = select3(n.gt(splat(p.v_sat)), scale3(t.vt, splat(p.v_sat) / n), t.vt);
+    let f = scale3(t.af, splat(p.tau));
+    let f = if nsb {
+        let pp = dot3(t.p, t.p);
+        let proj = sub3(f, scale3(t.p, dot3(t.p, f) / pp));
+        select3(pp.lt(splat(R::of(NSB_EPS))), f, proj)
+    } else {
+        f
+    };
+    add3(add3(vel, vt), f)
+}
+
+/// The orders (32) of [`crate::step::integrate::orders`] without trigonometry: the direction
+/// (cos θ cos ψ, cos θ sin ψ, sin θ) of v_cmd is v_cmd / ‖v_cmd‖; where the pitch limit binds
+/// (|v_z| > tan θ_max · ‖v_h‖) it is (cos θ_max v_x/‖v_h‖, cos θ_max v_y/‖v_h‖, ± sin θ_max).
+/// v_cmd = 0 gives ψ = θ = 0 as atan2(0, 0) does. The lengths are taken of v_cmd divided by its
+/// largest component, so that they cannot overflow where atan2 and hypot would not (a v_cmd of
+/// 1e19 m/s has a direction too); infinite components point the way atan2 takes them (±1 for
+/// each infinite component, 0 for the finite ones).
+#[inline(always)]
+fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
+    let one = splat(R::one());
+    let inf = splat(R::infinity());
+    let mx = vcmd[0].abs().max(vcmd[1].abs()).max(vcmd[2].abs());
+    let scaled = scale3(vcmd, one / mx);
+    let w: V3<R> = std::array::from_fn(|c| {
+        let unit = select(vcmd[c].lt(W::zero()), -one, one);
+        let at_inf = select(vcmd[c].abs().cmp(inf, |a, b| a == b), unit, W::zero());
+        select(mx.cmp(inf, |a, b| a == b), at_inf, scaled[c])
+    });
+    let h = (w[0] * w[0] + w[1] * w[1]).sqrt();
+    let nw = norm3(w);
+    let has_v = mx.gt(W::zero());
+    let speed = select(has_v, nw * mx, W::zero())
+        .max(splat(p.v_min))
+        .min(splat(p.v_max));
+    let has_h = h.gt(W::zero());
+    let inv_h = one / h;
+    let cp = select(has_h, w[0] * inv_h, one);
+    let sp = select(has_h, w[1] * inv_h, W::zero());
+    let clamped = w[2].abs().gt(h * dv.tan_theta);
+    let inv_nw = one / nw;
+    let ct = select(clamped, splat(dv.cos_theta), select(has_v, h * inv_nw, one));
+    let st_lim = select(w[2].lt(W::zero()), splat(-dv.sin_theta), splat(dv.sin_theta));
+    let st = select(clamped, st_lim, select(has_v, w[2] * inv_nw, W::zero()));
+    [speed * ct * cp, speed * ct * sp, speed * st]
+}
+
+/// Stage 4, [`crate::step::integrate::integrate`]: advances UAV i, returns ‖a‖.
+#[inline(always)]
+fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut V3<R>, vcmd: V3<R>) -> W<R> {
+    let order = orders(p, dv, vcmd);
+    // limited_acceleration
+    let a = scale3(sub3(order, *vel), splat(dv.inv_tau));
+    let s = norm3(*vel);
+    let vh = scale3(*vel, splat(R::one()) / s);
+    let at = dot3(a, vh);
+    let an = sub3(a, scale3(vh, at));
+    let an_norm = norm3(an);
+    let an = select3(
+        an_norm.gt(splat(p.a_n_max)),
+        scale3(an, splat(p.a_n_max) / an_norm),
+        an,
+    );
+    let moving = add3(scale3(vh, at.max(splat(-p.a_t_max)).min(splat(p.a_t_max))), an);
+    let na = norm3(a);
+    let rest = select3(na.gt(splat(p.a_t_max)), scale3(a, splat(p.a_t_max) / na), a);
+    let a = select3(s.gt(W::zero()), moving, rest);
+    // semi-implicit Euler with the speed band
+    let v = add3(*vel, scale3(a, splat(p.dt)));
+    let sv = norm3(v);
+    let inv_sv = splat(R::one()) / sv;
+    let fast = scale3(v, inv_sv * p.v_max);
+    let slow = select3(
+        sv.gt(W::zero()),
+        scale3(v, inv_sv * p.v_min),
+        scale3(order, splat(p.v_min) / norm3(order)),
+    );
+    let v = select3(
+        sv.gt(splat(p.v_max)),
+        fast,
+        select3(sv.lt(splat(p.v_min)), slow, v),
+    );
+    *vel = v;
+    *pos = add3(*pos, scale3(v, splat(p.dt)));
+    norm3(a)
+}
+
+/// Takes step `k` (state k − 1 → k) of every lane: the lane twin of [`crate::backend::cpu::step`].
+#[inline(always)]
+pub fn step<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    k: u64,
+    s: &mut LaneState<R>,
+    scratch: &mut [LaneTerms<R>],
+    effort: &mut [W<R>],
+) {
+    for i in 0..s.pos.len() {
+        scratch[i] = terms(m, dv, env, k as u32, s, i);
+    }
+    for i in 0..s.pos.len() {
+        let vcmd = fuse(&m.params, m.switches.nsb, s.vel[i], &scratch[i]);
+        effort[i] = integrate(&m.params, dv, &mut s.pos[i], &mut s.vel[i], vcmd);
+    }
+}

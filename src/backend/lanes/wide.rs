@@ -1,0 +1,486 @@
+//! `W<R>`: one value per lane (rollout), `L` lanes, with element-wise operators written as plain
+//! loops over a fixed-size array. After inlining, LLVM turns each loop into one vector
+//! instruction (8 × f32 in an AVX2 register, 8 × f64 in two). There are no branches: a
+//! conditional is both sides computed and a [`select`] on a [`Mask`].
+//!
+//! The transcendental functions of the step are here too, as branch-free polynomials
+//! ([`Fast::fast_exp`], [`Fast::fast_exp_m1`]); libm's are calls, which block vectorization and took 30% of
+//! the plain CPU step's time. Their accuracy is stated and tested below.
+
+use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
+
+use crate::step::Real;
+
+/// Lanes per group: rollouts stepped together.
+pub const L: usize = 16;
+
+/// One value per lane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(transparent)]
+pub struct W<R>(pub [R; L]);
+
+/// One boolean per lane, as a 32-bit word of all ones or all zeros (what a vector compare
+/// yields, so that a select needs no conversion).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(transparent)]
+pub struct Mask(pub [u32; L]);
+
+impl<R: Real> Default for W<R> {
+    fn default() -> Self {
+        Self([R::zero(); L])
+    }
+}
+
+impl<R: Real> W<R> {
+    /// The same value in every lane.
+    #[inline(always)]
+    pub fn splat(x: R) -> Self {
+        Self([x; L])
+    }
+    /// Zero in every lane.
+    #[inline(always)]
+    pub fn zero() -> Self {
+        Self([R::zero(); L])
+    }
+    /// Element-wise map.
+    #[inline(always)]
+    pub fn map(self, f: impl Fn(R) -> R) -> Self {
+        let mut o = self.0;
+        for x in &mut o {
+            *x = f(*x);
+        }
+        Self(o)
+    }
+    /// Element-wise combination.
+    #[inline(always)]
+    pub fn zip(self, b: Self, f: impl Fn(R, R) -> R) -> Self {
+        let mut o = self.0;
+        for l in 0..L {
+            o[l] = f(o[l], b.0[l]);
+        }
+        Self(o)
+    }
+    /// Element-wise comparison.
+    #[inline(always)]
+    pub fn cmp(self, b: Self, f: impl Fn(R, R) -> bool) -> Mask {
+        let mut m = [0; L];
+        for l in 0..L {
+            m[l] = u32::from(f(self.0[l], b.0[l])).wrapping_neg();
+        }
+        Mask(m)
+    }
+    /// √x.
+    #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        self.map(R::sqrt)
+    }
+    /// min(a, b) per lane (as `Float::min`: a NaN loses).
+    #[inline(always)]
+    pub fn min(self, b: Self) -> Self {
+        self.zip(b, R::min)
+    }
+    /// max(a, b) per lane.
+    #[inline(always)]
+    pub fn max(self, b: Self) -> Self {
+        self.zip(b, R::max)
+    }
+    /// |x|.
+    #[inline(always)]
+    pub fn abs(self) -> Self {
+        self.map(R::abs)
+    }
+    /// a < b.
+    #[inline(always)]
+    pub fn lt(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x < y)
+    }
+    /// a ≤ b.
+    #[inline(always)]
+    pub fn le(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x <= y)
+    }
+    /// a > b.
+    #[inline(always)]
+    pub fn gt(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x > y)
+    }
+    /// Finite in every component (x − x is 0 only for finite x).
+    #[inline(always)]
+    pub fn finite(self) -> Mask {
+        self.cmp(self, |x, y| x - y == R::zero())
+    }
+}
+
+impl Mask {
+    /// Lane-wise and.
+    #[inline(always)]
+    pub fn and(self, b: Mask) -> Mask {
+        let mut m = self.0;
+        for l in 0..L {
+            m[l] &= b.0[l];
+        }
+        Mask(m)
+    }
+    /// Lane-wise or.
+    #[inline(always)]
+    pub fn or(self, b: Mask) -> Mask {
+        let mut m = self.0;
+        for l in 0..L {
+            m[l] |= b.0[l];
+        }
+        Mask(m)
+    }
+    /// Lane-wise not.
+    #[inline(always)]
+    pub fn flip(self) -> Mask {
+        Mask(self.0.map(|b| !b))
+    }
+    /// The same in every lane.
+    #[inline(always)]
+    pub fn splat(b: bool) -> Mask {
+        Mask([u32::from(b).wrapping_neg(); L])
+    }
+    /// Lane l.
+    #[inline(always)]
+    pub fn get(self, l: usize) -> bool {
+        self.0[l] != 0
+    }
+    /// Sets lane l.
+    #[inline(always)]
+    pub fn set(&mut self, l: usize, b: bool) {
+        self.0[l] = u32::from(b).wrapping_neg();
+    }
+}
+
+/// `if c { a } else { b }` per lane, as a bit blend ([`Fast::blend`]).
+#[inline(always)]
+pub fn select<R: Fast>(c: Mask, a: W<R>, b: W<R>) -> W<R> {
+    let mut o = b.0;
+    for l in 0..L {
+        o[l] = R::blend(c.0[l], a.0[l], b.0[l]);
+    }
+    W(o)
+}
+
+macro_rules! binop {
+    ($tr:ident, $f:ident, $op:tt, $atr:ident, $af:ident) => {
+        impl<R: Real> $tr for W<R> {
+            type Output = W<R>;
+            #[inline(always)]
+            fn $f(self, b: W<R>) -> W<R> {
+                let mut o = self.0;
+                for l in 0..L {
+                    o[l] = o[l] $op b.0[l];
+                }
+                W(o)
+            }
+        }
+        impl<R: Real> $tr<R> for W<R> {
+            type Output = W<R>;
+            #[inline(always)]
+            fn $f(self, b: R) -> W<R> {
+                let mut o = self.0;
+                for l in 0..L {
+                    o[l] = o[l] $op b;
+                }
+                W(o)
+            }
+        }
+        impl<R: Real> $atr for W<R> {
+            #[inline(always)]
+            fn $af(&mut self, b: W<R>) {
+                *self = *self $op b;
+            }
+        }
+    };
+}
+binop!(Add, add, +, AddAssign, add_assign);
+binop!(Sub, sub, -, SubAssign, sub_assign);
+binop!(Mul, mul, *, MulAssign, mul_assign);
+binop!(Div, div, /, DivAssign, div_assign);
+
+impl<R: Real> Neg for W<R> {
+    type Output = W<R>;
+    #[inline(always)]
+    fn neg(self) -> W<R> {
+        self.map(|x| -x)
+    }
+}
+
+/// A 3-vector of lanes.
+pub type V3<R> = [W<R>; 3];
+
+/// a + b.
+#[inline(always)]
+pub fn add3<R: Real>(a: V3<R>, b: V3<R>) -> V3<R> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+/// a − b.
+#[inline(always)]
+pub fn sub3<R: Real>(a: V3<R>, b: V3<R>) -> V3<R> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+/// s · a.
+#[inline(always)]
+pub fn scale3<R: Real>(a: V3<R>, s: W<R>) -> V3<R> {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+/// a · b.
+#[inline(always)]
+pub fn dot3<R: Real>(a: V3<R>, b: V3<R>) -> W<R> {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+/// ‖a‖.
+#[inline(always)]
+pub fn norm3<R: Real>(a: V3<R>) -> W<R> {
+    dot3(a, a).sqrt()
+}
+/// `if c { a } else { b }` per lane, per component.
+#[inline(always)]
+pub fn select3<R: Fast>(c: Mask, a: V3<R>, b: V3<R>) -> V3<R> {
+    [
+        select(c, a[0], b[0]),
+        select(c, a[1], b[1]),
+        select(c, a[2], b[2]),
+    ]
+}
+
+/// Branch-free selection and transcendental functions, per precision.
+pub trait Fast: Real {
+    /// `if m { a } else { b }` for a mask word m (all ones or all zeros), written as
+    /// `(a & m) | (b & !m)` on the bits. An `if` would let LLVM sink the computation of one side
+    /// into a branch, which keeps the whole chain scalar; a blend stays a `select` and vectorizes.
+    fn blend(m: u32, a: Self, b: Self) -> Self;
+    /// e^x, within 2 ulp of the correctly rounded value where that is a normal number
+    /// (subnormal results lose precision as they must; overflow gives +∞; NaN stays NaN).
+    fn fast_exp(x: Self) -> Self;
+    /// e^x − 1, accurate near 0 (Taylor series for |x| < ½, else `exp(x) − 1`).
+    fn fast_exp_m1(x: Self) -> Self {
+        Self::exp_m1_given(x, Self::fast_exp(x))
+    }
+    /// e^x − 1 given e = e^x: the Taylor series for |x| < ½, else e − 1.
+    fn exp_m1_given(x: Self, e: Self) -> Self;
+}
+
+impl Fast for f32 {
+    #[inline(always)]
+    fn blend(m: u32, a: f32, b: f32) -> f32 {
+        f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+    }
+
+    #[inline(always)]
+    fn fast_exp(x: f32) -> f32 {
+        // x = n ln2 + r, |r| ≤ ln2/2; n read from the bits of x·log2e + 1.5·2^23 (round to nearest).
+        const MAGIC: f32 = 12_582_912.0;
+        let xc = x.clamp(-103.972_08, 88.722_83);
+        let t = xc * std::f32::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+        let r = xc - n * 0.693_359_4 - n * -2.121_944_4e-4;
+        // Cephes expf polynomial 1 + r + r² P(r), P of degree 5 evaluated by Estrin's scheme
+        // (three independent pairs, then two levels) rather than Horner's: the step is bound by
+        // the latency of such chains, not by the number of operations.
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let p01 = 0.5 + 1.666_666_5e-1 * r;
+        let p23 = 4.166_579_6e-2 + 8.333_452e-3 * r;
+        let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
+        let poly = (p01 + r2 * p23) + r4 * p45;
+        let p = (1.0 + r) + r2 * poly;
+        // 2^n as two factors, so that n from −150 (subnormal results) to 128 stays representable.
+        let n1 = ni >> 1;
+        let s1 = f32::from_bits(((n1 + 127) as u32) << 23);
+        let s2 = f32::from_bits(((ni - n1 + 127) as u32) << 23);
+        let y = p * s1 * s2;
+        let y = Self::blend(u32::from(x < -103.972_08).wrapping_neg(), 0.0, y);
+        Self::blend(u32::from(x > 88.722_83).wrapping_neg(), f32::INFINITY, y)
+    }
+
+    #[inline(always)]
+    fn exp_m1_given(x: f32, e: f32) -> f32 {
+        // x + x² (1/2! + x/3! + … + x^6/8!) by Estrin's scheme: remainder < 1.1e-8 relative for
+        // |x| < ½.
+        let x2 = x * x;
+        let x4 = x2 * x2;
+        let c = |k: usize| 1.0 / FACT32[k];
+        let q01 = c(2) + c(3) * x;
+        let q23 = c(4) + c(5) * x;
+        let q45 = c(6) + c(7) * x;
+        let q = (q01 + x2 * q23) + x4 * (q45 + x2 * (1.0 / 40_320.0));
+        let small = x + x2 * q;
+        let big = e - 1.0;
+        Self::blend(u32::from(x.abs() < 0.5).wrapping_neg(), small, big)
+    }
+}
+
+/// 0!, 1!, …, 7! (f32).
+const FACT32: [f32; 8] = [1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0];
+
+impl Fast for f64 {
+    #[inline(always)]
+    fn blend(m: u32, a: f64, b: f64) -> f64 {
+        let m = i64::from(m as i32) as u64;
+        f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+    }
+
+    #[inline(always)]
+    fn fast_exp(x: f64) -> f64 {
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
+        const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+        let xc = x.clamp(-745.2, 709.78);
+        let t = xc * std::f64::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+        let r = xc - n * LN2_HI - n * LN2_LO;
+        // Taylor series to r^13/13!: |r| ≤ 0.347, remainder < 4e-18.
+        let mut p = 1.0 / 6_227_020_800.0;
+        for k in (0..13).rev() {
+            p = 1.0 / FACT64[k] + r * p;
+        }
+        let n1 = ni >> 1;
+        let s1 = f64::from_bits(((n1 + 1023) as u64) << 52);
+        let s2 = f64::from_bits(((ni - n1 + 1023) as u64) << 52);
+        let y = p * s1 * s2;
+        let y = Self::blend(u32::from(x < -745.2).wrapping_neg(), 0.0, y);
+        Self::blend(u32::from(x > 709.78).wrapping_neg(), f64::INFINITY, y)
+    }
+
+    #[inline(always)]
+    fn exp_m1_given(x: f64, e: f64) -> f64 {
+        // x (1 + x/2! + … + x^14/15!): remainder < 2e-18 relative for |x| < ½.
+        let mut s = 1.0 / FACT64[15];
+        for k in (2..15).rev() {
+            s = 1.0 / FACT64[k] + x * s;
+        }
+        let small = x * (1.0 + x * s);
+        let big = e - 1.0;
+        Self::blend(u32::from(x.abs() < 0.5).wrapping_neg(), small, big)
+    }
+}
+
+/// 0!, 1!, …, 15! (f64).
+const FACT64: [f64; 16] = [
+    1.0,
+    1.0,
+    2.0,
+    6.0,
+    24.0,
+    120.0,
+    720.0,
+    5040.0,
+    40_320.0,
+    362_880.0,
+    3_628_800.0,
+    39_916_800.0,
+    479_001_600.0,
+    6_227_020_800.0,
+    87_178_291_200.0,
+    1_307_674_368_000.0,
+];
+
+impl<R: Fast> W<R> {
+    /// e^x per lane ([`Fast::fast_exp`]).
+    #[inline(always)]
+    pub fn exp(self) -> Self {
+        self.map(R::fast_exp)
+    }
+    /// e^x − 1 per lane given e = e^x ([`Fast::exp_m1_given`]).
+    #[inline(always)]
+    pub fn exp_m1_given(self, e: Self) -> Self {
+        self.zip(e, R::exp_m1_given)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps32(a: f32, b: f32) -> f64 {
+        if a == b {
+            return 0.0;
+        }
+        f64::from((a - b).abs()) / f64::from(f32::EPSILON * b.abs().max(f32::MIN_POSITIVE))
+    }
+
+    #[test]
+    fn exp_f32_within_2_ulp_of_f64_libm_over_its_range() {
+        let mut worst = 0.0f64;
+        for k in -87_300..=88_700 {
+            let x = k as f32 * 1e-3 + 0.000_37;
+            let exact = f64::from(x).exp() as f32;
+            let u = ulps32(<f32 as Fast>::fast_exp(x), exact);
+            assert!(
+                u <= 2.0,
+                "x {x}: {} vs {exact}: {u} ulp",
+                <f32 as Fast>::fast_exp(x)
+            );
+            worst = worst.max(u);
+        }
+        assert!(worst <= 2.0, "worst {worst} ulp");
+        assert_eq!(<f32 as Fast>::fast_exp(-200.0), 0.0);
+        assert_eq!(<f32 as Fast>::fast_exp(0.0), 1.0);
+        assert_eq!(<f32 as Fast>::fast_exp(89.0), f32::INFINITY);
+        assert!(<f32 as Fast>::fast_exp(f32::NAN).is_nan());
+        let sub = <f32 as Fast>::fast_exp(-95.0);
+        assert!(
+            sub > 0.0 && (f64::from(sub) / (-95.0f64).exp() - 1.0).abs() < 1e-3,
+            "{sub}"
+        );
+    }
+
+    #[test]
+    fn exp_m1_f32_is_relative_accurate_near_zero_and_far() {
+        let mut worst = 0.0f64;
+        for k in -20_000..=20_000 {
+            let x = k as f32 * 5e-4 + 1e-7;
+            let exact = f64::from(x).exp_m1() as f32;
+            worst = worst.max(ulps32(<f32 as Fast>::fast_exp_m1(x), exact));
+        }
+        assert!(worst <= 3.0, "worst {worst} ulp");
+        assert_eq!(<f32 as Fast>::fast_exp_m1(-200.0), -1.0);
+    }
+
+    #[test]
+    fn exp_f64_and_exp_m1_f64_within_a_few_ulp_of_libm() {
+        let mut worst = 0.0f64;
+        for k in -708_000..=709_000 {
+            let x = k as f64 * 1e-3 + 3.7e-7;
+            for (got, want) in [
+                (<f64 as Fast>::fast_exp(x), x.exp()),
+                (<f64 as Fast>::fast_exp_m1(x * 1e-3), (x * 1e-3).exp_m1()),
+            ] {
+                let u = if got == want {
+                    0.0
+                } else {
+                    (got - want).abs() / (f64::EPSILON * want.abs())
+                };
+                worst = worst.max(u);
+            }
+        }
+        assert!(worst <= 4.0, "worst {worst} ulp");
+        assert_eq!(<f64 as Fast>::fast_exp(710.0), f64::INFINITY);
+        assert_eq!(<f64 as Fast>::fast_exp(-800.0), 0.0);
+        assert!(<f64 as Fast>::fast_exp(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn select_and_masks_are_lane_wise() {
+        let a = W::<f32>(std::array::from_fn(|l| l as f32));
+        let b = W::splat(3.5f32);
+        let m = a.lt(b);
+        assert_eq!(
+            (0..L).map(|l| m.get(l)).collect::<Vec<_>>(),
+            (0..L).map(|l| l < 4).collect::<Vec<_>>()
+        );
+        let s = select(m, a, b);
+        assert_eq!(s.0[..6], [0.0, 1.0, 2.0, 3.0, 3.5, 3.5]);
+        assert_eq!(m.flip().and(m), Mask::splat(false));
+        assert_eq!(m.flip().or(m), Mask::splat(true));
+        let mut inf = W::splat(1.0f32);
+        inf.0[2] = f32::INFINITY;
+        inf.0[5] = f32::NAN;
+        let f = inf.finite();
+        assert!(f.get(0) && f.get(1) && !f.get(2) && f.get(3) && !f.get(5) && f.get(6));
+    }
+}
