@@ -342,3 +342,32 @@ fn lane_step_equals_plain_step_on_random_and_edge_states() {
         );
     }
 }
+
+#[test]
+fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon() {
+    use fmc::backend::CpuKernel;
+    // 400 randomized rollouts × 30 s with obstacles, link loss and noise, f32: over a long
+    // horizon trajectories diverge in detail (as f32 and f64 do), so the kernels are compared
+    // the way `fmc verify` compares the backends: Wilson intervals and KS/quantile tests.
+    let toml = "name = \"t\"\n[run]\nduration_s = 30.0\nrollouts = 400\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.5\nlink_loss_probability = 0.1\nneighbour_position_sigma_m = 0.1\n[randomize.random_obstacles]\ncount = 2\nradius_min_m = 5.0\nradius_max_m = 15.0\nalong_min_m = 200.0\nalong_max_m = 800.0\ncorridor_radius_m = 20.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
+    let p = plan(toml);
+    let run = |k| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+            .install(|| cpu::run_batch_with(&p, Precision::F32, k, 0, 0..p.rollouts()))
+    };
+    let a: Vec<_> = run(CpuKernel::Lanes).into_iter().map(|r| r.rollout).collect();
+    let b: Vec<_> = run(CpuKernel::Plain).into_iter().map(|r| r.rollout).collect();
+    let (text, agree) = fmc::verify::compare_statistics(&a, &b, true);
+    println!("lanes (left) vs plain (right):\n{text}");
+    assert!(agree, "the kernels disagree:\n{text}");
+    // Paired rollouts: most collision verdicts are the same rollout for rollout.
+    let same = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| (x.collisions > 0) == (y.collisions > 0))
+        .count();
+    assert!(same >= 360, "only {same} of 400 paired collision verdicts agree");
+}
