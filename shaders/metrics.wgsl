@@ -21,7 +21,7 @@ fn formation_error(base: u32) -> f32 {
     for (var i = 0u; i < n; i++) {
         for (var e = row_begin(i); e < row_end(i); e++) {
             let j = edge_src(e);
-            let dev = (v3(states[base + i].pos) - v3(states[base + j].pos)) - v3(edges[e].rel_offset);
+            let dev = (v3(state(base, i).pos) - v3(state(base, j).pos)) - v3(edges[e].rel_offset);
             sum += dot(dev, dev);
         }
     }
@@ -40,7 +40,7 @@ fn observe(r: u32, step: u32, t: f32) {
     var pair = 0u;
     for (var i = 0u; i < n; i++) {
         for (var j = i + 1u; j < n; j++) {
-            let d = length(v3(states[base + i].pos) - v3(states[base + j].pos));
+            let d = length(v3(state(base, i).pos) - v3(state(base, j).pos));
             acc.min_separation = min(acc.min_separation, d);
             uacc[base + i].min_separation = min(uacc[base + i].min_separation, d);
             uacc[base + j].min_separation = min(uacc[base + j].min_separation, d);
@@ -54,7 +54,7 @@ fn observe(r: u32, step: u32, t: f32) {
     for (var i = 0u; i < n; i++) {
         for (var k = 0u; k < m; k++) {
             let o = obstacles[r * m + k];
-            let d_o = length(v3(states[base + i].pos) - obstacle_center(o, t)) - o.radius;
+            let d_o = length(v3(state(base, i).pos) - obstacle_center(o, t)) - o.radius;
             acc.min_clearance = min(acc.min_clearance, d_o);
             let w = obase + i * m + k;
             acc.obstacle_hits += u32(event(w, INSIDE, d_o <= 0.0));
@@ -65,7 +65,7 @@ fn observe(r: u32, step: u32, t: f32) {
     for (var i = 0u; i < n; i++) {
         for (var e = row_begin(i); e < row_end(i); e++) {
             let j = edge_src(e);
-            close = close || length(v3(states[base + i].pos) - v3(states[base + j].pos)) <= params.r1;
+            close = close || length(v3(state(base, i).pos) - v3(state(base, j).pos)) <= params.r1;
         }
     }
     if (close) {
@@ -85,12 +85,12 @@ fn observe(r: u32, step: u32, t: f32) {
     }
     var mean = 0.0;
     for (var i = 0u; i < n; i++) {
-        mean += length(v3(states[base + i].vel));
+        mean += length(v3(state(base, i).vel));
     }
     mean = mean / f32(n);
     let ebase = obase + n * m;
     for (var i = 0u; i < n; i++) {
-        let dev = abs(length(v3(states[base + i].vel)) - mean);
+        let dev = abs(length(v3(state(base, i).vel)) - mean);
         uacc[base + i].max_speed_deviation = max(uacc[base + i].max_speed_deviation, dev);
         uacc[base + i].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
     }

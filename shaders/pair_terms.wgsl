@@ -19,14 +19,14 @@ fn in_active_set(d: f32) -> bool {
 }
 
 fn pair_terms(base: u32, i: u32, key: vec2<u32>, step: u32) -> Terms {
-    let me = states[base + i];
+    let me = state(base, i);
     var vt = vec3<f32>(0.0);
     var p = vec3<f32>(0.0);
     var af = vec3<f32>(0.0);
     for (var e = row_begin(i); e < row_end(i); e++) {
         let j = edge_src(e);
         let ep = edges[e];
-        let got = receive(key, e, step, states[base + j]);
+        let got = receive(key, e, step, state(base, j));
         if (!got.ok) {
             continue;
         }

@@ -1,6 +1,7 @@
 // The fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
 // (stages 1-5 of src/step/ per step, as src/backend/cpu.rs::simulate does), reading and writing
-// only its own slice of the buffers. The host dispatches chunks of steps and reads back the
+// only its own slice of the buffers; up to LOCAL_UAVS UAVs its state and terms live in private
+// arrays for the dispatch (shared/bindings.wgsl). The host dispatches chunks of steps and reads back the
 // accumulators (and the trace samples of traced rollouts) at the end of each chunk.
 
 fn record_sample(r: u32, k: u32) {
@@ -8,13 +9,22 @@ fn record_sample(r: u32, k: u32) {
     let slot = k / dispatch.trace_every - dispatch.trace_slot0;
     let w = (slot * dispatch.traced + r) * (6u * n + 1u);
     for (var i = 0u; i < n; i++) {
-        let s = states[r * n + i];
+        let s = state(r * n, i);
         for (var c = 0u; c < 3u; c++) {
             trace[w + 6u * i + c] = s.pos[c];
             trace[w + 6u * i + 3u + c] = s.vel[c];
         }
     }
     trace[w + 6u * n] = racc[r].fe_last;
+}
+
+// Writes the private copy of the state back (see `uses_local`).
+fn store_local(base: u32) {
+    if (uses_local()) {
+        for (var i = 0u; i < dispatch.n; i++) {
+            states[base + i] = local_states[i];
+        }
+    }
 }
 
 @compute @workgroup_size(64)
@@ -31,20 +41,25 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
+    if (uses_local()) {
+        for (var i = 0u; i < n; i++) {
+            local_states[i] = states[base + i];
+        }
+    }
     for (var s = 0u; s < dispatch.steps; s++) {
         let k = dispatch.step0 + s; // the step being taken: state k-1 → k
         let t_prev = f32(k - 1u) * params.dt;
         for (var i = 0u; i < n; i++) {
             var t = pair_terms(base, i, key, k);
-            t.vt = a3(v3(t.vt) + obstacle_terms(states[base + i], t_prev, r * dispatch.m));
-            terms[base + i] = t;
+            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * dispatch.m));
+            set_term(base, i, t);
         }
         var finite = true;
         for (var i = 0u; i < n; i++) {
-            var me = states[base + i];
-            let vcmd = fuse(me, terms[base + i]);
+            var me = state(base, i);
+            let vcmd = fuse(me, term(base, i));
             let a = integrate(&me, vcmd);
-            states[base + i] = me;
+            set_state(base, i, me);
             scratch[ebase + i] = bitcast<u32>(a);
             for (var c = 0u; c < 3u; c++) {
                 finite = finite && is_finite(me.pos[c]) && is_finite(me.vel[c]);
@@ -52,6 +67,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         if (!finite) {
             racc[r].status = STATUS_NONFINITE;
+            store_local(base);
             return;
         }
         racc[r].completed = k;
@@ -60,4 +76,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             record_sample(r, k);
         }
     }
+    store_local(base);
 }

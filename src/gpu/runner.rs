@@ -360,6 +360,7 @@ impl GpuContext {
             loss_threshold: link.loss_threshold,
             pad: 0,
         };
+        // 64: `@workgroup_size` of shaders/step.wgsl (16 and 256 ran no faster on llvmpipe).
         let groups = (count as u32).div_ceil(64);
         let mut k = 1u64;
         while k <= plan.steps {

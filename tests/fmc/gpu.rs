@@ -701,3 +701,53 @@ fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
         );
     }
 }
+
+#[test]
+fn both_state_layouts_of_the_kernel_match_the_cpu() {
+    if !gpu_or_skip("state_layouts") {
+        return;
+    }
+    // Up to LOCAL_UAVS (16) UAVs the kernel keeps a rollout's state in private arrays; above,
+    // in the storage buffers. A wedge of 16 (private, at the edge) and of 20 (storage): one
+    // step from random states within the one-step tolerances of `fmc::verify`, and 2 s of
+    // jittered flight within the short-horizon margins (5 mm; events may differ for one rollout
+    // in 32 whose distance sits within that margin of a threshold).
+    for n in [16, 20] {
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 32\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {n} }}\ntopology = {{ kind = \"ring\" }}\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [300.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n"
+        ));
+        let ctx = GpuContext::new(true).unwrap();
+        let one = fmc::verify::with_steps(&p, 1);
+        let init = probe_states(&one, 64);
+        let gpu = ctx.run_from_states(&one, &init).unwrap();
+        let c = check_one_step(&one, &init, &gpu);
+        assert_eq!(c.components, 64 * n * 6);
+        assert!(c.beyond.is_empty(), "n {n}: {:#?}", c.beyond);
+        assert!(c.max_vs_f32 > 0.0, "n {n}: no arithmetic difference at all");
+        let g = ctx.run_batch(&p, 0, 0..32).unwrap();
+        let cpu = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..32);
+        let mut mismatched = 0;
+        for (g, c) in g.iter().zip(&cpu) {
+            let (g, c) = (&g.rollout, &c.rollout);
+            assert_eq!((g.backend, g.steps_completed), ("gpu", c.steps_completed));
+            assert!(
+                (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
+                "n {n}\n{g:?}\n{c:?}"
+            );
+            assert!(
+                (g.formation_error_rms_m - c.formation_error_rms_m).abs() < 5e-3,
+                "n {n}\n{g:?}\n{c:?}"
+            );
+            let cl = |a: Option<f64>, b: Option<f64>| (a.unwrap() - b.unwrap()).abs() < 5e-3;
+            assert!(
+                cl(g.min_obstacle_clearance_m, c.min_obstacle_clearance_m),
+                "n {n}\n{g:?}\n{c:?}"
+            );
+            if g.collisions != c.collisions || g.safety_violations != c.safety_violations {
+                mismatched += 1;
+            }
+        }
+        assert!(mismatched <= 1, "n {n}: {mismatched} rollouts differ in events");
+        println!("n {n}: one step max |gpu − cpu f32| {:.2e}", c.max_vs_f32);
+    }
+}
