@@ -86,6 +86,8 @@ pub struct RolloutAcc<R> {
     pub pairs: PairMethod,
     /// Pairs (i < j) with a flag set after the last sample (kept by [`PairMethod::Grid`]).
     pub flagged: Vec<(u32, u32)>,
+    /// The other buffer of `flagged` (the grid swaps them each sample, allocating nothing).
+    pub flagged_spare: Vec<(u32, u32)>,
     /// Scratch of [`PairMethod::Grid`]: (cell, UAV) sorted by cell.
     pub order: Vec<([i32; 3], u32)>,
     /// Scratch of [`PairMethod::Grid`]: (cell, start, end) runs of `order`.
@@ -136,6 +138,7 @@ impl<R: Real> RolloutAcc<R> {
                 PairMethod::Direct
             },
             flagged: Vec::new(),
+            flagged_spare: Vec::new(),
             order: Vec::new(),
             cells: Vec::new(),
         }
@@ -212,8 +215,8 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
             _ => cells.push((*c, k as u32, k as u32 + 1)),
         }
     }
-    let mut flagged = std::mem::take(&mut acc.flagged);
-    let previously = flagged.clone();
+    let previously = std::mem::take(&mut acc.flagged);
+    let mut flagged = std::mem::take(&mut acc.flagged_spare);
     flagged.clear();
     let mut visit = |acc: &mut RolloutAcc<R>, a: u32, b: u32| {
         let (ia, ib) = (order[a as usize].1, order[b as usize].1);
@@ -261,12 +264,13 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     }
     // A pair flagged before and not met now is at d ≥ h: below no threshold. Folding it again
     // is idempotent for a pair that was met, so refold them all.
-    for (i, j) in previously {
+    for &(i, j) in &previously {
         let (i, j) = (i as usize, j as usize);
         let d = norm(sub(s[i].pos, s[j].pos));
         fold_pair(acc, p, pair_index(n, i, j), i, j, d);
     }
     acc.flagged = flagged;
+    acc.flagged_spare = previously;
     acc.order = order;
     acc.cells = cells;
     true
@@ -462,6 +466,7 @@ mod tests {
                 let mut a = grid.clone();
                 a.pairs = PairMethod::Direct;
                 a.flagged.clear();
+                a.flagged_spare.clear();
                 a.order.clear();
                 a.cells.clear();
                 assert_eq!(a, direct, "n {n}, step {step}");

@@ -1,8 +1,9 @@
 //! Stages 0-4 of [`crate::step`] for a group of `L` rollouts at once, lanes = rollouts,
 //! structure of arrays. The same formulas in the same order as the plain step; what differs:
-//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials, and the orders (32) are computed
-//! without atan2/sin/cos (the clamped pitch and heading written as ratios of components, see
-//! [`orders`]). Every `if` of the plain step is both sides and a select.
+//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials, g takes one exponential instead of two
+//! (see [`g`]), divisions by constants are multiplications by their reciprocals, and the orders
+//! (32) are computed without atan2/sin/cos (the clamped pitch and heading written as ratios of
+//! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
 
 use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
 use crate::config::ActiveSet;
