@@ -327,7 +327,18 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     } else {
         opts.precision
     };
-    let kernel = opts.cpu_kernel.resolve(first.n);
+    // The CPU step of each point (a sweep over formation sizes can take both).
+    let kernels: Vec<&str> = {
+        let mut k: Vec<&str> = study
+            .points
+            .iter()
+            .map(|p| opts.cpu_kernel.resolve(p.plan.n).as_str())
+            .collect();
+        k.sort_unstable();
+        k.dedup();
+        k
+    };
+    let kernel = kernels.join("+");
     let backend_line = match &gpu {
         Some(ctx) => format!(
             "backend: gpu ({} via {}, driver {}{}, f32)",
@@ -341,8 +352,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
             }
         ),
         None => format!(
-            "backend: cpu ({precision}, {} kernel, {threads} threads{})",
-            kernel.as_str(),
+            "backend: cpu ({precision}, {kernel} kernel, {threads} threads{})",
             notes.first().map(|n| format!("; {n}")).unwrap_or_default()
         ),
     };
@@ -413,7 +423,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         "adapter": adapter,
         "backend_detail": backend_line,
         "precision": precision.as_str(),
-        "cpu_kernel": kernel.as_str(),
+        "cpu_kernel": kernel,
         "created_utc": utc_stamp(),
         "status": "running",
         "shard": shard.map(|s| json!({"index": s.index, "count": s.count})),
