@@ -1,8 +1,49 @@
 // Stage 5, twin of src/step/metrics.rs: metrics folded in on the fly, sample by sample.
+//
+// A sample is taken in two passes over the UAVs, so that both kernels share it: `observe_uav`
+// folds UAV i's pair, obstacle, edge and speed terms into a `MetricPart` (and its own event
+// flags and per-UAV minimum), `finish_uav` adds what needs the mean speed, and
+// `finish_rollout` folds the combined part into the rollout's accumulators. The per-rollout
+// kernel (step.wgsl) runs the passes over all UAVs in order, which sums in the CPU's order; the
+// per-UAV kernel (step_workgroup.wgsl) runs them over each invocation's UAVs and combines the
+// parts in a fixed tree, so its sums differ from the CPU's by rounding only.
 
 const BELOW_COLLISION: u32 = 1u;
 const BELOW_SAFETY: u32 = 2u;
 const INSIDE: u32 = 4u;
+// Identity of `min` in a part (a part without pairs or obstacles is not folded in).
+const NO_DISTANCE: f32 = 3.4028235e38;
+
+// What one sample contributes to a rollout's accumulators.
+struct MetricPart {
+    min_separation: f32,
+    min_clearance: f32,
+    dev_sq_sum: f32,
+    speed_sum: f32,
+    collisions: u32,
+    safety_violations: u32,
+    obstacle_hits: u32,
+    obstacle_violations: u32,
+    close: u32,
+}
+
+fn empty_part() -> MetricPart {
+    return MetricPart(NO_DISTANCE, NO_DISTANCE, 0.0, 0.0, 0u, 0u, 0u, 0u, 0u);
+}
+
+fn combine(a: MetricPart, b: MetricPart) -> MetricPart {
+    return MetricPart(
+        min(a.min_separation, b.min_separation),
+        min(a.min_clearance, b.min_clearance),
+        a.dev_sq_sum + b.dev_sq_sum,
+        a.speed_sum + b.speed_sum,
+        a.collisions + b.collisions,
+        a.safety_violations + b.safety_violations,
+        a.obstacle_hits + b.obstacle_hits,
+        a.obstacle_violations + b.obstacle_violations,
+        a.close | b.close,
+    );
+}
 
 // Sets or clears `bit` of scratch word `w`; true on a not-below → below transition.
 fn event(w: u32, bit: u32, below: bool) -> bool {
@@ -15,64 +56,95 @@ fn event(w: u32, bit: u32, below: bool) -> bool {
     return below && !was;
 }
 
-fn formation_error(base: u32) -> f32 {
-    var sum = 0.0;
+// Scratch word of the unordered pair (i, j), i < j: pairs are numbered i-major, as the CPU does.
+fn pair_word(i: u32, j: u32) -> u32 {
     let n = dispatch.n;
-    for (var i = 0u; i < n; i++) {
-        for (var e = row_begin(i); e < row_end(i); e++) {
-            let j = edge_src(e);
-            let dev = (v3(state(base, i).pos) - v3(state(base, j).pos)) - v3(edges[e].rel_offset);
-            sum += dot(dev, dev);
-        }
-    }
-    let m = graph[n];
-    if (m == 0u) {
-        return 0.0;
-    }
-    return sqrt(sum / f32(m));
+    return i * n - i * (i + 1u) / 2u + (j - i - 1u);
 }
 
-fn observe(r: u32, step: u32, t: f32) {
+// UAV i's terms of the sample at time t. Pairs (i, j) with j ≥ j0, j ≠ i: every one lowers
+// UAV i's minimum; those with j > i also count events and lower the rollout's minimum, and with
+// `mirror` lower UAV j's minimum too (the per-rollout kernel passes j0 = i + 1 and `mirror`;
+// the per-UAV kernel, where UAV j belongs to another invocation, passes j0 = 0).
+fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32, mirror: bool) {
     let n = dispatch.n;
     let base = r * n;
     let sbase = r * scratch_stride();
-    var acc = racc[r];
-    var pair = 0u;
-    for (var i = 0u; i < n; i++) {
-        for (var j = i + 1u; j < n; j++) {
-            let d = length(v3(state(base, i).pos) - v3(state(base, j).pos));
-            acc.min_separation = min(acc.min_separation, d);
-            uacc[base + i].min_separation = min(uacc[base + i].min_separation, d);
-            uacc[base + j].min_separation = min(uacc[base + j].min_separation, d);
-            acc.collisions += u32(event(sbase + pair, BELOW_COLLISION, d < params.collision_distance));
-            acc.safety_violations += u32(event(sbase + pair, BELOW_SAFETY, d < params.d_min));
-            pair++;
+    let me = state(base, i);
+    var umin = uacc[base + i].min_separation;
+    for (var j = j0; j < n; j++) {
+        if (j == i) {
+            continue;
+        }
+        let d = length(v3(me.pos) - v3(state(base, j).pos));
+        umin = min(umin, d);
+        if (j > i) {
+            (*part).min_separation = min((*part).min_separation, d);
+            if (mirror) {
+                uacc[base + j].min_separation = min(uacc[base + j].min_separation, d);
+            }
+            let w = sbase + pair_word(i, j);
+            (*part).collisions += u32(event(w, BELOW_COLLISION, d < params.collision_distance));
+            (*part).safety_violations += u32(event(w, BELOW_SAFETY, d < params.d_min));
         }
     }
+    uacc[base + i].min_separation = umin;
     let obase = sbase + n * (n - 1u) / 2u;
     let m = dispatch.m;
-    for (var i = 0u; i < n; i++) {
-        for (var k = 0u; k < m; k++) {
-            let o = obstacles[r * m + k];
-            let d_o = length(v3(state(base, i).pos) - obstacle_center(o, t)) - o.radius;
-            acc.min_clearance = min(acc.min_clearance, d_o);
-            let w = obase + i * m + k;
-            acc.obstacle_hits += u32(event(w, INSIDE, d_o <= 0.0));
-            acc.obstacle_violations += u32(event(w, BELOW_SAFETY, d_o <= params.od_min));
-        }
+    for (var k = 0u; k < m; k++) {
+        let o = obstacles[r * m + k];
+        let d_o = length(v3(me.pos) - obstacle_center(o, t)) - o.radius;
+        (*part).min_clearance = min((*part).min_clearance, d_o);
+        let w = obase + i * m + k;
+        (*part).obstacle_hits += u32(event(w, INSIDE, d_o <= 0.0));
+        (*part).obstacle_violations += u32(event(w, BELOW_SAFETY, d_o <= params.od_min));
     }
-    var close = false;
-    for (var i = 0u; i < n; i++) {
-        for (var e = row_begin(i); e < row_end(i); e++) {
-            let j = edge_src(e);
-            close = close || length(v3(state(base, i).pos) - v3(state(base, j).pos)) <= params.r1;
+    // Neighbour distances (recovery time) and the formation error's terms.
+    for (var e = row_begin(i); e < row_end(i); e++) {
+        let rel = v3(me.pos) - v3(state(base, edge_src(e)).pos);
+        if (length(rel) <= params.r1) {
+            (*part).close = 1u;
         }
+        let dev = rel - v3(edges[e].rel_offset);
+        (*part).dev_sq_sum += dot(dev, dev);
     }
-    if (close) {
+    (*part).speed_sum += length(v3(me.vel));
+}
+
+// UAV i's terms that need the sample's mean speed; and its effort over the step just taken
+// (‖a‖ left in scratch by the kernel).
+fn finish_uav(r: u32, i: u32, mean_speed: f32) {
+    let n = dispatch.n;
+    let base = r * n;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    let dev = abs(length(v3(state(base, i).vel)) - mean_speed);
+    uacc[base + i].max_speed_deviation = max(uacc[base + i].max_speed_deviation, dev);
+    uacc[base + i].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
+}
+
+// Folds the sample of step `step` (all UAVs' parts combined) into rollout r's accumulators.
+fn finish_rollout(r: u32, step: u32, part: MetricPart) {
+    var acc = racc[r];
+    if (dispatch.n > 1u) {
+        acc.min_separation = min(acc.min_separation, part.min_separation);
+    }
+    if (dispatch.m > 0u) {
+        acc.min_clearance = min(acc.min_clearance, part.min_clearance);
+    }
+    acc.collisions += part.collisions;
+    acc.safety_violations += part.safety_violations;
+    acc.obstacle_hits += part.obstacle_hits;
+    acc.obstacle_violations += part.obstacle_violations;
+    if (part.close != 0u) {
         acc.last_close_step = step;
     }
+    acc.completed = step;
     acc.last_step = step;
-    let fe = formation_error(base);
+    let edges_total = graph[dispatch.n];
+    var fe = 0.0;
+    if (edges_total > 0u) {
+        fe = sqrt(part.dev_sq_sum / f32(edges_total));
+    }
     acc.fe_last = fe;
     acc.fe_sq_sum += fe * fe;
     acc.fe_samples += 1u;
@@ -83,16 +155,19 @@ fn observe(r: u32, step: u32, t: f32) {
     if (step >= dispatch.settle_from_step) {
         acc.fe_max = max(acc.fe_max, fe);
     }
-    var mean = 0.0;
-    for (var i = 0u; i < n; i++) {
-        mean += length(v3(state(base, i).vel));
-    }
-    mean = mean / f32(n);
-    let ebase = obase + n * m;
-    for (var i = 0u; i < n; i++) {
-        let dev = abs(length(v3(state(base, i).vel)) - mean);
-        uacc[base + i].max_speed_deviation = max(uacc[base + i].max_speed_deviation, dev);
-        uacc[base + i].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
-    }
     racc[r] = acc;
+}
+
+// The whole sample of rollout r, by one invocation (the per-rollout kernel).
+fn observe(r: u32, step: u32, t: f32) {
+    let n = dispatch.n;
+    var part = empty_part();
+    for (var i = 0u; i < n; i++) {
+        observe_uav(&part, r, i, t, i + 1u, true);
+    }
+    let mean = part.speed_sum / f32(n);
+    for (var i = 0u; i < n; i++) {
+        finish_uav(r, i, mean);
+    }
+    finish_rollout(r, step, part);
 }

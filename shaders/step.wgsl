@@ -1,21 +1,15 @@
-// The fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
+// The per-rollout fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
 // (stages 1-5 of src/step/ per step, as src/backend/cpu.rs::simulate does), reading and writing
 // only its own slice of the buffers; up to LOCAL_UAVS UAVs its state and terms live in private
-// arrays for the dispatch (shared/bindings.wgsl). The host dispatches chunks of steps and reads back the
+// arrays for the dispatch (shared/private_state.wgsl). The host dispatches chunks of steps and reads back the
 // accumulators (and the trace samples of traced rollouts) at the end of each chunk.
 
 fn record_sample(r: u32, k: u32) {
-    let n = dispatch.n;
-    let slot = k / dispatch.trace_every - dispatch.trace_slot0;
-    let w = (slot * dispatch.traced + r) * (6u * n + 1u);
-    for (var i = 0u; i < n; i++) {
-        let s = state(r * n, i);
-        for (var c = 0u; c < 3u; c++) {
-            trace[w + 6u * i + c] = s.pos[c];
-            trace[w + 6u * i + 3u + c] = s.vel[c];
-        }
+    let w = trace_base(r, k);
+    for (var i = 0u; i < dispatch.n; i++) {
+        record_uav(w, i, state(r * dispatch.n, i));
     }
-    trace[w + 6u * n] = racc[r].fe_last;
+    trace[w + 6u * dispatch.n] = racc[r].fe_last;
 }
 
 // Writes the private copy of the state back (see `uses_local`).
@@ -70,7 +64,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             store_local(base);
             return;
         }
-        racc[r].completed = k;
         observe(r, k, f32(k) * params.dt);
         if (r < dispatch.traced && k % dispatch.trace_every == 0u) {
             record_sample(r, k);

@@ -118,6 +118,8 @@ pub struct RunOptions {
     pub precision: Precision,
     /// Which CPU step (default: the vectorized one up to 64 UAVs).
     pub cpu_kernel: CpuKernel,
+    /// Which GPU kernel layout (None: by formation size, `gpu::runner::auto_layout`).
+    pub gpu_kernel: Option<crate::gpu::KernelLayout>,
     /// Worker threads (default: all cores).
     pub threads: Option<usize>,
     /// Replace an existing dataset folder.
@@ -311,7 +313,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         BackendChoice::Cpu => None,
         BackendChoice::Auto | BackendChoice::Gpu => {
             match crate::gpu::runner::GpuContext::new(opts.backend == BackendChoice::Gpu) {
-                Ok(ctx) => Some(ctx),
+                Ok(mut ctx) => {
+                    ctx.layout = opts.gpu_kernel;
+                    Some(ctx)
+                }
                 Err(e) => {
                     if opts.backend == BackendChoice::Gpu {
                         eprintln!("warning: --backend gpu: {e}; running on the CPU instead");
@@ -339,9 +344,20 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         k
     };
     let kernel = kernels.join("+");
+    // The GPU kernel layout of each point, likewise.
+    let gpu_kernel = gpu.as_ref().map(|ctx| {
+        let mut k: Vec<&str> = study
+            .points
+            .iter()
+            .map(|p| ctx.layout_for(p.plan.n).name())
+            .collect();
+        k.sort_unstable();
+        k.dedup();
+        k.join("+")
+    });
     let backend_line = match &gpu {
         Some(ctx) => format!(
-            "backend: gpu ({} via {}, driver {}{}, f32)",
+            "backend: gpu ({} via {}, driver {}{}, f32, {} kernel)",
             ctx.adapter.name,
             ctx.adapter.api,
             ctx.adapter.driver,
@@ -349,7 +365,8 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 ", software adapter"
             } else {
                 ""
-            }
+            },
+            gpu_kernel.as_deref().unwrap_or_default()
         ),
         None => format!(
             "backend: cpu ({precision}, {kernel} kernel, {threads} threads{})",
@@ -424,6 +441,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         "backend_detail": backend_line,
         "precision": precision.as_str(),
         "cpu_kernel": kernel,
+        "gpu_kernel": gpu_kernel,
         "created_utc": utc_stamp(),
         "status": "running",
         "shard": shard.map(|s| json!({"index": s.index, "count": s.count})),
@@ -494,6 +512,15 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 opts.cpu_kernel.resolve(plan.n).as_str()
             } else {
                 "none"
+            }
+            .into(),
+        ));
+        // The GPU kernel layout that produced the chunk ("none" for a CPU chunk).
+        metadata.push((
+            "fmc.gpu_kernel".into(),
+            match (&gpu, cpu_chunk) {
+                (Some(ctx), false) => ctx.layout_for(plan.n).name(),
+                _ => "none",
             }
             .into(),
         ));

@@ -9,6 +9,7 @@ use serde_json::json;
 
 use crate::backend::{CpuKernel, Precision, cpu};
 use crate::error::{Error, Result};
+use crate::gpu::KernelLayout;
 use crate::gpu::runner::GpuContext;
 use crate::plan::Plan;
 
@@ -35,6 +36,8 @@ pub struct BenchOptions {
     pub precision: Precision,
     /// CPU steps to measure, one row each.
     pub kernels: Vec<CpuKernel>,
+    /// GPU kernel layouts to measure, one row each (None: the one `auto` picks).
+    pub gpu_layouts: Vec<Option<KernelLayout>>,
     /// CPU threads.
     pub threads: Option<usize>,
     /// JSON instead of a table.
@@ -135,27 +138,35 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         }
     }
     if o.gpu {
-        let ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
+        let mut ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
             message: format!("fmc bench --backend gpu: {e}"),
         })?;
         let gpu_err = |e: crate::gpu::runner::GpuError| Error::Gpu {
             message: e.to_string(),
         };
-        let count = || ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
-        ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?;
-        let mut secs = Vec::new();
-        let d0 = count();
-        for _ in 0..o.repeats {
-            let t = Instant::now();
-            std::hint::black_box(ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?);
-            secs.push(t.elapsed().as_secs_f64());
+        for layout in &o.gpu_layouts {
+            ctx.layout = *layout;
+            let count = || ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+            ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?;
+            let mut secs = Vec::new();
+            let d0 = count();
+            for _ in 0..o.repeats {
+                let t = Instant::now();
+                std::hint::black_box(ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?);
+                secs.push(t.elapsed().as_secs_f64());
+            }
+            let per_run = (count() - d0) as f64 / o.repeats as f64;
+            report(
+                format!(
+                    "gpu {} ({}, {} kernel)",
+                    ctx.adapter.name,
+                    ctx.adapter.api,
+                    ctx.layout_for(plan.n).name()
+                ),
+                secs,
+                Some(per_run),
+            );
         }
-        let per_run = (count() - d0) as f64 / o.repeats as f64;
-        report(
-            format!("gpu {} ({})", ctx.adapter.name, ctx.adapter.api),
-            secs,
-            Some(per_run),
-        );
     }
     let doc = json!({
         "scenario": { "uavs": plan.n, "edges": plan.edges.len(), "obstacles": plan.obstacles_per_rollout(), "rollouts": o.rollouts, "steps": plan.steps },

@@ -62,6 +62,36 @@ impl CpuKernelArg {
     }
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum GpuKernelArg {
+    /// One invocation per rollout up to 16 UAVs, one workgroup per rollout up to 1024, the
+    /// first again above.
+    Auto,
+    /// One invocation per rollout (shaders/step.wgsl).
+    Rollout,
+    /// One workgroup per rollout, one invocation per UAV (shaders/step_workgroup.wgsl).
+    Workgroup,
+    /// Both, one after the other (`fmc bench` only).
+    All,
+}
+
+impl GpuKernelArg {
+    fn layout(self, flag: &'static str) -> Result<Option<fmc::gpu::KernelLayout>, fmc::Error> {
+        use fmc::gpu::KernelLayout;
+        Ok(match self {
+            GpuKernelArg::Auto => None,
+            GpuKernelArg::Rollout => Some(KernelLayout::Rollout),
+            GpuKernelArg::Workgroup => Some(KernelLayout::Workgroup),
+            GpuKernelArg::All => {
+                return Err(fmc::Error::Flag {
+                    flag,
+                    message: "`all` is for `fmc bench`; pick auto, rollout or workgroup".into(),
+                });
+            }
+        })
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum PlotKindArg {
     /// Top view and altitude of a traced rollout (Figs. 12-13).
@@ -131,6 +161,10 @@ enum Command {
         /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 64 UAVs).
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
+        /// GPU kernel layout: per rollout, per UAV (a workgroup per rollout), or auto
+        /// (per rollout up to 16 UAVs, per UAV up to 1024).
+        #[arg(long, value_enum, default_value = "auto")]
+        gpu_kernel: GpuKernelArg,
         /// Worker threads [default: all cores].
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
@@ -221,6 +255,9 @@ enum Command {
         /// CPU step: auto (lanes up to 64 UAVs), lanes, plain, or all (lanes and plain).
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
+        /// GPU kernel layout: auto, rollout, workgroup, or all (both).
+        #[arg(long, value_enum, default_value = "auto")]
+        gpu_kernel: GpuKernelArg,
         /// CPU threads [default: all cores].
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
@@ -306,6 +343,7 @@ fn main() -> ExitCode {
             backend,
             precision,
             cpu_kernel,
+            gpu_kernel,
             threads,
             force,
             resume,
@@ -326,6 +364,7 @@ fn main() -> ExitCode {
                 },
                 precision: precision.into(),
                 cpu_kernel: cpu_kernel.kernel("--cpu-kernel")?,
+                gpu_kernel: gpu_kernel.layout("--gpu-kernel")?,
                 threads: threads.map(|t| t as usize),
                 force,
                 resume,
@@ -392,9 +431,14 @@ fn main() -> ExitCode {
             repeats,
             precision,
             cpu_kernel,
+            gpu_kernel,
             threads,
             format,
         } => fmc::bench::bench(&fmc::bench::BenchOptions {
+            gpu_layouts: match gpu_kernel {
+                GpuKernelArg::All => fmc::gpu::KernelLayout::ALL.iter().map(|&l| Some(l)).collect(),
+                k => vec![k.layout("--gpu-kernel").expect("not all")],
+            },
             kernels: match cpu_kernel {
                 CpuKernelArg::All => vec![CpuKernel::Lanes, CpuKernel::Plain],
                 k => vec![k.kernel("--cpu-kernel").expect("not all")],

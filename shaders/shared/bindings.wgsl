@@ -16,49 +16,6 @@
 // UAV's ‖a‖ of the last step (as f32 bits).
 @group(0) @binding(9) var<storage, read_write> scratch: array<u32>;
 
-// A rollout of up to LOCAL_UAVS UAVs keeps its state and terms in invocation-private arrays
-// for the whole dispatch (loaded at the start, stored at the end): the stages then read
-// registers or the invocation's stack, not the storage buffers. Larger formations read and
-// write `states` and `terms` directly. `dispatch.n` is uniform, so the choice never diverges.
-const LOCAL_UAVS: u32 = 16u;
-var<private> local_states: array<UavState, LOCAL_UAVS>;
-var<private> local_terms: array<Terms, LOCAL_UAVS>;
-
-fn uses_local() -> bool {
-    return dispatch.n <= LOCAL_UAVS;
-}
-
-// UAV i of the invocation's rollout, whose first UAV is states[base].
-fn state(base: u32, i: u32) -> UavState {
-    if (uses_local()) {
-        return local_states[i];
-    }
-    return states[base + i];
-}
-
-fn set_state(base: u32, i: u32, s: UavState) {
-    if (uses_local()) {
-        local_states[i] = s;
-    } else {
-        states[base + i] = s;
-    }
-}
-
-fn term(base: u32, i: u32) -> Terms {
-    if (uses_local()) {
-        return local_terms[i];
-    }
-    return terms[base + i];
-}
-
-fn set_term(base: u32, i: u32, t: Terms) {
-    if (uses_local()) {
-        local_terms[i] = t;
-    } else {
-        terms[base + i] = t;
-    }
-}
-
 fn row_begin(i: u32) -> u32 {
     return graph[i];
 }
@@ -80,3 +37,17 @@ fn scratch_stride() -> u32 {
 // q = step / trace_every, slot q − trace_slot0, rollout r, the words
 // [((slot * traced) + r) * (6n + 1) ..]: each UAV's pos and vel, then the formation error.
 @group(0) @binding(10) var<storage, read_write> trace: array<f32>;
+
+// First word of rollout r's sample at step k (a multiple of trace_every) in `trace`.
+fn trace_base(r: u32, k: u32) -> u32 {
+    let slot = k / dispatch.trace_every - dispatch.trace_slot0;
+    return (slot * dispatch.traced + r) * (6u * dispatch.n + 1u);
+}
+
+// UAV i's position and velocity in the sample that starts at trace[w].
+fn record_uav(w: u32, i: u32, s: UavState) {
+    for (var c = 0u; c < 3u; c++) {
+        trace[w + 6u * i + c] = s.pos[c];
+        trace[w + 6u * i + 3u + c] = s.vel[c];
+    }
+}

@@ -8,6 +8,7 @@ use std::ops::Range;
 use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
+use super::KernelLayout;
 use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, SW_LINK, switch_bits, trace_words};
 use crate::backend::cpu::{finish, sample, to_precision};
 use crate::metrics::{RolloutResult, Status, Trace};
@@ -53,7 +54,11 @@ pub struct AdapterDesc {
 pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
-    pipeline: wgpu::ComputePipeline,
+    bind_layout: wgpu::BindGroupLayout,
+    /// One pipeline per [`KernelLayout`], in the order of [`KernelLayout::ALL`].
+    pipelines: Vec<wgpu::ComputePipeline>,
+    /// The kernel layout to run (None: [`auto_layout`] of the formation size).
+    pub layout: Option<KernelLayout>,
     /// The adapter in use.
     pub adapter: AdapterDesc,
     /// Agent-steps per dispatch (chunk length = this / (rollouts × UAVs)).
@@ -61,6 +66,9 @@ pub struct GpuContext {
     /// On a software adapter, keep dispatches short enough for its loop limit (tests turn this
     /// off to see the after-the-fact check catch a cut-short invocation).
     pub software_step_cap: bool,
+    /// Largest buffer one binding may hold, bytes (the adapter's limit; tests lower it to see
+    /// batches split).
+    pub max_binding_bytes: u64,
     /// Dispatches submitted so far (for `fmc bench`).
     pub dispatches: std::sync::atomic::AtomicU64,
 }
@@ -125,19 +133,53 @@ impl GpuContext {
     pub fn new(allow_software: bool) -> Result<Self, GpuError> {
         let (device, queue, adapter) = open_device(allow_software)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let pipeline = compute_pipeline(&device, "step.wgsl", super::step_source());
+        let bind_layout = step_bind_layout(&device);
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("step"),
+            bind_group_layouts: &[Some(&bind_layout)],
+            immediate_size: 0,
+        });
+        let pipelines = KernelLayout::ALL
+            .iter()
+            .map(|&l| {
+                let label = l.files()[1].0;
+                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(super::step_source(l).into()),
+                });
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&pipeline_layout),
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            })
+            .collect();
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
+        let limits = device.limits();
+        let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         Ok(Self {
+            max_binding_bytes,
             device,
             queue,
-            pipeline,
+            bind_layout,
+            pipelines,
+            layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
             software_step_cap: true,
             dispatches: std::sync::atomic::AtomicU64::new(0),
         })
+    }
+
+    /// The kernel layout that runs a formation of `n` UAVs.
+    pub fn layout_for(&self, n: usize) -> KernelLayout {
+        self.layout
+            .unwrap_or_else(|| auto_layout(n, self.adapter.software))
     }
 
     fn storage<T: Pod>(&self, label: &str, data: &[T]) -> wgpu::Buffer {
@@ -184,13 +226,51 @@ impl GpuContext {
     }
 
     /// Runs rollouts `range` of point `point` on the GPU, in f32.
+    /// Runs rollouts `range` of point `point` on the GPU, in f32, in as many batches as the
+    /// adapter's buffer limits need ([`GpuContext::rollouts_per_batch`]).
     pub fn run_batch(
         &self,
         plan: &Plan,
         point: u32,
         range: Range<u32>,
     ) -> Result<Vec<RolloutResult>, GpuError> {
-        Ok(self.run_inner(plan, point, range, None)?.0)
+        let per = self.rollouts_per_batch(plan)?;
+        let mut out = Vec::with_capacity(range.len());
+        let mut start = range.start;
+        while start < range.end {
+            let end = start.saturating_add(per).min(range.end);
+            out.extend(self.run_inner(plan, point, start..end, None)?.0);
+            start = end;
+        }
+        Ok(out)
+    }
+
+    /// Most rollouts of `plan` one batch may hold: every buffer of a batch (the largest per
+    /// rollout is the event-flag scratch, n(n−1)/2 + n·m + n words) must fit the adapter's
+    /// largest storage binding ([`GpuContext::max_binding_bytes`]).
+    pub fn rollouts_per_batch(&self, plan: &Plan) -> Result<u32, GpuError> {
+        let n = plan.n as u64;
+        let m = plan.obstacles_per_rollout() as u64;
+        let scratch = 4 * (n * n.saturating_sub(1) / 2 + n * m + n);
+        let per_rollout = [
+            scratch,
+            (std::mem::size_of::<Terms<f32>>() as u64) * n,
+            (std::mem::size_of::<UavState<f32>>() as u64) * n,
+            (std::mem::size_of::<Obstacle<f32>>() as u64) * m,
+            std::mem::size_of::<RolloutAcc>() as u64,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1)
+        .max(1);
+        let per = self.max_binding_bytes / per_rollout;
+        if per == 0 {
+            return Err(GpuError::Device(format!(
+                "one rollout of {n} UAVs needs {per_rollout} bytes in one buffer; the adapter binds at most {}",
+                self.max_binding_bytes
+            )));
+        }
+        Ok(per.min(u64::from(u32::MAX)) as u32)
     }
 
     /// Steps the given initial states (rollout after rollout, n each) over the plan's horizon and
@@ -200,8 +280,18 @@ impl GpuContext {
         plan: &Plan,
         init: &[UavState<f32>],
     ) -> Result<Vec<UavState<f32>>, GpuError> {
-        let count = (init.len() / plan.n.max(1)) as u32;
-        Ok(self.run_inner(plan, 0, 0..count, Some(init))?.1)
+        let n = plan.n.max(1);
+        let count = (init.len() / n) as u32;
+        let per = self.rollouts_per_batch(plan)?;
+        let mut out = Vec::with_capacity(init.len());
+        let mut start = 0u32;
+        while start < count {
+            let end = start.saturating_add(per).min(count);
+            let part = &init[start as usize * n..end as usize * n];
+            out.extend(self.run_inner(plan, 0, start..end, Some(part))?.1);
+            start = end;
+        }
+        Ok(out)
     }
 
     fn run_inner(
@@ -283,7 +373,14 @@ impl GpuContext {
         let b_edges = self.storage("edges", &model.graph.edge);
         let b_obst = self.storage("obstacles", &obstacles);
         let b_states = self.storage("states", &states);
-        let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); count * n]);
+        let layout = self.layout_for(n);
+        // Only the per-rollout kernel keeps terms in a buffer (above its private arrays).
+        let terms_len = if layout == KernelLayout::Rollout {
+            count * n
+        } else {
+            1
+        };
+        let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); terms_len]);
         let b_racc = self.storage("racc", &racc);
         let b_uacc = self.storage("uacc", &uacc);
         let b_scratch = self.storage("scratch", &scratch);
@@ -293,10 +390,11 @@ impl GpuContext {
         let words = trace_words(n);
         let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1)).max(1);
         if self.adapter.software && self.software_step_cap {
-            chunk = chunk.min(software_step_cap(plan, m));
+            chunk = chunk.min(software_step_cap(plan, m, layout));
         }
         if traced > 0 {
-            let max_samples = (TRACE_BUFFER_BYTES / 4 / (traced * words) as u64).max(1);
+            let max_samples =
+                (TRACE_BUFFER_BYTES.min(self.max_binding_bytes) / 4 / (traced * words) as u64).max(1);
             chunk = chunk.min(max_samples * every).max(1);
         }
         let slots = if traced > 0 {
@@ -305,7 +403,6 @@ impl GpuContext {
             1
         };
         let b_trace = self.storage("trace", &vec![0.0f32; slots * traced.max(1) * words]);
-        let layout = self.pipeline.get_bind_group_layout(0);
         let entries: Vec<wgpu::BindGroupEntry> = [
             &params,
             &dispatch_buf,
@@ -328,7 +425,7 @@ impl GpuContext {
         .collect();
         let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("step"),
-            layout: &layout,
+            layout: &self.bind_layout,
             entries: &entries,
         });
         if let Some(e) = pollster::block_on(scope_m.pop()) {
@@ -360,8 +457,17 @@ impl GpuContext {
             loss_threshold: link.loss_threshold,
             pad: 0,
         };
-        // 64: `@workgroup_size` of shaders/step.wgsl (16 and 256 ran no faster on llvmpipe).
-        let groups = (count as u32).div_ceil(64);
+        let pipeline = &self.pipelines[layout as usize];
+        let groups = match layout {
+            // 64: `@workgroup_size` of shaders/step.wgsl (16 and 256 ran no faster on llvmpipe).
+            KernelLayout::Rollout => ((count as u32).div_ceil(64), 1),
+            // A workgroup per rollout; beyond the per-dimension limit, rows of them.
+            KernelLayout::Workgroup => {
+                let per_dim = self.device.limits().max_compute_workgroups_per_dimension.max(1);
+                let x = (count as u32).clamp(1, per_dim);
+                (x, (count as u32).div_ceil(x))
+            }
+        };
         let mut k = 1u64;
         while k <= plan.steps {
             let steps = chunk.min(plan.steps - k + 1);
@@ -372,9 +478,9 @@ impl GpuContext {
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.pipeline);
+                pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &bind, &[]);
-                pass.dispatch_workgroups(groups, 1, 1);
+                pass.dispatch_workgroups(groups.0, groups.1, 1);
             }
             self.queue.submit([enc.finish()]);
             self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -467,15 +573,76 @@ impl GpuContext {
 /// (gallivm ends an invocation's loops after 65535 iterations in all, silently).
 const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
 
-/// Most steps per dispatch on a software adapter, from a generous count of the kernel's loop
-/// iterations per step (measured on llvmpipe: about 190 for the paper scenario, 210 with two
-/// obstacles; the estimate gives 230 and 310). Every dispatch is also checked after the fact.
-fn software_step_cap(plan: &Plan, m: usize) -> u64 {
+/// Most steps per dispatch on a software adapter, from a generous count of one invocation's
+/// loop iterations per step (measured on llvmpipe for the per-rollout kernel: about 190 for
+/// the paper scenario, 210 with two obstacles; the estimate gives 230 and 310). In the
+/// per-UAV kernel an invocation loops over its own UAVs' edges, obstacles and all-pairs row,
+/// and the reduction tree. Every dispatch is also checked after the fact.
+fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
     let n = plan.n as u64;
     let edges = plan.edges.len() as u64;
-    let pairs = n * n.saturating_sub(1) / 2;
-    let per_step = 8 * (n + edges + pairs + n * m as u64) + 30;
+    let per_step = match layout {
+        KernelLayout::Rollout => {
+            let pairs = n * n.saturating_sub(1) / 2;
+            8 * (n + edges + pairs + n * m as u64) + 30
+        }
+        KernelLayout::Workgroup => {
+            let own = n.div_ceil(u64::from(WORKGROUP_SIZE));
+            let mut incoming = vec![0u64; plan.n];
+            for e in &plan.edges {
+                incoming[e.to] += 1;
+            }
+            let max_in = incoming.into_iter().max().unwrap_or(0);
+            8 * (own * (n + 2 * max_in + m as u64 + 1) + 8) + 30
+        }
+    };
     (SOFTWARE_LOOP_BUDGET / per_step).max(1)
+}
+
+/// Up to this many UAVs the per-UAV kernel runs ([`KernelLayout::Workgroup`]): `WG_SIZE` ×
+/// `UAVS_PER_INVOCATION` of shaders/shared/workgroup_state.wgsl.
+pub const WORKGROUP_MAX_UAVS: usize = 64 * 16;
+/// `WG_SIZE` of shaders/shared/workgroup_state.wgsl.
+const WORKGROUP_SIZE: u32 = 64;
+
+/// The layout `auto` picks for `n` UAVs. On a hardware GPU: the per-rollout kernel up to its
+/// private arrays' 16 UAVs, the per-UAV kernel up to [`WORKGROUP_MAX_UAVS`] (a batch of 1024
+/// rollouts is then 65,536 invocations rather than 1024), the per-rollout kernel (on the storage
+/// buffers) above. On a software adapter (lavapipe), always the per-rollout kernel: its lanes are
+/// already full with one rollout each, and it measured 2.4-4.8× faster there for 20-100 UAVs
+/// (docs/gpu.md).
+pub fn auto_layout(n: usize, software: bool) -> KernelLayout {
+    if software || n <= 16 || n > WORKGROUP_MAX_UAVS {
+        KernelLayout::Rollout
+    } else {
+        KernelLayout::Workgroup
+    }
+}
+
+/// The bind group layout of both step kernels (shaders/shared/bindings.wgsl).
+fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let read_only = wgpu::BufferBindingType::Storage { read_only: true };
+    let read_write = wgpu::BufferBindingType::Storage { read_only: false };
+    let mut entries = vec![
+        entry(0, wgpu::BufferBindingType::Uniform),
+        entry(1, wgpu::BufferBindingType::Uniform),
+    ];
+    entries.extend((2..5).map(|b| entry(b, read_only)));
+    entries.extend((5..11).map(|b| entry(b, read_write)));
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("step"),
+        entries: &entries,
+    })
 }
 
 /// A compute pipeline of the `main` entry point of WGSL `source`, layout inferred.

@@ -7,6 +7,7 @@
 use std::process::Command;
 
 use fmc::backend::cpu;
+use fmc::gpu::KernelLayout;
 use fmc::gpu::runner::{GpuContext, open_device, threefry_on_device};
 use fmc::step::metrics::UavAcc;
 use fmc::step::{EdgeParams, Obstacle, Params, Terms, UavState};
@@ -27,7 +28,9 @@ fn module(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
 
 #[test]
 fn every_shader_parses_and_validates_with_naga() {
-    module(&fmc::gpu::step_source());
+    for layout in fmc::gpu::KernelLayout::ALL {
+        module(&fmc::gpu::step_source(layout));
+    }
     module(&fmc::gpu::threefry_source());
 }
 
@@ -66,7 +69,7 @@ macro_rules! check_layout {
 #[test]
 fn repr_c_structs_match_their_wgsl_twins() {
     use fmc::gpu::layout::{Dispatch, RolloutAcc};
-    let (m, _) = module(&fmc::gpu::step_source());
+    let (m, _) = module(&fmc::gpu::step_source(fmc::gpu::KernelLayout::Rollout));
     check_layout!(&m, "UavState", UavState<f32>, [pos, vel]);
     check_layout!(&m, "EdgeParams", EdgeParams<f32>, [weight, k, rel_offset]);
     check_layout!(&m, "Obstacle", Obstacle<f32>, [center, radius, vel]);
@@ -172,6 +175,9 @@ fn gpu_or_skip(test: &str) -> bool {
     }
 }
 
+/// Both kernel layouts: one invocation per rollout, one workgroup per rollout.
+const LAYOUTS: [KernelLayout; 2] = KernelLayout::ALL;
+
 #[test]
 fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
     if !gpu_or_skip("threefry_in_wgsl") {
@@ -227,29 +233,49 @@ fn one_gpu_step_matches_the_cpu_step_on_random_states() {
             "name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper\"\n{obstacles}"
         ));
         let init = probe_states(&p, 256);
-        let ctx = GpuContext::new(true).unwrap();
-        let gpu = ctx.run_from_states(&p, &init).unwrap();
-        let c = check_one_step(&p, &init, &gpu);
-        assert_eq!(c.components, 256 * p.n * 6);
-        assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
-        // Random states almost never sit within 1 mm of a boundary; a handful at most.
-        assert!(c.flips <= 6, "{} branch flips on random states", c.flips);
-        assert!(
-            c.max_vs_f32 > 0.0,
-            "the comparison saw no arithmetic difference at all"
-        );
+        let mut ctx = GpuContext::new(true).unwrap();
+        for layout in LAYOUTS {
+            ctx.layout = Some(layout);
+            let gpu = ctx.run_from_states(&p, &init).unwrap();
+            let c = check_one_step(&p, &init, &gpu);
+            assert_eq!(c.components, 256 * p.n * 6);
+            assert!(c.beyond.is_empty(), "{layout:?}: {:#?}", c.beyond);
+            // Random states almost never sit within 1 mm of a boundary; a handful at most.
+            assert!(
+                c.flips <= 6,
+                "{layout:?}: {} branch flips on random states",
+                c.flips
+            );
+            assert!(
+                c.max_vs_f32 > 0.0,
+                "{layout:?}: the comparison saw no arithmetic difference at all"
+            );
+        }
     }
 }
 
-/// One GPU step from each hand-made state against the CPU twins (tolerances of `fmc::verify`).
+/// One GPU step from each hand-made state against the CPU twins (tolerances of `fmc::verify`),
+/// in both kernel layouts; the check of the last.
 fn step_cases(p: &fmc::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::verify::StepCheck {
     let init: Vec<UavState<f32>> = cases.concat();
-    let ctx = GpuContext::new(true).unwrap();
-    let gpu = ctx.run_from_states(p, &init).unwrap();
-    let c = check_one_step(p, &init, &gpu);
-    assert_eq!(c.components, cases.len() * p.n * 6);
-    assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
-    c
+    let mut ctx = GpuContext::new(true).unwrap();
+    let mut last = None;
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let gpu = ctx.run_from_states(p, &init).unwrap();
+        let c = check_one_step(p, &init, &gpu);
+        assert_eq!(c.components, cases.len() * p.n * 6);
+        assert!(c.beyond.is_empty(), "{layout:?}: {:#?}", c.beyond);
+        if let Some(prev) = &last {
+            let prev: &fmc::verify::StepCheck = prev;
+            assert_eq!(
+                prev.flips, c.flips,
+                "{layout:?}: branch flips differ between layouts"
+            );
+        }
+        last = Some(c);
+    }
+    last.expect("two layouts")
 }
 
 #[test]
@@ -417,32 +443,35 @@ fn short_horizon_metrics_match_the_cpu_f32_path() {
     let p = plan(
         "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.1\n",
     );
-    let ctx = GpuContext::new(true).unwrap();
-    let g = ctx.run_batch(&p, 0, 0..64).unwrap();
+    let mut ctx = GpuContext::new(true).unwrap();
     let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..64);
-    let mut mismatched = 0;
-    for (g, c) in g.iter().zip(&c) {
-        let (g, c) = (&g.rollout, &c.rollout);
-        assert_eq!(g.backend, "gpu");
-        assert!(
-            (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
-            "{g:?}\n{c:?}"
-        );
-        assert!(
-            (g.formation_error_rms_m - c.formation_error_rms_m).abs() < 5e-3,
-            "{g:?}\n{c:?}"
-        );
-        if g.collisions != c.collisions
-            || g.safety_violations != c.safety_violations
-            || g.recovery_time_s != c.recovery_time_s
-        {
-            mismatched += 1;
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let g = ctx.run_batch(&p, 0, 0..64).unwrap();
+        let mut mismatched = 0;
+        for (g, c) in g.iter().zip(&c) {
+            let (g, c) = (&g.rollout, &c.rollout);
+            assert_eq!(g.backend, "gpu");
+            assert!(
+                (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
+                "{layout:?}\n{g:?}\n{c:?}"
+            );
+            assert!(
+                (g.formation_error_rms_m - c.formation_error_rms_m).abs() < 5e-3,
+                "{layout:?}\n{g:?}\n{c:?}"
+            );
+            if g.collisions != c.collisions
+                || g.safety_violations != c.safety_violations
+                || g.recovery_time_s != c.recovery_time_s
+            {
+                mismatched += 1;
+            }
         }
+        assert!(
+            mismatched <= 1,
+            "{layout:?}: {mismatched} rollouts differ in events or recovery time"
+        );
     }
-    assert!(
-        mismatched <= 1,
-        "{mismatched} rollouts differ in events or recovery time"
-    );
 }
 
 #[test]
@@ -492,34 +521,37 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
     );
     let mut ctx = GpuContext::new(true).unwrap();
     ctx.agent_steps_per_dispatch = 13 * 5 * 5;
-    let g = ctx.run_batch(&p, 0, 0..5).unwrap();
     let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..5);
-    for (r, (g, c)) in g.iter().zip(&c).enumerate() {
-        assert_eq!(g.trace.is_some(), r < 3);
-        let (Some(gt), Some(ct)) = (&g.trace, &c.trace) else {
-            continue;
-        };
-        // t = 0 and every 7th of 200 steps: 1 + 28 samples × 5 UAVs.
-        assert_eq!(gt.t.len(), 29 * 5);
-        assert_eq!((&gt.t, &gt.uav, &gt.rollout), (&ct.t, &ct.uav, &ct.rollout));
-        // The random draws (position, speed and heading jitter) are the same bit for bit: the
-        // t = 0 samples are identical, and the speeds really vary between UAVs.
-        for k in 0..3 {
-            assert_eq!(gt.pos[k][..5], ct.pos[k][..5], "rollout {r}: initial positions");
-            assert_eq!(gt.vel[k][..5], ct.vel[k][..5], "rollout {r}: initial velocities");
-        }
-        assert!(gt.speed[0] != gt.speed[1] && gt.heading_deg[0] != gt.heading_deg[1]);
-        for k in 0..3 {
-            for (a, b) in gt.pos[k]
-                .iter()
-                .zip(&ct.pos[k])
-                .chain(gt.vel[k].iter().zip(&ct.vel[k]))
-            {
-                assert!((a - b).abs() < 0.03, "rollout {r}: {a} vs {b}");
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let g = ctx.run_batch(&p, 0, 0..5).unwrap();
+        for (r, (g, c)) in g.iter().zip(&c).enumerate() {
+            assert_eq!(g.trace.is_some(), r < 3);
+            let (Some(gt), Some(ct)) = (&g.trace, &c.trace) else {
+                continue;
+            };
+            // t = 0 and every 7th of 200 steps: 1 + 28 samples × 5 UAVs.
+            assert_eq!(gt.t.len(), 29 * 5);
+            assert_eq!((&gt.t, &gt.uav, &gt.rollout), (&ct.t, &ct.uav, &ct.rollout));
+            // The random draws (position, speed and heading jitter) are the same bit for bit: the
+            // t = 0 samples are identical, and the speeds really vary between UAVs.
+            for k in 0..3 {
+                assert_eq!(gt.pos[k][..5], ct.pos[k][..5], "rollout {r}: initial positions");
+                assert_eq!(gt.vel[k][..5], ct.vel[k][..5], "rollout {r}: initial velocities");
             }
-        }
-        for (a, b) in gt.formation_error_m.iter().zip(&ct.formation_error_m) {
-            assert!((a - b).abs() < 0.03, "rollout {r}: formation error {a} vs {b}");
+            assert!(gt.speed[0] != gt.speed[1] && gt.heading_deg[0] != gt.heading_deg[1]);
+            for k in 0..3 {
+                for (a, b) in gt.pos[k]
+                    .iter()
+                    .zip(&ct.pos[k])
+                    .chain(gt.vel[k].iter().zip(&ct.vel[k]))
+                {
+                    assert!((a - b).abs() < 0.03, "rollout {r}: {a} vs {b}");
+                }
+            }
+            for (a, b) in gt.formation_error_m.iter().zip(&ct.formation_error_m) {
+                assert!((a - b).abs() < 0.03, "rollout {r}: formation error {a} vs {b}");
+            }
         }
     }
 }
@@ -619,38 +651,44 @@ fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon(
     // One step from probe states: the same loss decisions and noise words on both sides (a
     // different loss decision would move a velocity by far more than the tolerance).
     let init = probe_states(&p, 256);
-    let ctx = GpuContext::new(true).unwrap();
-    let gpu = ctx.run_from_states(&p, &init).unwrap();
-    let c = check_one_step(&p, &init, &gpu);
-    assert!(c.beyond.is_empty(), "{:#?}", c.beyond);
-    assert!(c.flips <= 6);
+    let mut ctx = GpuContext::new(true).unwrap();
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let gpu = ctx.run_from_states(&p, &init).unwrap();
+        let c = check_one_step(&p, &init, &gpu);
+        assert!(c.beyond.is_empty(), "{layout:?}: {:#?}", c.beyond);
+        assert!(c.flips <= 6);
+    }
     // 3 s, 64 rollouts: min separation and obstacle clearance within 5 mm, as without draws.
     let p = plan(&format!(
         "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper-obstacles\"\n{RANDOMIZED}"
     ));
-    let g = ctx.run_batch(&p, 0, 0..64).unwrap();
     let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..64);
-    let mut clearances = Vec::new();
-    for (g, c) in g.iter().zip(&c) {
-        let (g, c) = (&g.rollout, &c.rollout);
-        assert_eq!(
-            (g.status, c.status),
-            (fmc::metrics::Status::Ok, fmc::metrics::Status::Ok)
-        );
-        assert!(
-            (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
-            "{g:?}\n{c:?}"
-        );
-        let (gc, cc) = (
-            g.min_obstacle_clearance_m.unwrap(),
-            c.min_obstacle_clearance_m.unwrap(),
-        );
-        assert!((gc - cc).abs() < 5e-3, "clearance {gc} vs {cc}");
-        clearances.push(cc);
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let g = ctx.run_batch(&p, 0, 0..64).unwrap();
+        let mut clearances = Vec::new();
+        for (g, c) in g.iter().zip(&c) {
+            let (g, c) = (&g.rollout, &c.rollout);
+            assert_eq!(
+                (g.status, c.status),
+                (fmc::metrics::Status::Ok, fmc::metrics::Status::Ok)
+            );
+            assert!(
+                (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
+                "{g:?}\n{c:?}"
+            );
+            let (gc, cc) = (
+                g.min_obstacle_clearance_m.unwrap(),
+                c.min_obstacle_clearance_m.unwrap(),
+            );
+            assert!((gc - cc).abs() < 5e-3, "clearance {gc} vs {cc}");
+            clearances.push(cc);
+        }
+        // The random spheres lie ahead within reach: clearances differ between rollouts.
+        clearances.sort_by(f64::total_cmp);
+        assert!(clearances[63] - clearances[0] > 1.0, "{clearances:?}");
     }
-    // The random spheres lie ahead within reach: clearances differ between rollouts.
-    clearances.sort_by(f64::total_cmp);
-    assert!(clearances[63] - clearances[0] > 1.0, "{clearances:?}");
 }
 
 #[test]
@@ -674,17 +712,21 @@ fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
         let p = plan(&format!(
             "name = \"t\"\n[run]\nduration_s = 10.0\nrollouts = 2\n[formation]\npreset = \"{preset}\"\n{extra}"
         ));
-        let g = ctx.run_batch(&p, 0, 0..2).unwrap();
         let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..2);
-        for (g, c) in g.iter().zip(&c) {
-            assert_eq!(
-                (g.rollout.status, g.rollout.steps_completed),
-                (c.rollout.status, 500),
-                "{preset} {extra}"
-            );
-            assert!((g.rollout.formation_error_final_m - c.rollout.formation_error_final_m).abs() < 5e-3);
+        for layout in LAYOUTS {
+            ctx.layout = Some(layout);
+            let g = ctx.run_batch(&p, 0, 0..2).unwrap();
+            for (g, c) in g.iter().zip(&c) {
+                assert_eq!(
+                    (g.rollout.status, g.rollout.steps_completed),
+                    (c.rollout.status, 500),
+                    "{layout:?} {preset} {extra}"
+                );
+                assert!((g.rollout.formation_error_final_m - c.rollout.formation_error_final_m).abs() < 5e-3);
+            }
         }
     }
+    ctx.layout = Some(KernelLayout::Rollout);
     // Without the cap, llvmpipe cuts the invocations short, and the runner must say so.
     if ctx.adapter.software && ctx.adapter.name.contains("llvmpipe") {
         ctx.software_step_cap = false;
@@ -702,52 +744,170 @@ fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
     }
 }
 
+fn wedge(n: usize, seconds: f64, rollouts: u32) -> fmc::plan::Plan {
+    plan(&format!(
+        "name = \"t\"\n[run]\nduration_s = {seconds}\nrollouts = {rollouts}\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {n} }}\ntopology = {{ kind = \"ring\" }}\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [300.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n"
+    ))
+}
+
 #[test]
-fn both_state_layouts_of_the_kernel_match_the_cpu() {
+fn every_state_layout_of_both_kernels_matches_the_cpu() {
     if !gpu_or_skip("state_layouts") {
         return;
     }
-    // Up to LOCAL_UAVS (16) UAVs the kernel keeps a rollout's state in private arrays; above,
-    // in the storage buffers. A wedge of 16 (private, at the edge) and of 20 (storage): one
-    // step from random states within the one-step tolerances of `fmc::verify`, and 2 s of
-    // jittered flight within the short-horizon margins (5 mm; events may differ for one rollout
-    // in 32 whose distance sits within that margin of a threshold).
-    for n in [16, 20] {
-        let p = plan(&format!(
-            "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 32\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {n} }}\ntopology = {{ kind = \"ring\" }}\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [300.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n"
-        ));
-        let ctx = GpuContext::new(true).unwrap();
+    // The per-rollout kernel keeps a rollout's state in private arrays up to 16 UAVs and in the
+    // storage buffers above; the per-UAV kernel in workgroup memory up to 256 UAVs and in the
+    // storage buffers above, with one UAV per invocation up to 64 and several above. Wedges on
+    // each side of every edge: one step from random states within the one-step tolerances of
+    // `fmc::verify`, and a short jittered flight within the short-horizon margins (5 mm; events
+    // may differ for one rollout in 16 whose distance sits within that margin of a threshold).
+    let mut ctx = GpuContext::new(true).unwrap();
+    for (layout, n, rollouts, seconds) in [
+        (KernelLayout::Rollout, 16, 16, 2.0),
+        (KernelLayout::Rollout, 20, 16, 2.0),
+        (KernelLayout::Workgroup, 20, 16, 2.0),
+        (KernelLayout::Workgroup, 70, 16, 1.0),
+        (KernelLayout::Workgroup, 260, 4, 0.2),
+    ] {
+        ctx.layout = Some(layout);
+        let p = wedge(n, seconds, rollouts);
         let one = fmc::verify::with_steps(&p, 1);
-        let init = probe_states(&one, 64);
+        let init = probe_states(&one, 16);
         let gpu = ctx.run_from_states(&one, &init).unwrap();
         let c = check_one_step(&one, &init, &gpu);
-        assert_eq!(c.components, 64 * n * 6);
-        assert!(c.beyond.is_empty(), "n {n}: {:#?}", c.beyond);
-        assert!(c.max_vs_f32 > 0.0, "n {n}: no arithmetic difference at all");
-        let g = ctx.run_batch(&p, 0, 0..32).unwrap();
-        let cpu = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..32);
+        assert_eq!(c.components, 16 * n * 6);
+        assert!(c.beyond.is_empty(), "{layout:?} n {n}: {:#?}", c.beyond);
+        assert!(
+            c.max_vs_f32 > 0.0,
+            "{layout:?} n {n}: no arithmetic difference at all"
+        );
+        let g = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
+        let cpu = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..rollouts);
         let mut mismatched = 0;
         for (g, c) in g.iter().zip(&cpu) {
             let (g, c) = (&g.rollout, &c.rollout);
             assert_eq!((g.backend, g.steps_completed), ("gpu", c.steps_completed));
+            // (The max formation error is NaN on both sides: the flight ends before settle_s.)
+            let near = |a: f64, b: f64| (a - b).abs() < 5e-3 || (a.is_nan() && b.is_nan());
             assert!(
-                (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
-                "n {n}\n{g:?}\n{c:?}"
+                near(g.min_separation_m, c.min_separation_m),
+                "{layout:?} n {n}\n{g:?}\n{c:?}"
             );
             assert!(
-                (g.formation_error_rms_m - c.formation_error_rms_m).abs() < 5e-3,
-                "n {n}\n{g:?}\n{c:?}"
+                near(g.formation_error_rms_m, c.formation_error_rms_m),
+                "{layout:?} n {n}\n{g:?}\n{c:?}"
             );
-            let cl = |a: Option<f64>, b: Option<f64>| (a.unwrap() - b.unwrap()).abs() < 5e-3;
             assert!(
-                cl(g.min_obstacle_clearance_m, c.min_obstacle_clearance_m),
-                "n {n}\n{g:?}\n{c:?}"
+                near(g.formation_error_max_m, c.formation_error_max_m),
+                "{layout:?} n {n}\n{g:?}\n{c:?}"
+            );
+            assert!(
+                near(
+                    g.min_obstacle_clearance_m.unwrap(),
+                    c.min_obstacle_clearance_m.unwrap()
+                ),
+                "{layout:?} n {n}\n{g:?}\n{c:?}"
             );
             if g.collisions != c.collisions || g.safety_violations != c.safety_violations {
                 mismatched += 1;
             }
         }
-        assert!(mismatched <= 1, "n {n}: {mismatched} rollouts differ in events");
-        println!("n {n}: one step max |gpu − cpu f32| {:.2e}", c.max_vs_f32);
+        for (g, c) in g.iter().zip(&cpu) {
+            for (gu, cu) in g.uavs.iter().zip(&c.uavs) {
+                assert!(
+                    (gu.min_separation_m - cu.min_separation_m).abs() < 5e-3
+                        && (gu.control_effort - cu.control_effort).abs() < 1e-2 * cu.control_effort.max(1.0)
+                        && (gu.max_speed_deviation_mps - cu.max_speed_deviation_mps).abs() < 5e-3,
+                    "{layout:?} n {n}\n{gu:?}\n{cu:?}"
+                );
+            }
+        }
+        assert!(
+            mismatched <= 1,
+            "{layout:?} n {n}: {mismatched} rollouts differ in events"
+        );
+        println!(
+            "{layout:?} n {n}: one step max |gpu − cpu f32| {:.2e}",
+            c.max_vs_f32
+        );
+    }
+}
+
+#[test]
+fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
+    if !gpu_or_skip("layouts_agree") {
+        return;
+    }
+    // The two kernels run the same stage functions on each UAV in the same order, so the states
+    // they reach agree closely (on llvmpipe bit for bit; another compiler may contract
+    // differently in the two modules, hence 1e-5 m); only the metrics' sums (formation error,
+    // mean speed) are added in another order.
+    let p = wedge(24, 1.0, 8);
+    let init: Vec<UavState<f32>> = (0..8)
+        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
+        .collect();
+    let mut ctx = GpuContext::new(true).unwrap();
+    let mut finals = Vec::new();
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        finals.push(ctx.run_from_states(&p, &init).unwrap());
+    }
+    let mut largest = 0.0f32;
+    for (a, b) in finals[0].iter().zip(&finals[1]) {
+        for c in 0..3 {
+            largest = largest
+                .max((a.pos[c] - b.pos[c]).abs())
+                .max((a.vel[c] - b.vel[c]).abs());
+        }
+    }
+    assert!(largest < 1e-5, "the layouts' states differ by {largest}");
+    println!("largest state difference between the layouts after 1 s: {largest:e}");
+    // A batch split to fit a small binding limit gives the rollouts a single batch gives.
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        ctx.max_binding_bytes = u64::MAX;
+        let whole = ctx.run_batch(&p, 0, 0..8).unwrap();
+        ctx.max_binding_bytes = 3 * 4 * (24 * 23 / 2 + 24 + 24) + 100;
+        assert_eq!(ctx.rollouts_per_batch(&p).unwrap(), 3);
+        let split = ctx.run_batch(&p, 0, 0..8).unwrap();
+        assert_eq!(whole.len(), split.len());
+        for (a, b) in whole.iter().zip(&split) {
+            assert_eq!(
+                format!("{:?}", a.rollout),
+                format!("{:?}", b.rollout),
+                "{layout:?}"
+            );
+            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
+        }
+        // One rollout that cannot fit is an error (the run then finishes on the CPU).
+        ctx.max_binding_bytes = 100;
+        assert!(ctx.run_batch(&p, 0, 0..1).is_err());
+    }
+}
+
+#[test]
+fn a_rollout_that_goes_non_finite_leaves_the_others_alone_in_both_layouts() {
+    if !gpu_or_skip("non_finite") {
+        return;
+    }
+    // Rollout 1 of 3 starts with a NaN in one UAV's position: its first step is non-finite. It
+    // must end non-finite, and rollouts 0 and 2 exactly as without it.
+    let p = wedge(24, 0.4, 3);
+    let init: Vec<UavState<f32>> = (0..3)
+        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
+        .collect();
+    let mut ctx = GpuContext::new(true).unwrap();
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        let clean = ctx.run_from_states(&p, &init).unwrap();
+        let mut bad = init.clone();
+        bad[24 + 5].pos[1] = f32::NAN;
+        let got = ctx.run_from_states(&p, &bad).unwrap();
+        assert_eq!(got[..24], clean[..24], "{layout:?}: rollout 0 changed");
+        assert_eq!(got[48..], clean[48..], "{layout:?}: rollout 2 changed");
+        let finite = got[24..48]
+            .iter()
+            .all(|s| s.pos.iter().chain(&s.vel).all(|x| x.is_finite()));
+        assert!(!finite, "{layout:?}: the overflowing rollout stayed finite");
     }
 }

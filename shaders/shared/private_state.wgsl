@@ -1,0 +1,44 @@
+// Where the per-rollout kernel (step.wgsl) keeps a rollout's state and terms.
+//
+// A rollout of up to LOCAL_UAVS UAVs keeps its state and terms in invocation-private arrays
+// for the whole dispatch (loaded at the start, stored at the end): the stages then read
+// registers or the invocation's stack, not the storage buffers. Larger formations read and
+// write `states` and `terms` directly. `dispatch.n` is uniform, so the choice never diverges.
+const LOCAL_UAVS: u32 = 16u;
+var<private> local_states: array<UavState, LOCAL_UAVS>;
+var<private> local_terms: array<Terms, LOCAL_UAVS>;
+
+fn uses_local() -> bool {
+    return dispatch.n <= LOCAL_UAVS;
+}
+
+// UAV i of the invocation's rollout, whose first UAV is states[base].
+fn state(base: u32, i: u32) -> UavState {
+    if (uses_local()) {
+        return local_states[i];
+    }
+    return states[base + i];
+}
+
+fn set_state(base: u32, i: u32, s: UavState) {
+    if (uses_local()) {
+        local_states[i] = s;
+    } else {
+        states[base + i] = s;
+    }
+}
+
+fn term(base: u32, i: u32) -> Terms {
+    if (uses_local()) {
+        return local_terms[i];
+    }
+    return terms[base + i];
+}
+
+fn set_term(base: u32, i: u32, t: Terms) {
+    if (uses_local()) {
+        local_terms[i] = t;
+    } else {
+        terms[base + i] = t;
+    }
+}

@@ -1,0 +1,33 @@
+// Where the per-UAV kernel (step_workgroup.wgsl) keeps a rollout's state: one workgroup owns one
+// rollout, so up to SHARED_UAVS UAVs the state lives in workgroup memory for the whole dispatch
+// (loaded at the start, stored at the end), read by every invocation of the workgroup; larger
+// formations read and write `states` directly. `dispatch.n` is uniform, so the choice never
+// diverges. SHARED_UAVS × 24 bytes (6 KiB) plus the kernel's reduction array stay well inside
+// the 16 KiB of workgroup memory every WebGPU adapter offers.
+
+// Invocations per workgroup (`@workgroup_size` of step_workgroup.wgsl); invocation l owns UAVs
+// l, l + WG_SIZE, l + 2·WG_SIZE, …, at most UAVS_PER_INVOCATION of them.
+const WG_SIZE: u32 = 64u;
+const UAVS_PER_INVOCATION: u32 = 16u;
+const SHARED_UAVS: u32 = 256u;
+var<workgroup> shared_states: array<UavState, SHARED_UAVS>;
+
+fn uses_shared() -> bool {
+    return dispatch.n <= SHARED_UAVS;
+}
+
+// UAV i of the workgroup's rollout, whose first UAV is states[base].
+fn state(base: u32, i: u32) -> UavState {
+    if (uses_shared()) {
+        return shared_states[i];
+    }
+    return states[base + i];
+}
+
+fn set_state(base: u32, i: u32, s: UavState) {
+    if (uses_shared()) {
+        shared_states[i] = s;
+    } else {
+        states[base + i] = s;
+    }
+}

@@ -1,0 +1,135 @@
+// The per-UAV fused step kernel, for formations of more than LOCAL_UAVS UAVs: one workgroup
+// advances one rollout by `dispatch.steps` steps, invocation l taking UAVs l, l + WG_SIZE, …
+// (shared/workgroup_state.wgsl). Each step runs the stages of src/step/ as
+// src/backend/cpu.rs::simulate does: every invocation computes the terms of its UAVs from the
+// previous state and their next state (kept in `next` until every invocation has read the
+// previous state), a barrier, the writes, the non-finite check, then the metrics: each
+// invocation folds its UAVs into a MetricPart and the parts are combined in a fixed order.
+// Results match step.wgsl's up to the rounding of the tree's sums (formation error, mean speed).
+
+// The metric parts of the invocations, then of the 8 groups of 8 (WG_SIZE = 64): two levels
+// with a barrier each, rather than a six-level tree with six.
+var<workgroup> parts: array<MetricPart, WG_SIZE>;
+var<workgroup> group_parts: array<MetricPart, 8>;
+// A word broadcast to the workgroup through workgroupUniformLoad (the rollout's status, then
+// whether a step went non-finite).
+var<workgroup> wg_word: u32;
+var<workgroup> wg_bad: atomic<u32>;
+
+// Writes the workgroup copy of invocation `lid`'s UAVs back to `states`.
+fn store_shared(base: u32, lid: u32) {
+    if (uses_shared()) {
+        for (var i = lid; i < dispatch.n; i += WG_SIZE) {
+            states[base + i] = shared_states[i];
+        }
+    }
+}
+
+@compute @workgroup_size(WG_SIZE)
+fn main(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) groups: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    // Rollouts beyond 65535 per dispatch take the second dimension.
+    let r = wid.x + wid.y * groups.x;
+    if (r >= dispatch.rollouts) {
+        return;
+    }
+    if (lid == 0u) {
+        wg_word = racc[r].status;
+        atomicStore(&wg_bad, 0u);
+    }
+    if (workgroupUniformLoad(&wg_word) == STATUS_NONFINITE) {
+        return;
+    }
+    let n = dispatch.n;
+    let base = r * n;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    // The rollout's link key (rng::rollout_key), once per dispatch.
+    let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
+    if (uses_shared()) {
+        for (var i = lid; i < n; i += WG_SIZE) {
+            shared_states[i] = states[base + i];
+        }
+    }
+    workgroupBarrier();
+    var next: array<UavState, UAVS_PER_INVOCATION>;
+    for (var s = 0u; s < dispatch.steps; s++) {
+        let k = dispatch.step0 + s; // the step being taken: state k-1 → k
+        let t_prev = f32(k - 1u) * params.dt;
+        var finite = true;
+        var q = 0u;
+        for (var i = lid; i < n; i += WG_SIZE) {
+            var t = pair_terms(base, i, key, k);
+            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * dispatch.m));
+            var me = state(base, i);
+            let vcmd = fuse(me, t);
+            scratch[ebase + i] = bitcast<u32>(integrate(&me, vcmd));
+            next[q] = me;
+            q++;
+            for (var c = 0u; c < 3u; c++) {
+                finite = finite && is_finite(me.pos[c]) && is_finite(me.vel[c]);
+            }
+        }
+        if (!finite) {
+            atomicStore(&wg_bad, 1u);
+        }
+        // Every invocation has read the previous state: replace it.
+        workgroupBarrier();
+        storageBarrier();
+        q = 0u;
+        for (var i = lid; i < n; i += WG_SIZE) {
+            set_state(base, i, next[q]);
+            q++;
+        }
+        if (lid == 0u) {
+            wg_word = atomicLoad(&wg_bad);
+        }
+        storageBarrier();
+        if (workgroupUniformLoad(&wg_word) != 0u) {
+            if (lid == 0u) {
+                racc[r].status = STATUS_NONFINITE;
+            }
+            store_shared(base, lid);
+            return;
+        }
+        // Metrics of the new state.
+        let t = f32(k) * params.dt;
+        var part = empty_part();
+        for (var i = lid; i < n; i += WG_SIZE) {
+            observe_uav(&part, r, i, t, 0u, false);
+        }
+        parts[lid] = part;
+        workgroupBarrier();
+        if (lid < 8u) {
+            var g = parts[8u * lid];
+            for (var l = 1u; l < 8u; l++) {
+                g = combine(g, parts[8u * lid + l]);
+            }
+            group_parts[lid] = g;
+        }
+        workgroupBarrier();
+        var total = group_parts[0];
+        for (var l = 1u; l < 8u; l++) {
+            total = combine(total, group_parts[l]);
+        }
+        let mean = total.speed_sum / f32(n);
+        for (var i = lid; i < n; i += WG_SIZE) {
+            finish_uav(r, i, mean);
+        }
+        if (lid == 0u) {
+            finish_rollout(r, k, total);
+        }
+        if (r < dispatch.traced && k % dispatch.trace_every == 0u) {
+            let w = trace_base(r, k);
+            for (var i = lid; i < n; i += WG_SIZE) {
+                record_uav(w, i, state(base, i));
+            }
+            if (lid == 0u) {
+                trace[w + 6u * n] = racc[r].fe_last;
+            }
+        }
+    }
+    store_shared(base, lid);
+}
