@@ -10,7 +10,7 @@ use serde_json::json;
 use crate::backend::{CpuKernel, Precision, cpu};
 use crate::config::{self, KSpec};
 use crate::error::{Error, Result};
-use crate::metrics::{RolloutRecord, Trace, UavRecord};
+use crate::metrics::{RolloutRecord, RolloutResult, Trace, UavRecord};
 use crate::output::Dataset;
 use crate::output::parquet::{
     rollouts_batch, sweep_column_type, traces_batch, uavs_batch, with_sweep_columns, write_parquet,
@@ -465,28 +465,47 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     let mut tallies: Vec<PointTally> = (0..study.points.len()).map(|_| PointTally::default()).collect();
     let mut files = 0usize;
     let mut agent_steps_run = 0.0f64;
-    for u in &todo {
+    // GPU results of the units after the current one, when one GPU call ran several (see
+    // `gpu_group`): (point, first rollout not yet taken, results in rollout order).
+    let mut ahead: Option<(u32, u32, std::collections::VecDeque<RolloutResult>)> = None;
+    for (idx, u) in todo.iter().enumerate() {
         let point = &study.points[u.point as usize];
         let plan = &point.plan;
-        let results = match gpu
-            .as_ref()
-            .map(|ctx| ctx.run_batch(plan, u.point, u.start..u.end))
-        {
-            Some(Ok(r)) => r,
-            Some(Err(e)) => {
-                // Never lose finished work: the chunks already written stay, the rest runs on the CPU.
-                eprintln!(
-                    "warning: {e}; finishing rollouts {}.. of point {} on the CPU path",
-                    u.start, u.point
-                );
-                gpu = None;
-                pool.install(|| {
-                    cpu::run_batch_with(plan, opts.precision, opts.cpu_kernel, u.point, u.start..u.end)
-                })
-            }
-            None => pool.install(|| {
+        let cpu_run = || {
+            pool.install(|| {
                 cpu::run_batch_with(plan, opts.precision, opts.cpu_kernel, u.point, u.start..u.end)
-            }),
+            })
+        };
+        let results = match &gpu {
+            None => cpu_run(),
+            Some(ctx) => {
+                let have = matches!(&ahead, Some((p, s, _)) if *p == u.point && *s == u.start);
+                let got = if have {
+                    Ok(())
+                } else {
+                    let end = gpu_group(&todo[idx..], plan.n);
+                    ctx.run_batch(plan, u.point, u.start..end)
+                        .map(|r| ahead = Some((u.point, u.start, r.into())))
+                };
+                match got {
+                    Ok(()) => {
+                        let (_, next, queue) = ahead.as_mut().expect("filled above");
+                        *next = u.end;
+                        queue.drain(..(u.end - u.start) as usize).collect()
+                    }
+                    Err(e) => {
+                        // Never lose finished work: the chunks already written stay, the rest
+                        // runs on the CPU.
+                        eprintln!(
+                            "warning: {e}; finishing rollouts {}.. of point {} on the CPU path",
+                            u.start, u.point
+                        );
+                        gpu = None;
+                        ahead = None;
+                        cpu_run()
+                    }
+                }
+            }
         };
         let mut metadata: Vec<(String, String)> = vec![
             ("fmc.version".into(), env!("CARGO_PKG_VERSION").into()),
@@ -603,6 +622,28 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         dir.display()
     );
     Ok(RunReport { dir, text })
+}
+
+/// UAV-rollouts one GPU call holds at most: consecutive units of a point run as one GPU batch up
+/// to this size, so a hardware GPU sees tens of thousands of invocations rather than one unit's
+/// 1024 (the part files are still written unit by unit). 2^18 holds 52,428 paper rollouts, 2,621
+/// of 100 UAVs, and keeps the records held for writing to tens of MB.
+pub const GPU_GROUP_AGENTS: u64 = 1 << 18;
+
+/// One past the last rollout of the GPU call that starts with `units[0]`: the following units
+/// of the same point that continue its range, while the group holds at most
+/// [`GPU_GROUP_AGENTS`] UAV-rollouts (always at least the first unit).
+fn gpu_group(units: &[Unit], n: usize) -> u32 {
+    let first = units[0];
+    let mut end = first.end;
+    for u in &units[1..] {
+        let total = u64::from(u.end - first.start) * n as u64;
+        if u.point != first.point || u.start != end || total > GPU_GROUP_AGENTS {
+            break;
+        }
+        end = u.end;
+    }
+    end
 }
 
 /// The end-of-run summary: the full summary of each point for a few points, one line each for many.
@@ -849,4 +890,27 @@ pub fn check(file: &Path) -> Result<String> {
         );
     }
     Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{GPU_GROUP_AGENTS, Unit, gpu_group};
+
+    fn u(point: u32, start: u32, end: u32) -> Unit {
+        Unit { point, start, end }
+    }
+
+    #[test]
+    fn a_gpu_group_takes_the_following_chunks_of_its_point_up_to_its_size() {
+        let units = [u(0, 0, 3), u(0, 3, 6), u(0, 6, 9), u(1, 0, 3), u(1, 3, 6)];
+        assert_eq!(gpu_group(&units, 5), 9);
+        assert_eq!(gpu_group(&units[3..], 5), 6);
+        // A gap (a finished chunk skipped on resume) ends the group.
+        assert_eq!(gpu_group(&[u(0, 0, 3), u(0, 6, 9)], 5), 3);
+        // Size: 2^18 UAV-rollouts; one chunk always.
+        let big = GPU_GROUP_AGENTS as usize / 3;
+        assert_eq!(gpu_group(&units, big), 3);
+        assert_eq!(gpu_group(&units, big / 2), 6);
+        assert_eq!(gpu_group(&units[..1], usize::MAX / 8), 3);
+    }
 }

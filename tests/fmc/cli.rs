@@ -95,6 +95,8 @@ fn end_to_end_paper_run_reads_back() {
     let get = |k: &str| meta.iter().find(|(a, _)| a == k).map(|(_, v)| v.clone());
     assert_eq!(get("fmc.config_hash").as_deref(), Some(hash.as_str()));
     assert_eq!(get("fmc.backend").as_deref(), Some("cpu"));
+    assert_eq!(get("fmc.cpu_kernel").as_deref(), Some("lanes"));
+    assert_eq!(get("fmc.gpu_kernel").as_deref(), Some("none"));
     assert_eq!(get("fmc.seed").as_deref(), Some("1"));
     // The embedded configuration is complete: it parses back to the same hash's run.
     let embedded = get("fmc.config").unwrap();

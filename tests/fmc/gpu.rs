@@ -158,7 +158,7 @@ fn repr_c_structs_match_their_wgsl_twins() {
 }
 
 /// True when a GPU adapter can be used; otherwise prints a loud SKIP (and fails under CI).
-fn gpu_or_skip(test: &str) -> bool {
+pub(crate) fn gpu_or_skip(test: &str) -> bool {
     match open_device(true) {
         Ok(_) => true,
         Err(e) => {

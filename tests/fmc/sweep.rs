@@ -187,6 +187,62 @@ fn rows_do_not_depend_on_threads_or_chunk_size() {
 }
 
 #[test]
+fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks() {
+    if !crate::gpu::gpu_or_skip("gpu_chunks") {
+        return;
+    }
+    // With chunks of 3, one GPU call runs a point's 4 chunks at once (app::GPU_GROUP_AGENTS) and
+    // the run writes them one by one: the same rows as chunks of 12, 16 part files, each saying
+    // which kernel wrote it. Both layouts.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "g.toml", GRID);
+    let f = file.to_str().unwrap();
+    for kernel in ["rollout", "workgroup"] {
+        let (a, b) = (
+            tmp.path().join(format!("a-{kernel}")),
+            tmp.path().join(format!("b-{kernel}")),
+        );
+        let run = |out: &Path, chunk: &str| {
+            ok(&fmc_env(
+                &[
+                    "run",
+                    f,
+                    "--out",
+                    out.to_str().unwrap(),
+                    "--backend",
+                    "gpu",
+                    "--gpu-kernel",
+                    kernel,
+                    "--chunk-rollouts",
+                    chunk,
+                    "-q",
+                ],
+                &[],
+            ))
+        };
+        let text = run(&a, "3");
+        assert!(text.contains(&format!("{kernel} kernel")), "{text}");
+        run(&b, "12");
+        assert_eq!(dataset(&a), dataset(&b), "{kernel}");
+        let parts: Vec<PathBuf> = std::fs::read_dir(a.join("rollouts"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        assert_eq!(parts.len(), 16);
+        for p in &parts {
+            let meta = fmc::output::parquet::read_metadata(p).unwrap();
+            let get = |k: &str| meta.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
+            assert_eq!(get("fmc.backend"), Some("gpu"), "{}", p.display());
+            assert_eq!(get("fmc.gpu_kernel"), Some(kernel), "{}", p.display());
+            assert_eq!(get("fmc.cpu_kernel"), Some("none"), "{}", p.display());
+        }
+        let m: serde_json::Value =
+            serde_json::from_reader(std::fs::File::open(a.join("manifest.json")).unwrap()).unwrap();
+        assert_eq!(m["gpu_kernel"], kernel);
+    }
+}
+
+#[test]
 fn a_run_killed_part_way_resumes_to_the_same_dataset() {
     let tmp = tempfile::tempdir().unwrap();
     // 40 chunks of 2 rollouts × 300 s on one thread: about a second, so the kill lands mid-run.
