@@ -206,6 +206,9 @@ enum Command {
         /// Worker threads of the CPU side [default: all cores].
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
+        /// GPU kernel layout to check: auto (the one `fmc run` picks), rollout or workgroup.
+        #[arg(long, value_enum, default_value = "auto")]
+        gpu_kernel: GpuKernelArg,
     },
     /// Statistics of a dataset: rates with Wilson intervals, quantiles, effort, per group.
     #[command(
@@ -477,15 +480,19 @@ fn main() -> ExitCode {
             seed,
             precision,
             threads,
+            gpu_kernel,
         } => {
-            let opts = fmc::verify::VerifyOptions {
-                file,
-                rollouts,
-                seed,
-                precision: precision.into(),
-                threads: threads.map(|t| t as usize),
-            };
-            match fmc::verify::verify(&opts) {
+            let report = gpu_kernel.layout("--gpu-kernel").and_then(|gpu_kernel| {
+                fmc::verify::verify(&fmc::verify::VerifyOptions {
+                    file,
+                    rollouts,
+                    seed,
+                    precision: precision.into(),
+                    threads: threads.map(|t| t as usize),
+                    gpu_kernel,
+                })
+            });
+            match report {
                 Ok(r) => {
                     print(&r.text);
                     return if r.agree {

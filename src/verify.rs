@@ -65,6 +65,8 @@ pub struct VerifyOptions {
     pub precision: Precision,
     /// CPU worker threads.
     pub threads: Option<usize>,
+    /// GPU kernel layout to check (None: the one `fmc run` would pick).
+    pub gpu_kernel: Option<crate::gpu::KernelLayout>,
 }
 
 /// What `fmc verify` found.
@@ -395,20 +397,26 @@ pub fn compare_statistics(g: &[RolloutRecord], c: &[RolloutRecord], obstacles: b
 pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
     let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
     let (pool, _) = thread_pool(opts.threads)?;
-    let ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
+    let mut ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
         message: format!(
             "fmc verify needs a GPU adapter to compare with the CPU: {e}. Install a Vulkan driver \
              (on Debian: apt-get install mesa-vulkan-drivers libvulkan1 for lavapipe) or select one with WGPU_ADAPTER_NAME"
         ),
     })?;
+    ctx.layout = opts.gpu_kernel;
     let gpu_err = |e: crate::gpu::runner::GpuError| Error::Gpu {
         message: e.to_string(),
     };
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "verify {}: gpu {} ({}, driver {}); one step and short horizon against cpu f32 and f64, statistics against cpu {}",
-        plan.config.name, ctx.adapter.name, ctx.adapter.api, ctx.adapter.driver, opts.precision
+        "verify {}: gpu {} ({}, driver {}, {} kernel); one step and short horizon against cpu f32 and f64, statistics against cpu {}",
+        plan.config.name,
+        ctx.adapter.name,
+        ctx.adapter.api,
+        ctx.adapter.driver,
+        ctx.layout_for(plan.n).name(),
+        opts.precision
     );
     let mut agree = true;
 

@@ -610,6 +610,49 @@ fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
 }
 
 #[test]
+fn fmc_verify_finds_the_workgroup_kernel_statistically_alike_on_a_20_uav_wedge() {
+    if !gpu_or_skip("fmc_verify_workgroup") {
+        return;
+    }
+    // The workgroup kernel is what a hardware GPU runs from 17 UAVs on; lavapipe runs it ~5×
+    // slower than the rollout kernel, so this is a smaller sample than the paper test above:
+    // 300 jittered rollouts of a 20-UAV wedge, 10 s (500 steps), checked the same way.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("w.toml");
+    std::fs::write(
+        &file,
+        "name = \"w\"\n[run]\nduration_s = 10.0\nrollouts = 300\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 20 }\ntopology = { kind = \"ring\" }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args(["verify", file.to_str().unwrap(), "--gpu-kernel", "workgroup"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{text}");
+    assert!(
+        o.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for want in [
+        "workgroup kernel",
+        "3. statistics, 300 rollouts × 500 steps",
+        "verdict: the GPU and CPU paths agree",
+    ] {
+        assert!(text.contains(want), "missing {want:?}");
+    }
+    assert!(!text.contains("DISAGREE"));
+    // `all` is for `fmc bench`: a clear error naming the flag, exit 2.
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args(["verify", file.to_str().unwrap(), "--gpu-kernel", "all"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--gpu-kernel"));
+}
+
+#[test]
 fn the_statistical_comparison_can_tell_different_samples_apart() {
     // The checks of `fmc verify` must be able to fail: shift min separation by 25 cm in one set (its p50 interval is ±5 cm here),
     // and raise the collision rate from 0 to 10%, on otherwise equal samples.
