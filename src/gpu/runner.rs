@@ -18,8 +18,13 @@ use crate::step::{Obstacle, Terms, UavState};
 
 /// Name in the `backend` column.
 pub const BACKEND: &str = "gpu";
-/// Agent-steps per dispatch (about 0.1-1 s on lavapipe, milliseconds on a discrete GPU).
+/// Agent-steps of a batch's first dispatch (about 0.1-1 s on lavapipe, milliseconds on a
+/// discrete GPU).
 const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
+/// On a hardware adapter, dispatches grow (at most 8× at a time) while they finish faster than
+/// this, seconds: long enough that the per-dispatch readback is noise, short enough for progress
+/// and far from any watchdog (Windows' is 2 s).
+const DISPATCH_TARGET_S: f64 = 0.1;
 /// Largest trace buffer (bytes); long chunks with many traced rollouts are shortened to fit.
 const TRACE_BUFFER_BYTES: u64 = 64 << 20;
 /// Set to make the runner fail on purpose (tests of the CPU fallback).
@@ -61,8 +66,11 @@ pub struct GpuContext {
     pub layout: Option<KernelLayout>,
     /// The adapter in use.
     pub adapter: AdapterDesc,
-    /// Agent-steps per dispatch (chunk length = this / (rollouts × UAVs)).
+    /// Agent-steps of a batch's first dispatch (chunk length = this / (rollouts × UAVs)).
     pub agent_steps_per_dispatch: u64,
+    /// Grow later dispatches towards [`DISPATCH_TARGET_S`]: on by default on a hardware adapter,
+    /// off on a software one (whose loop budget bounds them anyway); tests set it either way.
+    pub grow_dispatches: bool,
     /// On a software adapter, keep dispatches short enough for its loop limit (tests turn this
     /// off to see the after-the-fact check catch a cut-short invocation).
     pub software_step_cap: bool,
@@ -162,6 +170,7 @@ impl GpuContext {
         }
         let limits = device.limits();
         let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let hardware = !adapter.software;
         Ok(Self {
             max_binding_bytes,
             device,
@@ -171,6 +180,7 @@ impl GpuContext {
             layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
+            grow_dispatches: hardware,
             software_step_cap: true,
             dispatches: std::sync::atomic::AtomicU64::new(0),
         })
@@ -385,20 +395,26 @@ impl GpuContext {
         let b_uacc = self.storage("uacc", &uacc);
         let b_scratch = self.storage("scratch", &scratch);
 
-        // Chunk length: bounded by the work per dispatch and by the trace buffer.
+        // Chunk length: the first from the work per dispatch; never beyond the software loop
+        // budget, the trace buffer or the horizon; growing on a hardware adapter (below).
         let every = u64::from(plan.config.output.trace_every_steps).max(1);
         let words = trace_words(n);
-        let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1)).max(1);
+        let mut cap = plan.steps.max(1);
         if self.adapter.software && self.software_step_cap {
-            chunk = chunk.min(software_step_cap(plan, m, layout));
+            cap = cap.min(software_step_cap(plan, m, layout));
         }
         if traced > 0 {
             let max_samples =
                 (TRACE_BUFFER_BYTES.min(self.max_binding_bytes) / 4 / (traced * words) as u64).max(1);
-            chunk = chunk.min(max_samples * every).max(1);
+            cap = cap.min(max_samples * every).max(1);
         }
+        let grow = self.grow_dispatches;
+        let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1))
+            .max(1)
+            .min(cap);
+        // The trace buffer holds the samples of the longest chunk this batch may take.
         let slots = if traced > 0 {
-            chunk.div_ceil(every) as usize + 1
+            (if grow { cap } else { chunk }).div_ceil(every) as usize + 1
         } else {
             1
         };
@@ -475,6 +491,7 @@ impl GpuContext {
             d.steps = steps as u32;
             d.trace_slot0 = k.div_ceil(every) as u32;
             self.queue.write_buffer(&dispatch_buf, 0, bytemuck::bytes_of(&d));
+            let began = std::time::Instant::now();
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
@@ -489,6 +506,12 @@ impl GpuContext {
             // non-finite. (llvmpipe silently ends an invocation after ~65535 loop iterations;
             // any driver that cuts a rollout short must fail loudly, never shorten it.)
             let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
+            if grow && steps == chunk {
+                // Time is about linear in steps: aim the next dispatch at the target.
+                let secs = began.elapsed().as_secs_f64().max(1e-6);
+                let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
+                chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(cap);
+            }
             if let Some((idx, a)) = accs
                 .iter()
                 .enumerate()

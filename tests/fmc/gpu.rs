@@ -521,6 +521,7 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
     );
     let mut ctx = GpuContext::new(true).unwrap();
     ctx.agent_steps_per_dispatch = 13 * 5 * 5;
+    ctx.grow_dispatches = false;
     let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..5);
     for layout in LAYOUTS {
         ctx.layout = Some(layout);
@@ -731,6 +732,43 @@ fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon(
         // The random spheres lie ahead within reach: clearances differ between rollouts.
         clearances.sort_by(f64::total_cmp);
         assert!(clearances[63] - clearances[0] > 1.0, "{clearances:?}");
+    }
+}
+
+#[test]
+fn growing_dispatches_change_no_result() {
+    if !gpu_or_skip("growing_dispatches") {
+        return;
+    }
+    // A first dispatch of one step that grows (8× at most each time, towards 0.1 s, within the
+    // software loop budget) gives the rollouts one-step dispatches give, in far fewer dispatches.
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 6.0\nrollouts = 3\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.2\n[output]\ntrace_rollouts = 2\ntrace_every_steps = 4\n",
+    );
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.agent_steps_per_dispatch = 1;
+    let count = |c: &GpuContext| c.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        ctx.grow_dispatches = false;
+        let d0 = count(&ctx);
+        let fixed = ctx.run_batch(&p, 0, 0..3).unwrap();
+        assert_eq!(count(&ctx) - d0, 300);
+        ctx.grow_dispatches = true;
+        let d0 = count(&ctx);
+        let grown = ctx.run_batch(&p, 0, 0..3).unwrap();
+        let used = count(&ctx) - d0;
+        assert!(used < 30, "{layout:?}: {used} dispatches");
+        for (a, b) in fixed.iter().zip(&grown) {
+            assert_eq!(
+                format!("{:?}", a.rollout),
+                format!("{:?}", b.rollout),
+                "{layout:?}"
+            );
+            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
+            assert_eq!(format!("{:?}", a.trace), format!("{:?}", b.trace), "{layout:?}");
+        }
+        assert!(grown[1].trace.is_some() && grown[2].trace.is_none());
     }
 }
 
