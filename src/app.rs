@@ -483,7 +483,19 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
                 let got = if have {
                     Ok(())
                 } else {
-                    let end = gpu_group(&todo[idx..], plan.n);
+                    // A software adapter's lanes are full with one chunk, and grouping would
+                    // only delay its files and progress.
+                    // (`FMC_GPU_GROUP_CHUNKS=1` or `0` overrides this, for tests and tuning.)
+                    let group = match std::env::var(GPU_GROUP_ENV).as_deref() {
+                        Ok("1") => true,
+                        Ok("0") => false,
+                        _ => !ctx.adapter.software,
+                    };
+                    let end = if group {
+                        gpu_group(&todo[idx..], plan.n)
+                    } else {
+                        u.end
+                    };
                     ctx.run_batch(plan, u.point, u.start..end)
                         .map(|r| ahead = Some((u.point, u.start, r.into())))
                 };
@@ -624,11 +636,13 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
     Ok(RunReport { dir, text })
 }
 
-/// UAV-rollouts one GPU call holds at most: consecutive units of a point run as one GPU batch up
-/// to this size, so a hardware GPU sees tens of thousands of invocations rather than one unit's
-/// 1024 (the part files are still written unit by unit). 2^18 holds 52,428 paper rollouts, 2,621
+/// UAV-rollouts one GPU call holds at most: on a hardware adapter, consecutive units of a point
+/// run as one GPU batch up to this size, so the GPU sees tens of thousands of invocations rather
+/// than one unit's 1024 (the part files are still written unit by unit). 2^18 holds 52,428 paper rollouts, 2,621
 /// of 100 UAVs, and keeps the records held for writing to tens of MB.
 pub const GPU_GROUP_AGENTS: u64 = 1 << 18;
+/// Set to `1` or `0` to group chunks into GPU calls or not whatever the adapter.
+pub const GPU_GROUP_ENV: &str = "FMC_GPU_GROUP_CHUNKS";
 
 /// One past the last rollout of the GPU call that starts with `units[0]`: the following units
 /// of the same point that continue its range, while the group holds at most

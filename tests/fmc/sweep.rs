@@ -191,9 +191,10 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
     if !crate::gpu::gpu_or_skip("gpu_chunks") {
         return;
     }
-    // With chunks of 3, one GPU call runs a point's 4 chunks at once (app::GPU_GROUP_AGENTS) and
-    // the run writes them one by one: the same rows as chunks of 12, 16 part files, each saying
-    // which kernel wrote it. Both layouts.
+    // With chunks of 3 grouped (as on a hardware GPU; forced here, lavapipe does not group), one
+    // GPU call runs a point's 4 chunks at once (app::GPU_GROUP_AGENTS) and the run writes them one
+    // by one: the same rows as ungrouped chunks of 12, 16 part files, each saying which kernel
+    // wrote it. Both layouts.
     let tmp = tempfile::tempdir().unwrap();
     let file = write(tmp.path(), "g.toml", GRID);
     let f = file.to_str().unwrap();
@@ -202,7 +203,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
             tmp.path().join(format!("a-{kernel}")),
             tmp.path().join(format!("b-{kernel}")),
         );
-        let run = |out: &Path, chunk: &str| {
+        let run = |out: &Path, chunk: &str, group: &str| {
             ok(&fmc_env(
                 &[
                     "run",
@@ -217,12 +218,12 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
                     chunk,
                     "-q",
                 ],
-                &[],
+                &[(fmc::app::GPU_GROUP_ENV, group)],
             ))
         };
-        let text = run(&a, "3");
+        let text = run(&a, "3", "1");
         assert!(text.contains(&format!("{kernel} kernel")), "{text}");
-        run(&b, "12");
+        run(&b, "12", "0");
         assert_eq!(dataset(&a), dataset(&b), "{kernel}");
         let parts: Vec<PathBuf> = std::fs::read_dir(a.join("rollouts"))
             .unwrap()
@@ -230,6 +231,28 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
             .collect();
         assert_eq!(parts.len(), 16);
         for p in &parts {
+            // Each file holds its own chunk: the rollouts its name starts at, three of them.
+            let name = p.file_name().unwrap().to_str().unwrap();
+            let start: u32 = name[name.find("-r").unwrap() + 2..name.find(".parquet").unwrap()]
+                .parse()
+                .unwrap();
+            let mut got = Vec::new();
+            for b in ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(p).unwrap())
+                .unwrap()
+                .build()
+                .unwrap()
+            {
+                let b = b.unwrap();
+                let col = b
+                    .column_by_name("rollout")
+                    .unwrap()
+                    .as_any()
+                    .downcast_ref::<arrow_array::UInt32Array>()
+                    .unwrap()
+                    .clone();
+                got.extend(col.values().iter().copied());
+            }
+            assert_eq!(got, vec![start, start + 1, start + 2], "{name}");
             let meta = fmc::output::parquet::read_metadata(p).unwrap();
             let get = |k: &str| meta.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
             assert_eq!(get("fmc.backend"), Some("gpu"), "{}", p.display());
