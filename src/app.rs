@@ -116,7 +116,7 @@ pub struct RunOptions {
     pub backend: BackendChoice,
     /// Float precision of the CPU path (the GPU path runs f32).
     pub precision: Precision,
-    /// Which CPU step (default: the vectorized one up to 64 UAVs).
+    /// Which CPU step (default: the vectorized one up to 512 UAVs in f32, 200 in f64).
     pub cpu_kernel: CpuKernel,
     /// Which GPU kernel layout (None: by formation size, `gpu::runner::auto_layout`).
     pub gpu_kernel: Option<crate::gpu::KernelLayout>,
@@ -337,7 +337,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         let mut k: Vec<&str> = study
             .points
             .iter()
-            .map(|p| opts.cpu_kernel.resolve(p.plan.n).as_str())
+            .map(|p| opts.cpu_kernel.resolve(p.plan.n, precision).as_str())
             .collect();
         k.sort_unstable();
         k.dedup();
@@ -540,7 +540,7 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         metadata.push((
             "fmc.cpu_kernel".into(),
             if cpu_chunk {
-                opts.cpu_kernel.resolve(plan.n).as_str()
+                opts.cpu_kernel.resolve(plan.n, opts.precision).as_str()
             } else {
                 "none"
             }

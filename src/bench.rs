@@ -121,7 +121,7 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     };
     if o.cpu {
         for &k in &o.kernels {
-            let k = k.resolve(plan.n);
+            let k = k.resolve(plan.n, o.precision);
             let time = || {
                 let t = Instant::now();
                 let r = pool.install(|| cpu::run_batch_with(&plan, o.precision, k, 0, 0..o.rollouts));

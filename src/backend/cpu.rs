@@ -33,7 +33,7 @@ pub fn run_batch_with(
     point: u32,
     range: Range<u32>,
 ) -> Vec<RolloutResult> {
-    match (precision, kernel.resolve(plan.n)) {
+    match (precision, kernel.resolve(plan.n, precision)) {
         (Precision::F32, CpuKernel::Lanes) => lanes::run_typed::<f32>(plan, point, range),
         (Precision::F64, CpuKernel::Lanes) => lanes::run_typed::<f64>(plan, point, range),
         (Precision::F32, _) => run_typed::<f32>(plan, point, range),

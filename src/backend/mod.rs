@@ -35,7 +35,8 @@ impl fmt::Display for Precision {
 /// Which CPU step runs the rollouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum CpuKernel {
-    /// [`CpuKernel::Lanes`] up to [`lanes::MAX_UAVS`] UAVs, [`CpuKernel::Plain`] above.
+    /// [`CpuKernel::Lanes`] up to [`lanes::max_uavs`] UAVs (512 in f32, 200 in f64),
+    /// [`CpuKernel::Plain`] above.
     #[default]
     Auto,
     /// The vectorized step, rollouts in SIMD lanes ([`lanes`]).
@@ -45,10 +46,10 @@ pub enum CpuKernel {
 }
 
 impl CpuKernel {
-    /// The kernel that runs a formation of `n` UAVs.
-    pub fn resolve(self, n: usize) -> CpuKernel {
+    /// The kernel that runs a formation of `n` UAVs at `precision`.
+    pub fn resolve(self, n: usize, precision: Precision) -> CpuKernel {
         match self {
-            CpuKernel::Auto if n <= lanes::MAX_UAVS => CpuKernel::Lanes,
+            CpuKernel::Auto if n <= lanes::max_uavs(precision) => CpuKernel::Lanes,
             CpuKernel::Auto => CpuKernel::Plain,
             k => k,
         }

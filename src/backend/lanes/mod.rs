@@ -30,9 +30,22 @@ use crate::plan::{Model, Plan, RolloutEnv};
 use crate::step::metrics::RolloutAcc;
 use crate::step::{Real, UavState};
 
-/// Formations above this many UAVs take the plain path: the lane path's all-pairs metrics are
-/// O(n²) per lane, the plain path's are a uniform grid (`crate::step::metrics`).
-pub const MAX_UAVS: usize = 64;
+/// Formations above this many UAVs take the plain path in f32: the lane path's all-pairs
+/// metrics are O(n²) per lane, the plain path's a uniform grid (`crate::step::metrics`), and the
+/// lane path's lead shrinks with n. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 64
+/// --steps 20`, 2026-12-15, one session, f32): lanes/plain 1.3× at 500, 1.0× at 700, 0.8× at 1000.
+pub const MAX_UAVS_F32: usize = 512;
+/// The same for f64, whose lanes lead less: lanes/plain 1.35× at 128, 1.12× at 200, 0.91× at 300,
+/// 0.65× at 500 (same command, `--precision f64`).
+pub const MAX_UAVS_F64: usize = 200;
+
+/// The largest formation the lane path runs by default at `precision`.
+pub fn max_uavs(precision: crate::backend::Precision) -> usize {
+    match precision {
+        crate::backend::Precision::F32 => MAX_UAVS_F32,
+        crate::backend::Precision::F64 => MAX_UAVS_F64,
+    }
+}
 
 /// Runs rollouts `range` of sweep point `point` in groups of `L`, in parallel.
 pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
