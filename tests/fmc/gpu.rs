@@ -557,6 +557,22 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
     }
 }
 
+/// Writes `toml` to a temporary run file and runs `fmc verify` on it with `args`: the file (in
+/// its folder, kept alive) and the output.
+fn verify_run(toml: &str, args: &[&str]) -> (tempfile::TempDir, std::path::PathBuf, std::process::Output) {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("v.toml");
+    std::fs::write(&file, toml).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .arg("verify")
+        .arg(&file)
+        .args(args)
+        .output()
+        .unwrap();
+    eprintln!("{}", String::from_utf8_lossy(&o.stdout));
+    (tmp, file, o)
+}
+
 #[test]
 fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
     if !gpu_or_skip("fmc_verify") {
@@ -564,19 +580,11 @@ fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
     }
     // 1000 jittered rollouts of 60 s (3000 steps, 20× the short horizon, long enough for f32
     // trajectories to part in detail) on each backend; the statistics of `fmc verify` must agree.
-    let tmp = tempfile::tempdir().unwrap();
-    let file = tmp.path().join("v.toml");
-    std::fs::write(
-        &file,
+    let (_tmp, file, o) = verify_run(
         "name = \"v\"\n[run]\nduration_s = 60.0\nrollouts = 1000\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
-    )
-    .unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
-        .args(["verify", file.to_str().unwrap()])
-        .output()
-        .unwrap();
+        &[],
+    );
     let text = String::from_utf8_lossy(&o.stdout);
-    eprintln!("{text}");
     assert!(
         o.status.success(),
         "{text}\n{}",
@@ -618,19 +626,11 @@ fn fmc_verify_finds_the_workgroup_kernel_statistically_alike_on_a_20_uav_wedge()
     // The workgroup kernel is what a hardware GPU runs from 17 UAVs on; lavapipe runs it ~5×
     // slower than the rollout kernel, so this is a smaller sample than the paper test above:
     // 300 jittered rollouts of a 20-UAV wedge, 10 s (500 steps), checked the same way.
-    let tmp = tempfile::tempdir().unwrap();
-    let file = tmp.path().join("w.toml");
-    std::fs::write(
-        &file,
+    let (_tmp, file, o) = verify_run(
         "name = \"w\"\n[run]\nduration_s = 10.0\nrollouts = 300\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 20 }\ntopology = { kind = \"ring\" }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
-    )
-    .unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
-        .args(["verify", file.to_str().unwrap(), "--gpu-kernel", "workgroup"])
-        .output()
-        .unwrap();
+        &["--gpu-kernel", "workgroup"],
+    );
     let text = String::from_utf8_lossy(&o.stdout);
-    eprintln!("{text}");
     assert!(
         o.status.success(),
         "{text}\n{}",
