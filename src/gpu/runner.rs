@@ -235,7 +235,6 @@ impl GpuContext {
         Ok(out)
     }
 
-    /// Runs rollouts `range` of point `point` on the GPU, in f32.
     /// Runs rollouts `range` of point `point` on the GPU, in f32, in as many batches as the
     /// adapter's buffer limits need ([`GpuContext::rollouts_per_batch`]).
     pub fn run_batch(
@@ -244,13 +243,9 @@ impl GpuContext {
         point: u32,
         range: Range<u32>,
     ) -> Result<Vec<RolloutResult>, GpuError> {
-        let per = self.rollouts_per_batch(plan)?;
         let mut out = Vec::with_capacity(range.len());
-        let mut start = range.start;
-        while start < range.end {
-            let end = start.saturating_add(per).min(range.end);
-            out.extend(self.run_inner(plan, point, start..end, None)?.0);
-            start = end;
+        for batch in batches(range, self.rollouts_per_batch(plan)?) {
+            out.extend(self.run_inner(plan, point, batch, None)?.0);
         }
         Ok(out)
     }
@@ -292,14 +287,10 @@ impl GpuContext {
     ) -> Result<Vec<UavState<f32>>, GpuError> {
         let n = plan.n.max(1);
         let count = (init.len() / n) as u32;
-        let per = self.rollouts_per_batch(plan)?;
         let mut out = Vec::with_capacity(init.len());
-        let mut start = 0u32;
-        while start < count {
-            let end = start.saturating_add(per).min(count);
-            let part = &init[start as usize * n..end as usize * n];
-            out.extend(self.run_inner(plan, 0, start..end, Some(part))?.1);
-            start = end;
+        for batch in batches(0..count, self.rollouts_per_batch(plan)?) {
+            let part = &init[batch.start as usize * n..batch.end as usize * n];
+            out.extend(self.run_inner(plan, 0, batch, Some(part))?.1);
         }
         Ok(out)
     }
@@ -590,6 +581,14 @@ impl GpuContext {
         }
         Ok((out, finals))
     }
+}
+
+/// `range` cut into consecutive batches of at most `per` (≥ 1) rollouts.
+fn batches(range: Range<u32>, per: u32) -> impl Iterator<Item = Range<u32>> {
+    let per = per.max(1);
+    (range.start..range.end)
+        .step_by(per as usize)
+        .map(move |s| s..s.saturating_add(per).min(range.end))
 }
 
 /// Loop iterations one invocation may run on a software adapter: half of llvmpipe's limit
