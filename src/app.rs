@@ -333,28 +333,16 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         opts.precision
     };
     // The CPU step of each point (a sweep over formation sizes can take both).
-    let kernels: Vec<&str> = {
-        let mut k: Vec<&str> = study
+    let kernel = distinct(
+        study
             .points
             .iter()
-            .map(|p| opts.cpu_kernel.resolve(p.plan.n, precision).as_str())
-            .collect();
-        k.sort_unstable();
-        k.dedup();
-        k
-    };
-    let kernel = kernels.join("+");
+            .map(|p| opts.cpu_kernel.resolve(p.plan.n, precision).as_str()),
+    );
     // The GPU kernel layout of each point, likewise.
-    let gpu_kernel = gpu.as_ref().map(|ctx| {
-        let mut k: Vec<&str> = study
-            .points
-            .iter()
-            .map(|p| ctx.layout_for(p.plan.n).name())
-            .collect();
-        k.sort_unstable();
-        k.dedup();
-        k.join("+")
-    });
+    let gpu_kernel = gpu
+        .as_ref()
+        .map(|ctx| distinct(study.points.iter().map(|p| ctx.layout_for(p.plan.n).name())));
     let backend_line = match &gpu {
         Some(ctx) => format!(
             "backend: gpu ({} via {}, driver {}{}, f32, {} kernel)",
@@ -634,6 +622,14 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         dir.display()
     );
     Ok(RunReport { dir, text })
+}
+
+/// The distinct names, sorted, joined by "+" ("lanes+plain").
+fn distinct<'a>(names: impl Iterator<Item = &'a str>) -> String {
+    let mut k: Vec<&str> = names.collect();
+    k.sort_unstable();
+    k.dedup();
+    k.join("+")
 }
 
 /// UAV-rollouts one GPU call holds at most: on a hardware adapter, consecutive units of a point
