@@ -145,6 +145,14 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             message: e.to_string(),
         };
         for layout in &o.gpu_layouts {
+            let too_big = plan.n > crate::gpu::runner::WORKGROUP_MAX_UAVS;
+            if *layout == Some(KernelLayout::Workgroup) && too_big && o.gpu_layouts.len() > 1 {
+                eprintln!(
+                    "bench: workgroup kernel skipped: it runs at most {} UAVs",
+                    crate::gpu::runner::WORKGROUP_MAX_UAVS
+                );
+                continue;
+            }
             ctx.layout = *layout;
             let count = || ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
             ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?;

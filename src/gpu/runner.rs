@@ -243,11 +243,25 @@ impl GpuContext {
         point: u32,
         range: Range<u32>,
     ) -> Result<Vec<RolloutResult>, GpuError> {
+        self.check_layout(plan)?;
         let mut out = Vec::with_capacity(range.len());
         for batch in batches(range, self.rollouts_per_batch(plan)?) {
             out.extend(self.run_inner(plan, point, batch, None)?.0);
         }
         Ok(out)
+    }
+
+    /// The workgroup kernel holds at most [`WORKGROUP_MAX_UAVS`] UAVs (its per-invocation
+    /// arrays); `auto` never picks it above, a forced choice is an error.
+    fn check_layout(&self, plan: &Plan) -> Result<(), GpuError> {
+        if self.layout_for(plan.n) == KernelLayout::Workgroup && plan.n > WORKGROUP_MAX_UAVS {
+            return Err(GpuError::Device(format!(
+                "the workgroup kernel runs at most {WORKGROUP_MAX_UAVS} UAVs and this formation has {}; \
+                 use --gpu-kernel auto or rollout",
+                plan.n
+            )));
+        }
+        Ok(())
     }
 
     /// Most rollouts of `plan` one batch may hold: every buffer of a batch (the largest per
@@ -285,6 +299,7 @@ impl GpuContext {
         plan: &Plan,
         init: &[UavState<f32>],
     ) -> Result<Vec<UavState<f32>>, GpuError> {
+        self.check_layout(plan)?;
         let n = plan.n.max(1);
         let count = (init.len() / n) as u32;
         let mut out = Vec::with_capacity(init.len());

@@ -964,6 +964,17 @@ fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
         ctx.max_binding_bytes = 100;
         assert!(ctx.run_batch(&p, 0, 0..1).is_err());
     }
+    // The workgroup kernel holds 1024 UAVs at most: forcing it on 1025 is an error that says so.
+    ctx.max_binding_bytes = u64::MAX;
+    ctx.layout = Some(KernelLayout::Workgroup);
+    let e = ctx
+        .run_batch(&wedge(1025, 0.02, 1), 0, 0..1)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("at most 1024 UAVs") && e.contains("--gpu-kernel"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -991,4 +1002,49 @@ fn a_rollout_that_goes_non_finite_leaves_the_others_alone_in_both_layouts() {
             .all(|s| s.pos.iter().chain(&s.vel).all(|x| x.is_finite()));
         assert!(!finite, "{layout:?}: the overflowing rollout stayed finite");
     }
+}
+
+#[test]
+fn fmc_bench_measures_both_gpu_kernels() {
+    if !gpu_or_skip("bench_gpu") {
+        return;
+    }
+    // A functional check (figures are never asserted): one row per kernel layout, with its
+    // dispatches; a formation beyond the workgroup kernel's 1024 UAVs skips that row, saying so.
+    let run = |uavs: &str| {
+        Command::new(env!("CARGO_BIN_EXE_fmc"))
+            .args([
+                "bench",
+                "--backend",
+                "gpu",
+                "--gpu-kernel",
+                "all",
+                "--uavs",
+                uavs,
+                "--rollouts",
+                "2",
+                "--steps",
+                "2",
+                "--repeats",
+                "1",
+                "--format",
+                "json",
+            ])
+            .output()
+            .unwrap()
+    };
+    let o = run("20");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = d["results"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, kernel) in rows.iter().zip(["rollout kernel", "workgroup kernel"]) {
+        assert!(row["backend"].as_str().unwrap().contains(kernel), "{row}");
+        assert!(row["dispatches_per_run"].as_f64().unwrap() >= 1.0, "{row}");
+    }
+    let o = run("1030");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(d["results"].as_array().unwrap().len(), 1);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("workgroup kernel skipped"));
 }
