@@ -1,7 +1,8 @@
 //! Stage 5: metrics accumulated on the fly over the samples t = 0, dt, 2dt, … (MODEL.md section 9).
 //! Twin of `shaders/metrics.wgsl`. Nothing here needs a stored trajectory. The WGSL twin folds
 //! the same terms UAV by UAV (`observe_uav`, so that the per-UAV GPU kernel can split a sample
-//! between invocations) where this loops quantity by quantity; the sums run in the same order.
+//! between invocations) where this loops quantity by quantity; in the per-rollout kernel the
+//! sums run in the same order.
 //!
 //! An event is a transition from "not below" to "below" a threshold; a pair that starts below
 //! counts once, at t = 0.
