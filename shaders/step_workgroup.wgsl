@@ -4,13 +4,12 @@
 // src/backend/cpu.rs::simulate does: every invocation computes the terms of its UAVs from the
 // previous state and their next state (kept in `next` until every invocation has read the
 // previous state), a barrier, the writes, the non-finite check, then the metrics: each
-// invocation folds its UAVs into a MetricPart and the parts are combined in a fixed order.
+// invocation folds its UAVs into a MetricPart and the parts are combined in a fixed tree.
 // Results match step.wgsl's up to the rounding of the tree's sums (formation error, mean speed).
 
-// The metric parts of the invocations, then of the 8 groups of 8 (WG_SIZE = 64): two levels
-// with a barrier each, rather than a six-level tree with six.
+// The metric parts of the invocations, combined in place by a tree (log2 WG_SIZE levels). (Two
+// levels of 8 with one barrier each ran 5-10% slower on llvmpipe.)
 var<workgroup> parts: array<MetricPart, WG_SIZE>;
-var<workgroup> group_parts: array<MetricPart, 8>;
 // A word broadcast to the workgroup through workgroupUniformLoad (the rollout's status, then
 // whether a step went non-finite).
 var<workgroup> wg_word: u32;
@@ -102,18 +101,13 @@ fn main(
         }
         parts[lid] = part;
         workgroupBarrier();
-        if (lid < 8u) {
-            var g = parts[8u * lid];
-            for (var l = 1u; l < 8u; l++) {
-                g = combine(g, parts[8u * lid + l]);
+        for (var w = WG_SIZE / 2u; w > 0u; w = w / 2u) {
+            if (lid < w) {
+                parts[lid] = combine(parts[lid], parts[lid + w]);
             }
-            group_parts[lid] = g;
+            workgroupBarrier();
         }
-        workgroupBarrier();
-        var total = group_parts[0];
-        for (var l = 1u; l < 8u; l++) {
-            total = combine(total, group_parts[l]);
-        }
+        let total = parts[0];
         let mean = total.speed_sum / f32(n);
         for (var i = lid; i < n; i += WG_SIZE) {
             finish_uav(r, i, mean);
