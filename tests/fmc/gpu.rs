@@ -914,6 +914,13 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
     }
 }
 
+/// The first `count` rollouts' initial states of point 0, in f32, rollout after rollout.
+fn initial_states_f32(p: &fmc::plan::Plan, count: u32) -> Vec<UavState<f32>> {
+    (0..count)
+        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
+        .collect()
+}
+
 #[test]
 fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
     if !gpu_or_skip("layouts_agree") {
@@ -924,9 +931,7 @@ fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
     // differently in the two modules, hence 1e-5 m); only the metrics' sums (formation error,
     // mean speed) are added in another order.
     let p = wedge(24, 1.0, 8);
-    let init: Vec<UavState<f32>> = (0..8)
-        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
-        .collect();
+    let init = initial_states_f32(&p, 8);
     let mut ctx = GpuContext::new(true).unwrap();
     let mut finals = Vec::new();
     for layout in LAYOUTS {
@@ -985,9 +990,7 @@ fn a_rollout_that_goes_non_finite_leaves_the_others_alone_in_both_layouts() {
     // Rollout 1 of 3 starts with a NaN in one UAV's position: its first step is non-finite. It
     // must end non-finite, and rollouts 0 and 2 exactly as without it.
     let p = wedge(24, 0.4, 3);
-    let init: Vec<UavState<f32>> = (0..3)
-        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
-        .collect();
+    let init = initial_states_f32(&p, 3);
     let mut ctx = GpuContext::new(true).unwrap();
     for layout in LAYOUTS {
         ctx.layout = Some(layout);
