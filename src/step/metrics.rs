@@ -309,6 +309,31 @@ pub fn formation_error<R: Real>(g: &Graph<R>, s: &[UavState<R>]) -> R {
     }
 }
 
+/// The all-pairs part of [`observe`] (not only neighbours): separations and pair events, by
+/// `acc.pairs`. It reads only positions and writes only `min_separation`, `collisions`,
+/// `safety_violations`, each UAV's `min_separation`, `pair_flags` and the grid's scratch; the
+/// lane path calls it per lane for large formations.
+pub fn observe_pairs<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<R>]) {
+    let n = s.len();
+    if acc.pairs == PairMethod::Grid && pairs_by_grid(acc, p, s) {
+        return;
+    }
+    let mut pair = 0;
+    let mut flagged = std::mem::take(&mut acc.flagged);
+    flagged.clear();
+    for i in 0..n {
+        for j in i + 1..n {
+            let d = norm(sub(s[i].pos, s[j].pos));
+            fold_pair(acc, p, pair, i, j, d);
+            if acc.pair_flags[pair] != 0 && acc.pairs == PairMethod::Grid {
+                flagged.push((i as u32, j as u32));
+            }
+            pair += 1;
+        }
+    }
+    acc.flagged = flagged;
+}
+
 /// Stage 5: folds the sample of `step` (time t) into the accumulators.
 /// `effort` holds each UAV's ‖a‖ of the step that led here (zero for step 0).
 pub fn observe<R: Real>(
@@ -323,23 +348,7 @@ pub fn observe<R: Real>(
     effort: &[R],
 ) {
     let n = s.len();
-    // All pairs (not only neighbours): separations and pair events.
-    if !(acc.pairs == PairMethod::Grid && pairs_by_grid(acc, p, s)) {
-        let mut pair = 0;
-        let mut flagged = std::mem::take(&mut acc.flagged);
-        flagged.clear();
-        for i in 0..n {
-            for j in i + 1..n {
-                let d = norm(sub(s[i].pos, s[j].pos));
-                fold_pair(acc, p, pair, i, j, d);
-                if acc.pair_flags[pair] != 0 && acc.pairs == PairMethod::Grid {
-                    flagged.push((i as u32, j as u32));
-                }
-                pair += 1;
-            }
-        }
-        acc.flagged = flagged;
-    }
+    observe_pairs(acc, p, s);
     // Obstacles: surface clearance and events.
     let m = obstacles.len();
     for i in 0..n {

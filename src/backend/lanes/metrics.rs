@@ -1,10 +1,39 @@
 //! Stage 5 for a group: [`crate::step::metrics::observe`] lane-wise, the same sums in the same
 //! order, so that from equal states it gives equal accumulators bit for bit.
+//!
+//! The all-pairs metrics (separations, collision and safety events) are lane-wise for small
+//! formations ([`pair_method`]): n(n − 1)/2 distances per sample, vectorized. Above that they
+//! run per lane through the plain path's uniform grid ([`observe_pairs`]), which visits only the
+//! pairs that can change an accumulator, so that a sample costs O(n) instead of O(n²); the
+//! grid gives the direct method's accumulators bit for bit (tests here and in
+//! `crate::step::metrics`).
 
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
-use crate::step::metrics::{RolloutAcc, UavAcc, Windows};
-use crate::step::{Graph, Params, Real};
+use crate::step::metrics::{PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs};
+use crate::step::{Graph, Params, Real, UavState};
+
+/// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid.
+/// Measured (`fmc bench --cpu-kernel lanes --uavs N --rollouts 32 --steps 200`, 2026-12-15, one
+/// session, ns per agent-step direct vs grid): 300 UAVs 143 vs 162, 400: 177 vs 162, 500: 222
+/// vs 163, 1000: 431 vs 178.
+pub const GRID_ABOVE_UAVS_F32: usize = 350;
+/// The same for f64 (`--precision f64`): 100 UAVs 161 vs 188, 200: 237 vs 212, 300: 316 vs 224.
+pub const GRID_ABOVE_UAVS_F64: usize = 150;
+
+/// How the lane path finds the all-pairs metrics of n UAVs in precision R.
+pub fn pair_method<R: Real>(n: usize) -> PairMethod {
+    let above = if std::mem::size_of::<R>() == 4 {
+        GRID_ABOVE_UAVS_F32
+    } else {
+        GRID_ABOVE_UAVS_F64
+    };
+    if n > above {
+        PairMethod::Grid
+    } else {
+        PairMethod::Direct
+    }
+}
 
 /// Bits of a flag, as in the plain metrics.
 const BELOW_COLLISION: u32 = 1;
@@ -39,14 +68,25 @@ pub struct LaneAcc<R> {
     /// Formation error of the last sample.
     pub fe_last: W<R>,
     uav: Vec<LaneUavAcc<R>>,
+    /// Lane-wise pair flags (empty where the pairs go by grid).
     pair_flags: Vec<[u32; L]>,
     obstacle_flags: Vec<[u32; L]>,
+    /// With [`PairMethod::Grid`]: one plain accumulator per lane, of which only the
+    /// all-pairs fields are used ([`observe_pairs`]); empty otherwise.
+    by_grid: Vec<RolloutAcc<R>>,
+    /// Scratch of the grid: one lane's states.
+    lane_states: Vec<UavState<R>>,
+    /// Lanes whose pairs the grid still folds: not a spare lane of a short group, not ended.
+    /// (The lane-wise metrics fold every lane; the caller ignores what it no longer needs.)
+    pub active: [bool; L],
 }
 
 impl<R: Real> LaneAcc<R> {
-    /// Fresh accumulators for n UAVs and m obstacles.
-    pub fn new(n: usize, m: usize) -> Self {
+    /// Fresh accumulators for n UAVs and m obstacles whose all-pairs metrics go by `pairs`.
+    pub fn new(n: usize, m: usize, pairs: PairMethod) -> Self {
         let inf = W::splat(R::infinity());
+        let grid = pairs == PairMethod::Grid;
+        let pairs = n * n.saturating_sub(1) / 2;
         Self {
             min_separation: inf,
             collisions: [0; L],
@@ -70,17 +110,31 @@ impl<R: Real> LaneAcc<R> {
                 };
                 n
             ],
-            pair_flags: vec![[0; L]; n * n.saturating_sub(1) / 2],
+            pair_flags: if grid { Vec::new() } else { vec![[0; L]; pairs] },
             obstacle_flags: vec![[0; L]; n * m],
+            by_grid: if grid {
+                (0..L)
+                    .map(|_| RolloutAcc::with_pairs(n, 0, PairMethod::Grid))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            lane_states: if grid {
+                vec![UavState::default(); n]
+            } else {
+                Vec::new()
+            },
+            active: [true; L],
         }
     }
 
     /// The accumulators of lane `l`, as the plain path keeps them.
     pub fn lane(&self, l: usize) -> RolloutAcc<R> {
+        let grid = self.by_grid.get(l);
         RolloutAcc {
-            min_separation: self.min_separation.0[l],
-            collisions: self.collisions[l],
-            safety_violations: self.safety_violations[l],
+            min_separation: grid.map_or(self.min_separation.0[l], |g| g.min_separation),
+            collisions: grid.map_or(self.collisions[l], |g| g.collisions),
+            safety_violations: grid.map_or(self.safety_violations[l], |g| g.safety_violations),
             min_clearance: self.min_clearance.0[l],
             obstacle_hits: self.obstacle_hits[l],
             obstacle_violations: self.obstacle_violations[l],
@@ -95,13 +149,17 @@ impl<R: Real> LaneAcc<R> {
             uav: self
                 .uav
                 .iter()
-                .map(|u| UavAcc {
-                    min_separation: u.min_separation.0[l],
+                .enumerate()
+                .map(|(i, u)| UavAcc {
+                    min_separation: grid.map_or(u.min_separation.0[l], |g| g.uav[i].min_separation),
                     effort: u.effort.0[l],
                     max_speed_deviation: u.max_speed_deviation.0[l],
                 })
                 .collect(),
-            pair_flags: self.pair_flags.iter().map(|f| f[l] as u8).collect(),
+            pair_flags: match grid {
+                Some(g) => g.pair_flags.clone(),
+                None => self.pair_flags.iter().map(|f| f[l] as u8).collect(),
+            },
             obstacle_flags: self.obstacle_flags.iter().map(|f| f[l] as u8).collect(),
             pairs: crate::step::metrics::PairMethod::Direct,
             flagged: Vec::new(),
@@ -138,17 +196,29 @@ pub fn observe<R: Real>(
     let n = s.pos.len();
     let coll = W::splat(p.collision_distance);
     let dmin = W::splat(p.d_min);
-    let mut pair = 0;
-    for i in 0..n {
-        for j in i + 1..n {
-            let d = norm3(sub3(s.pos[i], s.pos[j]));
-            acc.min_separation = acc.min_separation.min(d);
-            acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
-            acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
-            let f = &mut acc.pair_flags[pair];
-            events(f, BELOW_COLLISION, d.lt(coll), &mut acc.collisions);
-            events(f, BELOW_SAFETY, d.lt(dmin), &mut acc.safety_violations);
-            pair += 1;
+    if acc.by_grid.is_empty() {
+        let mut pair = 0;
+        for i in 0..n {
+            for j in i + 1..n {
+                let d = norm3(sub3(s.pos[i], s.pos[j]));
+                acc.min_separation = acc.min_separation.min(d);
+                acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
+                acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
+                let f = &mut acc.pair_flags[pair];
+                events(f, BELOW_COLLISION, d.lt(coll), &mut acc.collisions);
+                events(f, BELOW_SAFETY, d.lt(dmin), &mut acc.safety_violations);
+                pair += 1;
+            }
+        }
+    } else {
+        for l in 0..L {
+            if !acc.active[l] {
+                continue;
+            }
+            for (i, u) in acc.lane_states.iter_mut().enumerate() {
+                u.pos = s.pos[i].map(|w| w.0[l]);
+            }
+            observe_pairs(&mut acc.by_grid[l], p, &acc.lane_states);
         }
     }
     let m = obstacles.len();

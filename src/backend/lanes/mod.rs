@@ -27,17 +27,18 @@ use self::wide::{Fast, L, V3, W};
 use super::cpu::{BACKEND, finish, sample, to_precision};
 use crate::metrics::{RolloutResult, Status, Trace};
 use crate::plan::{Model, Plan, RolloutEnv};
-use crate::step::metrics::RolloutAcc;
+use crate::step::metrics::{PairMethod, RolloutAcc};
 use crate::step::{Real, UavState};
 
-/// Formations above this many UAVs take the plain path in f32: the lane path's all-pairs
-/// metrics are O(n²) per lane, the plain path's a uniform grid (`crate::step::metrics`), and the
-/// lane path's lead shrinks with n. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 64
-/// --steps 20`, 2026-12-15, one session, f32): lanes/plain 1.3× at 500, 1.0× at 700, 0.8× at 1000.
-pub const MAX_UAVS_F32: usize = 512;
-/// The same for f64, whose lanes lead less: lanes/plain 1.35× at 128, 1.12× at 200, 0.91× at 300,
-/// 0.65× at 500 (same command, `--precision f64`).
-pub const MAX_UAVS_F64: usize = 200;
+/// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
+/// metrics of large formations through the same uniform grid (the lane path per lane, above
+/// [`metrics::GRID_ABOVE_UAVS_F32`]); the lane path's lead shrinks with n as the grid's share of
+/// a step grows. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 32 --steps 100`,
+/// 2026-12-15, one session, f32): lanes/plain 1.36× at 1000, 1.12× at 2000, 1.02× at 3000.
+pub const MAX_UAVS_F32: usize = 2048;
+/// The same for f64, whose lanes lead less: lanes/plain 1.06× at 1000, 0.96× at 1500, 0.93× at
+/// 2000 (same command, `--precision f64`).
+pub const MAX_UAVS_F64: usize = 1024;
 
 /// The largest formation the lane path runs by default at `precision`.
 pub fn max_uavs(precision: crate::backend::Precision) -> usize {
@@ -53,34 +54,60 @@ pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<Rol
     let starts: Vec<u32> = range.clone().step_by(L).collect();
     starts
         .into_par_iter()
-        .flat_map_iter(|s| run_group_dispatch(plan, &model, point, s..(s + L as u32).min(range.end)))
+        .flat_map_iter(|s| {
+            run_group_dispatch(
+                plan,
+                &model,
+                point,
+                s..(s + L as u32).min(range.end),
+                metrics::pair_method::<R>(plan.n),
+            )
+        })
         .collect()
 }
 
-fn run_group_dispatch<R: Fast>(plan: &Plan, m: &Model<R>, point: u32, r: Range<u32>) -> Vec<RolloutResult> {
+fn run_group_dispatch<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             #[allow(unsafe_code)]
             // SAFETY: the CPU has just been checked to support AVX2 and FMA, the only
             // requirement of calling a function compiled with those target features.
-            return unsafe { run_group_avx2(plan, m, point, r) };
+            return unsafe { run_group_avx2(plan, m, point, r, pairs) };
         }
     }
-    run_group(plan, m, point, r)
+    run_group(plan, m, point, r, pairs)
 }
 
 /// [`run_group`] compiled for AVX2 + FMA (its callees are `#[inline(always)]`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn run_group_avx2<R: Fast>(plan: &Plan, m: &Model<R>, point: u32, r: Range<u32>) -> Vec<RolloutResult> {
-    run_group(plan, m, point, r)
+fn run_group_avx2<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
+    run_group(plan, m, point, r, pairs)
 }
 
 /// Runs up to `L` rollouts to the horizon, one per lane (the lane twin of
-/// [`crate::backend::cpu::simulate`]).
+/// [`crate::backend::cpu::simulate`]), the all-pairs metrics by `pairs`.
 #[inline(always)]
-pub fn run_group<R: Fast>(plan: &Plan, m: &Model<R>, point: u32, r: Range<u32>) -> Vec<RolloutResult> {
+pub fn run_group<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
     let count = r.len();
     assert!((1..=L).contains(&count), "a group holds 1..={L} rollouts");
     let rollouts: [u32; L] = std::array::from_fn(|l| r.start + l.min(count - 1) as u32);
@@ -94,7 +121,8 @@ pub fn run_group<R: Fast>(plan: &Plan, m: &Model<R>, point: u32, r: Range<u32>) 
     let dv = Derived::new(&m.params);
     let mut scratch = vec![LaneTerms::default(); n];
     let mut effort = vec![W::zero(); n];
-    let mut acc = LaneAcc::new(n, env.obstacles.len());
+    let mut acc = LaneAcc::new(n, env.obstacles.len(), pairs);
+    acc.active = std::array::from_fn(|l| l < count);
     let out = &plan.config.output;
     let every = u64::from(out.trace_every_steps);
     let mut traces: [Option<Trace>; L] =
@@ -146,6 +174,7 @@ pub fn run_group<R: Fast>(plan: &Plan, m: &Model<R>, point: u32, r: Range<u32>) 
             for l in 0..count {
                 if !ok.get(l) && ended[l].is_none() {
                     ended[l] = Some((acc.lane(l), k - 1));
+                    acc.active[l] = false;
                     live -= 1;
                 }
             }
@@ -279,7 +308,7 @@ mod tests {
         let all = run_typed::<f32>(&p, 0, 0..40);
         assert_eq!(all.len(), 40);
         for r in [0u32, 7, 16, 31, 39] {
-            let alone = run_group_dispatch(&p, &m, 0, r..r + 1);
+            let alone = run_group_dispatch(&p, &m, 0, r..r + 1, PairMethod::Direct);
             assert_eq!(
                 text(&alone),
                 text(&all[r as usize..r as usize + 1]),
@@ -304,21 +333,63 @@ mod tests {
             );
             for (a, b) in [
                 (
-                    text(&run_group(&p, &p.model::<f32>(), 0, 0..L as u32)),
+                    text(&run_group(
+                        &p,
+                        &p.model::<f32>(),
+                        0,
+                        0..L as u32,
+                        PairMethod::Direct,
+                    )),
                     #[allow(unsafe_code)]
                     // SAFETY: AVX2 and FMA were detected above.
-                    text(&unsafe { run_group_avx2(&p, &p.model::<f32>(), 0, 0..L as u32) }),
+                    text(&unsafe {
+                        run_group_avx2(&p, &p.model::<f32>(), 0, 0..L as u32, PairMethod::Direct)
+                    }),
                 ),
                 (
-                    text(&run_group(&p, &p.model::<f64>(), 0, 5..9)),
+                    text(&run_group(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid)),
                     #[allow(unsafe_code)]
                     // SAFETY: as above.
-                    text(&unsafe { run_group_avx2(&p, &p.model::<f64>(), 0, 5..9) }),
+                    text(&unsafe { run_group_avx2(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid) }),
                 ),
             ] {
                 assert_eq!(a, b);
             }
         }
+    }
+
+    #[test]
+    fn the_grid_gives_the_lane_wise_pairs_records_bit_for_bit() {
+        // 40 UAVs 2 m apart with 1 m of jitter: pairs cross the collision distance and d_min both
+        // ways. Every record (separations, per-UAV minima, events) is the same whether the
+        // all-pairs metrics go lane-wise or per lane by grid, in a full group and in a short one
+        // (whose spare lanes the grid skips), in both precisions.
+        let p = Plan::new(
+            crate::config::parse(
+                "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 20\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 40, spacing_m = 2.0 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 1.0\n",
+                "t.toml",
+            )
+            .unwrap_or_else(|e| panic!("{e}")),
+        );
+        let mut events = 0;
+        for r in [0..L as u32, 16..20] {
+            let m = p.model::<f32>();
+            let direct = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Direct);
+            let grid = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Grid);
+            assert_eq!(text(&direct), text(&grid), "f32, rollouts {r:?}");
+            events += direct
+                .iter()
+                .map(|x| x.rollout.collisions + x.rollout.safety_violations)
+                .sum::<u32>();
+            let m = p.model::<f64>();
+            let direct = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Direct);
+            let grid = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Grid);
+            assert_eq!(text(&direct), text(&grid), "f64, rollouts {r:?}");
+        }
+        assert!(events > 20, "only {events} pair events to compare");
+        assert_eq!(metrics::pair_method::<f32>(350), PairMethod::Direct);
+        assert_eq!(metrics::pair_method::<f32>(351), PairMethod::Grid);
+        assert_eq!(metrics::pair_method::<f64>(151), PairMethod::Grid);
     }
 
     #[test]
@@ -337,7 +408,7 @@ mod tests {
         for r in 0..L {
             // Each rollout alone in a group (its spare lanes copies of it) gives the same record:
             // a NaN lane does not leak into its neighbours.
-            let alone = run_group_dispatch(&p, &m, 0, r as u32..r as u32 + 1);
+            let alone = run_group_dispatch(&p, &m, 0, r as u32..r as u32 + 1, PairMethod::Direct);
             assert_eq!(text(&alone), text(&all[r..r + 1]), "rollout {r}");
             // And a rollout is non-finite exactly when its state after step 1 is.
             let s0 = to_precision::<f32>(&p.initial_states(0, r as u32));
