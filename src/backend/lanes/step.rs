@@ -1,6 +1,7 @@
 //! Stages 0-4 of [`crate::step`] for a group of `L` rollouts at once, lanes = rollouts,
 //! structure of arrays. The same formulas in the same order as the plain step; what differs:
-//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials, g takes one exponential instead of two
+//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials (e^x for x ≤ 0 where that is all that is
+//! used), g takes one exponential instead of two
 //! (see [`g`]), divisions by constants are multiplications by their reciprocals, and the orders
 //! (32) are computed without atan2/sin/cos (the clamped pitch and heading written as ratios of
 //! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
@@ -147,7 +148,8 @@ fn splat<R: Real>(x: R) -> W<R> {
 #[inline(always)]
 fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
     let x = (splat(d_min) - d) * inv_c;
-    let q = x.exp();
+    // x > 0 (d < d_min) only where the caller selects v_sat instead.
+    let q = x.exp_nonpos();
     let m = x.exp_m1_given(q);
     q * e_min / (m * m)
 }
@@ -244,7 +246,7 @@ fn terms<R: Fast>(
         let d_o = r - o.radius;
         let v_close = -dot3(sub3(me_v, o.vel), u);
         let k = if sw.aux {
-            select(v_close.gt(W::zero()), (-one / v_close).exp(), W::zero())
+            select(v_close.gt(W::zero()), (-one / v_close).exp_nonpos(), W::zero())
         } else {
             W::zero()
         };

@@ -254,6 +254,12 @@ pub trait Fast: Real {
     /// e^x, within 2 ulp of the correctly rounded value where that is a normal number
     /// (subnormal results lose precision as they must; overflow gives +∞; NaN stays NaN).
     fn fast_exp(x: Self) -> Self;
+    /// e^x for x ≤ 0 (x > 0 is taken as 0, giving 1): [`Fast::fast_exp`]'s value where that is a
+    /// normal number; below the smallest normal number the result is rounded from it or 0 (flush
+    /// to zero) instead of an accurate subnormal. What g and the aux factor need: their arguments
+    /// are ≤ 0 wherever the result is used, and this form skips the overflow and subnormal
+    /// handling (one scale factor instead of two, no final selects).
+    fn fast_exp_nonpos(x: Self) -> Self;
     /// e^x − 1, accurate near 0 (Taylor series for |x| < ½, else `exp(x) − 1`).
     fn fast_exp_m1(x: Self) -> Self {
         Self::exp_m1_given(x, Self::fast_exp(x))
@@ -294,6 +300,27 @@ impl Fast for f32 {
         let y = p * s1 * s2;
         let y = Self::blend(u32::from(x < -103.972_08).wrapping_neg(), 0.0, y);
         Self::blend(u32::from(x > 88.722_83).wrapping_neg(), f32::INFINITY, y)
+    }
+
+    #[inline(always)]
+    fn fast_exp_nonpos(x: f32) -> f32 {
+        const MAGIC: f32 = 12_582_912.0;
+        // NaN stays NaN through clamp; below −103.97 the biased exponent is ≤ 0 anyway.
+        let xc = x.clamp(-103.972_08, 0.0);
+        let t = xc * std::f32::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+        let r = xc - n * 0.693_359_4 - n * -2.121_944_4e-4;
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let p01 = 0.5 + 1.666_666_5e-1 * r;
+        let p23 = 4.166_579_6e-2 + 8.333_452e-3 * r;
+        let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
+        let poly = (p01 + r2 * p23) + r4 * p45;
+        let p = (1.0 + r) + r2 * poly;
+        // 2^n for n ≥ −126; a biased exponent ≤ 0 (n < −126, a subnormal result) gives 0.
+        let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
+        p * scale
     }
 
     #[inline(always)]
@@ -347,6 +374,23 @@ impl Fast for f64 {
     }
 
     #[inline(always)]
+    fn fast_exp_nonpos(x: f64) -> f64 {
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
+        const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+        let xc = x.clamp(-745.2, 0.0);
+        let t = xc * std::f64::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+        let r = xc - n * LN2_HI - n * LN2_LO;
+        let mut p = 1.0 / 6_227_020_800.0;
+        for k in (0..13).rev() {
+            p = 1.0 / FACT64[k] + r * p;
+        }
+        p * f64::from_bits(((ni + 1023).max(0) as u64) << 52)
+    }
+
+    #[inline(always)]
     fn exp_m1_given(x: f64, e: f64) -> f64 {
         // x (1 + x/2! + … + x^14/15!): remainder < 2e-18 relative for |x| < ½.
         let mut s = 1.0 / FACT64[15];
@@ -384,6 +428,11 @@ impl<R: Fast> W<R> {
     #[inline(always)]
     pub fn exp(self) -> Self {
         self.map(R::fast_exp)
+    }
+    /// e^x per lane for x ≤ 0 ([`Fast::fast_exp_nonpos`]).
+    #[inline(always)]
+    pub fn exp_nonpos(self) -> Self {
+        self.map(R::fast_exp_nonpos)
     }
     /// e^x − 1 per lane given e = e^x ([`Fast::exp_m1_given`]).
     #[inline(always)]
@@ -427,6 +476,41 @@ mod tests {
             sub > 0.0 && (f64::from(sub) / (-95.0f64).exp() - 1.0).abs() < 1e-3,
             "{sub}"
         );
+    }
+
+    #[test]
+    fn exp_nonpos_is_exp_for_normal_results_and_flushes_the_rest() {
+        let mut worst = 0.0f64;
+        for k in -87_300..=0 {
+            let x = k as f32 * 1e-3 - 0.000_37;
+            let exact = f64::from(x).exp() as f32;
+            let got = <f32 as Fast>::fast_exp_nonpos(x);
+            assert!(ulps32(got, exact) <= 2.0, "x {x}: {got} vs {exact}");
+            worst = worst.max(ulps32(got, exact));
+            // And the same value as the general exp wherever the result is normal.
+            assert_eq!(got, <f32 as Fast>::fast_exp(x), "x {x}");
+        }
+        println!("exp_nonpos f32: worst {worst} ulp");
+        // Subnormal results: p · 2^−126 where n = −126 rounds them, 0 below.
+        let edge = <f32 as Fast>::fast_exp_nonpos(-87.5);
+        assert!(edge > 0.0 && edge < f32::MIN_POSITIVE, "{edge}");
+        for x in [-88.8f32, -95.0, -103.0, -200.0, f32::NEG_INFINITY] {
+            assert_eq!(<f32 as Fast>::fast_exp_nonpos(x), 0.0, "x {x}: flushes to 0");
+        }
+        assert_eq!(<f32 as Fast>::fast_exp_nonpos(0.0), 1.0);
+        assert_eq!(<f32 as Fast>::fast_exp_nonpos(5.0), 1.0, "x > 0 is taken as 0");
+        assert!(<f32 as Fast>::fast_exp_nonpos(f32::NAN).is_nan());
+        for k in -708_000..=0 {
+            let x = k as f64 * 1e-3 - 3.7e-7;
+            let (got, want) = (<f64 as Fast>::fast_exp_nonpos(x), x.exp());
+            let u = (got - want).abs() / (f64::EPSILON * want.abs());
+            assert!(u <= 4.0, "x {x}: {got} vs {want}: {u} ulp");
+        }
+        for x in [-709.0f64, -745.0, -800.0, f64::NEG_INFINITY] {
+            assert_eq!(<f64 as Fast>::fast_exp_nonpos(x), 0.0, "x {x}");
+        }
+        assert_eq!(<f64 as Fast>::fast_exp_nonpos(3.0), 1.0);
+        assert!(<f64 as Fast>::fast_exp_nonpos(f64::NAN).is_nan());
     }
 
     #[test]
