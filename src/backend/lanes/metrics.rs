@@ -237,19 +237,21 @@ pub fn observe<R: Real>(
             );
         }
     }
-    let r1 = W::splat(p.r1);
-    let mut close = Mask::splat(false);
+    // Some neighbour distance ≤ r1 ⟺ the smallest is (a min, not an or of masks: see
+    // `step::active_weight`).
+    let mut nearest = W::splat(R::infinity());
     let mut sum = W::zero();
     for i in 0..g.n {
         for e in g.row(i) {
             let j = g.src[e] as usize;
             let rel = sub3(s.pos[i], s.pos[j]);
-            close = close.or(norm3(rel).le(r1));
+            nearest = nearest.min(norm3(rel));
             let off = g.edge[e].rel_offset.map(W::splat);
             let dev = sub3(rel, off);
             sum += dot3(dev, dev);
         }
     }
+    let close = nearest.le(W::splat(p.r1));
     for l in 0..L {
         if close.get(l) {
             acc.last_close[l] = step + 1;

@@ -22,7 +22,7 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
-use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, LaneTerms};
+use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, Scratch};
 use self::wide::{Fast, L, V3, W};
 use super::cpu::{BACKEND, finish, sample, to_precision};
 use crate::metrics::{RolloutResult, Status, Trace};
@@ -119,7 +119,7 @@ pub fn run_group<R: Fast>(
     let envs: [_; L] = std::array::from_fn(|l| plan.rollout_env::<R>(point, rollouts[l]));
     let mut env = lane_env(&envs);
     let dv = Derived::new(&m.params);
-    let mut scratch = vec![LaneTerms::default(); n];
+    let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
     let mut acc = LaneAcc::new(n, env.obstacles.len(), pairs);
     acc.active = std::array::from_fn(|l| l < count);
@@ -240,7 +240,7 @@ pub fn step_states<R: Fast>(
     let mut env = lane_env(&std::array::from_fn(|l| envs[l.min(count - 1)].clone()));
     env.move_obstacles(R::of((k - 1) as f64 * dt));
     let n = states[0].len();
-    let mut scratch = vec![LaneTerms::default(); n];
+    let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
     step::step(
         m,
@@ -390,6 +390,51 @@ mod tests {
         assert_eq!(metrics::pair_method::<f32>(350), PairMethod::Direct);
         assert_eq!(metrics::pair_method::<f32>(351), PairMethod::Grid);
         assert_eq!(metrics::pair_method::<f64>(151), PairMethod::Grid);
+    }
+
+    #[test]
+    fn sharing_a_pairs_geometry_between_its_two_edges_changes_no_number() {
+        // Without a link model the step computes d, u and g once per pair of UAVs; per edge, as
+        // with a link model, it must give the same states and efforts (== compares −0 and 0
+        // equal, the one difference the negated unit vector can make). The paper's graph is
+        // all pairs; a tree's edges run one way.
+        for extra in [
+            "",
+            "[formation]\nshape = { kind = \"wedge\", count = 9 }\ntopology = { kind = \"tree\" }\n",
+        ] {
+            let text = format!(
+                "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 16\n{}[randomize]\ninitial_position_sigma_m = 2.0\n",
+                if extra.is_empty() {
+                    "[formation]\npreset = \"paper-obstacles\"\n"
+                } else {
+                    extra
+                }
+            );
+            let p = Plan::new(crate::config::parse(&text, "t.toml").unwrap_or_else(|e| panic!("{e}")));
+            let m = p.model::<f32>();
+            let table = step::PairTable::new(&m.graph);
+            assert!(table.pairs.len() <= m.graph.src.len());
+            let states: [Vec<UavState<f32>>; L] =
+                std::array::from_fn(|l| to_precision::<f32>(&p.initial_states(0, l as u32)));
+            let mut env = lane_env(&std::array::from_fn(|l| p.rollout_env::<f32>(0, l as u32)));
+            assert!(!env.link_active);
+            env.move_obstacles(0.0);
+            let dv = Derived::new(&m.params);
+            let mut out = Vec::new();
+            for share in [true, false] {
+                let mut s = LaneState::pack(&states);
+                let mut scratch = Scratch::new(&m);
+                scratch.share_pairs = share;
+                let mut effort = vec![W::zero(); p.n];
+                for k in 1..=20 {
+                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
+                }
+                out.push((s, effort));
+            }
+            assert_eq!(out[0].0.pos, out[1].0.pos, "{extra}");
+            assert_eq!(out[0].0.vel, out[1].0.vel, "{extra}");
+            assert_eq!(out[0].1, out[1].1, "{extra}");
+        }
     }
 
     #[test]

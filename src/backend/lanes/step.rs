@@ -56,16 +56,18 @@ impl<R: Real> LaneState<R> {
             vel: (0..n).map(|i| get(i, &|u| u.vel)).collect(),
         }
     }
-    /// Lanes whose every component is finite.
+    /// Lanes whose every component is finite: x − x is 0 for finite x and NaN otherwise, so the
+    /// sum over all components is 0 exactly when all are finite (one comparison per lane
+    /// instead of an and of one mask per component, which LLVM lowers badly).
     #[inline(always)]
     pub fn finite(&self) -> Mask {
-        let mut ok = Mask::splat(true);
+        let mut z = W::zero();
         for v in self.pos.iter().chain(&self.vel) {
-            for w in v {
-                ok = ok.and(w.finite());
+            for &w in v {
+                z += w - w;
             }
         }
-        ok
+        z.cmp(W::zero(), |a, b| a == b)
     }
 }
 
@@ -105,6 +107,86 @@ impl<R: Real> Default for LaneTerms<R> {
     fn default() -> Self {
         let z = [W::zero(); 3];
         Self { vt: z, p: z, af: z }
+    }
+}
+
+/// The unordered pairs {a, b} of a graph's edges. Without a link model both directions of a
+/// pair see the same distance, unit vector (negated) and g, so [`step`] computes those once per
+/// pair: in the paper's graph, whose 10 edges are 5 pairs, that halves the pair exponentials.
+#[derive(Clone, Debug, Default)]
+pub struct PairTable {
+    /// (a, b) with a < b, one per pair.
+    pub pairs: Vec<(u32, u32)>,
+    /// Per edge: its pair.
+    pub pair_of: Vec<u32>,
+    /// Per edge: whether the receiver is b (rel and u are then the pair's negated).
+    pub flipped: Vec<bool>,
+}
+
+impl PairTable {
+    /// The pairs of `g`'s edges, in the order their first edge comes.
+    pub fn new<R>(g: &crate::step::Graph<R>) -> Self {
+        let mut t = Self::default();
+        let mut index = std::collections::HashMap::new();
+        for i in 0..g.n {
+            for e in g.row(i) {
+                let j = g.src[e];
+                let key = ((i as u32).min(j), (i as u32).max(j));
+                let next = t.pairs.len() as u32;
+                let k = *index.entry(key).or_insert(next);
+                if k == next {
+                    t.pairs.push(key);
+                }
+                t.pair_of.push(k);
+                t.flipped.push(i as u32 != key.0);
+            }
+        }
+        t
+    }
+}
+
+/// A pair's geometry seen from a (the receiver a of edge a ← b): d = ‖p_a − p_b‖, the unit
+/// vector u, and g(d). Seen from b, d and g are the same and u is −u, exactly (−(x − y) is
+/// y − x in floating point).
+#[derive(Clone, Copy, Debug)]
+pub struct PairGeometry<R> {
+    d: W<R>,
+    u: V3<R>,
+    g: W<R>,
+}
+
+/// Scratch of [`step`], allocated once per group.
+#[derive(Clone, Debug)]
+pub struct Scratch<R> {
+    /// Per-UAV terms.
+    pub terms: Vec<LaneTerms<R>>,
+    /// The graph's pairs.
+    pub table: PairTable,
+    /// Per pair, this step.
+    geometry: Vec<PairGeometry<R>>,
+    /// Whether to share a pair's geometry between its edges where no link model is active
+    /// (true; tests turn it off to compare with the per-edge computation).
+    pub share_pairs: bool,
+}
+
+impl<R: Real> Scratch<R> {
+    /// Scratch for `m`'s graph.
+    pub fn new(m: &Model<R>) -> Self {
+        let table = PairTable::new(&m.graph);
+        let z = W::zero();
+        Self {
+            terms: vec![LaneTerms::default(); m.graph.n],
+            geometry: vec![
+                PairGeometry {
+                    d: z,
+                    u: [z; 3],
+                    g: z
+                };
+                table.pairs.len()
+            ],
+            table,
+            share_pairs: true,
+        }
     }
 }
 
@@ -149,21 +231,49 @@ fn splat<R: Real>(x: R) -> W<R> {
 fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
     let x = (splat(d_min) - d) * inv_c;
     // x > 0 (d < d_min) only where the caller selects v_sat instead.
-    let q = x.exp_nonpos();
-    let m = x.exp_m1_given(q);
+    let (q, m) = x.exp_expm1_nonpos();
     q * e_min / (m * m)
 }
 
 /// [`crate::step::potential::iapf_magnitude`].
 #[inline(always)]
 fn iapf_magnitude<R: Fast>(d: W<R>, p: &Params<R>, dv: &Derived<R>, k: R, weight: R) -> W<R> {
-    let field = (g(d, p.d_min, dv.inv_c, dv.e_min) * p.b_over_c - d * k) * weight;
-    let in_d = d.le(splat(p.r1)).or(d.gt(splat(p.r2)).and(d.le(splat(p.d_max))));
+    iapf_magnitude_given(g(d, p.d_min, dv.inv_c, dv.e_min), d, p, k, weight)
+}
+
+/// [`iapf_magnitude`] given `gd` = g(d; d_min, c).
+#[inline(always)]
+fn iapf_magnitude_given<R: Fast>(gd: W<R>, d: W<R>, p: &Params<R>, k: R, weight: R) -> W<R> {
+    let field = (gd * p.b_over_c - d * k) * weight;
+    // In the domain (d ≤ r1 or r2 < d ≤ d_max) as nested selects (see [`active_weight`]).
+    let outer = select(
+        d.gt(splat(p.r2)),
+        select(d.le(splat(p.d_max)), field, W::zero()),
+        W::zero(),
+    );
     select(
         d.le(splat(p.d_min)),
         splat(weight * p.v_sat),
-        select(in_d, field, W::zero()),
+        select(d.le(splat(p.r1)), field, outer),
     )
+}
+
+/// `weight` where [`crate::step::pair_terms::in_active_set`] holds, else 0, as nested selects on
+/// single comparisons: LLVM lowers a select on an and/or of comparison masks through 128-bit
+/// and scalar code in places, a chain of selects it keeps in vectors.
+#[inline(always)]
+fn active_weight<R: Fast>(d: W<R>, p: &Params<R>, set: ActiveSet, weight: R) -> W<R> {
+    let (w, zero) = (splat(weight), W::zero());
+    let repulsive = |other: W<R>| select(d.le(splat(p.r1)), w, other);
+    match set {
+        ActiveSet::Repulsive => repulsive(zero),
+        ActiveSet::Domain => repulsive(select(
+            d.gt(splat(p.r2)),
+            select(d.le(splat(p.d_max)), w, zero),
+            zero,
+        )),
+        ActiveSet::All => w,
+    }
 }
 
 /// [`crate::step::pair_terms::in_active_set`].
@@ -238,6 +348,22 @@ fn terms<R: Fast>(
         let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
         t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
     }
+    obstacle_terms(m, dv, env, me_p, me_v, &mut t);
+    t
+}
+
+/// Stage 2 for UAV i at (me_p, me_v): [`crate::step::obstacle_terms::obstacle_terms`] into `t`.
+#[inline(always)]
+fn obstacle_terms<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    me_p: V3<R>,
+    me_v: V3<R>,
+    t: &mut LaneTerms<R>,
+) {
+    let (p, sw) = (&m.params, &m.switches);
+    let one = splat(R::one());
     for o in &env.obstacles {
         // `now` is the centre at t_prev: the sample of step k − 1 moved it there.
         let rel = sub3(me_p, o.now);
@@ -258,6 +384,64 @@ fn terms<R: Fast>(
         );
         t.vt = add3(t.vt, scale3(u, mag));
     }
+}
+
+/// The geometry of every pair from the state of the previous step (for [`terms_shared`]).
+#[inline(always)]
+fn pair_geometry<R: Fast>(m: &Model<R>, dv: &Derived<R>, s: &LaneState<R>, sc: &mut Scratch<R>) {
+    let p = &m.params;
+    let one = splat(R::one());
+    for (k, &(a, b)) in sc.table.pairs.iter().enumerate() {
+        let rel = sub3(s.pos[a as usize], s.pos[b as usize]);
+        let d = norm3(rel);
+        let u = select3(d.gt(W::zero()), scale3(rel, one / d), [W::zero(), W::zero(), one]);
+        let g = if m.switches.iapf {
+            g(d, p.d_min, dv.inv_c, dv.e_min)
+        } else {
+            W::zero()
+        };
+        sc.geometry[k] = PairGeometry { d, u, g };
+    }
+}
+
+/// [`terms`] without a link model, reading each edge's d, u and g from its pair: the same
+/// numbers (a zero component of u may come out as −0).
+#[inline(always)]
+fn terms_shared<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    s: &LaneState<R>,
+    sc: &Scratch<R>,
+    i: usize,
+) -> LaneTerms<R> {
+    let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
+    let (me_p, me_v) = (s.pos[i], s.vel[i]);
+    let mut t = LaneTerms::default();
+    for e in gr.row(i) {
+        let j = gr.src[e] as usize;
+        let ep = gr.edge[e];
+        let geo = &sc.geometry[sc.table.pair_of[e] as usize];
+        let rel = sub3(me_p, s.pos[j]);
+        let d = geo.d;
+        let u = if sc.table.flipped[e] {
+            geo.u.map(|w| -w)
+        } else {
+            geo.u
+        };
+        if sw.iapf {
+            t.vt = add3(
+                t.vt,
+                scale3(u, iapf_magnitude_given(geo.g, d, p, ep.k, ep.weight)),
+            );
+        }
+        // Outside the active set the row adds u · 0 (u is finite wherever the state is).
+        t.p = add3(t.p, scale3(u, active_weight(d, p, sw.active_set, ep.weight)));
+        let off = ep.rel_offset.map(splat);
+        let err = add3(sub3(rel, off), scale3(sub3(me_v, s.vel[j]), splat(p.gamma)));
+        t.af = sub3(t.af, scale3(err, splat(ep.weight)));
+    }
+    obstacle_terms(m, dv, env, me_p, me_v, &mut t);
     t
 }
 
@@ -361,14 +545,21 @@ pub fn step<R: Fast>(
     env: &LaneEnv<R>,
     k: u64,
     s: &mut LaneState<R>,
-    scratch: &mut [LaneTerms<R>],
+    scratch: &mut Scratch<R>,
     effort: &mut [W<R>],
 ) {
-    for i in 0..s.pos.len() {
-        scratch[i] = terms(m, dv, env, k as u32, s, i);
+    if scratch.share_pairs && !env.link_active {
+        pair_geometry(m, dv, s, scratch);
+        for i in 0..s.pos.len() {
+            scratch.terms[i] = terms_shared(m, dv, env, s, scratch, i);
+        }
+    } else {
+        for i in 0..s.pos.len() {
+            scratch.terms[i] = terms(m, dv, env, k as u32, s, i);
+        }
     }
     for i in 0..s.pos.len() {
-        let vcmd = fuse(&m.params, m.switches.nsb, s.vel[i], &scratch[i]);
+        let vcmd = fuse(&m.params, m.switches.nsb, s.vel[i], &scratch.terms[i]);
         effort[i] = integrate(&m.params, dv, &mut s.pos[i], &mut s.vel[i], vcmd);
     }
 }

@@ -3,9 +3,9 @@
 //! instruction (8 × f32 in an AVX2 register, 8 × f64 in two). There are no branches: a
 //! conditional is both sides computed and a [`select`] on a [`Mask`].
 //!
-//! The transcendental functions of the step are here too, as branch-free polynomials
-//! ([`Fast::fast_exp`], [`Fast::fast_exp_m1`]); libm's are calls, which block vectorization and took 30% of
-//! the plain CPU step's time. Their accuracy is stated and tested below.
+//! The step's exponential is here too, as a branch-free polynomial ([`Fast::exp_expm1_nonpos`]);
+//! libm's is a call, which blocks vectorization and took 30% of the plain CPU step's time. Its
+//! accuracy is stated and tested below.
 
 use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
 
@@ -245,27 +245,28 @@ pub fn select3<R: Fast>(c: Mask, a: V3<R>, b: V3<R>) -> V3<R> {
     ]
 }
 
-/// Branch-free selection and transcendental functions, per precision.
+/// Branch-free selection and the exponential, per precision.
 pub trait Fast: Real {
     /// `if m { a } else { b }` for a mask word m (all ones or all zeros), written as
     /// `(a & m) | (b & !m)` on the bits. An `if` would let LLVM sink the computation of one side
     /// into a branch, which keeps the whole chain scalar; a blend stays a `select` and vectorizes.
     fn blend(m: u32, a: Self, b: Self) -> Self;
-    /// e^x, within 2 ulp of the correctly rounded value where that is a normal number
-    /// (subnormal results lose precision as they must; overflow gives +∞; NaN stays NaN).
-    fn fast_exp(x: Self) -> Self;
-    /// e^x for x ≤ 0 (x > 0 is taken as 0, giving 1): [`Fast::fast_exp`]'s value where that is a
-    /// normal number; below the smallest normal number the result is rounded from it or 0 (flush
-    /// to zero) instead of an accurate subnormal. What g and the aux factor need: their arguments
-    /// are ≤ 0 wherever the result is used, and this form skips the overflow and subnormal
-    /// handling (one scale factor instead of two, no final selects).
-    fn fast_exp_nonpos(x: Self) -> Self;
-    /// e^x − 1, accurate near 0 (Taylor series for |x| < ½, else `exp(x) − 1`).
-    fn fast_exp_m1(x: Self) -> Self {
-        Self::exp_m1_given(x, Self::fast_exp(x))
+    /// (e^x, e^x − 1) for x ≤ 0 (x > 0 is taken as 0, giving (1, 0)), from one range reduction
+    /// x = n ln2 + r: e^x = 2^n e^r with e^r a polynomial, and e^x − 1 = 2^n (e^r − 1) + (2^n − 1)
+    /// with e^r − 1 the same polynomial before its leading 1, so accurate near 0 without a
+    /// series of its own. Within 2 ulp (f32; 4 for f64) of the correctly rounded values where
+    /// e^x is a normal number; below that e^x is rounded from 2^−126 (2^−1022) · e^r or 0 (flush
+    /// to zero) instead of an accurate subnormal, and e^x − 1 is −1. NaN stays NaN.
+    ///
+    /// What g and the aux factor need: their arguments are ≤ 0 wherever the result is used (the
+    /// step selects v_sat where d ≤ d_min), which spares the general exponential's overflow and
+    /// subnormal handling (one scale factor instead of two, no final selects).
+    fn exp_expm1_nonpos(x: Self) -> (Self, Self);
+    /// e^x for x ≤ 0: the first of [`Fast::exp_expm1_nonpos`].
+    #[inline(always)]
+    fn fast_exp_nonpos(x: Self) -> Self {
+        Self::exp_expm1_nonpos(x).0
     }
-    /// e^x − 1 given e = e^x: the Taylor series for |x| < ½, else e − 1.
-    fn exp_m1_given(x: Self, e: Self) -> Self;
 }
 
 impl Fast for f32 {
@@ -275,10 +276,11 @@ impl Fast for f32 {
     }
 
     #[inline(always)]
-    fn fast_exp(x: f32) -> f32 {
+    fn exp_expm1_nonpos(x: f32) -> (f32, f32) {
         // x = n ln2 + r, |r| ≤ ln2/2; n read from the bits of x·log2e + 1.5·2^23 (round to nearest).
         const MAGIC: f32 = 12_582_912.0;
-        let xc = x.clamp(-103.972_08, 88.722_83);
+        // NaN stays NaN through clamp; below −103.97 the biased exponent is ≤ 0 anyway.
+        let xc = x.clamp(-103.972_08, 0.0);
         let t = xc * std::f32::consts::LOG2_E + MAGIC;
         let n = t - MAGIC;
         let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
@@ -293,55 +295,12 @@ impl Fast for f32 {
         let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
         let poly = (p01 + r2 * p23) + r4 * p45;
         let p = (1.0 + r) + r2 * poly;
-        // 2^n as two factors, so that n from −150 (subnormal results) to 128 stays representable.
-        let n1 = ni >> 1;
-        let s1 = f32::from_bits(((n1 + 127) as u32) << 23);
-        let s2 = f32::from_bits(((ni - n1 + 127) as u32) << 23);
-        let y = p * s1 * s2;
-        let y = Self::blend(u32::from(x < -103.972_08).wrapping_neg(), 0.0, y);
-        Self::blend(u32::from(x > 88.722_83).wrapping_neg(), f32::INFINITY, y)
-    }
-
-    #[inline(always)]
-    fn fast_exp_nonpos(x: f32) -> f32 {
-        const MAGIC: f32 = 12_582_912.0;
-        // NaN stays NaN through clamp; below −103.97 the biased exponent is ≤ 0 anyway.
-        let xc = x.clamp(-103.972_08, 0.0);
-        let t = xc * std::f32::consts::LOG2_E + MAGIC;
-        let n = t - MAGIC;
-        let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-        let r = xc - n * 0.693_359_4 - n * -2.121_944_4e-4;
-        let r2 = r * r;
-        let r4 = r2 * r2;
-        let p01 = 0.5 + 1.666_666_5e-1 * r;
-        let p23 = 4.166_579_6e-2 + 8.333_452e-3 * r;
-        let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
-        let poly = (p01 + r2 * p23) + r4 * p45;
-        let p = (1.0 + r) + r2 * poly;
         // 2^n for n ≥ −126; a biased exponent ≤ 0 (n < −126, a subnormal result) gives 0.
         let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
-        p * scale
-    }
-
-    #[inline(always)]
-    fn exp_m1_given(x: f32, e: f32) -> f32 {
-        // x + x² (1/2! + x/3! + … + x^6/8!) by Estrin's scheme: remainder < 1.1e-8 relative for
-        // |x| < ½.
-        let x2 = x * x;
-        let x4 = x2 * x2;
-        let c = |k: usize| 1.0 / FACT32[k];
-        let q01 = c(2) + c(3) * x;
-        let q23 = c(4) + c(5) * x;
-        let q45 = c(6) + c(7) * x;
-        let q = (q01 + x2 * q23) + x4 * (q45 + x2 * (1.0 / 40_320.0));
-        let small = x + x2 * q;
-        let big = e - 1.0;
-        Self::blend(u32::from(x.abs() < 0.5).wrapping_neg(), small, big)
+        let em1_r = r + r2 * poly;
+        (p * scale, scale * em1_r + (scale - 1.0))
     }
 }
-
-/// 0!, 1!, …, 7! (f32).
-const FACT32: [f32; 8] = [1.0, 1.0, 2.0, 6.0, 24.0, 120.0, 720.0, 5040.0];
 
 impl Fast for f64 {
     #[inline(always)]
@@ -351,30 +310,7 @@ impl Fast for f64 {
     }
 
     #[inline(always)]
-    fn fast_exp(x: f64) -> f64 {
-        const MAGIC: f64 = 6_755_399_441_055_744.0;
-        const LN2_HI: f64 = 6.931_471_803_691_238e-1;
-        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-        let xc = x.clamp(-745.2, 709.78);
-        let t = xc * std::f64::consts::LOG2_E + MAGIC;
-        let n = t - MAGIC;
-        let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
-        let r = xc - n * LN2_HI - n * LN2_LO;
-        // Taylor series to r^13/13!: |r| ≤ 0.347, remainder < 4e-18.
-        let mut p = 1.0 / 6_227_020_800.0;
-        for k in (0..13).rev() {
-            p = 1.0 / FACT64[k] + r * p;
-        }
-        let n1 = ni >> 1;
-        let s1 = f64::from_bits(((n1 + 1023) as u64) << 52);
-        let s2 = f64::from_bits(((ni - n1 + 1023) as u64) << 52);
-        let y = p * s1 * s2;
-        let y = Self::blend(u32::from(x < -745.2).wrapping_neg(), 0.0, y);
-        Self::blend(u32::from(x > 709.78).wrapping_neg(), f64::INFINITY, y)
-    }
-
-    #[inline(always)]
-    fn fast_exp_nonpos(x: f64) -> f64 {
+    fn exp_expm1_nonpos(x: f64) -> (f64, f64) {
         const MAGIC: f64 = 6_755_399_441_055_744.0;
         const LN2_HI: f64 = 6.931_471_803_691_238e-1;
         const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
@@ -383,28 +319,20 @@ impl Fast for f64 {
         let n = t - MAGIC;
         let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
         let r = xc - n * LN2_HI - n * LN2_LO;
+        // Taylor series to r^13/13! (|r| ≤ 0.347, remainder < 4e-18) without its leading 1:
+        // e^r − 1 = r · (1 + r/2! + … + r^12/13!).
         let mut p = 1.0 / 6_227_020_800.0;
-        for k in (0..13).rev() {
+        for k in (1..13).rev() {
             p = 1.0 / FACT64[k] + r * p;
         }
-        p * f64::from_bits(((ni + 1023).max(0) as u64) << 52)
-    }
-
-    #[inline(always)]
-    fn exp_m1_given(x: f64, e: f64) -> f64 {
-        // x (1 + x/2! + … + x^14/15!): remainder < 2e-18 relative for |x| < ½.
-        let mut s = 1.0 / FACT64[15];
-        for k in (2..15).rev() {
-            s = 1.0 / FACT64[k] + x * s;
-        }
-        let small = x * (1.0 + x * s);
-        let big = e - 1.0;
-        Self::blend(u32::from(x.abs() < 0.5).wrapping_neg(), small, big)
+        let em1_r = r * p;
+        let scale = f64::from_bits(((ni + 1023).max(0) as u64) << 52);
+        ((1.0 + em1_r) * scale, scale * em1_r + (scale - 1.0))
     }
 }
 
-/// 0!, 1!, …, 15! (f64).
-const FACT64: [f64; 16] = [
+/// 0!, 1!, …, 12! (f64).
+const FACT64: [f64; 13] = [
     1.0,
     1.0,
     2.0,
@@ -418,26 +346,22 @@ const FACT64: [f64; 16] = [
     3_628_800.0,
     39_916_800.0,
     479_001_600.0,
-    6_227_020_800.0,
-    87_178_291_200.0,
-    1_307_674_368_000.0,
 ];
 
 impl<R: Fast> W<R> {
-    /// e^x per lane ([`Fast::fast_exp`]).
-    #[inline(always)]
-    pub fn exp(self) -> Self {
-        self.map(R::fast_exp)
-    }
     /// e^x per lane for x ≤ 0 ([`Fast::fast_exp_nonpos`]).
     #[inline(always)]
     pub fn exp_nonpos(self) -> Self {
         self.map(R::fast_exp_nonpos)
     }
-    /// e^x − 1 per lane given e = e^x ([`Fast::exp_m1_given`]).
+    /// (e^x, e^x − 1) per lane for x ≤ 0 ([`Fast::exp_expm1_nonpos`]).
     #[inline(always)]
-    pub fn exp_m1_given(self, e: Self) -> Self {
-        self.zip(e, R::exp_m1_given)
+    pub fn exp_expm1_nonpos(self) -> (Self, Self) {
+        let (mut e, mut m) = (self.0, self.0);
+        for l in 0..L {
+            (e[l], m[l]) = R::exp_expm1_nonpos(self.0[l]);
+        }
+        (W(e), W(m))
     }
 }
 
@@ -453,33 +377,7 @@ mod tests {
     }
 
     #[test]
-    fn exp_f32_within_2_ulp_of_f64_libm_over_its_range() {
-        let mut worst = 0.0f64;
-        for k in -87_300..=88_700 {
-            let x = k as f32 * 1e-3 + 0.000_37;
-            let exact = f64::from(x).exp() as f32;
-            let u = ulps32(<f32 as Fast>::fast_exp(x), exact);
-            assert!(
-                u <= 2.0,
-                "x {x}: {} vs {exact}: {u} ulp",
-                <f32 as Fast>::fast_exp(x)
-            );
-            worst = worst.max(u);
-        }
-        assert!(worst <= 2.0, "worst {worst} ulp");
-        assert_eq!(<f32 as Fast>::fast_exp(-200.0), 0.0);
-        assert_eq!(<f32 as Fast>::fast_exp(0.0), 1.0);
-        assert_eq!(<f32 as Fast>::fast_exp(89.0), f32::INFINITY);
-        assert!(<f32 as Fast>::fast_exp(f32::NAN).is_nan());
-        let sub = <f32 as Fast>::fast_exp(-95.0);
-        assert!(
-            sub > 0.0 && (f64::from(sub) / (-95.0f64).exp() - 1.0).abs() < 1e-3,
-            "{sub}"
-        );
-    }
-
-    #[test]
-    fn exp_nonpos_is_exp_for_normal_results_and_flushes_the_rest() {
+    fn exp_nonpos_within_2_ulp_of_libm_for_normal_results_and_flushes_the_rest() {
         let mut worst = 0.0f64;
         for k in -87_300..=0 {
             let x = k as f32 * 1e-3 - 0.000_37;
@@ -487,8 +385,6 @@ mod tests {
             let got = <f32 as Fast>::fast_exp_nonpos(x);
             assert!(ulps32(got, exact) <= 2.0, "x {x}: {got} vs {exact}");
             worst = worst.max(ulps32(got, exact));
-            // And the same value as the general exp wherever the result is normal.
-            assert_eq!(got, <f32 as Fast>::fast_exp(x), "x {x}");
         }
         println!("exp_nonpos f32: worst {worst} ulp");
         // Subnormal results: p · 2^−126 where n = −126 rounds them, 0 below.
@@ -514,38 +410,40 @@ mod tests {
     }
 
     #[test]
-    fn exp_m1_f32_is_relative_accurate_near_zero_and_far() {
+    fn expm1_nonpos_is_relative_accurate_near_zero_and_far() {
         let mut worst = 0.0f64;
-        for k in -20_000..=20_000 {
-            let x = k as f32 * 5e-4 + 1e-7;
+        for k in -120_000..=0 {
+            let x = k as f32 * 1e-4 - 1e-7;
+            let (e, m) = <f32 as Fast>::exp_expm1_nonpos(x);
+            assert_eq!(e, <f32 as Fast>::fast_exp_nonpos(x));
             let exact = f64::from(x).exp_m1() as f32;
-            worst = worst.max(ulps32(<f32 as Fast>::fast_exp_m1(x), exact));
+            assert!(ulps32(m, exact) <= 3.0, "x {x}: {m} vs {exact}");
+            worst = worst.max(ulps32(m, exact));
         }
-        assert!(worst <= 3.0, "worst {worst} ulp");
-        assert_eq!(<f32 as Fast>::fast_exp_m1(-200.0), -1.0);
-    }
-
-    #[test]
-    fn exp_f64_and_exp_m1_f64_within_a_few_ulp_of_libm() {
+        println!("expm1 f32 on [-12, 0]: worst {worst} ulp");
+        for x in [-1e-30f32, -1e-10, -3e-4] {
+            let m = <f32 as Fast>::exp_expm1_nonpos(x).1;
+            assert!(ulps32(m, f64::from(x).exp_m1() as f32) <= 1.0, "x {x}: {m}");
+        }
+        assert_eq!(<f32 as Fast>::exp_expm1_nonpos(-50.0).1, -1.0);
+        assert_eq!(<f32 as Fast>::exp_expm1_nonpos(-200.0).1, -1.0);
+        assert_eq!(
+            <f32 as Fast>::exp_expm1_nonpos(2.0),
+            (1.0, 0.0),
+            "x > 0 is taken as 0"
+        );
         let mut worst = 0.0f64;
-        for k in -708_000..=709_000 {
-            let x = k as f64 * 1e-3 + 3.7e-7;
-            for (got, want) in [
-                (<f64 as Fast>::fast_exp(x), x.exp()),
-                (<f64 as Fast>::fast_exp_m1(x * 1e-3), (x * 1e-3).exp_m1()),
-            ] {
-                let u = if got == want {
-                    0.0
-                } else {
-                    (got - want).abs() / (f64::EPSILON * want.abs())
-                };
-                worst = worst.max(u);
-            }
+        for k in -400_000..=0 {
+            let x = k as f64 * 1e-4 - 3.7e-9;
+            let (e, m) = <f64 as Fast>::exp_expm1_nonpos(x);
+            assert_eq!(e, <f64 as Fast>::fast_exp_nonpos(x));
+            let want = x.exp_m1();
+            let u = (m - want).abs() / (f64::EPSILON * want.abs());
+            assert!(u <= 4.0, "x {x}: {m} vs {want}: {u} ulp");
+            worst = worst.max(u);
         }
-        assert!(worst <= 4.0, "worst {worst} ulp");
-        assert_eq!(<f64 as Fast>::fast_exp(710.0), f64::INFINITY);
-        assert_eq!(<f64 as Fast>::fast_exp(-800.0), 0.0);
-        assert!(<f64 as Fast>::fast_exp(f64::NAN).is_nan());
+        println!("expm1 f64 on [-40, 0]: worst {worst} ulp");
+        assert_eq!(<f64 as Fast>::exp_expm1_nonpos(-800.0).1, -1.0);
     }
 
     #[test]
