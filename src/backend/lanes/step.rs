@@ -64,7 +64,11 @@ impl<R: Real> LaneState<R> {
         let mut z = W::zero();
         for v in self.pos.iter().chain(&self.vel) {
             for &w in v {
-                z += w - w;
+                // x − x on purpose: 0 for finite x, NaN for ±∞ and NaN.
+                #[allow(clippy::eq_op)]
+                {
+                    z += w - w;
+                }
             }
         }
         z.cmp(W::zero(), |a, b| a == b)
