@@ -170,13 +170,18 @@ impl<R: Real> LaneAcc<R> {
     }
 }
 
-/// Sets `bit` where `below`, clears it elsewhere; counts not-below → below transitions.
+/// The two events of a flag word: sets bit `a.0` where `a.1` (below its threshold) and bit `b.0`
+/// where `b.1`, clears them elsewhere (a word holds only these two bits), and counts each bit's
+/// not-below → below transitions into `a.2` and `b.2`. One read and one write of the flags
+/// for both.
 #[inline(always)]
-fn events(flags: &mut [u32; L], bit: u32, below: Mask, count: &mut [u32; L]) {
+fn events(flags: &mut [u32; L], a: (u32, Mask, &mut [u32; L]), b: (u32, Mask, &mut [u32; L])) {
     for l in 0..L {
-        let b = below.0[l];
-        count[l] += u32::from(b & !flags[l] & bit != 0);
-        flags[l] = (flags[l] & !bit) | (b & bit);
+        let now = (a.1.0[l] & a.0) | (b.1.0[l] & b.0);
+        let up = now & !flags[l];
+        a.2[l] += u32::from(up & a.0 != 0);
+        b.2[l] += u32::from(up & b.0 != 0);
+        flags[l] = now;
     }
 }
 
@@ -205,8 +210,11 @@ pub fn observe<R: Real>(
                 acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
                 acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
                 let f = &mut acc.pair_flags[pair];
-                events(f, BELOW_COLLISION, d.lt(coll), &mut acc.collisions);
-                events(f, BELOW_SAFETY, d.lt(dmin), &mut acc.safety_violations);
+                events(
+                    f,
+                    (BELOW_COLLISION, d.lt(coll), &mut acc.collisions),
+                    (BELOW_SAFETY, d.lt(dmin), &mut acc.safety_violations),
+                );
                 pair += 1;
             }
         }
@@ -228,12 +236,14 @@ pub fn observe<R: Real>(
             let d_o = norm3(sub3(s.pos[i], o.now)) - o.radius;
             acc.min_clearance = acc.min_clearance.min(d_o);
             let f = &mut acc.obstacle_flags[i * m + k];
-            events(f, INSIDE, d_o.le(W::zero()), &mut acc.obstacle_hits);
             events(
                 f,
-                BELOW_SAFETY,
-                d_o.le(W::splat(p.od_min)),
-                &mut acc.obstacle_violations,
+                (INSIDE, d_o.le(W::zero()), &mut acc.obstacle_hits),
+                (
+                    BELOW_SAFETY,
+                    d_o.le(W::splat(p.od_min)),
+                    &mut acc.obstacle_violations,
+                ),
             );
         }
     }
