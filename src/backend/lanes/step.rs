@@ -452,13 +452,25 @@ fn terms_shared<R: Fast>(
 /// Stage 3, [`crate::step::fuse::fuse`]: the commanded velocity.
 #[inline(always)]
 fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R> {
+    // Here and in the orders and the integration, a case that is rare in flight (saturation,
+    // a non-empty NSB row under the default active set, a limit that binds) is computed only in
+    // a group where some lane is in it: an `if` on all lanes, each side branch-free.
     let n = norm3(t.vt);
-    let vt = select3(n.gt(splat(p.v_sat)), scale3(t.vt, splat(p.v_sat) / n), t.vt);
+    let vt = if n.le(splat(p.v_sat)).all() {
+        t.vt
+    } else {
+        select3(n.gt(splat(p.v_sat)), scale3(t.vt, splat(p.v_sat) / n), t.vt)
+    };
     let f = scale3(t.af, splat(p.tau));
     let f = if nsb {
         let pp = dot3(t.p, t.p);
-        let proj = sub3(f, scale3(t.p, dot3(t.p, f) / pp));
-        select3(pp.lt(splat(R::of(NSB_EPS))), f, proj)
+        let empty = pp.lt(splat(R::of(NSB_EPS)));
+        if empty.all() {
+            f
+        } else {
+            let proj = sub3(f, scale3(t.p, dot3(t.p, f) / pp));
+            select3(empty, f, proj)
+        }
     } else {
         f
     };
@@ -478,11 +490,15 @@ fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
     let inf = splat(R::infinity());
     let mx = vcmd[0].abs().max(vcmd[1].abs()).max(vcmd[2].abs());
     let scaled = scale3(vcmd, one / mx);
-    let w: V3<R> = std::array::from_fn(|c| {
-        let unit = select(vcmd[c].lt(W::zero()), -one, one);
-        let at_inf = select(vcmd[c].abs().cmp(inf, |a, b| a == b), unit, W::zero());
-        select(mx.cmp(inf, |a, b| a == b), at_inf, scaled[c])
-    });
+    let w: V3<R> = if mx.lt(inf).all() {
+        scaled
+    } else {
+        std::array::from_fn(|c| {
+            let unit = select(vcmd[c].lt(W::zero()), -one, one);
+            let at_inf = select(vcmd[c].abs().cmp(inf, |a, b| a == b), unit, W::zero());
+            select(mx.cmp(inf, |a, b| a == b), at_inf, scaled[c])
+        })
+    };
     let h = (w[0] * w[0] + w[1] * w[1]).sqrt();
     let nw = norm3(w);
     let has_v = mx.gt(W::zero());
@@ -512,33 +528,60 @@ fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut
     let at = dot3(a, vh);
     let an = sub3(a, scale3(vh, at));
     let an_norm = norm3(an);
-    let an = select3(
-        an_norm.gt(splat(p.a_n_max)),
-        scale3(an, splat(p.a_n_max) / an_norm),
-        an,
-    );
+    let an = if an_norm.le(splat(p.a_n_max)).all() {
+        an
+    } else {
+        select3(
+            an_norm.gt(splat(p.a_n_max)),
+            scale3(an, splat(p.a_n_max) / an_norm),
+            an,
+        )
+    };
     let moving = add3(scale3(vh, at.max(splat(-p.a_t_max)).min(splat(p.a_t_max))), an);
-    let na = norm3(a);
-    let rest = select3(na.gt(splat(p.a_t_max)), scale3(a, splat(p.a_t_max) / na), a);
-    let a = select3(s.gt(W::zero()), moving, rest);
+    // A UAV at rest (‖v‖ = 0, or a non-finite state) is rare in flight: its limit is computed
+    // only in a group that has one.
+    let is_moving = s.gt(W::zero());
+    let a = if is_moving.all() {
+        moving
+    } else {
+        let na = norm3(a);
+        let rest = select3(na.gt(splat(p.a_t_max)), scale3(a, splat(p.a_t_max) / na), a);
+        select3(is_moving, moving, rest)
+    };
     // semi-implicit Euler with the speed band
     let v = add3(*vel, scale3(a, splat(p.dt)));
     let sv = norm3(v);
-    let inv_sv = splat(R::one()) / sv;
-    let fast = scale3(v, inv_sv * p.v_max);
-    let slow = select3(
-        sv.gt(W::zero()),
-        scale3(v, inv_sv * p.v_min),
-        scale3(order, splat(p.v_min) / norm3(order)),
-    );
-    let v = select3(
-        sv.gt(splat(p.v_max)),
-        fast,
-        select3(sv.lt(splat(p.v_min)), slow, v),
-    );
+    let v = if sv.le(splat(p.v_max)).all() && splat(p.v_min).le(sv).all() {
+        v
+    } else {
+        speed_band(p, v, sv, order)
+    };
     *vel = v;
     *pos = add3(*pos, scale3(v, splat(p.dt)));
     norm3(a)
+}
+
+/// The speed band of [`integrate`] for a group where some lane is outside it.
+#[inline(always)]
+fn speed_band<R: Fast>(p: &Params<R>, v: V3<R>, sv: W<R>, order: V3<R>) -> V3<R> {
+    let inv_sv = splat(R::one()) / sv;
+    let fast = scale3(v, inv_sv * p.v_max);
+    // Likewise v = 0 after the update, where the speed floor takes the order's direction.
+    let has_v = sv.gt(W::zero());
+    let slow = if has_v.all() {
+        scale3(v, inv_sv * p.v_min)
+    } else {
+        select3(
+            has_v,
+            scale3(v, inv_sv * p.v_min),
+            scale3(order, splat(p.v_min) / norm3(order)),
+        )
+    };
+    select3(
+        sv.gt(splat(p.v_max)),
+        fast,
+        select3(sv.lt(splat(p.v_min)), slow, v),
+    )
 }
 
 /// Takes step `k` (state k − 1 → k) of every lane: the lane twin of [`crate::backend::cpu::step`].

@@ -140,6 +140,15 @@ impl Mask {
     pub fn splat(b: bool) -> Mask {
         Mask([u32::from(b).wrapping_neg(); L])
     }
+    /// Whether every lane is set.
+    #[inline(always)]
+    pub fn all(self) -> bool {
+        let mut all = u32::MAX;
+        for l in 0..L {
+            all &= self.0[l];
+        }
+        all != 0
+    }
     /// Lane l.
     #[inline(always)]
     pub fn get(self, l: usize) -> bool {
