@@ -169,7 +169,7 @@ pub fn run_group<R: Fast>(
     let mut live = count;
     for k in 1..=plan.steps {
         step::step(m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
-        let ok = s.finite();
+        let ok = s.finite_after_step();
         if (0..count).any(|l| !ok.get(l)) {
             for l in 0..count {
                 if !ok.get(l) && ended[l].is_none() {

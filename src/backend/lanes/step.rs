@@ -56,13 +56,15 @@ impl<R: Real> LaneState<R> {
             vel: (0..n).map(|i| get(i, &|u| u.vel)).collect(),
         }
     }
-    /// Lanes whose every component is finite: x − x is 0 for finite x and NaN otherwise, so the
-    /// sum over all components is 0 exactly when all are finite (one comparison per lane
-    /// instead of an and of one mask per component, which LLVM lowers badly).
+    /// Lanes whose every component is finite, from a state that a step made from a finite one.
+    /// Only the positions are looked at: p_k = p_{k−1} + v_k·dt with p_{k−1} finite and dt > 0 is
+    /// finite only if v_k is. x − x is 0 for finite x and NaN otherwise, so the sum over the
+    /// components is 0 exactly when all are finite (one comparison per lane instead of an and
+    /// of one mask per component, which LLVM lowers badly).
     #[inline(always)]
-    pub fn finite(&self) -> Mask {
+    pub fn finite_after_step(&self) -> Mask {
         let mut z = W::zero();
-        for v in self.pos.iter().chain(&self.vel) {
+        for v in &self.pos {
             for &w in v {
                 // x − x on purpose: 0 for finite x, NaN for ±∞ and NaN.
                 #[allow(clippy::eq_op)]
