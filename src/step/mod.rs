@@ -30,6 +30,10 @@ pub trait Real:
     fn of(x: f64) -> Self;
     /// Widens to f64.
     fn f64(self) -> f64;
+    /// The next representable value towards +∞.
+    fn next_up(self) -> Self;
+    /// The next representable value towards −∞.
+    fn next_down(self) -> Self;
 }
 
 impl Real for f32 {
@@ -40,6 +44,12 @@ impl Real for f32 {
     fn f64(self) -> f64 {
         f64::from(self)
     }
+    fn next_up(self) -> Self {
+        f32::next_up(self)
+    }
+    fn next_down(self) -> Self {
+        f32::next_down(self)
+    }
 }
 
 impl Real for f64 {
@@ -49,6 +59,12 @@ impl Real for f64 {
     }
     fn f64(self) -> f64 {
         self
+    }
+    fn next_up(self) -> Self {
+        f64::next_up(self)
+    }
+    fn next_down(self) -> Self {
+        f64::next_down(self)
     }
 }
 

@@ -40,10 +40,55 @@ const BELOW_COLLISION: u32 = 1;
 const BELOW_SAFETY: u32 = 2;
 const INSIDE: u32 = 4;
 
+/// Squares that decide a comparison of a distance d = √x with a threshold c without taking the
+/// root: √x < c ⟺ x < [`sq_below`]`(c)` and √x ≤ c ⟺ x ≤ [`sq_at_most`]`(c)`, exactly, because √
+/// is correctly rounded and non-decreasing. (c² rounded is not enough: √(c²) may round past c.)
+#[derive(Clone, Copy, Debug)]
+struct Squares<R> {
+    /// Collision distance, `sq_below`.
+    collision: R,
+    /// d_min, `sq_below`.
+    d_min: R,
+    /// r1, `sq_at_most`.
+    r1: R,
+}
+
+/// The smallest x ≥ 0 with √x ≥ c (0 for c ≤ 0; NaN for NaN c, which nothing is below).
+pub fn sq_below<R: Real>(c: R) -> R {
+    if c.is_nan() || c <= R::zero() {
+        return if c.is_nan() { c } else { R::zero() };
+    }
+    let mut t = c * c;
+    while t > R::zero() && t.next_down().sqrt() >= c {
+        t = t.next_down();
+    }
+    while t.sqrt() < c {
+        t = t.next_up();
+    }
+    t
+}
+
+/// The largest x with √x ≤ c (−∞ for c < 0, which no distance is at most; NaN for NaN c).
+pub fn sq_at_most<R: Real>(c: R) -> R {
+    if c.is_nan() || c < R::zero() {
+        return if c.is_nan() { c } else { R::neg_infinity() };
+    }
+    let mut t = c * c;
+    while t < R::infinity() && t.next_up().sqrt() <= c {
+        t = t.next_up();
+    }
+    while t.sqrt() > c {
+        t = t.next_down();
+    }
+    t
+}
+
 /// Per-UAV accumulators of a group.
 #[derive(Clone, Copy, Debug)]
 pub struct LaneUavAcc<R> {
-    min_separation: W<R>,
+    /// With lane-wise pairs: the smallest squared distance to another UAV (its root is the
+    /// plain path's `min_separation`, exactly).
+    min_separation_sq: W<R>,
     effort: W<R>,
     max_speed_deviation: W<R>,
 }
@@ -51,7 +96,9 @@ pub struct LaneUavAcc<R> {
 /// Per-rollout accumulators of a group, one lane each ([`RolloutAcc`] lane-wise).
 #[derive(Clone, Debug)]
 pub struct LaneAcc<R> {
-    min_separation: W<R>,
+    /// With lane-wise pairs: the smallest squared all-pairs distance.
+    min_separation_sq: W<R>,
+    squares: Squares<R>,
     collisions: [u32; L],
     safety_violations: [u32; L],
     min_clearance: W<R>,
@@ -83,12 +130,17 @@ pub struct LaneAcc<R> {
 
 impl<R: Real> LaneAcc<R> {
     /// Fresh accumulators for n UAVs and m obstacles whose all-pairs metrics go by `pairs`.
-    pub fn new(n: usize, m: usize, pairs: PairMethod) -> Self {
+    pub fn new(n: usize, m: usize, pairs: PairMethod, p: &Params<R>) -> Self {
         let inf = W::splat(R::infinity());
         let grid = pairs == PairMethod::Grid;
         let pairs = n * n.saturating_sub(1) / 2;
         Self {
-            min_separation: inf,
+            min_separation_sq: inf,
+            squares: Squares {
+                collision: sq_below(p.collision_distance),
+                d_min: sq_below(p.d_min),
+                r1: sq_at_most(p.r1),
+            },
             collisions: [0; L],
             safety_violations: [0; L],
             min_clearance: inf,
@@ -104,7 +156,7 @@ impl<R: Real> LaneAcc<R> {
             fe_last: W::zero(),
             uav: vec![
                 LaneUavAcc {
-                    min_separation: inf,
+                    min_separation_sq: inf,
                     effort: W::zero(),
                     max_speed_deviation: W::zero(),
                 };
@@ -132,7 +184,7 @@ impl<R: Real> LaneAcc<R> {
     pub fn lane(&self, l: usize) -> RolloutAcc<R> {
         let grid = self.by_grid.get(l);
         RolloutAcc {
-            min_separation: grid.map_or(self.min_separation.0[l], |g| g.min_separation),
+            min_separation: grid.map_or(self.min_separation_sq.0[l].sqrt(), |g| g.min_separation),
             collisions: grid.map_or(self.collisions[l], |g| g.collisions),
             safety_violations: grid.map_or(self.safety_violations[l], |g| g.safety_violations),
             min_clearance: self.min_clearance.0[l],
@@ -151,7 +203,7 @@ impl<R: Real> LaneAcc<R> {
                 .iter()
                 .enumerate()
                 .map(|(i, u)| UavAcc {
-                    min_separation: grid.map_or(u.min_separation.0[l], |g| g.uav[i].min_separation),
+                    min_separation: grid.map_or(u.min_separation_sq.0[l].sqrt(), |g| g.uav[i].min_separation),
                     effort: u.effort.0[l],
                     max_speed_deviation: u.max_speed_deviation.0[l],
                 })
@@ -199,21 +251,23 @@ pub fn observe<R: Real>(
     effort: &[W<R>],
 ) {
     let n = s.pos.len();
-    let coll = W::splat(p.collision_distance);
-    let dmin = W::splat(p.d_min);
+    let sq = acc.squares;
     if acc.by_grid.is_empty() {
+        // Squared distances: min and the event thresholds commute with the root (`Squares`).
+        let (coll, dmin) = (W::splat(sq.collision), W::splat(sq.d_min));
         let mut pair = 0;
         for i in 0..n {
             for j in i + 1..n {
-                let d = norm3(sub3(s.pos[i], s.pos[j]));
-                acc.min_separation = acc.min_separation.min(d);
-                acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
-                acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
+                let rel = sub3(s.pos[i], s.pos[j]);
+                let x = dot3(rel, rel);
+                acc.min_separation_sq = acc.min_separation_sq.min(x);
+                acc.uav[i].min_separation_sq = acc.uav[i].min_separation_sq.min(x);
+                acc.uav[j].min_separation_sq = acc.uav[j].min_separation_sq.min(x);
                 let f = &mut acc.pair_flags[pair];
                 events(
                     f,
-                    (BELOW_COLLISION, d.lt(coll), &mut acc.collisions),
-                    (BELOW_SAFETY, d.lt(dmin), &mut acc.safety_violations),
+                    (BELOW_COLLISION, x.lt(coll), &mut acc.collisions),
+                    (BELOW_SAFETY, x.lt(dmin), &mut acc.safety_violations),
                 );
                 pair += 1;
             }
@@ -248,20 +302,20 @@ pub fn observe<R: Real>(
         }
     }
     // Some neighbour distance ≤ r1 ⟺ the smallest is (a min, not an or of masks: see
-    // `step::active_weight`).
+    // `step::active_weight`), compared squared (`Squares`).
     let mut nearest = W::splat(R::infinity());
     let mut sum = W::zero();
     for i in 0..g.n {
         for e in g.row(i) {
             let j = g.src[e] as usize;
             let rel = sub3(s.pos[i], s.pos[j]);
-            nearest = nearest.min(norm3(rel));
+            nearest = nearest.min(dot3(rel, rel));
             let off = g.edge[e].rel_offset.map(W::splat);
             let dev = sub3(rel, off);
             sum += dot3(dev, dev);
         }
     }
-    let close = nearest.le(W::splat(p.r1));
+    let close = nearest.le(W::splat(sq.r1));
     for l in 0..L {
         if close.get(l) {
             acc.last_close[l] = step + 1;
@@ -293,5 +347,58 @@ pub fn observe<R: Real>(
         let u = &mut acc.uav[i];
         u.max_speed_deviation = u.max_speed_deviation.max((norm3(s.vel[i]) - mean).abs());
         u.effort += effort[i] * p.dt;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// √x < c ⟺ x < sq_below(c) and √x ≤ c ⟺ x ≤ sq_at_most(c), for x on both sides of the
+    /// threshold, one ulp at a time, and for thresholds whose square rounds either way.
+    fn holds<R: Real>(c: R) -> usize {
+        let (below, at_most) = (sq_below(c), sq_at_most(c));
+        let mut checked = 0;
+        for t in [below, at_most, c * c] {
+            let (mut lo, mut hi) = (t, t);
+            for _ in 0..40 {
+                lo = lo.next_down();
+                hi = hi.next_up();
+                for x in [lo, hi, t] {
+                    if x >= R::zero() {
+                        assert_eq!(x.sqrt() < c, x < below, "c {c}, x {x}");
+                        assert_eq!(x.sqrt() <= c, x <= at_most, "c {c}, x {x}");
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        checked
+    }
+
+    #[test]
+    fn squared_thresholds_decide_exactly_what_the_root_would() {
+        let mut n = 0;
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..2000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let c = (seed >> 11) as f64 / (1u64 << 53) as f64 * 50.0;
+            n += holds(c) + holds(c as f32);
+        }
+        for c in [0.0, 0.5, 1.0, 2.0, 5.0, 1e-30, 1e30] {
+            n += holds(c) + holds(c as f32);
+        }
+        assert!(n > 100_000, "{n} comparisons");
+        assert_eq!(sq_below(0.0f32), 0.0);
+        assert_eq!(sq_at_most(-1.0f32), f32::NEG_INFINITY);
+        assert_eq!(sq_below(f32::INFINITY), f32::INFINITY);
+        // Somewhere c² rounds to a square whose root is not c: the search matters.
+        let moved = (1..10_000)
+            .map(|k| k as f32 * 0.013)
+            .filter(|&c| sq_below(c) != c * c || sq_at_most(c) != c * c)
+            .count();
+        assert!(moved > 0, "every c² was already the threshold");
     }
 }
