@@ -164,8 +164,9 @@ pub struct PairGeometry<R> {
 /// Scratch of [`step`], allocated once per group.
 #[derive(Clone, Debug)]
 pub struct Scratch<R> {
-    /// Per-UAV terms.
-    pub terms: Vec<LaneTerms<R>>,
+    /// Per-UAV commanded velocity (stages 1-3 read only the previous state, so each UAV's are
+    /// fused as soon as its terms are in).
+    pub vcmd: Vec<V3<R>>,
     /// The graph's pairs.
     pub table: PairTable,
     /// Per pair, this step.
@@ -181,7 +182,7 @@ impl<R: Real> Scratch<R> {
         let table = PairTable::new(&m.graph);
         let z = W::zero();
         Self {
-            terms: vec![LaneTerms::default(); m.graph.n],
+            vcmd: vec![[W::zero(); 3]; m.graph.n],
             geometry: vec![
                 PairGeometry {
                     d: z,
@@ -600,15 +601,17 @@ pub fn step<R: Fast>(
     if scratch.share_pairs && !env.link_active {
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
-            scratch.terms[i] = terms_shared(m, dv, env, s, scratch, i);
+            let t = terms_shared(m, dv, env, s, scratch, i);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
         }
     } else {
         for i in 0..s.pos.len() {
-            scratch.terms[i] = terms(m, dv, env, k as u32, s, i);
+            let t = terms(m, dv, env, k as u32, s, i);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
         }
     }
     for i in 0..s.pos.len() {
-        let vcmd = fuse(&m.params, m.switches.nsb, s.vel[i], &scratch.terms[i]);
+        let vcmd = scratch.vcmd[i];
         effort[i] = integrate(&m.params, dv, &mut s.pos[i], &mut s.vel[i], vcmd);
     }
 }
