@@ -83,6 +83,22 @@ pub fn sq_at_most<R: Real>(c: R) -> R {
     t
 }
 
+/// The largest s with s − r ≤ c as floating point computes it (the subtraction rounds, so this is
+/// r + c only up to an ulp); NaN for NaN r or c.
+pub fn sub_at_most<R: Real>(r: R, c: R) -> R {
+    let mut s = c + r;
+    if s.is_nan() {
+        return s;
+    }
+    while s < R::infinity() && s.next_up() - r <= c {
+        s = s.next_up();
+    }
+    while s > R::neg_infinity() && !(s - r <= c) {
+        s = s.next_down();
+    }
+    s
+}
+
 /// Per-UAV accumulators of a group.
 #[derive(Clone, Copy, Debug)]
 pub struct LaneUavAcc<R> {
@@ -99,6 +115,9 @@ pub struct LaneAcc<R> {
     /// With lane-wise pairs: the smallest squared all-pairs distance.
     min_separation_sq: W<R>,
     squares: Squares<R>,
+    /// Per obstacle and lane: the squared centre distances x with √x − radius ≤ 0 (inside) and
+    /// ≤ d_min,o (safety) are those ≤ these.
+    obstacle_squares: Vec<(W<R>, W<R>)>,
     collisions: [u32; L],
     safety_violations: [u32; L],
     min_clearance: W<R>,
@@ -130,8 +149,10 @@ pub struct LaneAcc<R> {
 
 impl<R: Real> LaneAcc<R> {
     /// Fresh accumulators for n UAVs and m obstacles whose all-pairs metrics go by `pairs`.
-    pub fn new(n: usize, m: usize, pairs: PairMethod, p: &Params<R>) -> Self {
+    pub fn new(n: usize, obstacles: &[LaneObstacle<R>], pairs: PairMethod, p: &Params<R>) -> Self {
+        let m = obstacles.len();
         let inf = W::splat(R::infinity());
+        let below = |radius: W<R>, c: R| W(radius.0.map(|r| sq_at_most(sub_at_most(r, c))));
         let grid = pairs == PairMethod::Grid;
         let pairs = n * n.saturating_sub(1) / 2;
         Self {
@@ -141,6 +162,10 @@ impl<R: Real> LaneAcc<R> {
                 d_min: sq_below(p.d_min),
                 r1: sq_at_most(p.r1),
             },
+            obstacle_squares: obstacles
+                .iter()
+                .map(|o| (below(o.radius, R::zero()), below(o.radius, p.od_min)))
+                .collect(),
             collisions: [0; L],
             safety_violations: [0; L],
             min_clearance: inf,
@@ -283,23 +308,25 @@ pub fn observe<R: Real>(
             observe_pairs(&mut acc.by_grid[l], p, &acc.lane_states);
         }
     }
+    // Obstacles, squared as the pairs (`obstacle_squares`): fl(√x − r) does not decrease with
+    // x, so the smallest clearance to obstacle k is √(min x) − r, one root per obstacle.
     let m = obstacles.len();
-    for i in 0..n {
-        for (k, o) in obstacles.iter().enumerate() {
+    for (k, o) in obstacles.iter().enumerate() {
+        let (inside, safety) = acc.obstacle_squares[k];
+        let mut nearest = W::splat(R::infinity());
+        for i in 0..n {
             // `now`: the centre at this sample's time, set by the caller.
-            let d_o = norm3(sub3(s.pos[i], o.now)) - o.radius;
-            acc.min_clearance = acc.min_clearance.min(d_o);
+            let rel = sub3(s.pos[i], o.now);
+            let x = dot3(rel, rel);
+            nearest = nearest.min(x);
             let f = &mut acc.obstacle_flags[i * m + k];
             events(
                 f,
-                (INSIDE, d_o.le(W::zero()), &mut acc.obstacle_hits),
-                (
-                    BELOW_SAFETY,
-                    d_o.le(W::splat(p.od_min)),
-                    &mut acc.obstacle_violations,
-                ),
+                (INSIDE, x.le(inside), &mut acc.obstacle_hits),
+                (BELOW_SAFETY, x.le(safety), &mut acc.obstacle_violations),
             );
         }
+        acc.min_clearance = acc.min_clearance.min(nearest.sqrt() - o.radius);
     }
     // Some neighbour distance ≤ r1 ⟺ the smallest is (a min, not an or of masks: see
     // `step::active_weight`), compared squared (`Squares`).
@@ -374,6 +401,162 @@ mod tests {
             }
         }
         checked
+    }
+
+    /// The lane metrics from the states of 16 random walks equal the plain metrics of each walk
+    /// bit for bit, at every sample: pairs crossing the collision distance and d_min, UAVs going
+    /// in and out of obstacles (radii that differ per lane) and their safety distance, neighbours
+    /// within r1, in both precisions and with the pairs lane-wise and by grid.
+    fn lane_metrics_equal_plain<R: crate::backend::lanes::wide::Fast>() -> u32 {
+        use crate::backend::lanes::step::LaneObstacle;
+        use crate::step::metrics::observe as plain_observe;
+        use crate::step::{EdgeParams, Obstacle};
+        let n = 7;
+        let mut seed = 0x0123_4567_89ab_cdefu64;
+        let mut uniform = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            R::of((seed >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let p = Params::<R> {
+            dt: R::of(0.02),
+            d_min: R::of(2.0),
+            collision_distance: R::of(1.0),
+            od_min: R::of(1.5),
+            r1: R::of(3.0),
+            ..Default::default()
+        };
+        // A ring, both ways, with offsets 4 m apart.
+        let mut g = Graph::<R> {
+            n,
+            row_start: vec![0],
+            src: vec![],
+            edge: vec![],
+        };
+        for i in 0..n {
+            for j in [(i + n - 1) % n, (i + 1) % n] {
+                g.src.push(j as u32);
+                let off = R::of(4.0 * (i as f64 - j as f64));
+                g.edge.push(EdgeParams {
+                    weight: R::one(),
+                    k: R::zero(),
+                    rel_offset: [off, R::zero(), R::zero()],
+                });
+            }
+            g.row_start.push(g.src.len() as u32);
+        }
+        let w = Windows {
+            final_from_step: 50,
+            settle_from_step: 20,
+        };
+        let center = |k: usize| [R::of(6.0 * k as f64), R::of(3.0), R::zero()];
+        let radius: Vec<[R; L]> = (0..2)
+            .map(|_| std::array::from_fn(|_| R::of(1.0) + uniform() * R::of(2.0)))
+            .collect();
+        let lane_obstacles: Vec<LaneObstacle<R>> = (0..2)
+            .map(|k| LaneObstacle {
+                center: center(k).map(W::splat),
+                now: center(k).map(W::splat),
+                radius: W(radius[k]),
+                vel: [W::zero(); 3],
+            })
+            .collect();
+        let mut pos: Vec<[[R; 3]; L]> = (0..n)
+            .map(|i| std::array::from_fn(|_| [R::of(2.0 * i as f64), uniform() * R::of(6.0), R::zero()]))
+            .collect();
+        let mut events = 0;
+        for method in [PairMethod::Direct, PairMethod::Grid] {
+            let mut lanes = LaneAcc::new(n, &lane_obstacles, method, &p);
+            let mut plain: Vec<RolloutAcc<R>> = (0..L)
+                .map(|_| RolloutAcc::with_pairs(n, 2, PairMethod::Direct))
+                .collect();
+            for step in 0..120u64 {
+                let states: Vec<Vec<UavState<R>>> = (0..L)
+                    .map(|l| {
+                        (0..n)
+                            .map(|i| UavState {
+                                pos: pos[i][l],
+                                vel: [R::of(30.0) + uniform(), uniform(), R::zero()],
+                            })
+                            .collect()
+                    })
+                    .collect();
+                let s = LaneState::pack(&std::array::from_fn(|l| states[l].clone()));
+                let effort: Vec<W<R>> = (0..n).map(|_| W(std::array::from_fn(|_| uniform()))).collect();
+                observe(&mut lanes, &p, &g, &lane_obstacles, &w, step, &s, &effort);
+                for l in 0..L {
+                    let obstacles: Vec<Obstacle<R>> = (0..2)
+                        .map(|k| Obstacle {
+                            center: center(k),
+                            radius: radius[k][l],
+                            vel: [R::zero(); 3],
+                        })
+                        .collect();
+                    let e: Vec<R> = effort.iter().map(|x| x.0[l]).collect();
+                    plain_observe(
+                        &mut plain[l],
+                        &p,
+                        &g,
+                        &obstacles,
+                        &w,
+                        step,
+                        R::zero(),
+                        &states[l],
+                        &e,
+                    );
+                    assert_eq!(lanes.lane(l), plain[l], "{method:?}, step {step}, lane {l}");
+                }
+                for u in &mut pos {
+                    for x in u.iter_mut() {
+                        x[0] = x[0] + (uniform() - R::of(0.5)) * R::of(1.5);
+                        x[1] = x[1] + (uniform() - R::of(0.5)) * R::of(1.5);
+                    }
+                }
+            }
+            events += plain
+                .iter()
+                .map(|a| a.collisions + a.safety_violations + a.obstacle_hits + a.obstacle_violations)
+                .sum::<u32>();
+        }
+        events
+    }
+
+    #[test]
+    fn lane_metrics_equal_the_plain_metrics_bit_for_bit() {
+        let (a, b) = (
+            lane_metrics_equal_plain::<f32>(),
+            lane_metrics_equal_plain::<f64>(),
+        );
+        assert!(a > 100 && b > 100, "too few events to compare: {a}, {b}");
+    }
+
+    #[test]
+    fn sub_at_most_decides_exactly_what_the_subtraction_would() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut n = 0;
+        for _ in 0..3000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            for (r, c) in [(u * 40.0, 0.0), (u * 40.0, 2.0 * u), (3.0 + u, 1e-3)] {
+                let (s64, s32) = (sub_at_most(r, c), sub_at_most(r as f32, c as f32));
+                let (mut a, mut b) = (s64, s32);
+                for _ in 0..30 {
+                    for x in [a, a.next_up(), s64] {
+                        assert_eq!(x - r <= c, x <= s64, "r {r}, c {c}, x {x}");
+                    }
+                    for x in [b, b.next_up(), s32] {
+                        assert_eq!(x - r as f32 <= c as f32, x <= s32, "r {r}, c {c}, x {x}");
+                    }
+                    a = a.next_down();
+                    b = b.next_down();
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > 200_000);
     }
 
     #[test]

@@ -121,7 +121,7 @@ pub fn run_group<R: Fast>(
     let dv = Derived::new(&m.params);
     let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
-    let mut acc = LaneAcc::new(n, env.obstacles.len(), pairs, &m.params);
+    let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);
     acc.active = std::array::from_fn(|l| l < count);
     let out = &plan.config.output;
     let every = u64::from(out.trace_every_steps);
