@@ -93,6 +93,8 @@ pub fn sub_at_most<R: Real>(r: R, c: R) -> R {
     while s < R::infinity() && s.next_up() - r <= c {
         s = s.next_up();
     }
+    // Not "≤" on purpose: a NaN difference (s = r = ∞) is not at most c either.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     while s > R::neg_infinity() && !(s - r <= c) {
         s = s.next_down();
     }
