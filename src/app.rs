@@ -116,7 +116,7 @@ pub struct RunOptions {
     pub backend: BackendChoice,
     /// Float precision of the CPU path (the GPU path runs f32).
     pub precision: Precision,
-    /// Which CPU step (default: the vectorized one up to 2048 UAVs in f32, 1024 in f64).
+    /// Which CPU step (default: the vectorized one up to 2048 UAVs).
     pub cpu_kernel: CpuKernel,
     /// Which GPU kernel layout (None: by formation size, `gpu::runner::auto_layout`).
     pub gpu_kernel: Option<crate::gpu::KernelLayout>,

@@ -36,7 +36,7 @@ impl From<PrecisionArg> for Precision {
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum CpuKernelArg {
-    /// The vectorized step up to 2048 UAVs in f32 and 1024 in f64, the plain step above.
+    /// The vectorized step up to 2048 UAVs, the plain step above.
     Auto,
     /// The vectorized step: rollouts in SIMD lanes.
     Lanes,
@@ -158,8 +158,7 @@ enum Command {
         /// Float precision of the step; f64 is the reference.
         #[arg(long, value_enum, default_value = "f64")]
         precision: PrecisionArg,
-        /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 2048 UAVs in
-        /// f32, 1024 in f64).
+        /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 2048 UAVs).
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
         /// GPU kernel layout: per rollout, per UAV (a workgroup per rollout), or auto
@@ -256,7 +255,7 @@ enum Command {
         /// Precision of the CPU path.
         #[arg(long, value_enum, default_value = "f32")]
         precision: PrecisionArg,
-        /// CPU step: auto (lanes up to 2048 UAVs in f32, 1024 in f64), lanes, plain, or all.
+        /// CPU step: auto (lanes up to 2048 UAVs), lanes, plain, or all.
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
         /// GPU kernel layout: auto, rollout, workgroup, or all (both).

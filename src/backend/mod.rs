@@ -35,7 +35,7 @@ impl fmt::Display for Precision {
 /// Which CPU step runs the rollouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum CpuKernel {
-    /// [`CpuKernel::Lanes`] up to [`lanes::max_uavs`] UAVs (2048 in f32, 1024 in f64),
+    /// [`CpuKernel::Lanes`] up to [`lanes::max_uavs`] UAVs (2048),
     /// [`CpuKernel::Plain`] above.
     #[default]
     Auto,

@@ -376,24 +376,24 @@ fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon(
 fn lane_and_plain_kernels_agree_on_a_large_formation() {
     use fmc::backend::CpuKernel;
     use fmc::verify::probe_states;
-    // `auto` runs the lane kernel up to 2048 UAVs in f32 and 1024 in f64 (its all-pairs metrics
-    // lane-wise up to 350 UAVs in f32 and 150 in f64, then per lane by the plain kernel's grid;
-    // the plain kernel's are a grid above 32): a 160-UAV wedge with an obstacle ahead (lane-wise
+    // `auto` runs the lane kernel up to 2048 UAVs in f32 and f64 (its all-pairs metrics
+    // lane-wise up to 450 UAVs in f32 and 250 in f64, then per lane by the plain kernel's grid;
+    // the plain kernel's are a grid above 32): a 260-UAV wedge with an obstacle ahead (lane-wise
     // pairs in f32, the grid in f64), one step from probe states within the derived tolerance,
     // and 1 s of 16 jittered rollouts with the same separations and formation errors (to 5 mm)
     // and events.
-    let toml = "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 16\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 160 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [60.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
+    let toml = "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 16\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 260 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [60.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
     let p = plan(toml);
     assert_eq!(CpuKernel::Auto.resolve(p.n, Precision::F32), CpuKernel::Lanes);
     assert_eq!(CpuKernel::Auto.resolve(p.n, Precision::F64), CpuKernel::Lanes);
-    assert_eq!(CpuKernel::Auto.resolve(1025, Precision::F64), CpuKernel::Plain);
+    assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F64), CpuKernel::Plain);
     assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F32), CpuKernel::Plain);
     let one = fmc::verify::with_steps(&p, 1);
     let states: Vec<Vec<UavState<f32>>> = probe_states(&one, 16).chunks(p.n).map(<[_]>::to_vec).collect();
     let w32 = lanes_match_plain::<f32>(&one, &states);
     let w64 = lanes_match_plain::<f64>(&one, &states);
     assert!(w32 > 0.0, "the f32 comparison saw no difference at all");
-    println!("160 UAVs, one step: largest |Δ| / tolerance f32 {w32:.3}, f64 {w64:.3}");
+    println!("260 UAVs, one step: largest |Δ| / tolerance f32 {w32:.3}, f64 {w64:.3}");
     for precision in [Precision::F32, Precision::F64] {
         let a = cpu::run_batch_with(&p, precision, CpuKernel::Lanes, 0, 0..16);
         let b = cpu::run_batch_with(&p, precision, CpuKernel::Plain, 0, 0..16);

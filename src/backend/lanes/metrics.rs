@@ -15,11 +15,11 @@ use crate::step::{Graph, Params, Real, UavState};
 
 /// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid.
 /// Measured (`fmc bench --cpu-kernel lanes --uavs N --rollouts 32 --steps 200`, 2026-12-15, one
-/// session, ns per agent-step direct vs grid): 300 UAVs 143 vs 162, 400: 177 vs 162, 500: 222
-/// vs 163, 1000: 431 vs 178.
-pub const GRID_ABOVE_UAVS_F32: usize = 350;
-/// The same for f64 (`--precision f64`): 100 UAVs 161 vs 188, 200: 237 vs 212, 300: 316 vs 224.
-pub const GRID_ABOVE_UAVS_F64: usize = 150;
+/// session, ns per agent-step lane-wise vs grid, with a temporary override of this constant):
+/// 400 UAVs 121 vs 147, 500: 156 vs 147, 600: 198 vs 153.
+pub const GRID_ABOVE_UAVS_F32: usize = 450;
+/// The same for f64 (`--precision f64`): 200 UAVs 149 vs 170, 250: 174 vs 172, 300: 199 vs 180.
+pub const GRID_ABOVE_UAVS_F64: usize = 250;
 
 /// How the lane path finds the all-pairs metrics of n UAVs in precision R.
 pub fn pair_method<R: Real>(n: usize) -> PairMethod {

@@ -34,11 +34,11 @@ use crate::step::{Real, UavState};
 /// metrics of large formations through the same uniform grid (the lane path per lane, above
 /// [`metrics::GRID_ABOVE_UAVS_F32`]); the lane path's lead shrinks with n as the grid's share of
 /// a step grows. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 32 --steps 100`,
-/// 2026-12-15, one session, f32): lanes/plain 1.36× at 1000, 1.12× at 2000, 1.02× at 3000.
+/// 2026-12-15, one session, f32): lanes/plain 1.48× at 1000, 1.16× at 2000, 1.05× at 3000.
 pub const MAX_UAVS_F32: usize = 2048;
-/// The same for f64, whose lanes lead less: lanes/plain 1.06× at 1000, 0.96× at 1500, 0.93× at
-/// 2000 (same command, `--precision f64`).
-pub const MAX_UAVS_F64: usize = 1024;
+/// The same for f64: lanes/plain 1.27× at 1000, 1.12× at 1500, 1.04× at 2000 (same command,
+/// `--precision f64`).
+pub const MAX_UAVS_F64: usize = 2048;
 
 /// The largest formation the lane path runs by default at `precision`.
 pub fn max_uavs(precision: crate::backend::Precision) -> usize {
@@ -387,9 +387,9 @@ mod tests {
             assert_eq!(text(&direct), text(&grid), "f64, rollouts {r:?}");
         }
         assert!(events > 20, "only {events} pair events to compare");
-        assert_eq!(metrics::pair_method::<f32>(350), PairMethod::Direct);
-        assert_eq!(metrics::pair_method::<f32>(351), PairMethod::Grid);
-        assert_eq!(metrics::pair_method::<f64>(151), PairMethod::Grid);
+        assert_eq!(metrics::pair_method::<f32>(450), PairMethod::Direct);
+        assert_eq!(metrics::pair_method::<f32>(451), PairMethod::Grid);
+        assert_eq!(metrics::pair_method::<f64>(251), PairMethod::Grid);
     }
 
     #[test]
