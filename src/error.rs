@@ -3,6 +3,35 @@
 
 use std::path::PathBuf;
 
+/// An invalid run file: where (file, line, column, key) and what to do.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file as the user named it.
+    pub file: String,
+    /// 1-based line and column, when the key is written in the file.
+    pub location: Option<(usize, usize)>,
+    /// Dotted key path (`iapf.r1_m`, `formation.edges[2].to`), when known.
+    pub key: Option<String>,
+    /// What is wrong and what to do.
+    pub message: String,
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "{}", self.file)?;
+        if let Some((l, c)) = self.location {
+            write!(f, ":{l}:{c}")?;
+        }
+        write!(f, ": ")?;
+        if let Some(k) = &self.key {
+            write!(f, "{k}: ")?;
+        }
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
 /// Errors of the library; `main` turns them into a message and an exit code.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -16,7 +45,7 @@ pub enum Error {
     },
     /// The run file is invalid (syntax, unknown key, wrong type, out-of-range value).
     #[error("{0}")]
-    Config(#[from] crate::config::ConfigError),
+    Config(#[from] ConfigError),
     /// A command-line flag has a bad value.
     #[error("{flag}: {message}")]
     Flag {

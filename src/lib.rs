@@ -1,30 +1,16 @@
 //! formation-mc: Monte Carlo evaluation of multi-UAV formation collision-avoidance strategies.
 //!
-//! The modules follow the data flow: [`config`] (run files) → [`plan`] (what to run) →
-//! [`backend`] (stepping the [`step`] stages) → [`metrics`] (records) → [`output`] (Parquet),
-//! with [`topology`] and [`rng`] beside them and [`app`] tying them into the `fmc` commands.
+//! The folders follow the data flow, and each imports only the ones before it:
+//! [`model`] (run files, sweeps, plans, the step) → [`data`] (records, Parquet, the dataset
+//! folder) → [`run`] (run plans, executors on the CPU and the GPU, the chunk writer, progress,
+//! the run summary) → [`analysis`] (statistics, plots, the report, `check`, `claims`, `verify`,
+//! `bench`). [`error`] and [`statistics`] stand beside them and import nothing of the crate.
 
-pub mod analytics;
-pub mod app;
-pub mod backend;
-pub mod bench;
-pub mod claims;
-pub mod config;
+pub mod analysis;
+pub mod data;
 pub mod error;
-pub mod formation;
-pub mod gpu;
-pub mod metrics;
-pub mod output;
-pub mod plan;
-pub mod plot;
-pub mod progress;
-pub mod report;
-pub mod rng;
-pub mod stats;
-pub mod step;
-pub mod summary;
-pub mod sweep;
-pub mod topology;
-pub mod verify;
+pub mod model;
+pub mod run;
+pub mod statistics;
 
 pub use error::{Error, Result};

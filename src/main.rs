@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use fmc::app;
-use fmc::backend::{CpuKernel, Precision};
+use fmc::model::Precision;
+use fmc::run as app;
+use fmc::run::cpu::CpuKernel;
 
 #[derive(Parser)]
 #[command(
@@ -76,8 +77,8 @@ enum GpuKernelArg {
 }
 
 impl GpuKernelArg {
-    fn layout(self, flag: &'static str) -> Result<Option<fmc::gpu::KernelLayout>, fmc::Error> {
-        use fmc::gpu::KernelLayout;
+    fn layout(self, flag: &'static str) -> Result<Option<fmc::run::gpu::KernelLayout>, fmc::Error> {
+        use fmc::run::gpu::KernelLayout;
         Ok(match self {
             GpuKernelArg::Auto => None,
             GpuKernelArg::Rollout => Some(KernelLayout::Rollout),
@@ -377,9 +378,9 @@ fn main() -> ExitCode {
             };
             app::run(&opts).map(|r| r.text)
         })(),
-        Command::Check { file } => app::check(&file),
+        Command::Check { file } => fmc::analysis::check::check(&file),
         Command::Report { dir, out } => {
-            fmc::report::report(&dir, out.as_deref()).map(|p| format!("wrote {}\n", p.display()))
+            fmc::analysis::report::report(&dir, out.as_deref()).map(|p| format!("wrote {}\n", p.display()))
         }
         Command::Plot {
             dir,
@@ -391,7 +392,7 @@ fn main() -> ExitCode {
             y,
             metric,
         } => {
-            use fmc::plot::Kind;
+            use fmc::analysis::plot::Kind;
             let kind = match kind {
                 PlotKindArg::Trajectories => Kind::Trajectories,
                 PlotKindArg::Separations => Kind::Separations,
@@ -401,21 +402,21 @@ fn main() -> ExitCode {
                 PlotKindArg::Heatmap => Kind::Heatmap,
                 PlotKindArg::Line => Kind::Line,
             };
-            let axes = fmc::plot::Axes { x, y, metric };
-            fmc::plot::plot(&dir, kind, point, rollout, &axes, &out)
+            let axes = fmc::analysis::plot::Axes { x, y, metric };
+            fmc::analysis::plot::plot(&dir, kind, point, rollout, &axes, &out)
                 .map(|()| format!("wrote {}\n", out.display()))
         }
         Command::Claims {
             rollouts,
             threads,
             out,
-        } => fmc::claims::claims(&fmc::claims::ClaimsOptions {
+        } => fmc::analysis::claims::claims(&fmc::analysis::claims::ClaimsOptions {
             rollouts,
             threads: threads.map(|t| t as usize),
         })
         .and_then(|md| match out {
             None => Ok(md),
-            Some(path) => fmc::output::write_atomic(&path, |f| {
+            Some(path) => fmc::data::dataset::write_atomic(&path, |f| {
                 use std::io::Write as _;
                 f.write_all(md.as_bytes()).map_err(|e| fmc::Error::Write {
                     path: path.clone(),
@@ -437,9 +438,12 @@ fn main() -> ExitCode {
             gpu_kernel,
             threads,
             format,
-        } => fmc::bench::bench(&fmc::bench::BenchOptions {
+        } => fmc::analysis::bench::bench(&fmc::analysis::bench::BenchOptions {
             gpu_layouts: match gpu_kernel {
-                GpuKernelArg::All => fmc::gpu::KernelLayout::ALL.iter().map(|&l| Some(l)).collect(),
+                GpuKernelArg::All => fmc::run::gpu::KernelLayout::ALL
+                    .iter()
+                    .map(|&l| Some(l))
+                    .collect(),
                 k => vec![k.layout("--gpu-kernel").expect("not all")],
             },
             kernels: match cpu_kernel {
@@ -458,7 +462,7 @@ fn main() -> ExitCode {
             threads: threads.map(|t| t as usize),
             json: format == FormatArg::Json,
         }),
-        Command::Stats { dir, by, format } => fmc::analytics::stats(
+        Command::Stats { dir, by, format } => fmc::analysis::stats::stats(
             &dir,
             &by,
             match format.unwrap_or_else(|| {
@@ -469,9 +473,9 @@ fn main() -> ExitCode {
                     FormatArg::Json
                 }
             }) {
-                FormatArg::Table => fmc::analytics::Format::Table,
-                FormatArg::Csv => fmc::analytics::Format::Csv,
-                FormatArg::Json => fmc::analytics::Format::Json,
+                FormatArg::Table => fmc::analysis::stats::Format::Table,
+                FormatArg::Csv => fmc::analysis::stats::Format::Csv,
+                FormatArg::Json => fmc::analysis::stats::Format::Json,
             },
         ),
         Command::Verify {
@@ -483,7 +487,7 @@ fn main() -> ExitCode {
             gpu_kernel,
         } => {
             let report = gpu_kernel.layout("--gpu-kernel").and_then(|gpu_kernel| {
-                fmc::verify::verify(&fmc::verify::VerifyOptions {
+                fmc::analysis::verify::verify(&fmc::analysis::verify::VerifyOptions {
                     file,
                     rollouts,
                     seed,

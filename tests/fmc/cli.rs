@@ -45,7 +45,7 @@ fn read_table(dir: &Path, table: &str) -> (Vec<RecordBatch>, Vec<(String, String
     for (k, f) in files.iter().enumerate() {
         let b = ParquetRecordBatchReaderBuilder::try_new(File::open(f).unwrap()).unwrap();
         if k == 0 {
-            meta = fmc::output::parquet::read_metadata(f).expect("readable Parquet metadata");
+            meta = fmc::data::parquet::read_metadata(f).expect("readable Parquet metadata");
         }
         for batch in b.build().unwrap() {
             batches.push(batch.unwrap());
@@ -100,7 +100,7 @@ fn end_to_end_paper_run_reads_back() {
     assert_eq!(get("fmc.seed").as_deref(), Some("1"));
     // The embedded configuration is complete: it parses back to the same hash's run.
     let embedded = get("fmc.config").unwrap();
-    fmc::config::parse(&embedded, "embedded").unwrap();
+    fmc::model::config::parse(&embedded, "embedded").unwrap();
     let schema = r[0].schema();
     for col in [
         "point",

@@ -6,14 +6,14 @@
 
 use std::process::Command;
 
-use fmc::backend::cpu;
-use fmc::gpu::KernelLayout;
-use fmc::gpu::runner::{GpuContext, open_device, threefry_on_device};
-use fmc::step::metrics::UavAcc;
-use fmc::step::{EdgeParams, Obstacle, Params, Terms, UavState};
+use fmc::model::step::metrics::UavAcc;
+use fmc::model::step::{EdgeParams, Obstacle, Params, Terms, UavState};
+use fmc::run::cpu;
+use fmc::run::gpu::KernelLayout;
+use fmc::run::gpu::runner::{GpuContext, open_device, threefry_on_device};
 
 use crate::plan;
-use fmc::verify::{check_one_step, probe_states};
+use fmc::analysis::verify::{check_one_step, probe_states};
 
 fn module(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
     let m = naga::front::wgsl::parse_str(src).unwrap_or_else(|e| panic!("{}", e.emit_to_string(src)));
@@ -28,10 +28,10 @@ fn module(src: &str) -> (naga::Module, naga::valid::ModuleInfo) {
 
 #[test]
 fn every_shader_parses_and_validates_with_naga() {
-    for layout in fmc::gpu::KernelLayout::ALL {
-        module(&fmc::gpu::step_source(layout));
+    for layout in fmc::run::gpu::KernelLayout::ALL {
+        module(&fmc::run::gpu::step_source(layout));
     }
-    module(&fmc::gpu::threefry_source());
+    module(&fmc::run::gpu::threefry_source());
 }
 
 /// (size, [(field, offset)]) of a WGSL struct as naga lays it out.
@@ -68,8 +68,8 @@ macro_rules! check_layout {
 
 #[test]
 fn repr_c_structs_match_their_wgsl_twins() {
-    use fmc::gpu::layout::{Dispatch, RolloutAcc};
-    let (m, _) = module(&fmc::gpu::step_source(fmc::gpu::KernelLayout::Rollout));
+    use fmc::run::gpu::layout::{Dispatch, RolloutAcc};
+    let (m, _) = module(&fmc::run::gpu::step_source(fmc::run::gpu::KernelLayout::Rollout));
     check_layout!(&m, "UavState", UavState<f32>, [pos, vel]);
     check_layout!(&m, "EdgeParams", EdgeParams<f32>, [weight, k, rel_offset]);
     check_layout!(&m, "Obstacle", Obstacle<f32>, [center, radius, vel]);
@@ -198,9 +198,9 @@ fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
         ),
     ];
     let mut inputs: Vec<[u32; 4]> = kat.iter().map(|(c, k, _)| [c[0], c[1], k[0], k[1]]).collect();
-    let key = fmc::rng::stream_key(42, 3, fmc::rng::Stream::Initial);
+    let key = fmc::model::rng::stream_key(42, 3, fmc::model::rng::Stream::Initial);
     for r in 0..1000u32 {
-        inputs.push([r, fmc::rng::initial_word(r % 7, r % 2), key[0], key[1]]);
+        inputs.push([r, fmc::model::rng::initial_word(r % 7, r % 2), key[0], key[1]]);
     }
     let out = threefry_on_device(&device, &queue, &inputs).unwrap();
     for (i, (_, _, want)) in kat.iter().enumerate() {
@@ -209,7 +209,7 @@ fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
     for (i, q) in inputs.iter().enumerate() {
         assert_eq!(
             out[i],
-            fmc::rng::threefry2x32_20([q[0], q[1]], [q[2], q[3]]),
+            fmc::model::rng::threefry2x32_20([q[0], q[1]], [q[2], q[3]]),
             "stream word {i}"
         );
     }
@@ -254,9 +254,9 @@ fn one_gpu_step_matches_the_cpu_step_on_random_states() {
     }
 }
 
-/// One GPU step from each hand-made state against the CPU twins (tolerances of `fmc::verify`),
+/// One GPU step from each hand-made state against the CPU twins (tolerances of `fmc::analysis::verify`),
 /// in both kernel layouts; the check of the last.
-fn step_cases(p: &fmc::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::verify::StepCheck {
+fn step_cases(p: &fmc::model::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::analysis::verify::StepCheck {
     let init: Vec<UavState<f32>> = cases.concat();
     let mut ctx = GpuContext::new(true).unwrap();
     let mut last = None;
@@ -267,7 +267,7 @@ fn step_cases(p: &fmc::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::verify:
         assert_eq!(c.components, cases.len() * p.n * 6);
         assert!(c.beyond.is_empty(), "{layout:?}: {:#?}", c.beyond);
         if let Some(prev) = &last {
-            let prev: &fmc::verify::StepCheck = prev;
+            let prev: &fmc::analysis::verify::StepCheck = prev;
             assert_eq!(
                 prev.flips, c.flips,
                 "{layout:?}: branch flips differ between layouts"
@@ -444,7 +444,7 @@ fn short_horizon_metrics_match_the_cpu_f32_path() {
         "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.1\n",
     );
     let mut ctx = GpuContext::new(true).unwrap();
-    let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..64);
+    let c = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..64);
     for layout in LAYOUTS {
         ctx.layout = Some(layout);
         let g = ctx.run_batch(&p, 0, 0..64).unwrap();
@@ -493,7 +493,7 @@ fn a_failing_gpu_falls_back_to_the_cpu_with_a_warning() {
             "--out",
             out.to_str().unwrap(),
         ])
-        .env(fmc::gpu::runner::FAIL_ENV, "1")
+        .env(fmc::run::gpu::runner::FAIL_ENV, "1")
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
@@ -522,7 +522,7 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
     let mut ctx = GpuContext::new(true).unwrap();
     ctx.agent_steps_per_dispatch = 13 * 5 * 5;
     ctx.grow_dispatches = false;
-    let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..5);
+    let c = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..5);
     for layout in LAYOUTS {
         ctx.layout = Some(layout);
         let g = ctx.run_batch(&p, 0, 0..5).unwrap();
@@ -611,7 +611,7 @@ fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
     // Without a GPU, verify cannot compare: exit 2 and a message that says what to install.
     let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
         .args(["verify", file.to_str().unwrap()])
-        .env(fmc::gpu::runner::FAIL_ENV, "1")
+        .env(fmc::run::gpu::runner::FAIL_ENV, "1")
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
@@ -660,23 +660,23 @@ fn the_statistical_comparison_can_tell_different_samples_apart() {
     let p = plan(
         "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 400\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n",
     );
-    let a: Vec<_> = cpu::run_batch(&p, fmc::backend::Precision::F64, 0, 0..400)
+    let a: Vec<_> = cpu::run_batch(&p, fmc::model::step::Precision::F64, 0, 0..400)
         .into_iter()
         .map(|r| r.rollout)
         .collect();
-    let (same, ok) = fmc::verify::compare_statistics(&a, &a, false);
+    let (same, ok) = fmc::analysis::verify::compare_statistics(&a, &a, false);
     assert!(ok, "{same}");
     let mut b = a.clone();
     for r in &mut b {
         r.min_separation_m += 0.25;
     }
-    let (t, ok) = fmc::verify::compare_statistics(&a, &b, false);
+    let (t, ok) = fmc::analysis::verify::compare_statistics(&a, &b, false);
     assert!(!ok && t.contains("DISAGREE"), "{t}");
     let mut b = a.clone();
     for r in b.iter_mut().step_by(10) {
         r.collisions = 1;
     }
-    let (t, ok) = fmc::verify::compare_statistics(&a, &b, false);
+    let (t, ok) = fmc::analysis::verify::compare_statistics(&a, &b, false);
     assert!(!ok, "{t}");
 }
 
@@ -707,7 +707,7 @@ fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon(
     let p = plan(&format!(
         "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper-obstacles\"\n{RANDOMIZED}"
     ));
-    let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..64);
+    let c = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..64);
     for layout in LAYOUTS {
         ctx.layout = Some(layout);
         let g = ctx.run_batch(&p, 0, 0..64).unwrap();
@@ -716,7 +716,7 @@ fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon(
             let (g, c) = (&g.rollout, &c.rollout);
             assert_eq!(
                 (g.status, c.status),
-                (fmc::metrics::Status::Ok, fmc::metrics::Status::Ok)
+                (fmc::data::records::Status::Ok, fmc::data::records::Status::Ok)
             );
             assert!(
                 (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
@@ -793,7 +793,7 @@ fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
         let p = plan(&format!(
             "name = \"t\"\n[run]\nduration_s = 10.0\nrollouts = 2\n[formation]\npreset = \"{preset}\"\n{extra}"
         ));
-        let c = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..2);
+        let c = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..2);
         for layout in LAYOUTS {
             ctx.layout = Some(layout);
             let g = ctx.run_batch(&p, 0, 0..2).unwrap();
@@ -825,7 +825,7 @@ fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
     }
 }
 
-fn wedge(n: usize, seconds: f64, rollouts: u32) -> fmc::plan::Plan {
+fn wedge(n: usize, seconds: f64, rollouts: u32) -> fmc::model::plan::Plan {
     plan(&format!(
         "name = \"t\"\n[run]\nduration_s = {seconds}\nrollouts = {rollouts}\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {n} }}\ntopology = {{ kind = \"ring\" }}\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [300.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n"
     ))
@@ -840,7 +840,7 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
     // storage buffers above; the per-UAV kernel in workgroup memory up to 256 UAVs and in the
     // storage buffers above, with one UAV per invocation up to 64 and several above. Wedges on
     // each side of every edge: one step from random states within the one-step tolerances of
-    // `fmc::verify`, and a short jittered flight within the short-horizon margins (5 mm; events
+    // `fmc::analysis::verify`, and a short jittered flight within the short-horizon margins (5 mm; events
     // may differ for one rollout in 16 whose distance sits within that margin of a threshold).
     let mut ctx = GpuContext::new(true).unwrap();
     for (layout, n, rollouts, seconds) in [
@@ -852,7 +852,7 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
     ] {
         ctx.layout = Some(layout);
         let p = wedge(n, seconds, rollouts);
-        let one = fmc::verify::with_steps(&p, 1);
+        let one = fmc::analysis::verify::with_steps(&p, 1);
         let init = probe_states(&one, 16);
         let gpu = ctx.run_from_states(&one, &init).unwrap();
         let c = check_one_step(&one, &init, &gpu);
@@ -863,7 +863,7 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
             "{layout:?} n {n}: no arithmetic difference at all"
         );
         let g = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
-        let cpu = cpu::run_batch(&p, fmc::backend::Precision::F32, 0, 0..rollouts);
+        let cpu = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..rollouts);
         let mut mismatched = 0;
         for (g, c) in g.iter().zip(&cpu) {
             let (g, c) = (&g.rollout, &c.rollout);
@@ -915,7 +915,7 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
 }
 
 /// The first `count` rollouts' initial states of point 0, in f32, rollout after rollout.
-fn initial_states_f32(p: &fmc::plan::Plan, count: u32) -> Vec<UavState<f32>> {
+fn initial_states_f32(p: &fmc::model::plan::Plan, count: u32) -> Vec<UavState<f32>> {
     (0..count)
         .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
         .collect()

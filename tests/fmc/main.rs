@@ -7,8 +7,8 @@ mod gpu;
 mod model;
 mod sweep;
 
-use fmc::config::parse;
-use fmc::plan::Plan;
+use fmc::model::config::parse;
+use fmc::model::plan::Plan;
 
 /// A plan from run-file text.
 pub fn plan(toml: &str) -> Plan {

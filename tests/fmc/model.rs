@@ -12,11 +12,11 @@
 //! - `all`: the literal (27) removes every neighbour direction from the consensus term, so the
 //!   formation error must grow: above its value at t = 0 and ten times the default reading's.
 
-use fmc::backend::Precision;
-use fmc::backend::cpu::{self, run_batch, simulate, to_precision};
-use fmc::metrics::{RolloutRecord, Status};
-use fmc::step::metrics::formation_error;
-use fmc::step::{Terms, UavState};
+use fmc::data::records::{RolloutRecord, Status};
+use fmc::model::step::Precision;
+use fmc::model::step::metrics::formation_error;
+use fmc::model::step::{Terms, UavState};
+use fmc::run::cpu::{self, run_batch, simulate, to_precision};
 
 use crate::plan;
 
@@ -215,13 +215,13 @@ fn losing_every_message_is_flying_with_no_neighbours_and_noise_makes_a_differenc
     );
 }
 
-/// Lane step vs plain step from the same states (`fmc::backend::lanes`): every position,
+/// Lane step vs plain step from the same states (`fmc::run::cpu::lanes`): every position,
 /// velocity and ‖a‖ within the stated tolerance, in f32 and f64.
-fn lanes_match_plain<R: fmc::backend::lanes::wide::Fast>(
-    p: &fmc::plan::Plan,
+fn lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(
+    p: &fmc::model::plan::Plan,
     states: &[Vec<UavState<f32>>],
 ) -> f64 {
-    use fmc::backend::lanes::{step_states, wide::L};
+    use fmc::run::cpu::lanes::{step_states, wide::L};
     // Tolerance, derived before measuring: both steps compute every distance, direction and
     // branch condition with the same operations, so they take the same branches; they differ in
     // exp/expm1 (polynomials within 2-3 ulp of libm, so g within ~8 ulp relative) and in the
@@ -288,7 +288,7 @@ fn lanes_match_plain<R: fmc::backend::lanes::wide::Fast>(
 
 #[test]
 fn lane_step_equals_plain_step_on_random_and_edge_states() {
-    use fmc::verify::probe_states;
+    use fmc::analysis::verify::probe_states;
     let base = "name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper-obstacles\"\n";
     let moving = "[randomize]\nobstacle_velocity_sigma_mps = 5.0\n[randomize.random_obstacles]\ncount = 3\nradius_min_m = 3.0\nradius_max_m = 6.0\nalong_min_m = 5.0\nalong_max_m = 40.0\ncorridor_radius_m = 8.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
     let link = "[randomize]\nlink_loss_probability = 0.3\nneighbour_position_sigma_m = 0.5\nneighbour_velocity_sigma_mps = 0.3\n";
@@ -345,7 +345,7 @@ fn lane_step_equals_plain_step_on_random_and_edge_states() {
 
 #[test]
 fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon() {
-    use fmc::backend::CpuKernel;
+    use fmc::run::cpu::CpuKernel;
     // 400 randomized rollouts × 30 s with obstacles, link loss and noise, f32: over a long
     // horizon trajectories diverge in detail (as f32 and f64 do), so the kernels are compared
     // the way `fmc verify` compares the backends: Wilson intervals and KS/quantile tests.
@@ -360,7 +360,7 @@ fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon(
     };
     let a: Vec<_> = run(CpuKernel::Lanes).into_iter().map(|r| r.rollout).collect();
     let b: Vec<_> = run(CpuKernel::Plain).into_iter().map(|r| r.rollout).collect();
-    let (text, agree) = fmc::verify::compare_statistics(&a, &b, true);
+    let (text, agree) = fmc::analysis::verify::compare_statistics(&a, &b, true);
     println!("lanes (left) vs plain (right):\n{text}");
     assert!(agree, "the kernels disagree:\n{text}");
     // Paired rollouts: most collision verdicts are the same rollout for rollout.
@@ -374,8 +374,8 @@ fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon(
 
 #[test]
 fn lane_and_plain_kernels_agree_on_a_large_formation() {
-    use fmc::backend::CpuKernel;
-    use fmc::verify::probe_states;
+    use fmc::analysis::verify::probe_states;
+    use fmc::run::cpu::CpuKernel;
     // `auto` runs the lane kernel up to 2048 UAVs in f32 and f64 (its all-pairs metrics
     // lane-wise up to 450 UAVs in f32 and 250 in f64, then per lane by the plain kernel's grid;
     // the plain kernel's are a grid above 32): a 260-UAV wedge with an obstacle ahead (lane-wise
@@ -388,7 +388,7 @@ fn lane_and_plain_kernels_agree_on_a_large_formation() {
     assert_eq!(CpuKernel::Auto.resolve(p.n, Precision::F64), CpuKernel::Lanes);
     assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F64), CpuKernel::Plain);
     assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F32), CpuKernel::Plain);
-    let one = fmc::verify::with_steps(&p, 1);
+    let one = fmc::analysis::verify::with_steps(&p, 1);
     let states: Vec<Vec<UavState<f32>>> = probe_states(&one, 16).chunks(p.n).map(<[_]>::to_vec).collect();
     let w32 = lanes_match_plain::<f32>(&one, &states);
     let w64 = lanes_match_plain::<f64>(&one, &states);

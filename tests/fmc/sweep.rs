@@ -218,7 +218,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
                     chunk,
                     "-q",
                 ],
-                &[(fmc::app::GPU_GROUP_ENV, group)],
+                &[(fmc::run::GPU_GROUP_ENV, group)],
             ))
         };
         let text = run(&a, "3", "1");
@@ -253,7 +253,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
                 got.extend(col.values().iter().copied());
             }
             assert_eq!(got, vec![start, start + 1, start + 2], "{name}");
-            let meta = fmc::output::parquet::read_metadata(p).unwrap();
+            let meta = fmc::data::parquet::read_metadata(p).unwrap();
             let get = |k: &str| meta.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str());
             assert_eq!(get("fmc.backend"), Some("gpu"), "{}", p.display());
             assert_eq!(get("fmc.gpu_kernel"), Some(kernel), "{}", p.display());

@@ -1,0 +1,223 @@
+//! `fmc bench`: agent-steps per second of the step on each backend, warm-up then repeated timed
+//! runs of one batch (no Parquet, no summary), median, min and max. An agent-step is one UAV
+//! advanced one step with its neighbour and obstacle terms and the metrics.
+
+use std::fmt::Write as _;
+use std::time::Instant;
+
+use serde_json::json;
+
+use crate::error::{Error, Result};
+use crate::model::Precision;
+use crate::model::plan::Plan;
+use crate::run::cpu::{self, CpuKernel};
+use crate::run::gpu::KernelLayout;
+use crate::run::gpu::runner::GpuContext;
+
+/// Options of `fmc bench`.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Run the CPU path.
+    pub cpu: bool,
+    /// Run the GPU path (any adapter, software included).
+    pub gpu: bool,
+    /// UAVs (5 with the ring default: the paper scenario; otherwise a wedge, `[formation.shape]`).
+    pub uavs: usize,
+    /// Topology of a generated formation (`ring`, `k-nearest`, `tree`, `random-spanning`, `complete`).
+    pub topology: String,
+    /// Random spheres ahead of the formation.
+    pub obstacles: u32,
+    /// Rollouts per batch.
+    pub rollouts: u32,
+    /// Steps per rollout.
+    pub steps: u64,
+    /// Timed repetitions after one warm-up.
+    pub repeats: usize,
+    /// CPU precision.
+    pub precision: Precision,
+    /// CPU steps to measure, one row each.
+    pub kernels: Vec<CpuKernel>,
+    /// GPU kernel layouts to measure, one row each (None: the one `auto` picks).
+    pub gpu_layouts: Vec<Option<KernelLayout>>,
+    /// CPU threads.
+    pub threads: Option<usize>,
+    /// JSON instead of a table.
+    pub json: bool,
+}
+
+/// The run file a bench measures.
+pub fn bench_config(o: &BenchOptions) -> String {
+    let dt = 0.02;
+    let mut t = format!(
+        "name = \"bench\"\n[run]\nduration_s = {}\ndt_s = {dt}\nrollouts = {}\n",
+        o.steps as f64 * dt,
+        o.rollouts
+    );
+    if o.uavs == 5 && o.topology == "paper" {
+        t.push_str("[formation]\npreset = \"paper\"\n");
+    } else {
+        let _ = write!(
+            t,
+            "[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = {{ kind = \"wedge\", count = {} }}\ntopology = {{ kind = \"{}\" }}\nallow_disconnected = true\n[iapf]\nk = \"auto\"\n",
+            o.uavs, o.topology
+        );
+    }
+    let _ = write!(
+        t,
+        "[randomize]\ninitial_position_sigma_m = 0.1\n[randomize.random_obstacles]\ncount = {}\nalong_min_m = 300.0\nalong_max_m = 3000.0\ncorridor_radius_m = 50.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n",
+        o.obstacles
+    );
+    t
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Runs the benchmark and returns its report.
+pub fn bench(o: &BenchOptions) -> Result<String> {
+    if o.uavs < 2 {
+        return Err(Error::Flag {
+            flag: "--uavs",
+            message: "must be ≥ 2".into(),
+        });
+    }
+    for (flag, v) in [
+        ("--rollouts", u64::from(o.rollouts)),
+        ("--steps", o.steps),
+        ("--repeats", o.repeats as u64),
+    ] {
+        if v == 0 {
+            return Err(Error::Flag {
+                flag,
+                message: "must be ≥ 1".into(),
+            });
+        }
+    }
+    let text = bench_config(o);
+    let cfg = crate::model::config::parse(&text, "<fmc bench>")?;
+    let plan = Plan::new(cfg);
+    let agent_steps = plan.agent_steps();
+    let (pool, threads) = crate::run::thread_pool(o.threads)?;
+    let mut rows = Vec::new();
+    let mut report = |backend: String, mut secs: Vec<f64>, dispatches: Option<f64>| {
+        let mut rates: Vec<f64> = secs.iter().map(|s| agent_steps / s).collect();
+        let med = median(&mut rates);
+        let msec = median(&mut secs);
+        rows.push(json!({
+            "backend": backend,
+            "agent_steps_per_run": agent_steps,
+            "runs": secs.len(),
+            "agent_steps_per_s": { "median": med, "min": rates[0], "max": rates[rates.len() - 1] },
+            "ns_per_agent_step": 1e9 / med,
+            "dispatches_per_run": dispatches,
+            "ms_per_dispatch": dispatches.map(|d| 1e3 * msec / d),
+        }));
+    };
+    if o.cpu {
+        for &k in &o.kernels {
+            let k = k.resolve(plan.n, o.precision);
+            let time = || {
+                let t = Instant::now();
+                let r = pool.install(|| cpu::run_batch_with(&plan, o.precision, k, 0, 0..o.rollouts));
+                std::hint::black_box(r);
+                t.elapsed().as_secs_f64()
+            };
+            time();
+            let secs: Vec<f64> = (0..o.repeats).map(|_| time()).collect();
+            report(
+                format!("cpu {} {} ({threads} threads)", o.precision, k.as_str()),
+                secs,
+                None,
+            );
+        }
+    }
+    if o.gpu {
+        let mut ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
+            message: format!("fmc bench --backend gpu: {e}"),
+        })?;
+        let gpu_err = |e: crate::run::gpu::runner::GpuError| Error::Gpu {
+            message: e.to_string(),
+        };
+        for layout in &o.gpu_layouts {
+            let too_big = plan.n > crate::run::gpu::runner::WORKGROUP_MAX_UAVS;
+            if *layout == Some(KernelLayout::Workgroup) && too_big && o.gpu_layouts.len() > 1 {
+                eprintln!(
+                    "bench: workgroup kernel skipped: it runs at most {} UAVs",
+                    crate::run::gpu::runner::WORKGROUP_MAX_UAVS
+                );
+                continue;
+            }
+            ctx.layout = *layout;
+            let count = || ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+            ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?;
+            let mut secs = Vec::new();
+            let d0 = count();
+            for _ in 0..o.repeats {
+                let t = Instant::now();
+                std::hint::black_box(ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?);
+                secs.push(t.elapsed().as_secs_f64());
+            }
+            let per_run = (count() - d0) as f64 / o.repeats as f64;
+            report(
+                format!(
+                    "gpu {} ({}, {} kernel)",
+                    ctx.adapter.name,
+                    ctx.adapter.api,
+                    ctx.layout_for(plan.n).name()
+                ),
+                secs,
+                Some(per_run),
+            );
+        }
+    }
+    let doc = json!({
+        "scenario": { "uavs": plan.n, "edges": plan.edges.len(), "obstacles": plan.obstacles_per_rollout(), "rollouts": o.rollouts, "steps": plan.steps },
+        "results": rows,
+    });
+    if o.json {
+        return Ok(serde_json::to_string_pretty(&doc).expect("serializable") + "\n");
+    }
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "bench: {} UAVs, {} edges, {} obstacles, {} rollouts × {} steps = {:.3e} agent-steps per run; 1 warm-up + {} timed runs",
+        plan.n,
+        plan.edges.len(),
+        plan.obstacles_per_rollout(),
+        o.rollouts,
+        plan.steps,
+        agent_steps,
+        o.repeats
+    );
+    let _ = writeln!(
+        out,
+        "{:<48} {:>12} {:>12} {:>12} {:>10} {:>12} {:>12}",
+        "backend", "median /s", "min /s", "max /s", "ns/step", "dispatches", "ms/dispatch"
+    );
+    for r in doc["results"].as_array().expect("rows") {
+        let a = &r["agent_steps_per_s"];
+        let _ = writeln!(
+            out,
+            "{:<48} {:>12.3e} {:>12.3e} {:>12.3e} {:>10.1} {:>12} {:>12}",
+            r["backend"].as_str().unwrap_or(""),
+            a["median"].as_f64().unwrap_or(0.0),
+            a["min"].as_f64().unwrap_or(0.0),
+            a["max"].as_f64().unwrap_or(0.0),
+            r["ns_per_agent_step"].as_f64().unwrap_or(0.0),
+            r["dispatches_per_run"]
+                .as_f64()
+                .map_or("-".into(), |d| format!("{d:.0}")),
+            r["ms_per_dispatch"]
+                .as_f64()
+                .map_or("-".into(), |d| format!("{d:.2}")),
+        );
+    }
+    Ok(out)
+}

@@ -1,0 +1,196 @@
+//! `fmc check`: a run file validated and explained before anything runs: the sweep, the
+//! formation, each edge's gain and where its desired length falls in the IAPF domain, the
+//! obstacles, and the topology analysis (spanning tree, Laplacian eigenvalues, γ_c).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::error::Result;
+use crate::model::config::KSpec;
+use crate::model::topology;
+
+/// `fmc check`: the resolved plan and the topology analysis, as text.
+pub fn check(file: &Path) -> Result<String> {
+    let study = crate::model::sweep::load(file, crate::model::sweep::Overrides::default())?;
+    let plan = &study.points[0].plan;
+    let c = &plan.config;
+    let mut o = String::new();
+    let _ = writeln!(o, "{}: valid", file.display());
+    if !study.keys.is_empty() {
+        let _ = writeln!(
+            o,
+            "{:<12}{} points over {}: {} rollouts, {:.3e} agent-steps in all",
+            "sweep",
+            study.points.len(),
+            study.keys.join(", "),
+            study.rollouts(),
+            study.agent_steps()
+        );
+        for p in study.points.iter().take(20) {
+            let v: Vec<String> = p
+                .values
+                .iter()
+                .map(|(k, v)| format!("{k} = {}", crate::model::sweep::show(v)))
+                .collect();
+            let _ = writeln!(o, "  point {:>4}: {}", p.index, v.join(", "));
+        }
+        if study.points.len() > 20 {
+            let _ = writeln!(o, "  … {} more points", study.points.len() - 20);
+        }
+        let _ = writeln!(o, "(the plan below is point 0's)");
+    }
+    let _ = writeln!(o, "{:<12}{}", "name", c.name);
+    let _ = writeln!(
+        o,
+        "{:<12}{} UAVs, {} edges, {} obstacles",
+        "formation",
+        plan.n,
+        plan.edges.len(),
+        c.obstacles.len()
+    );
+    let _ = writeln!(
+        o,
+        "{:<12}1 point × {} rollouts × {} steps ({} s at dt {} s) × {} UAVs = {:.3e} agent-steps",
+        "work",
+        plan.rollouts(),
+        plan.steps,
+        c.run.duration_s,
+        c.run.dt_s,
+        plan.n,
+        plan.agent_steps()
+    );
+    let _ = writeln!(
+        o,
+        "{:<12}IAPF {}, NSB {} (active set {}), aux term {}, k {}, γ {}, seed {}, position jitter σ {} m",
+        "readings",
+        if c.iapf.enabled { "on" } else { "off" },
+        if c.nsb.enabled { "on" } else { "off" },
+        c.nsb.active_set.as_str(),
+        if c.obstacle_field.aux { "on" } else { "off" },
+        match c.iapf.k {
+            KSpec::Auto => "auto (eq 11 per edge)".to_string(),
+            KSpec::Value(k) => k.to_string(),
+        },
+        c.consensus.gamma,
+        c.run.seed,
+        c.randomize.initial_position_sigma_m
+    );
+    let _ = writeln!(
+        o,
+        "\nedges (i receives from j)\n  {:>4} {:>4} {:>8} {:>10} {:>12}  field at the desired length",
+        "i", "j", "a_ij", "k_ij 1/s", "desired m"
+    );
+    let a = &c.iapf;
+    for e in &plan.edges {
+        let d = e.desired_length;
+        let zone = if d <= a.d_min_m {
+            "inside d_min!"
+        } else if d <= a.r1_m {
+            "repulsive part of D"
+        } else if d <= a.r2_m {
+            "deadband (r1, r2]: no IAPF"
+        } else if d <= a.d_max_m {
+            "attractive part of D: IAPF acts at rest"
+        } else {
+            "beyond d_max: no IAPF"
+        };
+        let _ = writeln!(
+            o,
+            "  {:>4} {:>4} {:>8} {:>10.5} {:>12.3}  {zone}",
+            e.to + 1,
+            e.from + 1,
+            e.weight,
+            e.k,
+            d
+        );
+    }
+    if !c.obstacles.is_empty() {
+        let _ = writeln!(o, "\nobstacles (centre at t = 0, radius, velocity)");
+        for (k, ob) in c.obstacles.iter().enumerate() {
+            let _ = writeln!(
+                o,
+                "  {:>3}  ({:.1}, {:.1}, {:.1}) m  r {} m  v ({}, {}, {}) m/s",
+                k + 1,
+                ob.center_m[0],
+                ob.center_m[1],
+                ob.center_m[2],
+                ob.radius_m,
+                ob.velocity_mps[0],
+                ob.velocity_mps[1],
+                ob.velocity_mps[2]
+            );
+        }
+    }
+    let weighted: Vec<(usize, usize, f64)> = plan.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
+    let an = topology::analyse(plan.n, &weighted, c.consensus.gamma);
+    let _ = writeln!(o, "\ntopology");
+    if an.roots.is_empty() {
+        let _ = writeln!(
+            o,
+            "  directed spanning tree: NO — consensus cannot bring the formation together"
+        );
+    } else {
+        let roots: Vec<String> = an.roots.iter().map(|r| format!("U{r}")).collect();
+        let _ = writeln!(
+            o,
+            "  directed spanning tree: yes (possible roots: {})",
+            roots.join(" ")
+        );
+    }
+    let ev: Vec<String> = an
+        .eigenvalues
+        .iter()
+        .map(|m| {
+            if m.im.abs() < 1e-9 {
+                format!("{:.4}", m.re)
+            } else {
+                format!("{:.4}{:+.4}i", m.re, m.im)
+            }
+        })
+        .collect();
+    let _ = writeln!(o, "  Laplacian eigenvalues (L = D − A): {}", ev.join(", "));
+    let _ = writeln!(o, "  critical gain γ_c = {:.4}", an.gamma_critical);
+    let verdict = if c.consensus.gamma > an.gamma_critical && an.decay_rate < 0.0 {
+        format!(
+            "γ = {} > γ_c: the double-integrator consensus (22) converges (slowest closed-loop root Re = {:.4} 1/s)",
+            c.consensus.gamma, an.decay_rate
+        )
+    } else {
+        format!(
+            "γ = {} ≤ γ_c: the double-integrator consensus (22) does NOT converge",
+            c.consensus.gamma
+        )
+    };
+    let _ = writeln!(o, "  {verdict}");
+    let _ = writeln!(
+        o,
+        "  (the autopilot lag and limits of the UAV model make this necessary, not sufficient)"
+    );
+    if c.metrics.settle_s >= c.run.duration_s {
+        let _ = writeln!(
+            o,
+            "\nnote: metrics.settle_s = {} s is not inside the {} s horizon: formation_error_max_m will be NaN",
+            c.metrics.settle_s, c.run.duration_s
+        );
+    }
+    // Initial pairs already inside the safety distance.
+    let init = &plan.positions; // before jitter
+    let mut close = Vec::new();
+    for i in 0..plan.n {
+        for j in i + 1..plan.n {
+            let d = crate::model::step::norm(crate::model::step::sub(init[i], init[j]));
+            if d < a.d_min_m {
+                close.push(format!("U{}–U{} {:.3} m", i + 1, j + 1, d));
+            }
+        }
+    }
+    if !close.is_empty() {
+        let _ = writeln!(
+            o,
+            "\nnote: initial pairs closer than d_min = {} m: {}",
+            a.d_min_m,
+            close.join(", ")
+        );
+    }
+    Ok(o)
+}

@@ -1,0 +1,12 @@
+//! What the results mean: `fmc stats` ([`stats`]), figures ([`plot`]) and the HTML report
+//! ([`report`]) read datasets back; `fmc check` ([`check`]) explains a run file before it runs;
+//! [`claims`], [`verify`] and [`bench`] run the executors to measure the paper's claims, compare
+//! backends and time them.
+
+pub mod bench;
+pub mod check;
+pub mod claims;
+pub mod plot;
+pub mod report;
+pub mod stats;
+pub mod verify;

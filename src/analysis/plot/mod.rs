@@ -1,0 +1,641 @@
+//! `fmc plot`: the pictures of the paper from a dataset. Every chart is drawn with plotters into
+//! SVG; PNG is that SVG rasterized by resvg with the bundled DejaVu Sans (no system fonts).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use arrow_array::{Array, Float64Array, UInt32Array};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::error::{Error, Result};
+
+/// The bundled font (Bitstream Vera license, `src/plot/DejaVuSans.LICENSE`).
+const FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
+/// Picture size, pixels.
+pub const SIZE: (u32, u32) = (1000, 700);
+
+/// What to draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Top view (x, y) and altitude over time of one traced rollout (Figs. 12-13).
+    Trajectories,
+    /// Neighbour distances over time with d_min, r1, r2 (Fig. 10).
+    Separations,
+    /// Formation error over time.
+    FormationError,
+    /// Speed, pitch and heading over time (Figs. 9, 11).
+    Speed,
+    /// Mean control effort per UAV over all rollouts (bar chart).
+    Effort,
+    /// A metric over two swept keys (`--x`, `--y`), one cell per combination.
+    Heatmap,
+    /// A metric over one swept key (`--x`) with its 95% band.
+    Line,
+}
+
+/// Which keys and metric the sweep kinds draw.
+#[derive(Clone, Debug, Default)]
+pub struct Axes {
+    /// Swept key (column of `rollouts/`) along x.
+    pub x: Option<String>,
+    /// Swept key along y (heat map).
+    pub y: Option<String>,
+    /// `p_collision`, `p_safety_violation`, `p_obstacle_hit`, or `<metric>.<p1|p5|p50|p95>`
+    /// such as `min_separation_m.p5`.
+    pub metric: String,
+}
+
+impl Kind {
+    /// Every kind with its name on the command line.
+    pub const ALL: [(Kind, &'static str); 5] = [
+        (Kind::Trajectories, "trajectories"),
+        (Kind::Separations, "separations"),
+        (Kind::FormationError, "formation-error"),
+        (Kind::Speed, "speed"),
+        (Kind::Effort, "effort"),
+    ];
+}
+
+fn err(path: &Path, m: impl Into<String>) -> Error {
+    Error::Dataset {
+        path: path.to_path_buf(),
+        message: m.into(),
+    }
+}
+
+fn plot_err(e: impl std::fmt::Display) -> Error {
+    Error::Write {
+        path: PathBuf::from("<plot>"),
+        message: e.to_string(),
+    }
+}
+
+fn files(dir: &Path, table: &str) -> Result<Vec<PathBuf>> {
+    let mut f: Vec<PathBuf> = std::fs::read_dir(dir.join(table))
+        .map_err(|_| {
+            err(
+                dir,
+                format!("has no {table}/ folder: not an fmc dataset, or a run without it"),
+            )
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+        .collect();
+    f.sort();
+    if f.is_empty() {
+        return Err(err(
+            &dir.join(table),
+            format!(
+                "holds no .parquet files{}",
+                if table == "traces" {
+                    ": set [output] trace_rollouts ≥ 1 in the run file"
+                } else {
+                    ""
+                }
+            ),
+        ));
+    }
+    Ok(f)
+}
+
+fn f64s<'a>(b: &'a arrow_array::RecordBatch, n: &str, p: &Path) -> Result<&'a Float64Array> {
+    b.column_by_name(n)
+        .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
+        .ok_or_else(|| err(p, format!("has no column {n}")))
+}
+fn u32s<'a>(b: &'a arrow_array::RecordBatch, n: &str, p: &Path) -> Result<&'a UInt32Array> {
+    b.column_by_name(n)
+        .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
+        .ok_or_else(|| err(p, format!("has no column {n}")))
+}
+
+/// One traced rollout: per UAV, time series of the trace columns; plus its configuration.
+#[derive(Debug, Default)]
+struct Trace {
+    /// uav → (t, x, y, z, speed, pitch, heading, formation error)
+    uav: BTreeMap<u32, Vec<[f64; 8]>>,
+    config: String,
+}
+
+fn read_trace(dir: &Path, point: u32, rollout: u32) -> Result<Trace> {
+    let mut t = Trace::default();
+    for p in files(dir, "traces")? {
+        let b = ParquetRecordBatchReaderBuilder::try_new(File::open(&p).map_err(|e| err(&p, e.to_string()))?)
+            .map_err(|e| err(&p, format!("is not readable Parquet: {e}")))?;
+        let config = b.metadata().file_metadata().key_value_metadata().and_then(|kv| {
+            kv.iter()
+                .find(|e| e.key == "fmc.config")
+                .and_then(|e| e.value.clone())
+        });
+        for batch in b.build().map_err(|e| err(&p, e.to_string()))? {
+            let batch = batch.map_err(|e| err(&p, e.to_string()))?;
+            let (pt, ro, uav) = (
+                u32s(&batch, "point", &p)?,
+                u32s(&batch, "rollout", &p)?,
+                u32s(&batch, "uav", &p)?,
+            );
+            let cols: Vec<&Float64Array> = [
+                "t_s",
+                "x_m",
+                "y_m",
+                "z_m",
+                "speed_mps",
+                "pitch_deg",
+                "heading_deg",
+                "formation_error_m",
+            ]
+            .iter()
+            .map(|c| f64s(&batch, c, &p))
+            .collect::<Result<_>>()?;
+            for i in 0..batch.num_rows() {
+                if pt.value(i) == point && ro.value(i) == rollout {
+                    t.uav
+                        .entry(uav.value(i))
+                        .or_default()
+                        .push(std::array::from_fn(|k| cols[k].value(i)));
+                    if t.config.is_empty()
+                        && let Some(c) = &config
+                    {
+                        t.config = c.clone();
+                    }
+                }
+            }
+        }
+    }
+    if t.uav.is_empty() {
+        return Err(err(
+            dir,
+            format!(
+                "has no trace of point {point}, rollout {rollout}: only the first [output] trace_rollouts rollouts of each point are traced"
+            ),
+        ));
+    }
+    for s in t.uav.values_mut() {
+        s.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    }
+    Ok(t)
+}
+
+fn range(v: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for x in v.filter(|x| x.is_finite()) {
+        lo = lo.min(x);
+        hi = hi.max(x);
+    }
+    if !lo.is_finite() {
+        return 0.0..1.0;
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad)..(hi + pad)
+}
+
+fn color(k: usize) -> RGBColor {
+    let (r, g, b) = Palette99::pick(k).to_rgba().rgb();
+    RGBColor(r, g, b)
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
+
+/// One line per UAV of columns (xcol, ycol) of the trace, with a legend.
+fn uav_lines<'a, 'b: 'a>(
+    c: &mut ChartContext<
+        'a,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    tr: &Trace,
+    xcol: usize,
+    ycol: usize,
+) -> Result<()> {
+    for (k, (u, s)) in tr.uav.iter().enumerate() {
+        let col = color(k);
+        c.draw_series(LineSeries::new(s.iter().map(|r| (r[xcol], r[ycol])), &col))
+            .map_err(plot_err)?
+            .label(format!("U{u}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
+    }
+    c.configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    Ok(())
+}
+
+/// Time series of one column for every UAV on one panel.
+fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<()> {
+    let xs = range(tr.uav.values().flatten().map(|r| r[0]));
+    let ys = range(tr.uav.values().flatten().map(|r| r[col]));
+    let mut c = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(xs, ys)
+        .map_err(plot_err)?;
+    c.configure_mesh()
+        .x_desc("t, s")
+        .y_desc(y)
+        .draw()
+        .map_err(plot_err)?;
+    uav_lines(&mut c, tr, 0, col)
+}
+
+/// (value, low, high) of `metric` in one `fmc stats` group: a rate with its Wilson interval, or
+/// a quantile with the p5..p95 range of its metric as the band.
+fn metric_of(g: &serde_json::Value, metric: &str) -> Option<(f64, f64, f64)> {
+    if metric.starts_with("p_") {
+        let r = &g[metric];
+        return Some((r["p"].as_f64()?, r["lo"].as_f64()?, r["hi"].as_f64()?));
+    }
+    let (m, level) = metric.split_once('.')?;
+    let q = &g["quantiles"][m];
+    Some((q[level].as_f64()?, q["p5"].as_f64()?, q["p95"].as_f64()?))
+}
+
+fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
+    let flag = |f: &'static str, m: &str| Error::Flag {
+        flag: f,
+        message: m.to_string(),
+    };
+    let x = axes.x.clone().ok_or_else(|| {
+        flag(
+            "--x",
+            "the sweep kinds need --x KEY (a swept column, e.g. consensus.gamma)",
+        )
+    })?;
+    let mut by = vec![x.clone()];
+    if kind == Kind::Heatmap {
+        by.push(
+            axes.y
+                .clone()
+                .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
+        );
+    }
+    let doc: serde_json::Value = serde_json::from_str(&crate::analysis::stats::stats(
+        dir,
+        &by,
+        crate::analysis::stats::Format::Json,
+    )?)
+    .expect("stats JSON");
+    let groups = doc["groups"].as_array().cloned().unwrap_or_default();
+    let val = |g: &serde_json::Value| {
+        metric_of(g, &axes.metric).ok_or_else(|| {
+            flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))
+        })
+    };
+    let label = crate::analysis::stats::cell;
+    if kind == Kind::Line {
+        let mut pts = Vec::new();
+        for g in &groups {
+            let xv = g["group"][&x].as_f64().ok_or_else(|| {
+                flag(
+                    "--x",
+                    "a line chart needs a numeric key; use a heat map for strings",
+                )
+            })?;
+            pts.push((xv, val(g)?));
+        }
+        let xs = range(pts.iter().map(|p| p.0));
+        let ys = range(pts.iter().flat_map(|p| [p.1.1, p.1.2]));
+        let mut c = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "{} (band: {})",
+                    axes.metric,
+                    if axes.metric.starts_with("p_") {
+                        "95% Wilson"
+                    } else {
+                        "p5..p95"
+                    }
+                ),
+                ("sans-serif", 18),
+            )
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xs, ys)
+            .map_err(plot_err)?;
+        c.configure_mesh()
+            .x_desc(x.as_str())
+            .y_desc(axes.metric.as_str())
+            .draw()
+            .map_err(plot_err)?;
+        let band: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|p| (p.0, p.1.2))
+            .chain(pts.iter().rev().map(|p| (p.0, p.1.1)))
+            .collect();
+        c.draw_series([Polygon::new(band, BLUE.mix(0.2).filled())])
+            .map_err(plot_err)?;
+        c.draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.0, p.1.0)),
+            BLUE.stroke_width(2),
+        ))
+        .map_err(plot_err)?;
+        c.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1.0), 4, BLUE.filled())))
+            .map_err(plot_err)?;
+        return Ok(());
+    }
+    let y = by[1].clone();
+    let mut xv: Vec<serde_json::Value> = Vec::new();
+    let mut yv: Vec<serde_json::Value> = Vec::new();
+    for g in &groups {
+        for (list, k) in [(&mut xv, &x), (&mut yv, &y)] {
+            if !list.contains(&g["group"][k]) {
+                list.push(g["group"][k].clone());
+            }
+        }
+    }
+    let cells: Vec<(usize, usize, f64)> = groups
+        .iter()
+        .map(|g| {
+            let i = xv.iter().position(|v| *v == g["group"][&x]).expect("listed");
+            let j = yv.iter().position(|v| *v == g["group"][&y]).expect("listed");
+            val(g).map(|v| (i, j, v.0))
+        })
+        .collect::<Result<_>>()?;
+    let (lo, hi) = cells
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+            (a.min(c.2), b.max(c.2))
+        });
+    let mut c = ChartBuilder::on(root)
+        .caption(
+            format!("{}: blue {lo:.3} … red {hi:.3}", axes.metric),
+            ("sans-serif", 18),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0f64..xv.len() as f64, 0f64..yv.len() as f64)
+        .map_err(plot_err)?;
+    let (xl, yl) = (xv.clone(), yv.clone());
+    c.configure_mesh()
+        .disable_mesh()
+        .x_desc(x.as_str())
+        .y_desc(y.as_str())
+        .x_labels(xv.len() * 2 + 1)
+        .y_labels(yv.len() * 2 + 1)
+        .x_label_formatter(&|v| {
+            let k = v.floor() as usize;
+            if (v - k as f64 - 0.5).abs() < 1e-9 && k < xl.len() {
+                label(&xl[k])
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&|v| {
+            let k = v.floor() as usize;
+            if (v - k as f64 - 0.5).abs() < 1e-9 && k < yl.len() {
+                label(&yl[k])
+            } else {
+                String::new()
+            }
+        })
+        .draw()
+        .map_err(plot_err)?;
+    for (i, j, v) in &cells {
+        let t = if hi > lo { (v - lo) / (hi - lo) } else { 0.5 };
+        let col = RGBColor((40.0 + 215.0 * t) as u8, 60, (255.0 - 215.0 * t) as u8);
+        let (x0, y0) = (*i as f64, *j as f64);
+        c.draw_series([Rectangle::new([(x0, y0), (x0 + 1.0, y0 + 1.0)], col.filled())])
+            .map_err(plot_err)?;
+        c.draw_series([Text::new(
+            format!("{v:.3}"),
+            (x0 + 0.4, y0 + 0.5),
+            ("sans-serif", 14).into_font().color(&WHITE),
+        )])
+        .map_err(plot_err)?;
+    }
+    Ok(())
+}
+
+fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Area) -> Result<()> {
+    root.fill(&WHITE).map_err(plot_err)?;
+    match kind {
+        Kind::Heatmap | Kind::Line => sweep_chart(kind, dir, axes, root),
+        Kind::Trajectories => {
+            let tr = read_trace(dir, point, rollout)?;
+            let (top, alt) = root.split_horizontally(SIZE.0 / 2);
+            let xs = range(tr.uav.values().flatten().map(|r| r[1]));
+            let ys = range(tr.uav.values().flatten().map(|r| r[2]));
+            let mut c = ChartBuilder::on(&top)
+                .caption(
+                    format!("top view, point {point} rollout {rollout}"),
+                    ("sans-serif", 20),
+                )
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d(xs, ys)
+                .map_err(plot_err)?;
+            c.configure_mesh()
+                .x_desc("x, m")
+                .y_desc("y, m")
+                .draw()
+                .map_err(plot_err)?;
+            uav_lines(&mut c, &tr, 1, 2)?;
+            series(&alt, &tr, 3, "altitude", "z, m")
+        }
+        Kind::FormationError => {
+            let tr = read_trace(dir, point, rollout)?;
+            series(
+                root,
+                &tr,
+                7,
+                &format!("formation error, point {point} rollout {rollout}"),
+                "e, m",
+            )
+        }
+        Kind::Speed => {
+            let tr = read_trace(dir, point, rollout)?;
+            let panels = root.split_evenly((3, 1));
+            series(&panels[0], &tr, 4, "speed", "m/s")?;
+            series(&panels[1], &tr, 5, "pitch", "deg")?;
+            series(&panels[2], &tr, 6, "heading", "deg")
+        }
+        Kind::Separations => {
+            let tr = read_trace(dir, point, rollout)?;
+            let cfg =
+                crate::model::config::parse(&tr.config, "fmc.config").map_err(|e| err(dir, e.to_string()))?;
+            let edges = cfg.formation.edges.clone().unwrap_or_default();
+            let mut pairs: Vec<(u32, u32)> = edges
+                .iter()
+                .map(|e| (e.from.min(e.to) as u32, e.from.max(e.to) as u32))
+                .collect();
+            pairs.sort();
+            pairs.dedup();
+            let dist = |a: &[f64; 8], b: &[f64; 8]| {
+                ((a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2) + (a[3] - b[3]).powi(2)).sqrt()
+            };
+            let lines: Vec<(String, Vec<(f64, f64)>)> = pairs
+                .iter()
+                .filter_map(|&(i, j)| {
+                    let (a, b) = (tr.uav.get(&i)?, tr.uav.get(&j)?);
+                    Some((
+                        format!("U{i}–U{j}"),
+                        a.iter().zip(b).map(|(p, q)| (p[0], dist(p, q))).collect(),
+                    ))
+                })
+                .collect();
+            let a = &cfg.iapf;
+            let xs = range(lines.iter().flat_map(|l| l.1.iter().map(|p| p.0)));
+            let ys = range(
+                lines
+                    .iter()
+                    .flat_map(|l| l.1.iter().map(|p| p.1))
+                    .chain([0.0, a.r2_m + 1.0]),
+            );
+            let mut c = ChartBuilder::on(root)
+                .caption(
+                    format!("neighbour distances, point {point} rollout {rollout}"),
+                    ("sans-serif", 20),
+                )
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d(xs.clone(), ys)
+                .map_err(plot_err)?;
+            c.configure_mesh()
+                .x_desc("t, s")
+                .y_desc("distance, m")
+                .draw()
+                .map_err(plot_err)?;
+            for (k, (name, l)) in lines.iter().enumerate() {
+                let col = color(k);
+                c.draw_series(LineSeries::new(l.iter().copied(), &col))
+                    .map_err(plot_err)?
+                    .label(name.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
+            }
+            for (v, name) in [(a.d_min_m, "d_min"), (a.r1_m, "r1"), (a.r2_m, "r2")] {
+                c.draw_series(LineSeries::new(
+                    [(xs.start, v), (xs.end, v)],
+                    BLACK.stroke_width(1),
+                ))
+                .map_err(plot_err)?;
+                c.draw_series([Text::new(name.to_string(), (xs.start, v), ("sans-serif", 14))])
+                    .map_err(plot_err)?;
+            }
+            c.configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(plot_err)?;
+            Ok(())
+        }
+        Kind::Effort => {
+            let mut sum: BTreeMap<u32, (f64, u64)> = BTreeMap::new();
+            for p in files(dir, "uavs")? {
+                let b = ParquetRecordBatchReaderBuilder::try_new(
+                    File::open(&p).map_err(|e| err(&p, e.to_string()))?,
+                )
+                .map_err(|e| err(&p, format!("is not readable Parquet: {e}")))?;
+                for batch in b.build().map_err(|e| err(&p, e.to_string()))? {
+                    let batch = batch.map_err(|e| err(&p, e.to_string()))?;
+                    let (pt, u, e) = (
+                        u32s(&batch, "point", &p)?,
+                        u32s(&batch, "uav", &p)?,
+                        f64s(&batch, "control_effort", &p)?,
+                    );
+                    for i in 0..batch.num_rows() {
+                        if pt.value(i) == point {
+                            let s = sum.entry(u.value(i)).or_default();
+                            s.0 += e.value(i);
+                            s.1 += 1;
+                        }
+                    }
+                }
+            }
+            if sum.is_empty() {
+                return Err(err(dir, format!("has no UAV rows of point {point}")));
+            }
+            let means: Vec<(u32, f64)> = sum.iter().map(|(u, (s, n))| (*u, s / *n as f64)).collect();
+            let top = means.iter().map(|m| m.1).fold(0.0, f64::max) * 1.1 + 1e-9;
+            let n = means.len() as u32;
+            let mut c = ChartBuilder::on(root)
+                .caption(
+                    format!(
+                        "mean control effort per UAV, point {point} ({} rollouts)",
+                        sum.values().next().map_or(0, |v| v.1)
+                    ),
+                    ("sans-serif", 20),
+                )
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d((1u32..n + 1).into_segmented(), 0.0..top)
+                .map_err(plot_err)?;
+            c.configure_mesh()
+                .x_desc("UAV")
+                .y_desc("∫‖a‖ dt, m/s")
+                .draw()
+                .map_err(plot_err)?;
+            c.draw_series(means.iter().map(|(u, m)| {
+                let x = SegmentValue::Exact(*u);
+                let x1 = SegmentValue::Exact(*u + 1);
+                Rectangle::new([(x, 0.0), (x1, *m)], BLUE.mix(0.6).filled())
+            }))
+            .map_err(plot_err)?;
+            Ok(())
+        }
+    }
+}
+
+/// Draws `kind` for (point, rollout) of the dataset `dir` into `out` (.svg or .png).
+pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, axes: &Axes, out: &Path) -> Result<()> {
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if !matches!(ext.as_deref(), Some("svg" | "png")) {
+        return Err(Error::Flag {
+            flag: "--out",
+            message: format!("{}: name a .svg or .png file", out.display()),
+        });
+    }
+    if !dir.is_dir() {
+        return Err(err(dir, "no such folder; give the folder `fmc run --out` wrote"));
+    }
+    let svg = render_svg(kind, dir, point, rollout, axes)?;
+    let bytes = if ext.as_deref() == Some("png") {
+        svg_to_png(&svg)?
+    } else {
+        svg.into_bytes()
+    };
+    crate::data::dataset::write_atomic(out, |f| {
+        use std::io::Write as _;
+        f.write_all(&bytes).map_err(|e| Error::Write {
+            path: out.to_path_buf(),
+            message: e.to_string(),
+        })
+    })
+}
+
+/// The chart as SVG text.
+pub fn render_svg(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes) -> Result<String> {
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
+        draw(kind, dir, point, rollout, axes, &root)?;
+        root.present().map_err(plot_err)?;
+    }
+    Ok(svg)
+}
+
+/// SVG rasterized to PNG with the bundled font.
+pub fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
+    let mut opt = resvg::usvg::Options::default();
+    opt.fontdb_mut().load_font_data(FONT.to_vec());
+    opt.fontdb_mut().set_sans_serif_family("DejaVu Sans");
+    opt.font_family = "DejaVu Sans".into();
+    let tree = resvg::usvg::Tree::from_str(svg, &opt).map_err(plot_err)?;
+    let mut pix = resvg::tiny_skia::Pixmap::new(SIZE.0, SIZE.1)
+        .ok_or_else(|| plot_err("cannot allocate the picture"))?;
+    resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pix.as_mut());
+    pix.encode_png().map_err(plot_err)
+}

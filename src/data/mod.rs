@@ -1,0 +1,6 @@
+//! What is stored: the records a rollout produces ([`records`]), the dataset folder and its
+//! atomic writes ([`dataset`]), the Parquet tables ([`parquet`]).
+
+pub mod dataset;
+pub mod parquet;
+pub mod records;

@@ -1,0 +1,256 @@
+//! Arrow schemas and Parquet part files of the three tables. Column names are the public
+//! interface of the dataset (documented in `docs/dataset.md`): add columns, never rename them.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_schema::{DataType, Field, Schema};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
+
+use super::dataset::write_atomic;
+use crate::data::records::{RolloutRecord, Trace, UavRecord};
+use crate::error::{Error, Result};
+
+fn u32_col(v: impl IntoIterator<Item = u32>) -> ArrayRef {
+    Arc::new(UInt32Array::from_iter_values(v))
+}
+fn u64_col(v: impl IntoIterator<Item = u64>) -> ArrayRef {
+    Arc::new(UInt64Array::from_iter_values(v))
+}
+fn f64_col(v: impl IntoIterator<Item = f64>) -> ArrayRef {
+    Arc::new(Float64Array::from_iter_values(v))
+}
+fn str_col<'a>(v: impl IntoIterator<Item = &'a str>) -> ArrayRef {
+    Arc::new(StringArray::from_iter_values(v))
+}
+
+fn field(name: &str, t: DataType) -> Field {
+    Field::new(name, t, false)
+}
+
+/// Schema of `rollouts/`.
+pub fn rollouts_schema() -> Schema {
+    use DataType::*;
+    Schema::new(vec![
+        field("point", UInt32),
+        field("rollout", UInt32),
+        field("seed", UInt64),
+        field("backend", Utf8),
+        field("precision", Utf8),
+        field("status", Utf8),
+        field("steps_completed", UInt64),
+        field("min_separation_m", Float64),
+        field("collisions", UInt32),
+        field("safety_violations", UInt32),
+        Field::new("min_obstacle_clearance_m", Float64, true),
+        field("obstacle_hits", UInt32),
+        field("obstacle_violations", UInt32),
+        field("recovery_time_s", Float64),
+        field("formation_error_final_m", Float64),
+        field("formation_error_rms_m", Float64),
+        field("formation_error_max_m", Float64),
+        field("control_effort", Float64),
+    ])
+}
+
+/// Schema of `uavs/`.
+pub fn uavs_schema() -> Schema {
+    use DataType::*;
+    Schema::new(vec![
+        field("point", UInt32),
+        field("rollout", UInt32),
+        field("uav", UInt32),
+        field("min_separation_m", Float64),
+        field("control_effort", Float64),
+        field("max_speed_deviation_mps", Float64),
+    ])
+}
+
+/// Schema of `traces/`.
+pub fn traces_schema() -> Schema {
+    use DataType::*;
+    let mut f = vec![
+        field("point", UInt32),
+        field("rollout", UInt32),
+        field("uav", UInt32),
+        field("t_s", Float64),
+    ];
+    for n in [
+        "x_m",
+        "y_m",
+        "z_m",
+        "vx_mps",
+        "vy_mps",
+        "vz_mps",
+        "speed_mps",
+        "pitch_deg",
+        "heading_deg",
+    ] {
+        f.push(field(n, Float64));
+    }
+    f.push(field("formation_error_m", Float64));
+    f.push(field("reference_deviation_m", Float64));
+    Schema::new(f)
+}
+
+/// The `rollouts/` rows as a batch.
+pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
+    let cols: Vec<ArrayRef> = vec![
+        u32_col(rows.iter().map(|r| r.point)),
+        u32_col(rows.iter().map(|r| r.rollout)),
+        u64_col(rows.iter().map(|r| r.seed)),
+        str_col(rows.iter().map(|r| r.backend)),
+        str_col(rows.iter().map(|r| r.precision)),
+        str_col(rows.iter().map(|r| r.status.as_str())),
+        u64_col(rows.iter().map(|r| r.steps_completed)),
+        f64_col(rows.iter().map(|r| r.min_separation_m)),
+        u32_col(rows.iter().map(|r| r.collisions)),
+        u32_col(rows.iter().map(|r| r.safety_violations)),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.min_obstacle_clearance_m)
+                .collect::<Float64Array>(),
+        ),
+        u32_col(rows.iter().map(|r| r.obstacle_hits)),
+        u32_col(rows.iter().map(|r| r.obstacle_violations)),
+        f64_col(rows.iter().map(|r| r.recovery_time_s)),
+        f64_col(rows.iter().map(|r| r.formation_error_final_m)),
+        f64_col(rows.iter().map(|r| r.formation_error_rms_m)),
+        f64_col(rows.iter().map(|r| r.formation_error_max_m)),
+        f64_col(rows.iter().map(|r| r.control_effort)),
+    ];
+    RecordBatch::try_new(Arc::new(rollouts_schema()), cols).expect("columns match the schema")
+}
+
+/// The `uavs/` rows as a batch.
+pub fn uavs_batch(rows: &[UavRecord]) -> RecordBatch {
+    let cols: Vec<ArrayRef> = vec![
+        u32_col(rows.iter().map(|r| r.point)),
+        u32_col(rows.iter().map(|r| r.rollout)),
+        u32_col(rows.iter().map(|r| r.uav)),
+        f64_col(rows.iter().map(|r| r.min_separation_m)),
+        f64_col(rows.iter().map(|r| r.control_effort)),
+        f64_col(rows.iter().map(|r| r.max_speed_deviation_mps)),
+    ];
+    RecordBatch::try_new(Arc::new(uavs_schema()), cols).expect("columns match the schema")
+}
+
+/// A trace as a batch.
+pub fn traces_batch(t: &Trace) -> RecordBatch {
+    let c = |v: &Vec<f64>| f64_col(v.iter().copied());
+    let cols: Vec<ArrayRef> = vec![
+        u32_col(t.point.iter().copied()),
+        u32_col(t.rollout.iter().copied()),
+        u32_col(t.uav.iter().copied()),
+        c(&t.t),
+        c(&t.pos[0]),
+        c(&t.pos[1]),
+        c(&t.pos[2]),
+        c(&t.vel[0]),
+        c(&t.vel[1]),
+        c(&t.vel[2]),
+        c(&t.speed),
+        c(&t.pitch_deg),
+        c(&t.heading_deg),
+        c(&t.formation_error_m),
+        c(&t.reference_deviation_m),
+    ];
+    RecordBatch::try_new(Arc::new(traces_schema()), cols).expect("columns match the schema")
+}
+
+/// Writes one batch as a zstd-compressed Parquet file with key-value metadata, atomically.
+pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, String)]) -> Result<()> {
+    let werr = |e: parquet::errors::ParquetError| Error::Write {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("valid zstd level"),
+        ))
+        .set_key_value_metadata(Some(
+            metadata
+                .iter()
+                .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
+                .collect(),
+        ))
+        .build();
+    write_atomic(path, |f| {
+        let mut w = ArrowWriter::try_new(f, batch.schema(), Some(props)).map_err(werr)?;
+        w.write(batch).map_err(werr)?;
+        w.close().map_err(werr)?;
+        Ok(())
+    })
+}
+
+/// Arrow type of a swept key's column: numbers → Float64, booleans → Boolean, strings (or a mix
+/// of kinds, such as `iapf.k = [0.0061, "auto"]`) → Utf8.
+pub fn sweep_column_type<'a>(values: impl IntoIterator<Item = &'a toml::Value>) -> DataType {
+    let mut kinds = values.into_iter().map(|v| match v {
+        toml::Value::Float(_) | toml::Value::Integer(_) => DataType::Float64,
+        toml::Value::Boolean(_) => DataType::Boolean,
+        _ => DataType::Utf8,
+    });
+    let first = kinds.next().unwrap_or(DataType::Utf8);
+    if kinds.all(|k| k == first) {
+        first
+    } else {
+        DataType::Utf8
+    }
+}
+
+/// `batch` with one constant column per swept key (named by its dotted path) appended.
+pub fn with_sweep_columns(batch: RecordBatch, columns: &[(String, DataType, toml::Value)]) -> RecordBatch {
+    let n = batch.num_rows();
+    let mut fields: Vec<Field> = batch
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| f.as_ref().clone())
+        .collect();
+    let mut cols: Vec<ArrayRef> = batch.columns().to_vec();
+    for (name, t, v) in columns {
+        fields.push(field(name, t.clone()));
+        cols.push(match (t, v) {
+            (DataType::Float64, toml::Value::Float(x)) => f64_col(std::iter::repeat_n(*x, n)),
+            (DataType::Float64, toml::Value::Integer(x)) => f64_col(std::iter::repeat_n(*x as f64, n)),
+            (DataType::Boolean, toml::Value::Boolean(b)) => {
+                Arc::new(arrow_array::BooleanArray::from(vec![*b; n]))
+            }
+            (_, v) => {
+                let s = crate::model::sweep::show(v);
+                str_col(std::iter::repeat_n(s.as_str(), n))
+            }
+        });
+    }
+    RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).expect("columns match the schema")
+}
+
+/// The key-value metadata of a Parquet file (None if it cannot be read as Parquet).
+pub fn read_metadata(path: &Path) -> Option<Vec<(String, String)>> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let f = std::fs::File::open(path).ok()?;
+    let r = SerializedFileReader::new(f).ok()?;
+    Some(
+        r.metadata()
+            .file_metadata()
+            .key_value_metadata()
+            .map(|kv| {
+                kv.iter()
+                    .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
+                    .collect()
+            })
+            .unwrap_or_default(),
+    )
+}
+
+/// The number of rows of a Parquet file, from its footer (None if it cannot be read).
+pub fn parquet_rows(path: &Path) -> Option<i64> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let r = SerializedFileReader::new(std::fs::File::open(path).ok()?).ok()?;
+    Some(r.metadata().file_metadata().num_rows())
+}

@@ -1,0 +1,1288 @@
+//! Run files: TOML → [`RunConfig`], with every default filled in and every value checked.
+//!
+//! Keys, units and defaults are documented in `docs/config.md`; keep the two in step.
+//! Errors name the file, the line and column, and the key, and say what to do.
+
+use serde::de::{self, Deserializer, SeqAccess, Visitor};
+use serde::{Deserialize, Serialize, Serializer};
+use std::fmt;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Most steps a run may have (keeps the per-step random counters and time sums exact).
+pub const MAX_STEPS: u64 = 100_000_000;
+/// Most UAVs a formation may have.
+pub const MAX_UAVS: usize = 4096;
+
+/// A whole run file, every section present after parsing (defaults are the paper's values).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Name of the run; the default output folder is `results/<name>-<timestamp>/`.
+    pub name: String,
+    /// Free text, kept in the manifest.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
+    /// Horizon, step, rollouts, seed.
+    #[serde(default)]
+    pub run: RunSection,
+    /// UAVs, offsets, communication graph, initial state.
+    #[serde(default)]
+    pub formation: FormationSection,
+    /// Inter-UAV potential, eqs (1)-(11).
+    #[serde(default)]
+    pub iapf: IapfSection,
+    /// Obstacle potential, eqs (12)-(15).
+    #[serde(default)]
+    pub obstacle_field: ObstacleFieldSection,
+    /// Spherical obstacles.
+    #[serde(default)]
+    pub obstacles: Vec<ObstacleSpec>,
+    /// Second-order consensus, eq (22).
+    #[serde(default)]
+    pub consensus: ConsensusSection,
+    /// Null-space-behavioral fusion, eqs (24)-(31).
+    #[serde(default)]
+    pub nsb: NsbSection,
+    /// Vehicle model (MODEL.md section 7).
+    #[serde(default)]
+    pub uav: UavSection,
+    /// Metric thresholds (MODEL.md section 9).
+    #[serde(default)]
+    pub metrics: MetricsSection,
+    /// Randomized initial conditions (MODEL.md section 10).
+    #[serde(default)]
+    pub randomize: RandomizeSection,
+    /// Optional trajectory traces.
+    #[serde(default)]
+    pub output: OutputSection,
+    /// The `[sweep]` table, expanded into points by [`crate::model::sweep`]; never part of a point's
+    /// own configuration (not serialized, so not in its hash).
+    #[serde(default, skip_serializing)]
+    pub sweep: Option<toml::Table>,
+}
+
+/// `[run]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Simulated time per rollout, s.
+    pub duration_s: f64,
+    /// Integration step, s.
+    pub dt_s: f64,
+    /// Rollouts per point.
+    pub rollouts: u32,
+    /// Run seed (with the point and rollout index it fixes every random draw).
+    pub seed: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            duration_s: 800.0,
+            dt_s: 0.02,
+            rollouts: 1,
+            seed: 1,
+        }
+    }
+}
+
+/// Named formations (MODEL.md section 8).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// Section V of the paper, no obstacles.
+    Paper,
+    /// Section V with two spheres on the straight-line path (see [`paper_obstacles`]).
+    PaperObstacles,
+}
+
+/// Initial positions: an explicit list or "from-offsets".
+#[derive(Clone, Debug, PartialEq)]
+pub enum Positions {
+    /// `reference_m` + each offset rotated by the initial heading.
+    FromOffsets,
+    /// One position per UAV, m.
+    List(Vec<[f64; 3]>),
+}
+
+/// One directed communication edge: `to` receives the state of `from` with weight a_to,from.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EdgeSpec {
+    /// Sender UAV, numbered from 1.
+    pub from: usize,
+    /// Receiver UAV, numbered from 1.
+    pub to: usize,
+    /// Weight a_ij ≥ 0 (i = to, j = from).
+    pub weight: f64,
+}
+
+/// `[formation]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct FormationSection {
+    /// A named formation; excludes `offsets_m`, `positions_m` and `edges`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preset: Option<Preset>,
+    /// Desired offsets (forward, left, up), m, one per UAV.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offsets_m: Option<Vec<[f64; 3]>>,
+    /// Initial positions, m, or "from-offsets".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub positions_m: Option<Positions>,
+    /// Communication edges.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub edges: Option<Vec<EdgeSpec>>,
+    /// Ground position of the formation origin (offset (0,0,0)) for "from-offsets", m.
+    pub reference_m: [f64; 3],
+    /// Initial speed of every UAV, m/s.
+    pub initial_speed_mps: f64,
+    /// Initial heading ψ (from +x towards +y), degrees; also rotates the offsets.
+    pub initial_heading_deg: f64,
+    /// Initial flight-path angle θ, degrees.
+    pub initial_pitch_deg: f64,
+    /// Accept a graph without a directed spanning tree.
+    pub allow_disconnected: bool,
+    /// A generated shape (sets `offsets_m`); excludes `preset` and `offsets_m`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shape: Option<crate::model::formation::ShapeSpec>,
+    /// A generated topology (sets `edges`); excludes `preset` and `edges`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub topology: Option<crate::model::formation::TopologySpec>,
+}
+
+impl Default for FormationSection {
+    fn default() -> Self {
+        Self {
+            preset: None,
+            offsets_m: None,
+            positions_m: None,
+            edges: None,
+            reference_m: [0.0; 3],
+            initial_speed_mps: 39.0,
+            initial_heading_deg: 45.0,
+            initial_pitch_deg: 0.0,
+            allow_disconnected: false,
+            shape: None,
+            topology: None,
+        }
+    }
+}
+
+/// k_ij: a number for every edge, or `auto` (eq 11 per edge from its desired length).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum KSpec {
+    /// The same k for every edge, 1/s.
+    Value(f64),
+    /// Solve eq (11) per edge.
+    Auto,
+}
+
+/// `[iapf]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct IapfSection {
+    /// Inter-UAV potential on (false: no V_ij at all, a consensus-only baseline).
+    pub enabled: bool,
+    /// ‖ρ‖_min, m.
+    pub d_min_m: f64,
+    /// Lower edge of the deadband, m.
+    pub r1_m: f64,
+    /// Upper edge of the deadband, m.
+    pub r2_m: f64,
+    /// ‖ρ‖_max, m.
+    pub d_max_m: f64,
+    /// Attractive gain k_ij, 1/s, or "auto".
+    pub k: KSpec,
+    /// Repulsive amplitude b, m²/s.
+    pub b: f64,
+    /// Repulsive range c, m.
+    pub c: f64,
+}
+
+impl Default for IapfSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            d_min_m: 2.0,
+            r1_m: 3.5,
+            r2_m: 4.5,
+            d_max_m: 10.0,
+            k: KSpec::Value(0.0061),
+            b: 1.0,
+            c: 1.0,
+        }
+    }
+}
+
+/// `[obstacle_field]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObstacleFieldSection {
+    /// ‖ρ_io‖_min, surface distance, m.
+    pub d_min_m: f64,
+    /// ‖ρ_io‖_max, surface distance, m.
+    pub d_max_m: f64,
+    /// Amplitude b_o, m²/s.
+    pub b: f64,
+    /// Range c_o, m.
+    pub c: f64,
+    /// Auxiliary relative-velocity term, eq (13).
+    pub aux: bool,
+}
+
+impl Default for ObstacleFieldSection {
+    fn default() -> Self {
+        Self {
+            d_min_m: 2.0,
+            d_max_m: 1000.0,
+            b: 0.1,
+            c: 0.1,
+            aux: true,
+        }
+    }
+}
+
+/// `[[obstacles]]`: a sphere with constant velocity.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Centre at t = 0, m.
+    pub center_m: [f64; 3],
+    /// Radius, m (0 is the paper's point obstacle).
+    #[serde(default)]
+    pub radius_m: f64,
+    /// Constant velocity, m/s.
+    #[serde(default)]
+    pub velocity_mps: [f64; 3],
+}
+
+/// `[consensus]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConsensusSection {
+    /// Velocity gain γ of eq (22).
+    pub gamma: f64,
+}
+
+impl Default for ConsensusSection {
+    fn default() -> Self {
+        Self { gamma: 2.0 }
+    }
+}
+
+/// Which neighbours make up the NSB task Jacobian P_i (MODEL.md section 6).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActiveSet {
+    /// Neighbours with d ≤ r1 (the ones being pushed away).
+    #[default]
+    Repulsive,
+    /// Neighbours with d in D or d ≤ d_min.
+    Domain,
+    /// Every neighbour: the literal eq (27).
+    All,
+}
+
+impl ActiveSet {
+    /// The name used in files and columns.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ActiveSet::Repulsive => "repulsive",
+            ActiveSet::Domain => "domain",
+            ActiveSet::All => "all",
+        }
+    }
+}
+
+/// `[nsb]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct NsbSection {
+    /// Project the formation task onto the null space of the collision task; false = plain sum.
+    pub enabled: bool,
+    /// The neighbours in P_i.
+    pub active_set: ActiveSet,
+}
+
+impl Default for NsbSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            active_set: ActiveSet::Repulsive,
+        }
+    }
+}
+
+/// `[uav]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct UavSection {
+    /// Lowest airspeed, m/s.
+    pub v_min_mps: f64,
+    /// Highest airspeed, m/s.
+    pub v_max_mps: f64,
+    /// Autopilot time constant τ, s.
+    pub tau_s: f64,
+    /// Tangential acceleration limit, m/s².
+    pub a_t_max_mps2: f64,
+    /// Normal acceleration limit, m/s².
+    pub a_n_max_mps2: f64,
+    /// Flight-path angle limit, degrees.
+    pub theta_max_deg: f64,
+    /// Saturation of V^t and of the push inside d_min, m/s.
+    pub v_sat_mps: f64,
+}
+
+impl Default for UavSection {
+    fn default() -> Self {
+        Self {
+            v_min_mps: 32.0,
+            v_max_mps: 46.0,
+            tau_s: 0.5,
+            a_t_max_mps2: 5.0,
+            a_n_max_mps2: 10.0,
+            theta_max_deg: 30.0,
+            v_sat_mps: 30.0,
+        }
+    }
+}
+
+/// `[metrics]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsSection {
+    /// Distance below which two UAVs count as collided, m.
+    pub collision_distance_m: f64,
+    /// Formation error max is taken over t ≥ settle_s, s.
+    pub settle_s: f64,
+}
+
+impl Default for MetricsSection {
+    fn default() -> Self {
+        Self {
+            collision_distance_m: 1.0,
+            settle_s: 20.0,
+        }
+    }
+}
+
+/// `[randomize]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizeSection {
+    /// Standard deviation of the Gaussian jitter of each initial position coordinate, m.
+    pub initial_position_sigma_m: f64,
+    /// Standard deviation of the Gaussian jitter of each UAV's initial speed, m/s.
+    pub initial_speed_sigma_mps: f64,
+    /// Standard deviation of the Gaussian jitter of each UAV's initial heading, degrees.
+    pub initial_heading_sigma_deg: f64,
+    /// Measurement noise: σ of each coordinate of every neighbour position a UAV receives, per
+    /// step and edge, m.
+    pub neighbour_position_sigma_m: f64,
+    /// Measurement noise: σ of each component of every neighbour velocity received, m/s.
+    pub neighbour_velocity_sigma_mps: f64,
+    /// Probability that an edge's message is lost in a step (the term is dropped that step).
+    pub link_loss_probability: f64,
+    /// σ of the Gaussian jitter of each listed obstacle's centre, per rollout, m.
+    pub obstacle_center_sigma_m: f64,
+    /// σ of a Gaussian velocity added to every obstacle (listed and random), per rollout, m/s.
+    pub obstacle_velocity_sigma_mps: f64,
+    /// Random spheres in a corridor around the nominal path, drawn per rollout.
+    pub random_obstacles: RandomObstacles,
+}
+
+/// `[randomize.random_obstacles]`: `count` spheres per rollout, centres uniform in a cylinder
+/// around the nominal path (from the initial formation centre along the initial velocity).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomObstacles {
+    /// Spheres per rollout (0: none).
+    pub count: u32,
+    /// Radius range, m.
+    pub radius_min_m: f64,
+    /// Radius range, m.
+    pub radius_max_m: f64,
+    /// Distance along the path of the centres, m.
+    pub along_min_m: f64,
+    /// Distance along the path of the centres, m.
+    pub along_max_m: f64,
+    /// Radius of the cylinder around the path the centres lie in, m.
+    pub corridor_radius_m: f64,
+}
+
+impl Default for RandomObstacles {
+    fn default() -> Self {
+        Self {
+            count: 0,
+            radius_min_m: 5.0,
+            radius_max_m: 20.0,
+            along_min_m: 300.0,
+            along_max_m: 3000.0,
+            corridor_radius_m: 50.0,
+        }
+    }
+}
+
+/// `[output]`.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputSection {
+    /// Trace the first M rollouts of each point (0 = no traces).
+    pub trace_rollouts: u32,
+    /// Sample traces every K steps.
+    pub trace_every_steps: u32,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        Self {
+            trace_rollouts: 0,
+            trace_every_steps: 50,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// serde for the two "number or word" keys
+
+impl Serialize for KSpec {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            KSpec::Value(v) => s.serialize_f64(*v),
+            KSpec::Auto => s.serialize_str("auto"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for KSpec {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl Visitor<'_> for V {
+            type Value = KSpec;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number (1/s) or \"auto\"")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> std::result::Result<KSpec, E> {
+                Ok(KSpec::Value(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> std::result::Result<KSpec, E> {
+                Ok(KSpec::Value(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> std::result::Result<KSpec, E> {
+                Ok(KSpec::Value(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> std::result::Result<KSpec, E> {
+                if v == "auto" {
+                    Ok(KSpec::Auto)
+                } else {
+                    Err(E::invalid_value(de::Unexpected::Str(v), &self))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl Serialize for Positions {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Positions::FromOffsets => s.serialize_str("from-offsets"),
+            Positions::List(v) => v.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Positions {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Positions;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a list of [x, y, z] positions in m, or \"from-offsets\"")
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> std::result::Result<Positions, E> {
+                if v == "from-offsets" {
+                    Ok(Positions::FromOffsets)
+                } else {
+                    Err(E::invalid_value(de::Unexpected::Str(v), &self))
+                }
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> std::result::Result<Positions, A::Error> {
+                let mut v = Vec::new();
+                while let Some(p) = seq.next_element::<[f64; 3]>()? {
+                    v.push(p);
+                }
+                Ok(Positions::List(v))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Errors with file, line and key
+
+pub use crate::error::ConfigError;
+
+/// A validation failure before it is located in the file.
+#[derive(Debug, Clone)]
+pub struct Invalid {
+    /// Dotted key path.
+    pub key: String,
+    /// What is wrong and what to do.
+    pub message: String,
+}
+
+fn invalid(key: impl Into<String>, message: impl Into<String>) -> Invalid {
+    Invalid {
+        key: key.into(),
+        message: message.into(),
+    }
+}
+
+/// 1-based (line, column) of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |s| s.chars().count()) + 1;
+    (line, col)
+}
+
+/// Levenshtein distance, for "did you mean".
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            cur[j + 1] = (prev[j] + usize::from(ca != *cb))
+                .min(prev[j + 1] + 1)
+                .min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+/// The candidate nearest to `word`, if it is near enough to be a likely typo.
+pub fn nearest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+    candidates
+        .into_iter()
+        .map(|c| (edit_distance(word, c), c))
+        .filter(|(d, c)| *d <= (c.len().max(word.len()) / 2).max(2))
+        .min_by_key(|(d, _)| *d)
+        .map(|(_, c)| c)
+}
+
+/// Turns serde's "unknown field `x`, expected one of `a`, `b`" into a suggestion.
+fn improve_message(msg: &str) -> String {
+    let msg = msg.trim();
+    if let Some(rest) = msg.strip_prefix("unknown field `") {
+        let (name, tail) = rest.split_once('`').unwrap_or((rest, ""));
+        let expected: Vec<&str> = tail.split('`').skip(1).step_by(2).collect();
+        let mut out = format!("unknown key `{name}`");
+        match nearest(name, expected.iter().copied()) {
+            Some(s) => out.push_str(&format!("; did you mean `{s}`?")),
+            None if !expected.is_empty() => {
+                out.push_str(&format!("; the keys here are: {}", expected.join(", ")))
+            }
+            None => {}
+        }
+        out.push_str(" (see docs/config.md)");
+        return out;
+    }
+    if let Some(rest) = msg.strip_prefix("unknown variant `") {
+        let (name, tail) = rest.split_once('`').unwrap_or((rest, ""));
+        let expected: Vec<&str> = tail.split('`').skip(1).step_by(2).collect();
+        let mut out = format!("unknown value \"{name}\"; use one of: {}", expected.join(", "));
+        if let Some(s) = nearest(name, expected.iter().copied()) {
+            out.push_str(&format!(" (did you mean \"{s}\"?)"));
+        }
+        return out;
+    }
+    msg.to_string()
+}
+
+/// Dotted path of the key whose key or value span holds `offset` most tightly. Every entry is
+/// searched, because a `[table]` header's span need not cover the keys below it.
+fn path_at(table: &toml::de::DeTable, offset: usize) -> Option<String> {
+    fn consider(best: &mut Option<(usize, String)>, span: std::ops::Range<usize>, offset: usize, p: &str) {
+        if span.contains(&offset) && best.as_ref().is_none_or(|(w, _)| span.len() <= *w) {
+            *best = Some((span.len(), p.to_string()));
+        }
+    }
+    fn walk(v: &toml::de::DeValue, offset: usize, path: &str, best: &mut Option<(usize, String)>) {
+        match v {
+            toml::de::DeValue::Table(t) => {
+                for (k, val) in t.iter() {
+                    let p = if path.is_empty() {
+                        k.get_ref().to_string()
+                    } else {
+                        format!("{path}.{}", k.get_ref())
+                    };
+                    consider(best, k.span(), offset, &p);
+                    if !matches!(
+                        val.get_ref(),
+                        toml::de::DeValue::Table(_) | toml::de::DeValue::Array(_)
+                    ) {
+                        consider(best, val.span(), offset, &p);
+                    }
+                    walk(val.get_ref(), offset, &p, best);
+                }
+            }
+            toml::de::DeValue::Array(a) => {
+                for (i, val) in a.iter().enumerate() {
+                    let p = format!("{path}[{i}]");
+                    consider(best, val.span(), offset, &p);
+                    walk(val.get_ref(), offset, &p, best);
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut best = None;
+    walk(&toml::de::DeValue::Table(table.clone()), offset, "", &mut best);
+    best.map(|(_, p)| p)
+}
+
+/// Byte span of a dotted key path in the document (the key itself, else the value).
+fn span_of(table: &toml::de::DeTable, key: &str) -> Option<std::ops::Range<usize>> {
+    let mut segs: Vec<(String, Option<usize>)> = Vec::new();
+    for part in key.split('.') {
+        let (name, idx) = match part.split_once('[') {
+            Some((n, rest)) => (n, rest.trim_end_matches(']').parse().ok()),
+            None => (part, None),
+        };
+        segs.push((name.to_string(), idx));
+    }
+    let mut cur = table;
+    let mut best = None;
+    for (n, (name, idx)) in segs.iter().enumerate() {
+        let (k, v) = cur.get_key_value(name.as_str())?;
+        best = Some(k.span());
+        let mut val = v;
+        if let Some(i) = idx {
+            val = val.get_ref().as_array()?.get(*i)?;
+            best = Some(val.span());
+        }
+        if n + 1 < segs.len() {
+            cur = val.get_ref().as_table()?;
+        }
+    }
+    best
+}
+
+// ---------------------------------------------------------------------------------------------
+// Loading
+
+/// Reads, parses, resolves and validates a run file.
+pub fn load(path: &Path) -> Result<RunConfig> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::ReadConfig {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(parse(&text, &path.display().to_string())?)
+}
+
+/// Parses, resolves and validates run-file text; `file` names it in messages.
+pub fn parse(text: &str, file: &str) -> std::result::Result<RunConfig, ConfigError> {
+    let doc = toml::de::DeTable::parse(text).map_err(|e| ConfigError {
+        file: file.to_string(),
+        location: e.span().map(|s| line_col(text, s.start)),
+        key: None,
+        message: format!("TOML syntax: {}", e.message().trim()),
+    })?;
+    let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+        let start = e.span().map(|s| s.start);
+        ConfigError {
+            file: file.to_string(),
+            location: start.map(|s| line_col(text, s)),
+            key: start.and_then(|s| path_at(doc.get_ref(), s)),
+            message: improve_message(e.message()),
+        }
+    })?;
+    let located = |inv: Invalid| {
+        let span = span_of(doc.get_ref(), &inv.key);
+        ConfigError {
+            file: file.to_string(),
+            location: span.map(|s| line_col(text, s.start)),
+            key: Some(inv.key),
+            message: inv.message,
+        }
+    };
+    let cfg = cfg.resolve().map_err(located)?;
+    cfg.validate().map_err(located)?;
+    Ok(cfg)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Presets
+
+/// The paper's offsets (forward, left, up), m: MODEL.md section 8.
+pub fn paper_offsets() -> Vec<[f64; 3]> {
+    let s = 3f64.sqrt();
+    vec![
+        [0.0, 0.0, 0.0],
+        [-2.0 * s, 2.0, -4.0],
+        [-2.0 * s, -2.0, -4.0],
+        [-4.0 * s, 4.0, -8.0],
+        [-4.0 * s, -4.0, -8.0],
+    ]
+}
+
+/// The paper's initial positions, m.
+pub fn paper_positions() -> Vec<[f64; 3]> {
+    vec![
+        [1037.5, 1033.4, 999.0],
+        [1035.6, 1032.9, 997.0],
+        [1037.0, 1031.5, 997.0],
+        [1034.9, 1032.2, 995.0],
+        [1036.3, 1030.8, 995.0],
+    ]
+}
+
+/// The paper's weights a_ij (i receives from j) as edges.
+pub fn paper_edges() -> Vec<EdgeSpec> {
+    [
+        (1, 2, 1.5),
+        (1, 3, 1.5),
+        (2, 1, 2.0),
+        (3, 1, 2.0),
+        (2, 4, 1.0),
+        (3, 5, 1.0),
+        (4, 2, 1.5),
+        (5, 3, 1.5),
+        (4, 5, 1.0),
+        (5, 4, 1.0),
+    ]
+    .into_iter()
+    .map(|(to, from, weight)| EdgeSpec { from, to, weight })
+    .collect()
+}
+
+/// Spheres of the `paper-obstacles` preset. The paper gives neither positions nor sizes; these
+/// sit on the straight-line path of the formation's centroid (heading 45°, level), 3 km and 8 km
+/// ahead (≈ 77 s and 205 s at 39 m/s), radius 30 m and 60 m, static.
+pub fn paper_obstacles() -> Vec<ObstacleSpec> {
+    let p = paper_positions();
+    let n = p.len() as f64;
+    let c: [f64; 3] = std::array::from_fn(|k| p.iter().map(|q| q[k]).sum::<f64>() / n);
+    let dir = [
+        std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+        0.0,
+    ];
+    let at = |s: f64| -> [f64; 3] { std::array::from_fn(|k| ((c[k] + s * dir[k]) * 10.0).round() / 10.0) };
+    vec![
+        ObstacleSpec {
+            center_m: at(3000.0),
+            radius_m: 30.0,
+            velocity_mps: [0.0; 3],
+        },
+        ObstacleSpec {
+            center_m: at(8000.0),
+            radius_m: 60.0,
+            velocity_mps: [0.0; 3],
+        },
+    ]
+}
+
+// ---------------------------------------------------------------------------------------------
+// Resolution and validation
+
+fn finite(key: &str, v: f64) -> std::result::Result<(), Invalid> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("must be a finite number, got {v}")))
+    }
+}
+
+fn positive(key: &str, v: f64) -> std::result::Result<(), Invalid> {
+    finite(key, v)?;
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("must be > 0, got {v}")))
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> std::result::Result<(), Invalid> {
+    finite(key, v)?;
+    if v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("must be ≥ 0, got {v}")))
+    }
+}
+
+impl RunConfig {
+    /// Expands presets into explicit lists and "from-offsets" into positions, so the resolved
+    /// configuration can be written out and read back to the same run.
+    pub fn resolve(mut self) -> std::result::Result<Self, Invalid> {
+        let f = &mut self.formation;
+        if let Some(s) = f.shape.take() {
+            if f.preset.is_some() || f.offsets_m.is_some() {
+                return Err(invalid(
+                    "formation.shape",
+                    "cannot be given together with formation.preset or formation.offsets_m; keep one",
+                ));
+            }
+            if s.count == 0 || s.count > 100_000 {
+                return Err(invalid(
+                    "formation.shape.count",
+                    format!("must be in 1 ..= 100000, got {}", s.count),
+                ));
+            }
+            if !(s.spacing_m.is_finite() && s.spacing_m > 0.0) {
+                return Err(invalid(
+                    "formation.shape.spacing_m",
+                    format!("must be > 0, got {}", s.spacing_m),
+                ));
+            }
+            f.offsets_m = Some(crate::model::formation::offsets(&s));
+        }
+        if let Some(t) = f.topology.take() {
+            if f.preset.is_some() || f.edges.is_some() {
+                return Err(invalid(
+                    "formation.topology",
+                    "cannot be given together with formation.preset or formation.edges; keep one",
+                ));
+            }
+            if !(t.weight.is_finite() && t.weight > 0.0) {
+                return Err(invalid(
+                    "formation.topology.weight",
+                    format!("must be > 0, got {}", t.weight),
+                ));
+            }
+            if t.k == 0 {
+                return Err(invalid("formation.topology.k", "must be ≥ 1"));
+            }
+            let offsets = f.offsets_m.as_ref().ok_or_else(|| {
+                invalid(
+                    "formation.topology",
+                    "needs the offsets: give formation.shape or formation.offsets_m",
+                )
+            })?;
+            f.edges = Some(crate::model::formation::edges(&t, offsets));
+        }
+        if let Some(p) = f.preset.take() {
+            for (given, key) in [
+                (f.offsets_m.is_some(), "formation.offsets_m"),
+                (f.positions_m.is_some(), "formation.positions_m"),
+                (f.edges.is_some(), "formation.edges"),
+            ] {
+                if given {
+                    return Err(invalid(
+                        key,
+                        "cannot be given together with formation.preset; remove one of them",
+                    ));
+                }
+            }
+            f.offsets_m = Some(paper_offsets());
+            f.positions_m = Some(Positions::List(paper_positions()));
+            f.edges = Some(paper_edges());
+            if p == Preset::PaperObstacles {
+                if !self.obstacles.is_empty() {
+                    return Err(invalid(
+                        "obstacles",
+                        "preset \"paper-obstacles\" places its own spheres; use preset \"paper\" to list your own",
+                    ));
+                }
+                self.obstacles = paper_obstacles();
+            }
+        }
+        let f = &mut self.formation;
+        let offsets = f.offsets_m.clone().ok_or_else(|| {
+            invalid(
+                "formation",
+                "give either preset = \"paper\" or offsets_m, positions_m and edges",
+            )
+        })?;
+        if f.edges.is_none() {
+            return Err(invalid(
+                "formation",
+                "edges is missing: list the communication edges { from, to, weight }",
+            ));
+        }
+        if matches!(f.positions_m, None | Some(Positions::FromOffsets)) {
+            let psi = f.initial_heading_deg.to_radians();
+            let r = f.reference_m;
+            let list = offsets.iter().map(|o| add3(r, rotate_offset(*o, psi))).collect();
+            f.positions_m = Some(Positions::List(list));
+        }
+        Ok(self)
+    }
+
+    /// Checks every value; the first problem found is returned with its key.
+    pub fn validate(&self) -> std::result::Result<(), Invalid> {
+        let r = &self.run;
+        positive("run.duration_s", r.duration_s)?;
+        positive("run.dt_s", r.dt_s)?;
+        let steps = r.duration_s / r.dt_s;
+        if (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
+            return Err(invalid(
+                "run.duration_s",
+                format!(
+                    "{} s is not a whole number of steps of {} s; make duration_s a multiple of dt_s",
+                    r.duration_s, r.dt_s
+                ),
+            ));
+        }
+        if steps.round() > MAX_STEPS as f64 {
+            return Err(invalid(
+                "run.duration_s",
+                format!("{steps:.0} steps is more than the limit of {MAX_STEPS}"),
+            ));
+        }
+        if r.rollouts == 0 {
+            return Err(invalid("run.rollouts", "must be ≥ 1"));
+        }
+
+        let f = &self.formation;
+        let offsets = f.offsets_m.as_deref().unwrap_or(&[]);
+        let Some(Positions::List(positions)) = &f.positions_m else {
+            return Err(invalid("formation.positions_m", "internal: not resolved"));
+        };
+        let n = positions.len();
+        if n == 0 {
+            return Err(invalid(
+                "formation.positions_m",
+                "the formation needs at least one UAV",
+            ));
+        }
+        if n > MAX_UAVS {
+            return Err(invalid(
+                "formation.positions_m",
+                format!("{n} UAVs is more than the limit of {MAX_UAVS}"),
+            ));
+        }
+        if offsets.len() != n {
+            return Err(invalid(
+                "formation.offsets_m",
+                format!(
+                    "{} offsets for {n} UAVs (positions_m): give one offset per UAV",
+                    offsets.len()
+                ),
+            ));
+        }
+        for (i, p) in positions.iter().enumerate() {
+            for v in p {
+                finite(&format!("formation.positions_m[{i}]"), *v)?;
+            }
+        }
+        for (i, o) in offsets.iter().enumerate() {
+            for v in o {
+                finite(&format!("formation.offsets_m[{i}]"), *v)?;
+            }
+        }
+        for i in 0..n {
+            for j in 0..i {
+                let d = norm3(sub3(offsets[i], offsets[j]));
+                if d < 1e-9 {
+                    return Err(invalid(
+                        format!("formation.offsets_m[{i}]"),
+                        format!(
+                            "UAV {} has the same offset as UAV {}; every UAV needs its own place",
+                            i + 1,
+                            j + 1
+                        ),
+                    ));
+                }
+            }
+        }
+        let edges = f.edges.as_deref().unwrap_or(&[]);
+        let mut seen = std::collections::HashSet::new();
+        for (e, edge) in edges.iter().enumerate() {
+            for (end, v) in [("from", edge.from), ("to", edge.to)] {
+                if v == 0 || v > n {
+                    return Err(invalid(
+                        format!("formation.edges[{e}].{end}"),
+                        format!("UAV {v} does not exist; UAVs are numbered 1..={n}"),
+                    ));
+                }
+            }
+            if edge.from == edge.to {
+                return Err(invalid(
+                    format!("formation.edges[{e}]"),
+                    format!("self-loop on UAV {}: a_ii must be 0", edge.to),
+                ));
+            }
+            non_negative(&format!("formation.edges[{e}].weight"), edge.weight)?;
+            if !seen.insert((edge.from, edge.to)) {
+                return Err(invalid(
+                    format!("formation.edges[{e}]"),
+                    format!(
+                        "edge {} → {} is listed twice; give each edge once",
+                        edge.from, edge.to
+                    ),
+                ));
+            }
+        }
+        positive("formation.initial_speed_mps", f.initial_speed_mps)?;
+        finite("formation.initial_heading_deg", f.initial_heading_deg)?;
+        finite("formation.initial_pitch_deg", f.initial_pitch_deg)?;
+        if f.initial_pitch_deg.abs() >= 90.0 {
+            return Err(invalid(
+                "formation.initial_pitch_deg",
+                "must be strictly between -90 and 90 degrees",
+            ));
+        }
+        for v in f.reference_m {
+            finite("formation.reference_m", v)?;
+        }
+        if !f.allow_disconnected {
+            let weighted: Vec<(usize, usize)> = edges
+                .iter()
+                .filter(|e| e.weight > 0.0)
+                .map(|e| (e.from - 1, e.to - 1))
+                .collect();
+            if !crate::model::topology::has_spanning_tree(n, &weighted) {
+                return Err(invalid(
+                    "formation.edges",
+                    "the communication graph has no directed spanning tree, so consensus cannot hold the formation; add edges, or set formation.allow_disconnected = true to run it anyway",
+                ));
+            }
+        }
+
+        let a = &self.iapf;
+        for (k, v) in [
+            ("iapf.d_min_m", a.d_min_m),
+            ("iapf.r1_m", a.r1_m),
+            ("iapf.r2_m", a.r2_m),
+            ("iapf.d_max_m", a.d_max_m),
+        ] {
+            non_negative(k, v)?;
+        }
+        if !(a.d_min_m < a.r1_m && a.r1_m < a.r2_m && a.r2_m < a.d_max_m) {
+            return Err(invalid(
+                "iapf",
+                format!(
+                    "need d_min_m < r1_m < r2_m < d_max_m, got {} < {} < {} < {}",
+                    a.d_min_m, a.r1_m, a.r2_m, a.d_max_m
+                ),
+            ));
+        }
+        positive("iapf.b", a.b)?;
+        positive("iapf.c", a.c)?;
+        match a.k {
+            KSpec::Value(k) => non_negative("iapf.k", k)?,
+            KSpec::Auto => {
+                for (e, edge) in edges.iter().enumerate() {
+                    let d = norm3(sub3(offsets[edge.to - 1], offsets[edge.from - 1]));
+                    if d <= a.d_min_m {
+                        return Err(invalid(
+                            format!("formation.edges[{e}]"),
+                            format!(
+                                "k = \"auto\": the desired length of edge {} → {} is {d:.3} m, not above d_min_m = {}; eq (11) has no balance there",
+                                edge.from, edge.to, a.d_min_m
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+
+        let o = &self.obstacle_field;
+        non_negative("obstacle_field.d_min_m", o.d_min_m)?;
+        positive("obstacle_field.d_max_m", o.d_max_m)?;
+        if o.d_min_m >= o.d_max_m {
+            return Err(invalid(
+                "obstacle_field",
+                format!("need d_min_m < d_max_m, got {} ≥ {}", o.d_min_m, o.d_max_m),
+            ));
+        }
+        positive("obstacle_field.b", o.b)?;
+        positive("obstacle_field.c", o.c)?;
+        for (i, ob) in self.obstacles.iter().enumerate() {
+            for v in ob.center_m.iter().chain(&ob.velocity_mps) {
+                finite(&format!("obstacles[{i}]"), *v)?;
+            }
+            non_negative(&format!("obstacles[{i}].radius_m"), ob.radius_m)?;
+        }
+
+        positive("consensus.gamma", self.consensus.gamma)?;
+
+        let u = &self.uav;
+        positive("uav.v_min_mps", u.v_min_mps)?;
+        positive("uav.v_max_mps", u.v_max_mps)?;
+        if u.v_min_mps > u.v_max_mps {
+            return Err(invalid(
+                "uav.v_min_mps",
+                format!("is above uav.v_max_mps ({} > {})", u.v_min_mps, u.v_max_mps),
+            ));
+        }
+        positive("uav.tau_s", u.tau_s)?;
+        positive("uav.a_t_max_mps2", u.a_t_max_mps2)?;
+        positive("uav.a_n_max_mps2", u.a_n_max_mps2)?;
+        positive("uav.theta_max_deg", u.theta_max_deg)?;
+        if u.theta_max_deg >= 90.0 {
+            return Err(invalid("uav.theta_max_deg", "must be below 90 degrees"));
+        }
+        positive("uav.v_sat_mps", u.v_sat_mps)?;
+        if u.tau_s < self.run.dt_s {
+            return Err(invalid(
+                "uav.tau_s",
+                format!(
+                    "autopilot lag {} s is shorter than the step run.dt_s = {} s; the explicit step is unstable there",
+                    u.tau_s, self.run.dt_s
+                ),
+            ));
+        }
+
+        positive("metrics.collision_distance_m", self.metrics.collision_distance_m)?;
+        non_negative("metrics.settle_s", self.metrics.settle_s)?;
+        let r = &self.randomize;
+        non_negative("randomize.initial_position_sigma_m", r.initial_position_sigma_m)?;
+        non_negative("randomize.initial_speed_sigma_mps", r.initial_speed_sigma_mps)?;
+        non_negative("randomize.initial_heading_sigma_deg", r.initial_heading_sigma_deg)?;
+        non_negative(
+            "randomize.neighbour_position_sigma_m",
+            r.neighbour_position_sigma_m,
+        )?;
+        non_negative(
+            "randomize.neighbour_velocity_sigma_mps",
+            r.neighbour_velocity_sigma_mps,
+        )?;
+        finite("randomize.link_loss_probability", r.link_loss_probability)?;
+        if !(0.0..=1.0).contains(&r.link_loss_probability) {
+            return Err(invalid(
+                "randomize.link_loss_probability",
+                format!("must be in [0, 1], got {}", r.link_loss_probability),
+            ));
+        }
+        non_negative("randomize.obstacle_center_sigma_m", r.obstacle_center_sigma_m)?;
+        non_negative(
+            "randomize.obstacle_velocity_sigma_mps",
+            r.obstacle_velocity_sigma_mps,
+        )?;
+        let ro = &r.random_obstacles;
+        non_negative("randomize.random_obstacles.radius_min_m", ro.radius_min_m)?;
+        non_negative("randomize.random_obstacles.along_min_m", ro.along_min_m)?;
+        non_negative(
+            "randomize.random_obstacles.corridor_radius_m",
+            ro.corridor_radius_m,
+        )?;
+        finite("randomize.random_obstacles.radius_max_m", ro.radius_max_m)?;
+        finite("randomize.random_obstacles.along_max_m", ro.along_max_m)?;
+        if ro.radius_max_m < ro.radius_min_m {
+            return Err(invalid(
+                "randomize.random_obstacles.radius_max_m",
+                format!(
+                    "must be ≥ radius_min_m = {}, got {}",
+                    ro.radius_min_m, ro.radius_max_m
+                ),
+            ));
+        }
+        if ro.along_max_m < ro.along_min_m {
+            return Err(invalid(
+                "randomize.random_obstacles.along_max_m",
+                format!(
+                    "must be ≥ along_min_m = {}, got {}",
+                    ro.along_min_m, ro.along_max_m
+                ),
+            ));
+        }
+        if self.output.trace_every_steps == 0 {
+            return Err(invalid("output.trace_every_steps", "must be ≥ 1"));
+        }
+        Ok(())
+    }
+
+    /// Number of steps of one rollout.
+    pub fn steps(&self) -> u64 {
+        (self.run.duration_s / self.run.dt_s).round() as u64
+    }
+
+    /// The resolved configuration as TOML (every default filled in).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a resolved configuration always serializes")
+    }
+}
+
+/// Rotates a formation-frame offset (forward, left, up) into the ground frame by heading ψ.
+pub fn rotate_offset(o: [f64; 3], psi: f64) -> [f64; 3] {
+    let (s, c) = psi.sin_cos();
+    [o[0] * c - o[1] * s, o[0] * s + o[1] * c, o[2]]
+}
+
+fn add3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn norm3(a: [f64; 3]) -> f64 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = "name = \"t\"\n[formation]\npreset = \"paper\"\n";
+
+    #[test]
+    fn paper_preset_resolves_and_round_trips() {
+        let cfg = parse(PAPER, "t.toml").unwrap();
+        assert_eq!(cfg.formation.edges.as_ref().unwrap().len(), 10);
+        let again = parse(&cfg.to_toml(), "resolved.toml").unwrap();
+        assert_eq!(cfg, again);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_a_suggestion_and_line() {
+        let e = parse(
+            "name = \"t\"\n[formation]\npreset = \"paper\"\n[iapf]\ndmin_m = 2.0\n",
+            "x.toml",
+        )
+        .unwrap_err();
+        assert_eq!(e.location.map(|l| l.0), Some(5), "{e}");
+        assert!(
+            e.message.contains("`dmin_m`") && e.message.contains("did you mean `d_min_m`"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn inconsistent_radii_point_at_the_section() {
+        let e = parse(&format!("{PAPER}[iapf]\nr1_m = 5.0\n"), "x.toml").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("iapf"));
+        assert!(e.message.contains("d_min_m < r1_m < r2_m < d_max_m"), "{e}");
+    }
+
+    #[test]
+    fn k_accepts_number_or_auto_only() {
+        assert_eq!(
+            parse(&format!("{PAPER}[iapf]\nk = \"auto\"\n"), "x")
+                .unwrap()
+                .iapf
+                .k,
+            KSpec::Auto
+        );
+        assert_eq!(
+            parse(&format!("{PAPER}[iapf]\nk = 0.01\n"), "x").unwrap().iapf.k,
+            KSpec::Value(0.01)
+        );
+        assert!(parse(&format!("{PAPER}[iapf]\nk = \"big\"\n"), "x").is_err());
+    }
+
+    #[test]
+    fn nearest_finds_typos_only() {
+        assert_eq!(nearest("gama", ["gamma", "beta"]), Some("gamma"));
+        assert_eq!(nearest("zzzzzzzz", ["gamma"]), None);
+    }
+
+    #[test]
+    fn paper_obstacles_lie_ahead_on_the_path() {
+        let o = paper_obstacles();
+        assert_eq!(o.len(), 2);
+        // 45° heading: the centres advance equally in x and y.
+        for s in &o {
+            assert!((s.center_m[0] - 1036.26 - (s.center_m[1] - 1032.16)).abs() < 0.2);
+        }
+    }
+}

@@ -1,0 +1,452 @@
+//! `[sweep]`: one run file expanded into sweep points (docs/sweeps.md).
+//!
+//! A key of `[sweep]` is a dotted path into the run file (`"consensus.gamma"`); its value is a
+//! list (a grid axis: every combination of the lists is a point) or a range `{ min, max }`,
+//! sampled `samples` times by `sample = "random"` or `"lhs"` (Latin hypercube). Points are
+//! numbered samples-outer, grid-inner (the last listed axis fastest). Each point's configuration
+//! is the run file with its values set, parsed and validated exactly like a run file; an error is
+//! reported at the sweep line that produced it. Sampling draws from Threefry stream `Sweep`
+//! (counter `[sample, dim << 1 | perm]`), so a sweep expands the same on every machine.
+
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+use crate::error::{Error, Result};
+use crate::model::config::{self, ConfigError, RunConfig};
+use crate::model::plan::Plan;
+use crate::model::rng::{Stream, stream_key, sweep_word, threefry2x32_20, uniform};
+
+/// Keys of `[sweep]` that are not dotted paths.
+pub const RESERVED: [&str; 2] = ["sample", "samples"];
+
+/// One sweep point: its index, its swept values and its plan.
+#[derive(Clone, Debug)]
+pub struct Point {
+    /// Index (0-based), the `point` column.
+    pub index: u32,
+    /// (dotted path, value) of every swept key, in the order of [`Study::keys`].
+    pub values: Vec<(String, toml::Value)>,
+    /// The point's plan.
+    pub plan: Plan,
+}
+
+/// A run file with its sweep expanded.
+#[derive(Clone, Debug)]
+pub struct Study {
+    /// The swept dotted paths, as written.
+    pub keys: Vec<String>,
+    /// The points (one, with no values, without `[sweep]`).
+    pub points: Vec<Point>,
+    /// SHA-256 over every point's configuration: what `--resume` and shards check.
+    pub hash: String,
+}
+
+impl Study {
+    /// Total rollouts over all points.
+    pub fn rollouts(&self) -> u64 {
+        self.points.iter().map(|p| u64::from(p.plan.rollouts())).sum()
+    }
+
+    /// Total agent-steps over all points.
+    pub fn agent_steps(&self) -> f64 {
+        self.points.iter().map(|p| p.plan.agent_steps()).sum()
+    }
+}
+
+/// Overrides from the command line, applied to every point before validation.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Overrides {
+    /// `--rollouts`.
+    pub rollouts: Option<u32>,
+    /// `--seed`.
+    pub seed: Option<u64>,
+}
+
+/// Loads and expands a run file.
+pub fn load(path: &Path, o: Overrides) -> Result<Study> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::ReadConfig {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(parse(&text, &path.display().to_string(), o)?)
+}
+
+fn line_of(text: &str, needle: &str) -> Option<(usize, usize)> {
+    // The sweep key as written (quoted), after the [sweep] header.
+    let start = text.find("[sweep]").unwrap_or(0);
+    let at = text[start..].find(needle).map(|i| i + start)?;
+    let line = text[..at].matches('\n').count() + 1;
+    let col = at - text[..at].rfind('\n').map_or(0, |i| i + 1) + 1;
+    Some((line, col))
+}
+
+/// Dotted paths of every leaf of a TOML table (arrays are leaves).
+fn leaves(t: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    for (k, v) in t {
+        let p = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => leaves(sub, &p, out),
+            _ => out.push(p),
+        }
+    }
+}
+
+fn set_path(t: &mut toml::Table, path: &str, v: toml::Value) {
+    let mut parts: Vec<&str> = path.split('.').collect();
+    let last = parts.pop().expect("non-empty path");
+    let mut cur = t;
+    for p in parts {
+        cur = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .expect("checked to be a table path");
+    }
+    cur.insert(last.to_string(), v);
+}
+
+enum Axis {
+    List(Vec<toml::Value>),
+    Range { min: f64, max: f64, integer: bool },
+}
+
+/// Parses and expands run-file text.
+pub fn parse(text: &str, file: &str, o: Overrides) -> std::result::Result<Study, ConfigError> {
+    let mut base = config::parse(text, file)?;
+    apply(&mut base, o);
+    let Some(sweep) = base.sweep.take() else {
+        let plan = Plan::new(base);
+        let hash = plan.config_hash.clone();
+        return Ok(Study {
+            keys: Vec::new(),
+            points: vec![Point {
+                index: 0,
+                values: Vec::new(),
+                plan,
+            }],
+            hash,
+        });
+    };
+    let err = |key: &str, message: String| ConfigError {
+        file: file.to_string(),
+        location: line_of(text, &format!("\"{key}\"")).or_else(|| line_of(text, key)),
+        key: Some(format!("sweep.\"{key}\"")),
+        message,
+    };
+    // The schema: every path of a fully written configuration.
+    // Keys written in the file count too: generated sections (formation.shape, .topology) are
+    // consumed by resolution and so absent from the resolved configuration.
+    let schema: toml::Table = toml::Table::try_from(&base).expect("a config serializes");
+    let mut raw: toml::Table = toml::from_str(text).expect("parsed above");
+    raw.remove("sweep");
+    let mut paths = Vec::new();
+    leaves(&schema, "", &mut paths);
+    leaves(&raw, "", &mut paths);
+    paths.sort();
+    paths.dedup();
+
+    let mut sample: Option<String> = None;
+    let mut samples: Option<u32> = None;
+    let mut axes: Vec<(String, Axis)> = Vec::new();
+    for (key, v) in &sweep {
+        match key.as_str() {
+            "sample" => match v.as_str() {
+                Some(s @ ("random" | "lhs")) => sample = Some(s.to_string()),
+                _ => return Err(err(key, "must be \"random\" or \"lhs\"".into())),
+            },
+            "samples" => match v.as_integer() {
+                Some(n) if n >= 1 && n <= i64::from(u32::MAX) => samples = Some(n as u32),
+                _ => return Err(err(key, "must be a whole number ≥ 1".into())),
+            },
+            _ => {
+                if !paths.iter().any(|p| p == key) {
+                    let hint = config::nearest(key, paths.iter().map(String::as_str))
+                        .map(|n| format!("; did you mean \"{n}\"?"))
+                        .unwrap_or_default();
+                    let what = if paths.iter().any(|p| p.starts_with(&format!("{key}."))) {
+                        "names a section, not a value; sweep one of its keys".to_string()
+                    } else {
+                        format!("unknown dotted path{hint}")
+                    };
+                    return Err(err(key, what));
+                }
+                if key == "name" || key.starts_with("formation.edges") || key.starts_with("obstacles") {
+                    return Err(err(
+                        key,
+                        "cannot be swept (lists of tables and the name are not sweep keys)".into(),
+                    ));
+                }
+                let current = lookup(&schema, key).or_else(|| lookup(&raw, key));
+                let axis = match v {
+                    toml::Value::Array(list) => {
+                        if list.is_empty() {
+                            return Err(err(key, "empty list: give at least one value".into()));
+                        }
+                        Axis::List(list.clone())
+                    }
+                    toml::Value::Table(t) => {
+                        let num = |name: &str| -> std::result::Result<f64, ConfigError> {
+                            match t.get(name) {
+                                Some(toml::Value::Float(x)) => Ok(*x),
+                                Some(toml::Value::Integer(x)) => Ok(*x as f64),
+                                Some(_) => Err(err(key, format!("range {name} must be a number"))),
+                                None => Err(err(
+                                    key,
+                                    format!("range needs {name} (write {{ min = …, max = … }})"),
+                                )),
+                            }
+                        };
+                        if let Some(extra) = t.keys().find(|k| *k != "min" && *k != "max") {
+                            return Err(err(
+                                key,
+                                format!("unknown range key {extra:?}: a range is {{ min = …, max = … }}"),
+                            ));
+                        }
+                        let (min, max) = (num("min")?, num("max")?);
+                        if !(min.is_finite() && max.is_finite()) || min > max {
+                            return Err(err(key, format!("range min {min} > max {max}: swap them")));
+                        }
+                        match current {
+                            Some(toml::Value::Float(_)) | Some(toml::Value::Integer(_)) => {}
+                            _ => return Err(err(key, "a range needs a numeric key".into())),
+                        }
+                        Axis::Range {
+                            min,
+                            max,
+                            integer: matches!(current, Some(toml::Value::Integer(_))),
+                        }
+                    }
+                    _ => {
+                        return Err(err(
+                            key,
+                            "must be a list of values [a, b, …] or a range { min = …, max = … }".into(),
+                        ));
+                    }
+                };
+                axes.push((key.clone(), axis));
+            }
+        }
+    }
+    let has_range = axes.iter().any(|(_, a)| matches!(a, Axis::Range { .. }));
+    let n_samples = match (sample.as_deref(), samples, has_range) {
+        (Some(_), Some(n), true) => n,
+        (None, None, false) => 1,
+        (_, _, true) if sample.is_none() || samples.is_none() => {
+            let k = &axes
+                .iter()
+                .find(|(_, a)| matches!(a, Axis::Range { .. }))
+                .expect("has range")
+                .0;
+            return Err(err(
+                k,
+                "a range needs sample = \"random\" or \"lhs\" and samples = N in [sweep]".into(),
+            ));
+        }
+        _ => {
+            let k = if sample.is_some() { "sample" } else { "samples" };
+            return Err(err(
+                k,
+                "sample/samples need at least one range { min, max } to sample".into(),
+            ));
+        }
+    };
+    if axes.is_empty() {
+        return Err(err("sweep", "[sweep] names no key to sweep".into()));
+    }
+
+    // Sampled values: [sample][range dimension].
+    let seed = base.run.seed;
+    let key = stream_key(seed, 0, Stream::Sweep);
+    let ranges: Vec<(usize, f64, f64, bool)> = axes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, a))| match a {
+            Axis::Range { min, max, integer } => Some((i, *min, *max, *integer)),
+            Axis::List(_) => None,
+        })
+        .collect();
+    let mut sampled = vec![vec![0.0f64; ranges.len()]; n_samples as usize];
+    for (d, &(_, min, max, _)) in ranges.iter().enumerate() {
+        let u = |s: u32, perm: bool| uniform(threefry2x32_20([s, sweep_word(d as u32, perm)], key)[0]);
+        if sample.as_deref() == Some("lhs") {
+            let mut order: Vec<u32> = (0..n_samples).collect();
+            order.sort_by_key(|&s| (threefry2x32_20([s, sweep_word(d as u32, true)], key)[1], s));
+            for (stratum, &s) in order.iter().enumerate() {
+                sampled[s as usize][d] =
+                    min + (max - min) * (stratum as f64 + u(s, false)) / f64::from(n_samples);
+            }
+        } else {
+            for s in 0..n_samples {
+                sampled[s as usize][d] = min + (max - min) * u(s, false);
+            }
+        }
+    }
+
+    let lists: Vec<(usize, &Vec<toml::Value>)> = axes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, (_, a))| match a {
+            Axis::List(l) => Some((i, l)),
+            Axis::Range { .. } => None,
+        })
+        .collect();
+    let grid: usize = lists.iter().map(|(_, l)| l.len()).product();
+    let total = u64::from(n_samples) * grid as u64;
+    if total > u64::from(u32::MAX) {
+        return Err(err(&axes[0].0, format!("{total} points: more than 2^32")));
+    }
+    let mut points = Vec::with_capacity(total as usize);
+    let mut hasher = Sha256::new();
+    for s in 0..n_samples as usize {
+        for g in 0..grid {
+            let mut values: Vec<Option<toml::Value>> = vec![None; axes.len()];
+            let mut rem = g;
+            for (i, l) in lists.iter().rev() {
+                values[*i] = Some(l[rem % l.len()].clone());
+                rem /= l.len();
+            }
+            for (d, &(i, _, _, integer)) in ranges.iter().enumerate() {
+                let x = sampled[s][d];
+                values[i] = Some(if integer {
+                    toml::Value::Integer(x.round() as i64)
+                } else {
+                    toml::Value::Float(x)
+                });
+            }
+            let values: Vec<(String, toml::Value)> = axes
+                .iter()
+                .zip(values)
+                .map(|((k, _), v)| (k.clone(), v.expect("every axis set")))
+                .collect();
+            let mut t = raw.clone();
+            for (k, v) in &values {
+                set_path(&mut t, k, v.clone());
+            }
+            let index = points.len() as u32;
+            let described: Vec<String> = values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            let point_text = toml::to_string(&t).expect("a table serializes");
+            let mut cfg = config::parse(&point_text, file).map_err(|e| {
+                let blame = e
+                    .key
+                    .as_deref()
+                    .and_then(|k| values.iter().find(|(sk, _)| k.starts_with(sk.as_str())))
+                    .map_or(axes[0].0.as_str(), |(k, _)| k.as_str());
+                err(
+                    blame,
+                    format!(
+                        "point {index} ({}): {}{}",
+                        described.join(", "),
+                        e.key.map(|k| format!("{k}: ")).unwrap_or_default(),
+                        e.message
+                    ),
+                )
+            })?;
+            apply(&mut cfg, o);
+            let plan = Plan::new(cfg);
+            hasher.update(plan.config_hash.as_bytes());
+            points.push(Point { index, values, plan });
+        }
+    }
+    for k in &axes {
+        hasher.update(k.0.as_bytes());
+    }
+    Ok(Study {
+        keys: axes.into_iter().map(|(k, _)| k).collect(),
+        points,
+        hash: format!("{:x}", hasher.finalize()),
+    })
+}
+
+fn apply(cfg: &mut RunConfig, o: Overrides) {
+    if let Some(r) = o.rollouts {
+        cfg.run.rollouts = r;
+    }
+    if let Some(s) = o.seed {
+        cfg.run.seed = s;
+    }
+}
+
+fn lookup<'a>(t: &'a toml::Table, path: &str) -> Option<&'a toml::Value> {
+    let mut parts = path.split('.');
+    let mut cur = t.get(parts.next()?)?;
+    for p in parts {
+        cur = cur.as_table()?.get(p)?;
+    }
+    Some(cur)
+}
+
+/// A sweep value as text for tables and the manifest (strings unquoted).
+pub fn show(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = "name = \"t\"\n[run]\nduration_s = 1.0\n[formation]\npreset = \"paper\"\n";
+
+    fn study(sweep: &str) -> Study {
+        parse(&format!("{BASE}[sweep]\n{sweep}"), "t.toml", Overrides::default())
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn lhs_puts_one_sample_in_every_stratum_of_every_range() {
+        let s = study(
+            "sample = \"lhs\"\nsamples = 10\n\"obstacle_field.c\" = { min = 10.0, max = 20.0 }\n\"consensus.gamma\" = { min = 1.0, max = 3.0 }\n",
+        );
+        assert_eq!(s.points.len(), 10);
+        for (k, (lo, hi)) in [(0, (10.0, 20.0)), (1, (1.0, 3.0))] {
+            let mut strata: Vec<usize> = s
+                .points
+                .iter()
+                .map(|p| {
+                    let x = p.values[k].1.as_float().unwrap();
+                    assert!((lo..hi).contains(&x));
+                    ((x - lo) / (hi - lo) * 10.0) as usize
+                })
+                .collect();
+            strata.sort();
+            assert_eq!(strata, (0..10).collect::<Vec<_>>(), "range {k}");
+        }
+        // The values reach the point's configuration.
+        assert_eq!(
+            s.points[3].plan.config.obstacle_field.c,
+            s.points[3].values[0].1.as_float().unwrap()
+        );
+    }
+
+    #[test]
+    fn grids_multiply_samples_and_expansion_is_reproducible() {
+        let text = "sample = \"random\"\nsamples = 3\n\"consensus.gamma\" = { min = 1.0, max = 3.0 }\n\"obstacle_field.aux\" = [true, false]\n";
+        let (a, b) = (study(text), study(text));
+        assert_eq!(a.points.len(), 6);
+        assert_eq!(a.hash, b.hash);
+        let va: Vec<_> = a.points.iter().map(|p| p.values.clone()).collect();
+        let vb: Vec<_> = b.points.iter().map(|p| p.values.clone()).collect();
+        assert_eq!(va, vb);
+        // Samples outer, grid inner: points 0 and 1 share the sampled gamma.
+        assert_eq!(va[0][0], va[1][0]);
+        assert_ne!(va[0][0], va[2][0]);
+        assert!(!a.points[1].plan.config.obstacle_field.aux);
+        // Another seed draws other samples.
+        let c = parse(
+            &format!("{BASE}[sweep]\n{text}"),
+            "t.toml",
+            Overrides {
+                rollouts: None,
+                seed: Some(7),
+            },
+        )
+        .unwrap();
+        assert_ne!(c.points[0].values, a.points[0].values);
+    }
+}

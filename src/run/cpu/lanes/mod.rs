@@ -1,0 +1,484 @@
+//! The vectorized CPU path: rollouts in groups of [`L`], one lane each, state as structure of
+//! arrays ([`step::LaneState`]), the five stages of [`crate::model::step`] written lane-wise so that
+//! the compiler turns them into SIMD instructions, rayon over groups. `docs/performance.md`
+//! explains the layout and its figures.
+//!
+//! A lane only ever reads its own lane, so a rollout's numbers depend on (seed, point, rollout)
+//! alone, never on which rollouts share its group (a short group repeats its last rollout in
+//! the spare lanes and drops their results). On x86-64 the group loop is compiled twice, for the
+//! baseline and for AVX2 + FMA, and picked at run time; Rust never fuses a multiply and an add
+//! on its own, so both give the same bits.
+//!
+//! It is equivalent to the plain step within a stated tolerance, not bit for bit: exp and
+//! expm1 are polynomials here ([`wide::Fast`]) and the orders (32) skip the trigonometry
+//! ([`step`]); a test in `tests/fmc/model.rs` holds the tolerance on random states.
+
+pub mod metrics;
+pub mod step;
+pub mod wide;
+
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use self::metrics::LaneAcc;
+use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, Scratch};
+use self::wide::{Fast, L, V3, W};
+use super::{BACKEND, finish, sample, to_precision};
+use crate::data::records::{RolloutResult, Status, Trace};
+use crate::model::plan::{Model, Plan, RolloutEnv};
+use crate::model::step::metrics::{PairMethod, RolloutAcc};
+use crate::model::step::{Real, UavState};
+
+/// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
+/// metrics of large formations through the same uniform grid (the lane path per lane, above
+/// [`metrics::GRID_ABOVE_UAVS_F32`]); the lane path's lead shrinks with n as the grid's share of
+/// a step grows. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 32 --steps 100`,
+/// 2026-12-15, one session, f32): lanes/plain 1.48× at 1000, 1.16× at 2000, 1.05× at 3000.
+pub const MAX_UAVS_F32: usize = 2048;
+/// The same for f64: lanes/plain 1.27× at 1000, 1.12× at 1500, 1.04× at 2000 (same command,
+/// `--precision f64`).
+pub const MAX_UAVS_F64: usize = 2048;
+
+/// The largest formation the lane path runs by default at `precision`.
+pub fn max_uavs(precision: crate::model::step::Precision) -> usize {
+    match precision {
+        crate::model::step::Precision::F32 => MAX_UAVS_F32,
+        crate::model::step::Precision::F64 => MAX_UAVS_F64,
+    }
+}
+
+/// Runs rollouts `range` of sweep point `point` in groups of `L`, in parallel.
+pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
+    let model = plan.model::<R>();
+    let starts: Vec<u32> = range.clone().step_by(L).collect();
+    starts
+        .into_par_iter()
+        .flat_map_iter(|s| {
+            run_group_dispatch(
+                plan,
+                &model,
+                point,
+                s..(s + L as u32).min(range.end),
+                metrics::pair_method::<R>(plan.n),
+            )
+        })
+        .collect()
+}
+
+fn run_group_dispatch<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            #[allow(unsafe_code)]
+            // SAFETY: the CPU has just been checked to support AVX2 and FMA, the only
+            // requirement of calling a function compiled with those target features.
+            return unsafe { run_group_avx2(plan, m, point, r, pairs) };
+        }
+    }
+    run_group(plan, m, point, r, pairs)
+}
+
+/// [`run_group`] compiled for AVX2 + FMA (its callees are `#[inline(always)]`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn run_group_avx2<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
+    run_group(plan, m, point, r, pairs)
+}
+
+/// Runs up to `L` rollouts to the horizon, one per lane (the lane twin of
+/// [`crate::run::cpu::simulate`]), the all-pairs metrics by `pairs`.
+#[inline(always)]
+pub fn run_group<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
+    let count = r.len();
+    assert!((1..=L).contains(&count), "a group holds 1..={L} rollouts");
+    let rollouts: [u32; L] = std::array::from_fn(|l| r.start + l.min(count - 1) as u32);
+    let n = plan.n;
+    let dt = plan.config.run.dt_s;
+    let states: [Vec<_>; L] =
+        std::array::from_fn(|l| to_precision::<R>(&plan.initial_states(point, rollouts[l])));
+    let mut s = LaneState::pack(&states);
+    let envs: [_; L] = std::array::from_fn(|l| plan.rollout_env::<R>(point, rollouts[l]));
+    let mut env = lane_env(&envs);
+    let dv = Derived::new(&m.params);
+    let mut scratch = Scratch::new(m);
+    let mut effort = vec![W::zero(); n];
+    let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);
+    acc.active = std::array::from_fn(|l| l < count);
+    let out = &plan.config.output;
+    let every = u64::from(out.trace_every_steps);
+    let mut traces: [Option<Trace>; L] =
+        std::array::from_fn(|l| (l < count && rollouts[l] < out.trace_rollouts).then(Trace::default));
+    let traced = traces.iter().any(Option::is_some);
+    // A lane that goes non-finite keeps its accumulators as they were (the plain path stops there).
+    let mut ended: [Option<(RolloutAcc<R>, u64)>; L] = std::array::from_fn(|_| None);
+    let sample_all = |traces: &mut [Option<Trace>; L],
+                      ended: &[Option<(RolloutAcc<R>, u64)>; L],
+                      acc: &LaneAcc<R>,
+                      s: &LaneState<R>,
+                      t: f64| {
+        for l in 0..L {
+            if let Some(tr) = traces[l].as_mut()
+                && ended[l].is_none()
+            {
+                sample(
+                    tr,
+                    plan,
+                    point,
+                    rollouts[l],
+                    t,
+                    &s.lane(l),
+                    acc.fe_last.0[l].f64(),
+                );
+            }
+        }
+    };
+
+    env.move_obstacles(R::zero());
+    metrics::observe(
+        &mut acc,
+        &m.params,
+        &m.graph,
+        &env.obstacles,
+        &plan.windows,
+        0,
+        &s,
+        &effort,
+    );
+    if traced {
+        sample_all(&mut traces, &ended, &acc, &s, 0.0);
+    }
+    let mut live = count;
+    for k in 1..=plan.steps {
+        step::step(m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
+        let ok = s.finite_after_step();
+        if (0..count).any(|l| !ok.get(l)) {
+            for l in 0..count {
+                if !ok.get(l) && ended[l].is_none() {
+                    ended[l] = Some((acc.lane(l), k - 1));
+                    acc.active[l] = false;
+                    live -= 1;
+                }
+            }
+            if live == 0 {
+                break;
+            }
+        }
+        let t = k as f64 * dt;
+        env.move_obstacles(R::of(t));
+        metrics::observe(
+            &mut acc,
+            &m.params,
+            &m.graph,
+            &env.obstacles,
+            &plan.windows,
+            k,
+            &s,
+            &effort,
+        );
+        if traced && k % every == 0 {
+            sample_all(&mut traces, &ended, &acc, &s, t);
+        }
+    }
+    let mut out = Vec::with_capacity(count);
+    for l in 0..count {
+        let trace = traces[l].take();
+        let (lane_acc, status, completed) = match ended[l].take() {
+            Some((a, done)) => (a, Status::Nonfinite, done),
+            None => (acc.lane(l), Status::Ok, plan.steps),
+        };
+        out.push(finish(
+            plan,
+            point,
+            rollouts[l],
+            R::NAME,
+            BACKEND,
+            status,
+            completed,
+            &lane_acc,
+            trace,
+        ));
+    }
+    out
+}
+
+/// One step (k − 1 → k) of up to `L` rollouts from the given states, for tests and `fmc
+/// verify`-style comparisons against [`crate::run::cpu::step`]: each lane's new states and
+/// each UAV's ‖a‖. The obstacles are placed at t = (k − 1)·dt, as the run loop places them.
+pub fn step_states<R: Fast>(
+    m: &Model<R>,
+    envs: &[RolloutEnv<R>],
+    k: u64,
+    dt: f64,
+    states: &[Vec<UavState<R>>],
+) -> Vec<(Vec<UavState<R>>, Vec<R>)> {
+    let count = states.len();
+    assert!(
+        (1..=L).contains(&count) && envs.len() == count,
+        "1..={L} lanes, one env each"
+    );
+    let lanes: [Vec<UavState<R>>; L] = std::array::from_fn(|l| states[l.min(count - 1)].clone());
+    let mut s = LaneState::pack(&lanes);
+    let mut env = lane_env(&std::array::from_fn(|l| envs[l.min(count - 1)].clone()));
+    env.move_obstacles(R::of((k - 1) as f64 * dt));
+    let n = states[0].len();
+    let mut scratch = Scratch::new(m);
+    let mut effort = vec![W::zero(); n];
+    step::step(
+        m,
+        &Derived::new(&m.params),
+        &env,
+        k,
+        &mut s,
+        &mut scratch,
+        &mut effort,
+    );
+    (0..count)
+        .map(|l| (s.lane(l), effort.iter().map(|w| w.0[l]).collect()))
+        .collect()
+}
+
+/// The lane layout of `L` rollouts' obstacles and links.
+fn lane_env<R: Real>(envs: &[RolloutEnv<R>; L]) -> LaneEnv<R> {
+    let lane3 = |f: &dyn Fn(usize) -> [R; 3]| -> V3<R> {
+        std::array::from_fn(|c| W(std::array::from_fn(|l| f(l)[c])))
+    };
+    LaneEnv {
+        obstacles: (0..envs[0].obstacles.len())
+            .map(|k| LaneObstacle {
+                center: lane3(&|l| envs[l].obstacles[k].center),
+                now: [W::zero(); 3],
+                radius: W(std::array::from_fn(|l| envs[l].obstacles[k].radius)),
+                vel: lane3(&|l| envs[l].obstacles[k].vel),
+            })
+            .collect(),
+        links: std::array::from_fn(|l| envs[l].link),
+        link_active: envs.iter().any(|e| e.link.active),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::cpu;
+
+    fn plan(extra: &str) -> Plan {
+        plan_sigma(0.5, extra)
+    }
+
+    fn plan_sigma(sigma: f64, extra: &str) -> Plan {
+        Plan::new(
+            crate::model::config::parse(
+                &format!(
+                    "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 40\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = {sigma:e}\n{extra}"
+                ),
+                "t.toml",
+            )
+            .unwrap_or_else(|e| panic!("{e}")),
+        )
+    }
+
+    /// Records as text: NaN fields (a max over an empty window) compare equal that way.
+    fn text(r: &[RolloutResult]) -> Vec<String> {
+        r.iter().map(|x| format!("{x:?}")).collect()
+    }
+
+    #[test]
+    fn a_rollout_does_not_depend_on_the_rollouts_beside_it() {
+        let p = plan("neighbour_position_sigma_m = 0.2\nlink_loss_probability = 0.1\n");
+        let m = p.model::<f32>();
+        let all = run_typed::<f32>(&p, 0, 0..40);
+        assert_eq!(all.len(), 40);
+        for r in [0u32, 7, 16, 31, 39] {
+            let alone = run_group_dispatch(&p, &m, 0, r..r + 1, PairMethod::Direct);
+            assert_eq!(
+                text(&alone),
+                text(&all[r as usize..r as usize + 1]),
+                "rollout {r}"
+            );
+        }
+        // A group starting elsewhere: rollouts 3..19 against the same rollouts of the big run.
+        let shifted = run_typed::<f32>(&p, 0, 3..19);
+        assert_eq!(text(&shifted), text(&all[3..19]));
+    }
+
+    #[test]
+    fn the_avx2_build_gives_the_bits_of_the_baseline_build() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+                println!("SKIPPED: this CPU has no AVX2/FMA, so there is only the baseline build to run");
+                return;
+            }
+            let p = plan(
+                "[randomize.random_obstacles]\ncount = 2\nalong_min_m = 10.0\nalong_max_m = 30.0\ncorridor_radius_m = 5.0\n",
+            );
+            for (a, b) in [
+                (
+                    text(&run_group(
+                        &p,
+                        &p.model::<f32>(),
+                        0,
+                        0..L as u32,
+                        PairMethod::Direct,
+                    )),
+                    #[allow(unsafe_code)]
+                    // SAFETY: AVX2 and FMA were detected above.
+                    text(&unsafe {
+                        run_group_avx2(&p, &p.model::<f32>(), 0, 0..L as u32, PairMethod::Direct)
+                    }),
+                ),
+                (
+                    text(&run_group(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid)),
+                    #[allow(unsafe_code)]
+                    // SAFETY: as above.
+                    text(&unsafe { run_group_avx2(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid) }),
+                ),
+            ] {
+                assert_eq!(a, b);
+            }
+        }
+    }
+
+    #[test]
+    fn the_grid_gives_the_lane_wise_pairs_records_bit_for_bit() {
+        // 40 UAVs 2 m apart with 1 m of jitter: pairs cross the collision distance and d_min both
+        // ways. Every record (separations, per-UAV minima, events) is the same whether the
+        // all-pairs metrics go lane-wise or per lane by grid, in a full group and in a short one
+        // (whose spare lanes the grid skips), in both precisions.
+        let p = Plan::new(
+            crate::model::config::parse(
+                "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 20\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 40, spacing_m = 2.0 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 1.0\n",
+                "t.toml",
+            )
+            .unwrap_or_else(|e| panic!("{e}")),
+        );
+        let mut events = 0;
+        for r in [0..L as u32, 16..20] {
+            let m = p.model::<f32>();
+            let direct = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Direct);
+            let grid = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Grid);
+            assert_eq!(text(&direct), text(&grid), "f32, rollouts {r:?}");
+            events += direct
+                .iter()
+                .map(|x| x.rollout.collisions + x.rollout.safety_violations)
+                .sum::<u32>();
+            let m = p.model::<f64>();
+            let direct = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Direct);
+            let grid = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Grid);
+            assert_eq!(text(&direct), text(&grid), "f64, rollouts {r:?}");
+        }
+        assert!(events > 20, "only {events} pair events to compare");
+        assert_eq!(metrics::pair_method::<f32>(450), PairMethod::Direct);
+        assert_eq!(metrics::pair_method::<f32>(451), PairMethod::Grid);
+        assert_eq!(metrics::pair_method::<f64>(251), PairMethod::Grid);
+    }
+
+    #[test]
+    fn sharing_a_pairs_geometry_between_its_two_edges_changes_no_number() {
+        // Without a link model the step computes d, u and g once per pair of UAVs; per edge, as
+        // with a link model, it must give the same states and efforts (== compares −0 and 0
+        // equal, the one difference the negated unit vector can make). The paper's graph is
+        // all pairs; a tree's edges run one way.
+        for extra in [
+            "",
+            "[formation]\nshape = { kind = \"wedge\", count = 9 }\ntopology = { kind = \"tree\" }\n",
+        ] {
+            let text = format!(
+                "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 16\n{}[randomize]\ninitial_position_sigma_m = 2.0\n",
+                if extra.is_empty() {
+                    "[formation]\npreset = \"paper-obstacles\"\n"
+                } else {
+                    extra
+                }
+            );
+            let p = Plan::new(crate::model::config::parse(&text, "t.toml").unwrap_or_else(|e| panic!("{e}")));
+            let m = p.model::<f32>();
+            let table = step::PairTable::new(&m.graph);
+            assert!(table.pairs.len() <= m.graph.src.len());
+            let states: [Vec<UavState<f32>>; L] =
+                std::array::from_fn(|l| to_precision::<f32>(&p.initial_states(0, l as u32)));
+            let mut env = lane_env(&std::array::from_fn(|l| p.rollout_env::<f32>(0, l as u32)));
+            assert!(!env.link_active);
+            env.move_obstacles(0.0);
+            let dv = Derived::new(&m.params);
+            let mut out = Vec::new();
+            for share in [true, false] {
+                let mut s = LaneState::pack(&states);
+                let mut scratch = Scratch::new(&m);
+                scratch.share_pairs = share;
+                let mut effort = vec![W::zero(); p.n];
+                for k in 1..=20 {
+                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
+                }
+                out.push((s, effort));
+            }
+            assert_eq!(out[0].0.pos, out[1].0.pos, "{extra}");
+            assert_eq!(out[0].0.vel, out[1].0.vel, "{extra}");
+            assert_eq!(out[0].1, out[1].1, "{extra}");
+        }
+    }
+
+    #[test]
+    fn a_lane_that_goes_non_finite_stops_there_and_leaves_the_others_alone() {
+        // Positions of order 1e38 m overflow f32 distances: some rollouts turn NaN in step 1.
+        let p = plan_sigma(1.5e38, "");
+        let m = p.model::<f32>();
+        let all = run_typed::<f32>(&p, 0, 0..L as u32);
+        let bad: Vec<usize> = (0..L)
+            .filter(|&r| all[r].rollout.status == Status::Nonfinite)
+            .collect();
+        assert!(
+            !bad.is_empty() && bad.len() < L,
+            "need both kinds in one group: {bad:?}"
+        );
+        for r in 0..L {
+            // Each rollout alone in a group (its spare lanes copies of it) gives the same record:
+            // a NaN lane does not leak into its neighbours.
+            let alone = run_group_dispatch(&p, &m, 0, r as u32..r as u32 + 1, PairMethod::Direct);
+            assert_eq!(text(&alone), text(&all[r..r + 1]), "rollout {r}");
+            // And a rollout is non-finite exactly when its state after step 1 is.
+            let s0 = to_precision::<f32>(&p.initial_states(0, r as u32));
+            let env = p.rollout_env::<f32>(0, r as u32);
+            let (s1, _) = &step_states(&m, &[env], 1, p.config.run.dt_s, &[s0])[0];
+            let finite = s1
+                .iter()
+                .all(|u| u.pos.iter().chain(&u.vel).all(|x| x.is_finite()));
+            assert_eq!(finite, !bad.contains(&r), "rollout {r}");
+            if !finite {
+                assert_eq!(all[r].rollout.steps_completed, 0);
+            }
+        }
+        // Where floats overflow the two kernels need not agree on which rollouts survive (they
+        // round differently); printed for information.
+        let plain = cpu::run_batch_with(
+            &p,
+            crate::model::step::Precision::F32,
+            crate::run::cpu::CpuKernel::Plain,
+            0,
+            0..L as u32,
+        );
+        let same = (0..L)
+            .filter(|&r| plain[r].rollout.status == all[r].rollout.status)
+            .count();
+        println!("overflowing states: lanes and plain agree on the status of {same} of {L} rollouts");
+    }
+}

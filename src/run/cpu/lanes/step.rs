@@ -1,0 +1,617 @@
+//! Stages 0-4 of [`crate::model::step`] for a group of `L` rollouts at once, lanes = rollouts,
+//! structure of arrays. The same formulas in the same order as the plain step; what differs:
+//! `exp`/`expm1` are [`super::wide::Fast`]'s polynomials (e^x for x ≤ 0 where that is all that is
+//! used), g takes one exponential instead of two
+//! (see [`g`]), divisions by constants are multiplications by their reciprocals, and the orders
+//! (32) are computed without atan2/sin/cos (the clamped pitch and heading written as ratios of
+//! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
+
+use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
+use crate::model::config::ActiveSet;
+use crate::model::plan::Model;
+use crate::model::step::fuse::NSB_EPS;
+use crate::model::step::link::{Link, receive};
+use crate::model::step::{Params, Real, UavState};
+
+/// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
+#[derive(Clone, Copy, Debug)]
+pub struct LaneObstacle<R> {
+    /// Centre at t = 0, m.
+    pub center: V3<R>,
+    /// Centre at the time of the last sample ([`LaneEnv::move_obstacles`]), m.
+    pub now: V3<R>,
+    /// Radius, m.
+    pub radius: W<R>,
+    /// Velocity, m/s.
+    pub vel: V3<R>,
+}
+
+/// The state of a group: UAV i of lane l is `pos[i][c].0[l]`.
+#[derive(Clone, Debug)]
+pub struct LaneState<R> {
+    /// Positions, per UAV.
+    pub pos: Vec<V3<R>>,
+    /// Velocities, per UAV.
+    pub vel: Vec<V3<R>>,
+}
+
+impl<R: Real> LaneState<R> {
+    /// UAV states of lane `l`.
+    pub fn lane(&self, l: usize) -> Vec<UavState<R>> {
+        (0..self.pos.len())
+            .map(|i| UavState {
+                pos: self.pos[i].map(|w| w.0[l]),
+                vel: self.vel[i].map(|w| w.0[l]),
+            })
+            .collect()
+    }
+    /// Packs one state vector per lane.
+    pub fn pack(lanes: &[Vec<UavState<R>>; super::wide::L]) -> Self {
+        let n = lanes[0].len();
+        let get = |i: usize, f: &dyn Fn(&UavState<R>) -> [R; 3]| -> V3<R> {
+            std::array::from_fn(|c| W(std::array::from_fn(|l| f(&lanes[l][i])[c])))
+        };
+        Self {
+            pos: (0..n).map(|i| get(i, &|u| u.pos)).collect(),
+            vel: (0..n).map(|i| get(i, &|u| u.vel)).collect(),
+        }
+    }
+    /// Lanes whose every component is finite, from a state that a step made from a finite one.
+    /// Only the positions are looked at: p_k = p_{k−1} + v_k·dt with p_{k−1} finite and dt > 0 is
+    /// finite only if v_k is. x − x is 0 for finite x and NaN otherwise, so the sum over the
+    /// components is 0 exactly when all are finite (one comparison per lane instead of an and
+    /// of one mask per component, which LLVM lowers badly).
+    #[inline(always)]
+    pub fn finite_after_step(&self) -> Mask {
+        let mut z = W::zero();
+        for v in &self.pos {
+            for &w in v {
+                // x − x on purpose: 0 for finite x, NaN for ±∞ and NaN.
+                #[allow(clippy::eq_op)]
+                {
+                    z += w - w;
+                }
+            }
+        }
+        z.cmp(W::zero(), |a, b| a == b)
+    }
+}
+
+/// What a group's step needs besides its state.
+#[derive(Clone, Debug)]
+pub struct LaneEnv<R> {
+    /// Obstacles.
+    pub obstacles: Vec<LaneObstacle<R>>,
+    /// Link model of each lane.
+    pub links: [Link<R>; super::wide::L],
+    /// Whether any lane's link draws (all lanes of a sweep point agree).
+    pub link_active: bool,
+}
+
+impl<R: Real> LaneEnv<R> {
+    /// Moves every obstacle's `now` to time t (once per sample, not once per UAV).
+    #[inline(always)]
+    pub fn move_obstacles(&mut self, t: R) {
+        for o in &mut self.obstacles {
+            o.now = add3(o.center, scale3(o.vel, W::splat(t)));
+        }
+    }
+}
+
+/// Per-UAV terms of stages 1-2 (scratch).
+#[derive(Clone, Copy, Debug)]
+pub struct LaneTerms<R> {
+    /// Σ V before saturation.
+    pub vt: V3<R>,
+    /// NSB Jacobian.
+    pub p: V3<R>,
+    /// Consensus acceleration.
+    pub af: V3<R>,
+}
+
+impl<R: Real> Default for LaneTerms<R> {
+    fn default() -> Self {
+        let z = [W::zero(); 3];
+        Self { vt: z, p: z, af: z }
+    }
+}
+
+/// The unordered pairs {a, b} of a graph's edges. Without a link model both directions of a
+/// pair see the same distance, unit vector (negated) and g, so [`step`] computes those once per
+/// pair: in the paper's graph, whose 10 edges are 5 pairs, that halves the pair exponentials.
+#[derive(Clone, Debug, Default)]
+pub struct PairTable {
+    /// (a, b) with a < b, one per pair.
+    pub pairs: Vec<(u32, u32)>,
+    /// Per edge: its pair.
+    pub pair_of: Vec<u32>,
+    /// Per edge: whether the receiver is b (rel and u are then the pair's negated).
+    pub flipped: Vec<bool>,
+}
+
+impl PairTable {
+    /// The pairs of `g`'s edges, in the order their first edge comes.
+    pub fn new<R>(g: &crate::model::step::Graph<R>) -> Self {
+        let mut t = Self::default();
+        let mut index = std::collections::HashMap::new();
+        for i in 0..g.n {
+            for e in g.row(i) {
+                let j = g.src[e];
+                let key = ((i as u32).min(j), (i as u32).max(j));
+                let next = t.pairs.len() as u32;
+                let k = *index.entry(key).or_insert(next);
+                if k == next {
+                    t.pairs.push(key);
+                }
+                t.pair_of.push(k);
+                t.flipped.push(i as u32 != key.0);
+            }
+        }
+        t
+    }
+}
+
+/// A pair's geometry seen from a (the receiver a of edge a ← b): d = ‖p_a − p_b‖, the unit
+/// vector u, and g(d). Seen from b, d and g are the same and u is −u, exactly (−(x − y) is
+/// y − x in floating point).
+#[derive(Clone, Copy, Debug)]
+pub struct PairGeometry<R> {
+    d: W<R>,
+    u: V3<R>,
+    g: W<R>,
+}
+
+/// Scratch of [`step`], allocated once per group.
+#[derive(Clone, Debug)]
+pub struct Scratch<R> {
+    /// Per-UAV commanded velocity (stages 1-3 read only the previous state, so each UAV's are
+    /// fused as soon as its terms are in).
+    pub vcmd: Vec<V3<R>>,
+    /// The graph's pairs.
+    pub table: PairTable,
+    /// Per pair, this step.
+    geometry: Vec<PairGeometry<R>>,
+    /// Whether to share a pair's geometry between its edges where no link model is active
+    /// (true; tests turn it off to compare with the per-edge computation).
+    pub share_pairs: bool,
+}
+
+impl<R: Real> Scratch<R> {
+    /// Scratch for `m`'s graph.
+    pub fn new(m: &Model<R>) -> Self {
+        let table = PairTable::new(&m.graph);
+        let z = W::zero();
+        Self {
+            vcmd: vec![[W::zero(); 3]; m.graph.n],
+            geometry: vec![
+                PairGeometry {
+                    d: z,
+                    u: [z; 3],
+                    g: z
+                };
+                table.pairs.len()
+            ],
+            table,
+            share_pairs: true,
+        }
+    }
+}
+
+/// Constants of the step derived once per run.
+#[derive(Clone, Copy, Debug)]
+pub struct Derived<R> {
+    inv_c: R,
+    e_min: R,
+    inv_oc: R,
+    oe_min: R,
+    inv_tau: R,
+    tan_theta: R,
+    sin_theta: R,
+    cos_theta: R,
+}
+
+impl<R: Real> Derived<R> {
+    /// From the parameters (the same roundings the plain step makes).
+    pub fn new(p: &Params<R>) -> Self {
+        let (s, c) = p.theta_max.sin_cos();
+        Self {
+            inv_c: R::one() / p.c,
+            e_min: (-p.d_min / p.c).exp(),
+            inv_oc: R::one() / p.oc,
+            oe_min: (-p.od_min / p.oc).exp(),
+            inv_tau: R::one() / p.tau,
+            tan_theta: p.theta_max.tan(),
+            sin_theta: s,
+            cos_theta: c,
+        }
+    }
+}
+
+#[inline(always)]
+fn splat<R: Real>(x: R) -> W<R> {
+    W::splat(x)
+}
+
+/// g(d; d_min, c) of [`crate::model::step::potential::g`] with one exponential: with
+/// q = e^{(d_min − d)/c}, e^{−d/c} = q · e^{−d_min/c} (`e_min`) and expm1 is q − 1 or its series.
+#[inline(always)]
+fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
+    let x = (splat(d_min) - d) * inv_c;
+    // x > 0 (d < d_min) only where the caller selects v_sat instead.
+    let (q, m) = x.exp_expm1_nonpos();
+    q * e_min / (m * m)
+}
+
+/// [`crate::model::step::potential::iapf_magnitude`].
+#[inline(always)]
+fn iapf_magnitude<R: Fast>(d: W<R>, p: &Params<R>, dv: &Derived<R>, k: R, weight: R) -> W<R> {
+    iapf_magnitude_given(g(d, p.d_min, dv.inv_c, dv.e_min), d, p, k, weight)
+}
+
+/// [`iapf_magnitude`] given `gd` = g(d; d_min, c).
+#[inline(always)]
+fn iapf_magnitude_given<R: Fast>(gd: W<R>, d: W<R>, p: &Params<R>, k: R, weight: R) -> W<R> {
+    let field = (gd * p.b_over_c - d * k) * weight;
+    // In the domain (d ≤ r1 or r2 < d ≤ d_max) as nested selects (see [`active_weight`]).
+    let outer = select(
+        d.gt(splat(p.r2)),
+        select(d.le(splat(p.d_max)), field, W::zero()),
+        W::zero(),
+    );
+    select(
+        d.le(splat(p.d_min)),
+        splat(weight * p.v_sat),
+        select(d.le(splat(p.r1)), field, outer),
+    )
+}
+
+/// `weight` where [`crate::model::step::pair_terms::in_active_set`] holds, else 0, as nested selects on
+/// single comparisons: LLVM lowers a select on an and/or of comparison masks through 128-bit
+/// and scalar code in places, a chain of selects it keeps in vectors.
+#[inline(always)]
+fn active_weight<R: Fast>(d: W<R>, p: &Params<R>, set: ActiveSet, weight: R) -> W<R> {
+    let (w, zero) = (splat(weight), W::zero());
+    let repulsive = |other: W<R>| select(d.le(splat(p.r1)), w, other);
+    match set {
+        ActiveSet::Repulsive => repulsive(zero),
+        ActiveSet::Domain => repulsive(select(
+            d.gt(splat(p.r2)),
+            select(d.le(splat(p.d_max)), w, zero),
+            zero,
+        )),
+        ActiveSet::All => w,
+    }
+}
+
+/// [`crate::model::step::pair_terms::in_active_set`].
+#[inline(always)]
+fn in_active_set<R: Real>(d: W<R>, p: &Params<R>, set: ActiveSet) -> Mask {
+    match set {
+        ActiveSet::Repulsive => d.le(splat(p.r1)),
+        ActiveSet::Domain => d.le(splat(p.r1)).or(d.gt(splat(p.r2)).and(d.le(splat(p.d_max)))),
+        ActiveSet::All => Mask::splat(true),
+    }
+}
+
+/// Stage 0 for one edge and all lanes: the sender's state as received, and which lanes got it.
+#[inline(always)]
+fn received<R: Real>(env: &LaneEnv<R>, e: u32, step: u32, pos: V3<R>, vel: V3<R>) -> (V3<R>, V3<R>, Mask) {
+    if !env.link_active {
+        return (pos, vel, Mask::splat(true));
+    }
+    let (mut rp, mut rv, mut ok) = (pos, vel, Mask::splat(true));
+    for l in 0..super::wide::L {
+        let other = UavState {
+            pos: pos.map(|w| w.0[l]),
+            vel: vel.map(|w| w.0[l]),
+        };
+        match receive(&env.links[l], e, step, other) {
+            Some(u) => {
+                for c in 0..3 {
+                    rp[c].0[l] = u.pos[c];
+                    rv[c].0[l] = u.vel[c];
+                }
+            }
+            None => ok.set(l, false),
+        }
+    }
+    (rp, rv, ok)
+}
+
+/// Stages 1-2 for UAV i: [`crate::model::step::pair_terms::pair_terms`] then
+/// [`crate::model::step::obstacle_terms::obstacle_terms`].
+#[inline(always)]
+fn terms<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    step: u32,
+    s: &LaneState<R>,
+    i: usize,
+) -> LaneTerms<R> {
+    let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
+    let (me_p, me_v) = (s.pos[i], s.vel[i]);
+    let mut t = LaneTerms::default();
+    let one = splat(R::one());
+    for e in gr.row(i) {
+        let j = gr.src[e] as usize;
+        let ep = gr.edge[e];
+        let (op, ov, ok) = received(env, e as u32, step, s.pos[j], s.vel[j]);
+        let rel = sub3(me_p, op);
+        let d = norm3(rel);
+        let zs = if i < j { R::one() } else { -R::one() };
+        let u = select3(
+            d.gt(W::zero()),
+            scale3(rel, one / d),
+            [W::zero(), W::zero(), splat(zs)],
+        );
+        if sw.iapf {
+            let vt = add3(t.vt, scale3(u, iapf_magnitude(d, p, dv, ep.k, ep.weight)));
+            t.vt = select3(ok, vt, t.vt);
+        }
+        let pj = add3(t.p, scale3(u, splat(ep.weight)));
+        t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
+        let off = ep.rel_offset.map(splat);
+        let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
+        t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
+    }
+    obstacle_terms(m, dv, env, me_p, me_v, &mut t);
+    t
+}
+
+/// Stage 2 for UAV i at (me_p, me_v): [`crate::model::step::obstacle_terms::obstacle_terms`] into `t`.
+#[inline(always)]
+fn obstacle_terms<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    me_p: V3<R>,
+    me_v: V3<R>,
+    t: &mut LaneTerms<R>,
+) {
+    let (p, sw) = (&m.params, &m.switches);
+    let one = splat(R::one());
+    for o in &env.obstacles {
+        // `now` is the centre at t_prev: the sample of step k − 1 moved it there.
+        let rel = sub3(me_p, o.now);
+        let r = norm3(rel);
+        let u = select3(r.gt(W::zero()), scale3(rel, one / r), [W::zero(), W::zero(), one]);
+        let d_o = r - o.radius;
+        let v_close = -dot3(sub3(me_v, o.vel), u);
+        let k = if sw.aux {
+            select(v_close.gt(W::zero()), (-one / v_close).exp_nonpos(), W::zero())
+        } else {
+            W::zero()
+        };
+        let field = (one + k) * p.ob_over_c * g(d_o, p.od_min, dv.inv_oc, dv.oe_min);
+        let mag = select(
+            d_o.le(splat(p.od_min)),
+            splat(p.v_sat),
+            select(d_o.le(splat(p.od_max)), field, W::zero()),
+        );
+        t.vt = add3(t.vt, scale3(u, mag));
+    }
+}
+
+/// The geometry of every pair from the state of the previous step (for [`terms_shared`]).
+#[inline(always)]
+fn pair_geometry<R: Fast>(m: &Model<R>, dv: &Derived<R>, s: &LaneState<R>, sc: &mut Scratch<R>) {
+    let p = &m.params;
+    let one = splat(R::one());
+    for (k, &(a, b)) in sc.table.pairs.iter().enumerate() {
+        let rel = sub3(s.pos[a as usize], s.pos[b as usize]);
+        let d = norm3(rel);
+        let u = select3(d.gt(W::zero()), scale3(rel, one / d), [W::zero(), W::zero(), one]);
+        let g = if m.switches.iapf {
+            g(d, p.d_min, dv.inv_c, dv.e_min)
+        } else {
+            W::zero()
+        };
+        sc.geometry[k] = PairGeometry { d, u, g };
+    }
+}
+
+/// [`terms`] without a link model, reading each edge's d, u and g from its pair: the same
+/// numbers (a zero component of u may come out as −0).
+#[inline(always)]
+fn terms_shared<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    s: &LaneState<R>,
+    sc: &Scratch<R>,
+    i: usize,
+) -> LaneTerms<R> {
+    let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
+    let (me_p, me_v) = (s.pos[i], s.vel[i]);
+    let mut t = LaneTerms::default();
+    for e in gr.row(i) {
+        let j = gr.src[e] as usize;
+        let ep = gr.edge[e];
+        let geo = &sc.geometry[sc.table.pair_of[e] as usize];
+        let rel = sub3(me_p, s.pos[j]);
+        let d = geo.d;
+        let u = if sc.table.flipped[e] {
+            geo.u.map(|w| -w)
+        } else {
+            geo.u
+        };
+        if sw.iapf {
+            t.vt = add3(
+                t.vt,
+                scale3(u, iapf_magnitude_given(geo.g, d, p, ep.k, ep.weight)),
+            );
+        }
+        // Outside the active set the row adds u · 0 (u is finite wherever the state is).
+        t.p = add3(t.p, scale3(u, active_weight(d, p, sw.active_set, ep.weight)));
+        let off = ep.rel_offset.map(splat);
+        let err = add3(sub3(rel, off), scale3(sub3(me_v, s.vel[j]), splat(p.gamma)));
+        t.af = sub3(t.af, scale3(err, splat(ep.weight)));
+    }
+    obstacle_terms(m, dv, env, me_p, me_v, &mut t);
+    t
+}
+
+/// Stage 3, [`crate::model::step::fuse::fuse`]: the commanded velocity.
+#[inline(always)]
+fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R> {
+    // Here and in the orders and the integration, a case that is rare in flight (saturation,
+    // a non-empty NSB row under the default active set, a limit that binds) is computed only in
+    // a group where some lane is in it: an `if` on all lanes, each side branch-free.
+    let n = norm3(t.vt);
+    let vt = if n.le(splat(p.v_sat)).all() {
+        t.vt
+    } else {
+        select3(n.gt(splat(p.v_sat)), scale3(t.vt, splat(p.v_sat) / n), t.vt)
+    };
+    let f = scale3(t.af, splat(p.tau));
+    let f = if nsb {
+        let pp = dot3(t.p, t.p);
+        let empty = pp.lt(splat(R::of(NSB_EPS)));
+        if empty.all() {
+            f
+        } else {
+            let proj = sub3(f, scale3(t.p, dot3(t.p, f) / pp));
+            select3(empty, f, proj)
+        }
+    } else {
+        f
+    };
+    add3(add3(vel, vt), f)
+}
+
+/// The orders (32) of [`crate::model::step::integrate::orders`] without trigonometry: the direction
+/// (cos θ cos ψ, cos θ sin ψ, sin θ) of v_cmd is v_cmd / ‖v_cmd‖; where the pitch limit binds
+/// (|v_z| > tan θ_max · ‖v_h‖) it is (cos θ_max v_x/‖v_h‖, cos θ_max v_y/‖v_h‖, ± sin θ_max).
+/// v_cmd = 0 gives ψ = θ = 0 as atan2(0, 0) does. The lengths are taken of v_cmd divided by its
+/// largest component, so that they cannot overflow where atan2 and hypot would not (a v_cmd of
+/// 1e19 m/s has a direction too); infinite components point the way atan2 takes them (±1 for
+/// each infinite component, 0 for the finite ones).
+#[inline(always)]
+fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
+    let one = splat(R::one());
+    let inf = splat(R::infinity());
+    let mx = vcmd[0].abs().max(vcmd[1].abs()).max(vcmd[2].abs());
+    let scaled = scale3(vcmd, one / mx);
+    let w: V3<R> = if mx.lt(inf).all() {
+        scaled
+    } else {
+        std::array::from_fn(|c| {
+            let unit = select(vcmd[c].lt(W::zero()), -one, one);
+            let at_inf = select(vcmd[c].abs().cmp(inf, |a, b| a == b), unit, W::zero());
+            select(mx.cmp(inf, |a, b| a == b), at_inf, scaled[c])
+        })
+    };
+    let h = (w[0] * w[0] + w[1] * w[1]).sqrt();
+    let nw = norm3(w);
+    let has_v = mx.gt(W::zero());
+    let speed = select(has_v, nw * mx, W::zero())
+        .max(splat(p.v_min))
+        .min(splat(p.v_max));
+    let has_h = h.gt(W::zero());
+    let inv_h = one / h;
+    let cp = select(has_h, w[0] * inv_h, one);
+    let sp = select(has_h, w[1] * inv_h, W::zero());
+    let clamped = w[2].abs().gt(h * dv.tan_theta);
+    let inv_nw = one / nw;
+    let ct = select(clamped, splat(dv.cos_theta), select(has_v, h * inv_nw, one));
+    let st_lim = select(w[2].lt(W::zero()), splat(-dv.sin_theta), splat(dv.sin_theta));
+    let st = select(clamped, st_lim, select(has_v, w[2] * inv_nw, W::zero()));
+    [speed * ct * cp, speed * ct * sp, speed * st]
+}
+
+/// Stage 4, [`crate::model::step::integrate::integrate`]: advances UAV i, returns ‖a‖.
+#[inline(always)]
+fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut V3<R>, vcmd: V3<R>) -> W<R> {
+    let order = orders(p, dv, vcmd);
+    // limited_acceleration
+    let a = scale3(sub3(order, *vel), splat(dv.inv_tau));
+    let s = norm3(*vel);
+    let vh = scale3(*vel, splat(R::one()) / s);
+    let at = dot3(a, vh);
+    let an = sub3(a, scale3(vh, at));
+    let an_norm = norm3(an);
+    let an = if an_norm.le(splat(p.a_n_max)).all() {
+        an
+    } else {
+        select3(
+            an_norm.gt(splat(p.a_n_max)),
+            scale3(an, splat(p.a_n_max) / an_norm),
+            an,
+        )
+    };
+    let moving = add3(scale3(vh, at.max(splat(-p.a_t_max)).min(splat(p.a_t_max))), an);
+    // A UAV at rest (‖v‖ = 0, or a non-finite state) is rare in flight: its limit is computed
+    // only in a group that has one.
+    let is_moving = s.gt(W::zero());
+    let a = if is_moving.all() {
+        moving
+    } else {
+        let na = norm3(a);
+        let rest = select3(na.gt(splat(p.a_t_max)), scale3(a, splat(p.a_t_max) / na), a);
+        select3(is_moving, moving, rest)
+    };
+    // semi-implicit Euler with the speed band
+    let v = add3(*vel, scale3(a, splat(p.dt)));
+    let sv = norm3(v);
+    let v = if sv.le(splat(p.v_max)).all() && splat(p.v_min).le(sv).all() {
+        v
+    } else {
+        speed_band(p, v, sv, order)
+    };
+    *vel = v;
+    *pos = add3(*pos, scale3(v, splat(p.dt)));
+    norm3(a)
+}
+
+/// The speed band of [`integrate`] for a group where some lane is outside it.
+#[inline(always)]
+fn speed_band<R: Fast>(p: &Params<R>, v: V3<R>, sv: W<R>, order: V3<R>) -> V3<R> {
+    let inv_sv = splat(R::one()) / sv;
+    let fast = scale3(v, inv_sv * p.v_max);
+    // Likewise v = 0 after the update, where the speed floor takes the order's direction.
+    let has_v = sv.gt(W::zero());
+    let slow = if has_v.all() {
+        scale3(v, inv_sv * p.v_min)
+    } else {
+        select3(
+            has_v,
+            scale3(v, inv_sv * p.v_min),
+            scale3(order, splat(p.v_min) / norm3(order)),
+        )
+    };
+    select3(
+        sv.gt(splat(p.v_max)),
+        fast,
+        select3(sv.lt(splat(p.v_min)), slow, v),
+    )
+}
+
+/// Takes step `k` (state k − 1 → k) of every lane: the lane twin of [`crate::run::cpu::step`].
+#[inline(always)]
+pub fn step<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    k: u64,
+    s: &mut LaneState<R>,
+    scratch: &mut Scratch<R>,
+    effort: &mut [W<R>],
+) {
+    if scratch.share_pairs && !env.link_active {
+        pair_geometry(m, dv, s, scratch);
+        for i in 0..s.pos.len() {
+            let t = terms_shared(m, dv, env, s, scratch, i);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
+        }
+    } else {
+        for i in 0..s.pos.len() {
+            let t = terms(m, dv, env, k as u32, s, i);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
+        }
+    }
+    for i in 0..s.pos.len() {
+        let vcmd = scratch.vcmd[i];
+        effort[i] = integrate(&m.params, dv, &mut s.pos[i], &mut s.vel[i], vcmd);
+    }
+}

@@ -1,0 +1,477 @@
+//! `W<R>`: one value per lane (rollout), `L` lanes, with element-wise operators written as plain
+//! loops over a fixed-size array. After inlining, LLVM turns each loop into one vector
+//! instruction (8 × f32 in an AVX2 register, 8 × f64 in two). There are no branches: a
+//! conditional is both sides computed and a [`select`] on a [`Mask`].
+//!
+//! The step's exponential is here too, as a branch-free polynomial ([`Fast::exp_expm1_nonpos`]);
+//! libm's is a call, which blocks vectorization and took 30% of the plain CPU step's time. Its
+//! accuracy is stated and tested below.
+
+use std::ops::{Add, AddAssign, Div, DivAssign, Mul, MulAssign, Neg, Sub, SubAssign};
+
+use crate::model::step::Real;
+
+/// Lanes per group: rollouts stepped together.
+pub const L: usize = 16;
+
+/// One value per lane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(transparent)]
+pub struct W<R>(pub [R; L]);
+
+/// One boolean per lane, as a 32-bit word of all ones or all zeros (what a vector compare
+/// yields, so that a select needs no conversion).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(transparent)]
+pub struct Mask(pub [u32; L]);
+
+impl<R: Real> Default for W<R> {
+    fn default() -> Self {
+        Self([R::zero(); L])
+    }
+}
+
+impl<R: Real> W<R> {
+    /// The same value in every lane.
+    #[inline(always)]
+    pub fn splat(x: R) -> Self {
+        Self([x; L])
+    }
+    /// Zero in every lane.
+    #[inline(always)]
+    pub fn zero() -> Self {
+        Self([R::zero(); L])
+    }
+    /// Element-wise map.
+    #[inline(always)]
+    pub fn map(self, f: impl Fn(R) -> R) -> Self {
+        let mut o = self.0;
+        for x in &mut o {
+            *x = f(*x);
+        }
+        Self(o)
+    }
+    /// Element-wise combination.
+    #[inline(always)]
+    pub fn zip(self, b: Self, f: impl Fn(R, R) -> R) -> Self {
+        let mut o = self.0;
+        for l in 0..L {
+            o[l] = f(o[l], b.0[l]);
+        }
+        Self(o)
+    }
+    /// Element-wise comparison.
+    #[inline(always)]
+    pub fn cmp(self, b: Self, f: impl Fn(R, R) -> bool) -> Mask {
+        let mut m = [0; L];
+        for l in 0..L {
+            m[l] = u32::from(f(self.0[l], b.0[l])).wrapping_neg();
+        }
+        Mask(m)
+    }
+    /// √x.
+    #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        self.map(R::sqrt)
+    }
+    /// min(a, b) per lane (as `Float::min`: a NaN loses).
+    #[inline(always)]
+    pub fn min(self, b: Self) -> Self {
+        self.zip(b, R::min)
+    }
+    /// max(a, b) per lane.
+    #[inline(always)]
+    pub fn max(self, b: Self) -> Self {
+        self.zip(b, R::max)
+    }
+    /// |x|.
+    #[inline(always)]
+    pub fn abs(self) -> Self {
+        self.map(R::abs)
+    }
+    /// a < b.
+    #[inline(always)]
+    pub fn lt(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x < y)
+    }
+    /// a ≤ b.
+    #[inline(always)]
+    pub fn le(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x <= y)
+    }
+    /// a > b.
+    #[inline(always)]
+    pub fn gt(self, b: Self) -> Mask {
+        self.cmp(b, |x, y| x > y)
+    }
+    /// Finite in every component (x − x is 0 only for finite x).
+    #[inline(always)]
+    pub fn finite(self) -> Mask {
+        self.cmp(self, |x, y| x - y == R::zero())
+    }
+}
+
+impl Mask {
+    /// Lane-wise and.
+    #[inline(always)]
+    pub fn and(self, b: Mask) -> Mask {
+        let mut m = self.0;
+        for l in 0..L {
+            m[l] &= b.0[l];
+        }
+        Mask(m)
+    }
+    /// Lane-wise or.
+    #[inline(always)]
+    pub fn or(self, b: Mask) -> Mask {
+        let mut m = self.0;
+        for l in 0..L {
+            m[l] |= b.0[l];
+        }
+        Mask(m)
+    }
+    /// Lane-wise not.
+    #[inline(always)]
+    pub fn flip(self) -> Mask {
+        Mask(self.0.map(|b| !b))
+    }
+    /// The same in every lane.
+    #[inline(always)]
+    pub fn splat(b: bool) -> Mask {
+        Mask([u32::from(b).wrapping_neg(); L])
+    }
+    /// Whether every lane is set.
+    #[inline(always)]
+    pub fn all(self) -> bool {
+        let mut all = u32::MAX;
+        for l in 0..L {
+            all &= self.0[l];
+        }
+        all != 0
+    }
+    /// Lane l.
+    #[inline(always)]
+    pub fn get(self, l: usize) -> bool {
+        self.0[l] != 0
+    }
+    /// Sets lane l.
+    #[inline(always)]
+    pub fn set(&mut self, l: usize, b: bool) {
+        self.0[l] = u32::from(b).wrapping_neg();
+    }
+}
+
+/// `if c { a } else { b }` per lane, as a bit blend ([`Fast::blend`]).
+#[inline(always)]
+pub fn select<R: Fast>(c: Mask, a: W<R>, b: W<R>) -> W<R> {
+    let mut o = b.0;
+    for l in 0..L {
+        o[l] = R::blend(c.0[l], a.0[l], b.0[l]);
+    }
+    W(o)
+}
+
+macro_rules! binop {
+    ($tr:ident, $f:ident, $op:tt, $atr:ident, $af:ident) => {
+        impl<R: Real> $tr for W<R> {
+            type Output = W<R>;
+            #[inline(always)]
+            fn $f(self, b: W<R>) -> W<R> {
+                let mut o = self.0;
+                for l in 0..L {
+                    o[l] = o[l] $op b.0[l];
+                }
+                W(o)
+            }
+        }
+        impl<R: Real> $tr<R> for W<R> {
+            type Output = W<R>;
+            #[inline(always)]
+            fn $f(self, b: R) -> W<R> {
+                let mut o = self.0;
+                for l in 0..L {
+                    o[l] = o[l] $op b;
+                }
+                W(o)
+            }
+        }
+        impl<R: Real> $atr for W<R> {
+            #[inline(always)]
+            fn $af(&mut self, b: W<R>) {
+                *self = *self $op b;
+            }
+        }
+    };
+}
+binop!(Add, add, +, AddAssign, add_assign);
+binop!(Sub, sub, -, SubAssign, sub_assign);
+binop!(Mul, mul, *, MulAssign, mul_assign);
+binop!(Div, div, /, DivAssign, div_assign);
+
+impl<R: Real> Neg for W<R> {
+    type Output = W<R>;
+    #[inline(always)]
+    fn neg(self) -> W<R> {
+        self.map(|x| -x)
+    }
+}
+
+/// A 3-vector of lanes.
+pub type V3<R> = [W<R>; 3];
+
+/// a + b.
+#[inline(always)]
+pub fn add3<R: Real>(a: V3<R>, b: V3<R>) -> V3<R> {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+/// a − b.
+#[inline(always)]
+pub fn sub3<R: Real>(a: V3<R>, b: V3<R>) -> V3<R> {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+/// s · a.
+#[inline(always)]
+pub fn scale3<R: Real>(a: V3<R>, s: W<R>) -> V3<R> {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+/// a · b.
+#[inline(always)]
+pub fn dot3<R: Real>(a: V3<R>, b: V3<R>) -> W<R> {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+/// ‖a‖.
+#[inline(always)]
+pub fn norm3<R: Real>(a: V3<R>) -> W<R> {
+    dot3(a, a).sqrt()
+}
+/// `if c { a } else { b }` per lane, per component.
+#[inline(always)]
+pub fn select3<R: Fast>(c: Mask, a: V3<R>, b: V3<R>) -> V3<R> {
+    [
+        select(c, a[0], b[0]),
+        select(c, a[1], b[1]),
+        select(c, a[2], b[2]),
+    ]
+}
+
+/// Branch-free selection and the exponential, per precision.
+pub trait Fast: Real {
+    /// `if m { a } else { b }` for a mask word m (all ones or all zeros), written as
+    /// `(a & m) | (b & !m)` on the bits. An `if` would let LLVM sink the computation of one side
+    /// into a branch, which keeps the whole chain scalar; a blend stays a `select` and vectorizes.
+    fn blend(m: u32, a: Self, b: Self) -> Self;
+    /// (e^x, e^x − 1) for x ≤ 0 (x > 0 is taken as 0, giving (1, 0)), from one range reduction
+    /// x = n ln2 + r: e^x = 2^n e^r with e^r a polynomial, and e^x − 1 = 2^n (e^r − 1) + (2^n − 1)
+    /// with e^r − 1 the same polynomial before its leading 1, so accurate near 0 without a
+    /// series of its own. Within 2 ulp (f32; 4 for f64) of the correctly rounded values where
+    /// e^x is a normal number; below that e^x is rounded from 2^−126 (2^−1022) · e^r or 0 (flush
+    /// to zero) instead of an accurate subnormal, and e^x − 1 is −1. NaN stays NaN.
+    ///
+    /// What g and the aux factor need: their arguments are ≤ 0 wherever the result is used (the
+    /// step selects v_sat where d ≤ d_min), which spares the general exponential's overflow and
+    /// subnormal handling (one scale factor instead of two, no final selects).
+    fn exp_expm1_nonpos(x: Self) -> (Self, Self);
+    /// e^x for x ≤ 0: the first of [`Fast::exp_expm1_nonpos`].
+    #[inline(always)]
+    fn fast_exp_nonpos(x: Self) -> Self {
+        Self::exp_expm1_nonpos(x).0
+    }
+}
+
+impl Fast for f32 {
+    #[inline(always)]
+    fn blend(m: u32, a: f32, b: f32) -> f32 {
+        f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+    }
+
+    #[inline(always)]
+    fn exp_expm1_nonpos(x: f32) -> (f32, f32) {
+        // x = n ln2 + r, |r| ≤ ln2/2; n read from the bits of x·log2e + 1.5·2^23 (round to nearest).
+        const MAGIC: f32 = 12_582_912.0;
+        // NaN stays NaN through clamp; below −103.97 the biased exponent is ≤ 0 anyway.
+        let xc = x.clamp(-103.972_08, 0.0);
+        let t = xc * std::f32::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+        let r = xc - n * 0.693_359_4 - n * -2.121_944_4e-4;
+        // Cephes expf polynomial 1 + r + r² P(r), P of degree 5 evaluated by Estrin's scheme
+        // (three independent pairs, then two levels) rather than Horner's: the step is bound by
+        // the latency of such chains, not by the number of operations.
+        let r2 = r * r;
+        let r4 = r2 * r2;
+        let p01 = 0.5 + 1.666_666_5e-1 * r;
+        let p23 = 4.166_579_6e-2 + 8.333_452e-3 * r;
+        let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
+        let poly = (p01 + r2 * p23) + r4 * p45;
+        let p = (1.0 + r) + r2 * poly;
+        // 2^n for n ≥ −126; a biased exponent ≤ 0 (n < −126, a subnormal result) gives 0.
+        let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
+        let em1_r = r + r2 * poly;
+        (p * scale, scale * em1_r + (scale - 1.0))
+    }
+}
+
+impl Fast for f64 {
+    #[inline(always)]
+    fn blend(m: u32, a: f64, b: f64) -> f64 {
+        let m = i64::from(m as i32) as u64;
+        f64::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+    }
+
+    #[inline(always)]
+    fn exp_expm1_nonpos(x: f64) -> (f64, f64) {
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
+        const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+        const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+        let xc = x.clamp(-745.2, 0.0);
+        let t = xc * std::f64::consts::LOG2_E + MAGIC;
+        let n = t - MAGIC;
+        let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
+        let r = xc - n * LN2_HI - n * LN2_LO;
+        // Taylor series to r^13/13! (|r| ≤ 0.347, remainder < 4e-18) without its leading 1:
+        // e^r − 1 = r · (1 + r/2! + … + r^12/13!).
+        let mut p = 1.0 / 6_227_020_800.0;
+        for k in (1..13).rev() {
+            p = 1.0 / FACT64[k] + r * p;
+        }
+        let em1_r = r * p;
+        let scale = f64::from_bits(((ni + 1023).max(0) as u64) << 52);
+        ((1.0 + em1_r) * scale, scale * em1_r + (scale - 1.0))
+    }
+}
+
+/// 0!, 1!, …, 12! (f64).
+const FACT64: [f64; 13] = [
+    1.0,
+    1.0,
+    2.0,
+    6.0,
+    24.0,
+    120.0,
+    720.0,
+    5040.0,
+    40_320.0,
+    362_880.0,
+    3_628_800.0,
+    39_916_800.0,
+    479_001_600.0,
+];
+
+impl<R: Fast> W<R> {
+    /// e^x per lane for x ≤ 0 ([`Fast::fast_exp_nonpos`]).
+    #[inline(always)]
+    pub fn exp_nonpos(self) -> Self {
+        self.map(R::fast_exp_nonpos)
+    }
+    /// (e^x, e^x − 1) per lane for x ≤ 0 ([`Fast::exp_expm1_nonpos`]).
+    #[inline(always)]
+    pub fn exp_expm1_nonpos(self) -> (Self, Self) {
+        let (mut e, mut m) = (self.0, self.0);
+        for l in 0..L {
+            (e[l], m[l]) = R::exp_expm1_nonpos(self.0[l]);
+        }
+        (W(e), W(m))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps32(a: f32, b: f32) -> f64 {
+        if a == b {
+            return 0.0;
+        }
+        f64::from((a - b).abs()) / f64::from(f32::EPSILON * b.abs().max(f32::MIN_POSITIVE))
+    }
+
+    #[test]
+    fn exp_nonpos_within_2_ulp_of_libm_for_normal_results_and_flushes_the_rest() {
+        let mut worst = 0.0f64;
+        for k in -87_300..=0 {
+            let x = k as f32 * 1e-3 - 0.000_37;
+            let exact = f64::from(x).exp() as f32;
+            let got = <f32 as Fast>::fast_exp_nonpos(x);
+            assert!(ulps32(got, exact) <= 2.0, "x {x}: {got} vs {exact}");
+            worst = worst.max(ulps32(got, exact));
+        }
+        println!("exp_nonpos f32: worst {worst} ulp");
+        // Subnormal results: p · 2^−126 where n = −126 rounds them, 0 below.
+        let edge = <f32 as Fast>::fast_exp_nonpos(-87.5);
+        assert!(edge > 0.0 && edge < f32::MIN_POSITIVE, "{edge}");
+        for x in [-88.8f32, -95.0, -103.0, -200.0, f32::NEG_INFINITY] {
+            assert_eq!(<f32 as Fast>::fast_exp_nonpos(x), 0.0, "x {x}: flushes to 0");
+        }
+        assert_eq!(<f32 as Fast>::fast_exp_nonpos(0.0), 1.0);
+        assert_eq!(<f32 as Fast>::fast_exp_nonpos(5.0), 1.0, "x > 0 is taken as 0");
+        assert!(<f32 as Fast>::fast_exp_nonpos(f32::NAN).is_nan());
+        for k in -708_000..=0 {
+            let x = k as f64 * 1e-3 - 3.7e-7;
+            let (got, want) = (<f64 as Fast>::fast_exp_nonpos(x), x.exp());
+            let u = (got - want).abs() / (f64::EPSILON * want.abs());
+            assert!(u <= 4.0, "x {x}: {got} vs {want}: {u} ulp");
+        }
+        for x in [-709.0f64, -745.0, -800.0, f64::NEG_INFINITY] {
+            assert_eq!(<f64 as Fast>::fast_exp_nonpos(x), 0.0, "x {x}");
+        }
+        assert_eq!(<f64 as Fast>::fast_exp_nonpos(3.0), 1.0);
+        assert!(<f64 as Fast>::fast_exp_nonpos(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn expm1_nonpos_is_relative_accurate_near_zero_and_far() {
+        let mut worst = 0.0f64;
+        for k in -120_000..=0 {
+            let x = k as f32 * 1e-4 - 1e-7;
+            let (e, m) = <f32 as Fast>::exp_expm1_nonpos(x);
+            assert_eq!(e, <f32 as Fast>::fast_exp_nonpos(x));
+            let exact = f64::from(x).exp_m1() as f32;
+            assert!(ulps32(m, exact) <= 3.0, "x {x}: {m} vs {exact}");
+            worst = worst.max(ulps32(m, exact));
+        }
+        println!("expm1 f32 on [-12, 0]: worst {worst} ulp");
+        for x in [-1e-30f32, -1e-10, -3e-4] {
+            let m = <f32 as Fast>::exp_expm1_nonpos(x).1;
+            assert!(ulps32(m, f64::from(x).exp_m1() as f32) <= 1.0, "x {x}: {m}");
+        }
+        assert_eq!(<f32 as Fast>::exp_expm1_nonpos(-50.0).1, -1.0);
+        assert_eq!(<f32 as Fast>::exp_expm1_nonpos(-200.0).1, -1.0);
+        assert_eq!(
+            <f32 as Fast>::exp_expm1_nonpos(2.0),
+            (1.0, 0.0),
+            "x > 0 is taken as 0"
+        );
+        let mut worst = 0.0f64;
+        for k in -400_000..=0 {
+            let x = k as f64 * 1e-4 - 3.7e-9;
+            let (e, m) = <f64 as Fast>::exp_expm1_nonpos(x);
+            assert_eq!(e, <f64 as Fast>::fast_exp_nonpos(x));
+            let want = x.exp_m1();
+            let u = (m - want).abs() / (f64::EPSILON * want.abs());
+            assert!(u <= 4.0, "x {x}: {m} vs {want}: {u} ulp");
+            worst = worst.max(u);
+        }
+        println!("expm1 f64 on [-40, 0]: worst {worst} ulp");
+        assert_eq!(<f64 as Fast>::exp_expm1_nonpos(-800.0).1, -1.0);
+    }
+
+    #[test]
+    fn select_and_masks_are_lane_wise() {
+        let a = W::<f32>(std::array::from_fn(|l| l as f32));
+        let b = W::splat(3.5f32);
+        let m = a.lt(b);
+        assert_eq!(
+            (0..L).map(|l| m.get(l)).collect::<Vec<_>>(),
+            (0..L).map(|l| l < 4).collect::<Vec<_>>()
+        );
+        let s = select(m, a, b);
+        assert_eq!(s.0[..6], [0.0, 1.0, 2.0, 3.0, 3.5, 3.5]);
+        assert_eq!(m.flip().and(m), Mask::splat(false));
+        assert_eq!(m.flip().or(m), Mask::splat(true));
+        let mut inf = W::splat(1.0f32);
+        inf.0[2] = f32::INFINITY;
+        inf.0[5] = f32::NAN;
+        let f = inf.finite();
+        assert!(f.get(0) && f.get(1) && !f.get(2) && f.get(3) && !f.get(5) && f.get(6));
+    }
+}

@@ -1,0 +1,113 @@
+//! The GPU backend: WGSL twins of the `step` stages (in `shaders/`), one fused kernel that
+//! advances many rollouts by many steps per dispatch, and a wgpu runner.
+
+pub mod layout;
+pub mod runner;
+
+/// Shared WGSL, in the order it is included.
+const SHARED: [(&str, &str); 3] = [
+    (
+        "shared/types.wgsl",
+        include_str!("../../../shaders/shared/types.wgsl"),
+    ),
+    (
+        "shared/threefry.wgsl",
+        include_str!("../../../shaders/shared/threefry.wgsl"),
+    ),
+    (
+        "shared/bindings.wgsl",
+        include_str!("../../../shaders/shared/bindings.wgsl"),
+    ),
+];
+
+/// Stage files, each the twin of `src/step/<name>.rs`.
+const STAGES: [(&str, &str); 7] = [
+    ("potential.wgsl", include_str!("../../../shaders/potential.wgsl")),
+    ("link.wgsl", include_str!("../../../shaders/link.wgsl")),
+    (
+        "pair_terms.wgsl",
+        include_str!("../../../shaders/pair_terms.wgsl"),
+    ),
+    (
+        "obstacle_terms.wgsl",
+        include_str!("../../../shaders/obstacle_terms.wgsl"),
+    ),
+    ("fuse.wgsl", include_str!("../../../shaders/fuse.wgsl")),
+    ("integrate.wgsl", include_str!("../../../shaders/integrate.wgsl")),
+    ("metrics.wgsl", include_str!("../../../shaders/metrics.wgsl")),
+];
+
+/// The two layouts of the fused step kernel (docs/gpu.md): where a rollout's state lives, and
+/// the kernel that advances it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelLayout {
+    /// One invocation per rollout (`step.wgsl`; state in private arrays up to 16 UAVs).
+    Rollout,
+    /// One workgroup per rollout, one invocation per UAV (`step_workgroup.wgsl`; state in
+    /// workgroup memory up to 256 UAVs).
+    Workgroup,
+}
+
+impl KernelLayout {
+    /// Both layouts.
+    pub const ALL: [KernelLayout; 2] = [KernelLayout::Rollout, KernelLayout::Workgroup];
+
+    /// The state accessors and the kernel file of this layout.
+    fn files(self) -> [(&'static str, &'static str); 2] {
+        match self {
+            KernelLayout::Rollout => [
+                (
+                    "shared/private_state.wgsl",
+                    include_str!("../../../shaders/shared/private_state.wgsl"),
+                ),
+                ("step.wgsl", include_str!("../../../shaders/step.wgsl")),
+            ],
+            KernelLayout::Workgroup => [
+                (
+                    "shared/workgroup_state.wgsl",
+                    include_str!("../../../shaders/shared/workgroup_state.wgsl"),
+                ),
+                (
+                    "step_workgroup.wgsl",
+                    include_str!("../../../shaders/step_workgroup.wgsl"),
+                ),
+            ],
+        }
+    }
+
+    /// Name used in output and by `--gpu-kernel`.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelLayout::Rollout => "rollout",
+            KernelLayout::Workgroup => "workgroup",
+        }
+    }
+}
+
+const THREEFRY_KAT: &str = include_str!("../../../shaders/threefry_kat.wgsl");
+
+fn concat(parts: &[(&str, &str)]) -> String {
+    let mut s = String::new();
+    for (name, text) in parts {
+        s.push_str(&format!("// ---- shaders/{name}\n"));
+        s.push_str(text);
+        s.push('\n');
+    }
+    s
+}
+
+/// The one place includes are resolved: the complete source of a fused step kernel (shared
+/// files, the layout's state accessors, the stages, the kernel).
+pub fn step_source(layout: KernelLayout) -> String {
+    let [state, kernel] = layout.files();
+    let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
+    parts.push(state);
+    parts.extend_from_slice(&STAGES);
+    parts.push(kernel);
+    concat(&parts)
+}
+
+/// Source of the Threefry test kernel.
+pub fn threefry_source() -> String {
+    concat(&[SHARED[0], SHARED[1], ("threefry_kat.wgsl", THREEFRY_KAT)])
+}

@@ -1,0 +1,757 @@
+//! The wgpu runner: device, pipeline and bind-group layout built once per run and reused for
+//! every batch; buffers per batch; steps dispatched in chunks (no dispatch runs long enough to
+//! trip a watchdog, and traces are sampled between chunks); only accumulators (and the traced
+//! rollouts' states) are read back. Results go into the same records as the CPU backend's.
+
+use std::ops::Range;
+
+use bytemuck::Pod;
+use wgpu::util::DeviceExt;
+
+use super::KernelLayout;
+use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, SW_LINK, switch_bits, trace_words};
+use crate::data::records::{RolloutResult, Status, Trace};
+use crate::model::plan::Plan;
+use crate::model::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
+use crate::model::step::{Obstacle, Terms, UavState};
+use crate::run::cpu::{finish, sample, to_precision};
+
+/// Name in the `backend` column.
+pub const BACKEND: &str = "gpu";
+/// Agent-steps of a batch's first dispatch (about 0.1-1 s on lavapipe, milliseconds on a
+/// discrete GPU).
+const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
+/// On a hardware adapter, dispatches grow (at most 8× at a time) while they finish faster than
+/// this, seconds: long enough that the per-dispatch readback is noise, short enough for progress
+/// and far from any watchdog (Windows' is 2 s).
+const DISPATCH_TARGET_S: f64 = 0.1;
+/// Largest trace buffer (bytes); long chunks with many traced rollouts are shortened to fit.
+const TRACE_BUFFER_BYTES: u64 = 64 << 20;
+/// Set to make the runner fail on purpose (tests of the CPU fallback).
+pub const FAIL_ENV: &str = "FMC_GPU_FAIL";
+
+/// Why the GPU path could not run (the caller falls back to the CPU).
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter, or none that fits the request.
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// Device creation, validation, out-of-memory or a lost device.
+    #[error("GPU failure: {0}")]
+    Device(String),
+}
+
+/// Description of the adapter that ran, for the output line and metadata.
+#[derive(Clone, Debug)]
+pub struct AdapterDesc {
+    /// Adapter name.
+    pub name: String,
+    /// Driver and its version.
+    pub driver: String,
+    /// Backend API (Vulkan, Metal, Dx12).
+    pub api: String,
+    /// Whether it is a software rasterizer (lavapipe, WARP).
+    pub software: bool,
+}
+
+/// A device with the step pipeline, built once.
+#[derive(Debug)]
+pub struct GpuContext {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    bind_layout: wgpu::BindGroupLayout,
+    /// One pipeline per [`KernelLayout`], in the order of [`KernelLayout::ALL`].
+    pipelines: Vec<wgpu::ComputePipeline>,
+    /// The kernel layout to run (None: [`auto_layout`] of the formation size).
+    pub layout: Option<KernelLayout>,
+    /// The adapter in use.
+    pub adapter: AdapterDesc,
+    /// Agent-steps of a batch's first dispatch (chunk length = this / (rollouts × UAVs)).
+    pub agent_steps_per_dispatch: u64,
+    /// Grow later dispatches towards [`DISPATCH_TARGET_S`]: on by default on a hardware adapter,
+    /// off on a software one (whose loop budget bounds them anyway); tests set it either way.
+    pub grow_dispatches: bool,
+    /// On a software adapter, keep dispatches short enough for its loop limit (tests turn this
+    /// off to see the after-the-fact check catch a cut-short invocation).
+    pub software_step_cap: bool,
+    /// Largest buffer one binding may hold, bytes (the adapter's limit; tests lower it to see
+    /// batches split).
+    pub max_binding_bytes: u64,
+    /// Dispatches submitted so far (for `fmc bench`).
+    pub dispatches: std::sync::atomic::AtomicU64,
+}
+
+fn dev_err(e: impl std::fmt::Display) -> GpuError {
+    GpuError::Device(e.to_string())
+}
+
+/// Opens an adapter: `WGPU_ADAPTER_NAME` picks by name; otherwise the first hardware adapter,
+/// or (when `allow_software`) a software one such as lavapipe.
+pub fn open_device(allow_software: bool) -> Result<(wgpu::Device, wgpu::Queue, AdapterDesc), GpuError> {
+    if std::env::var_os(FAIL_ENV).is_some() {
+        return Err(GpuError::Device(format!("{FAIL_ENV} is set: failing on purpose")));
+    }
+    let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    let wanted = std::env::var("WGPU_ADAPTER_NAME").ok().map(|s| s.to_lowercase());
+    let mut candidates: Vec<wgpu::Adapter> = adapters
+        .into_iter()
+        .filter(|a| {
+            let info = a.get_info();
+            let software = info.device_type == wgpu::DeviceType::Cpu;
+            match &wanted {
+                Some(w) => info.name.to_lowercase().contains(w),
+                None => allow_software || !software,
+            }
+        })
+        .collect();
+    candidates.sort_by_key(|a| match a.get_info().device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    });
+    let Some(adapter) = candidates.into_iter().next() else {
+        return Err(GpuError::NoAdapter(match wanted {
+            Some(w) => format!("none named like {w:?} (WGPU_ADAPTER_NAME)"),
+            None if allow_software => "no Vulkan, Metal or DX12 adapter found".into(),
+            None => "no hardware Vulkan, Metal or DX12 adapter found".into(),
+        }));
+    };
+    let info = adapter.get_info();
+    let desc = AdapterDesc {
+        name: info.name.clone(),
+        driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+        api: format!("{:?}", info.backend),
+        software: info.device_type == wgpu::DeviceType::Cpu,
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("fmc"),
+        required_features: wgpu::Features::empty(),
+        required_limits: adapter.limits(),
+        ..Default::default()
+    }))
+    .map_err(dev_err)?;
+    Ok((device, queue, desc))
+}
+
+impl GpuContext {
+    /// Opens a device and compiles the step kernel.
+    pub fn new(allow_software: bool) -> Result<Self, GpuError> {
+        let (device, queue, adapter) = open_device(allow_software)?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let bind_layout = step_bind_layout(&device);
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("step"),
+            bind_group_layouts: &[Some(&bind_layout)],
+            immediate_size: 0,
+        });
+        let pipelines = KernelLayout::ALL
+            .iter()
+            .map(|&l| {
+                let label = l.files()[1].0;
+                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(super::step_source(l).into()),
+                });
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&pipeline_layout),
+                    module: &module,
+                    entry_point: Some("main"),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            })
+            .collect();
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(dev_err(e));
+        }
+        let limits = device.limits();
+        let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
+        let hardware = !adapter.software;
+        Ok(Self {
+            max_binding_bytes,
+            device,
+            queue,
+            bind_layout,
+            pipelines,
+            layout: None,
+            adapter,
+            agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
+            grow_dispatches: hardware,
+            software_step_cap: true,
+            dispatches: std::sync::atomic::AtomicU64::new(0),
+        })
+    }
+
+    /// The kernel layout that runs a formation of `n` UAVs.
+    pub fn layout_for(&self, n: usize) -> KernelLayout {
+        self.layout
+            .unwrap_or_else(|| auto_layout(n, self.adapter.software))
+    }
+
+    fn storage<T: Pod>(&self, label: &str, data: &[T]) -> wgpu::Buffer {
+        // Bindings cannot be empty: pad with one zeroed element.
+        let pad = [T::zeroed()];
+        let contents: &[u8] = if data.is_empty() {
+            bytemuck::cast_slice(&pad)
+        } else {
+            bytemuck::cast_slice(data)
+        };
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    fn read<T: Pod>(&self, src: &wgpu::Buffer, offset: u64, count: usize) -> Result<Vec<T>, GpuError> {
+        let size = (count * std::mem::size_of::<T>()) as u64;
+        if size == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        enc.copy_buffer_to_buffer(src, offset, &staging, 0, size);
+        self.queue.submit([enc.finish()]);
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(dev_err)?;
+        rx.recv().map_err(dev_err)?.map_err(dev_err)?;
+        let out = bytemuck::cast_slice::<u8, T>(&slice.get_mapped_range().map_err(dev_err)?).to_vec();
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// Runs rollouts `range` of point `point` on the GPU, in f32, in as many batches as the
+    /// adapter's buffer limits need ([`GpuContext::rollouts_per_batch`]).
+    pub fn run_batch(
+        &self,
+        plan: &Plan,
+        point: u32,
+        range: Range<u32>,
+    ) -> Result<Vec<RolloutResult>, GpuError> {
+        self.check_layout(plan)?;
+        let mut out = Vec::with_capacity(range.len());
+        for batch in batches(range, self.rollouts_per_batch(plan)?) {
+            out.extend(self.run_inner(plan, point, batch, None)?.0);
+        }
+        Ok(out)
+    }
+
+    /// The workgroup kernel holds at most [`WORKGROUP_MAX_UAVS`] UAVs (its per-invocation
+    /// arrays); `auto` never picks it above, a forced choice is an error.
+    fn check_layout(&self, plan: &Plan) -> Result<(), GpuError> {
+        if self.layout_for(plan.n) == KernelLayout::Workgroup && plan.n > WORKGROUP_MAX_UAVS {
+            return Err(GpuError::Device(format!(
+                "the workgroup kernel runs at most {WORKGROUP_MAX_UAVS} UAVs and this formation has {}; \
+                 use --gpu-kernel auto or rollout",
+                plan.n
+            )));
+        }
+        Ok(())
+    }
+
+    /// Most rollouts of `plan` one batch may hold: every buffer of a batch (the largest per
+    /// rollout is the event-flag scratch, n(n−1)/2 + n·m + n words) must fit the adapter's
+    /// largest storage binding ([`GpuContext::max_binding_bytes`]).
+    pub fn rollouts_per_batch(&self, plan: &Plan) -> Result<u32, GpuError> {
+        let n = plan.n as u64;
+        let m = plan.obstacles_per_rollout() as u64;
+        let scratch = 4 * (n * n.saturating_sub(1) / 2 + n * m + n);
+        let per_rollout = [
+            scratch,
+            (std::mem::size_of::<Terms<f32>>() as u64) * n,
+            (std::mem::size_of::<UavState<f32>>() as u64) * n,
+            (std::mem::size_of::<Obstacle<f32>>() as u64) * m,
+            std::mem::size_of::<RolloutAcc>() as u64,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1)
+        .max(1);
+        let per = self.max_binding_bytes / per_rollout;
+        if per == 0 {
+            return Err(GpuError::Device(format!(
+                "one rollout of {n} UAVs needs {per_rollout} bytes in one buffer; the adapter binds at most {}",
+                self.max_binding_bytes
+            )));
+        }
+        Ok(per.min(u64::from(u32::MAX)) as u32)
+    }
+
+    /// Steps the given initial states (rollout after rollout, n each) over the plan's horizon and
+    /// returns the final states: the per-step comparison with the CPU twin uses this.
+    pub fn run_from_states(
+        &self,
+        plan: &Plan,
+        init: &[UavState<f32>],
+    ) -> Result<Vec<UavState<f32>>, GpuError> {
+        self.check_layout(plan)?;
+        let n = plan.n.max(1);
+        let count = (init.len() / n) as u32;
+        let mut out = Vec::with_capacity(init.len());
+        for batch in batches(0..count, self.rollouts_per_batch(plan)?) {
+            let part = &init[batch.start as usize * n..batch.end as usize * n];
+            out.extend(self.run_inner(plan, 0, batch, Some(part))?.1);
+        }
+        Ok(out)
+    }
+
+    fn run_inner(
+        &self,
+        plan: &Plan,
+        point: u32,
+        range: Range<u32>,
+        init: Option<&[UavState<f32>]>,
+    ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
+        let model = plan.model::<f32>();
+        let n = plan.n;
+        let m = plan.obstacles_per_rollout();
+        let rollouts: Vec<u32> = range.collect();
+        let count = rollouts.len();
+        let npairs = n * n.saturating_sub(1) / 2;
+        let stride = npairs + n * m + n;
+
+        // Initial states and the t = 0 sample, computed on the host with the CPU twin in f32.
+        let mut states: Vec<UavState<f32>> = Vec::with_capacity(count * n);
+        let mut racc: Vec<RolloutAcc> = Vec::with_capacity(count);
+        let mut uacc: Vec<UavAcc<f32>> = Vec::with_capacity(count * n);
+        let mut scratch: Vec<u32> = Vec::with_capacity(count * stride);
+        let mut traces: Vec<Option<Trace>> = Vec::with_capacity(count);
+        let mut obstacles: Vec<Obstacle<f32>> = Vec::with_capacity(count * m);
+        let zero = vec![0.0f32; n];
+        for (idx, &r) in rollouts.iter().enumerate() {
+            let s = match init {
+                Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
+                None => to_precision::<f32>(&plan.initial_states(point, r)),
+            };
+            let env = plan.rollout_env::<f32>(point, r);
+            let mut acc = CpuAcc::<f32>::new(n, m);
+            observe(
+                &mut acc,
+                &model.params,
+                &model.graph,
+                &env.obstacles,
+                &plan.windows,
+                0,
+                0.0,
+                &s,
+                &zero,
+            );
+            let mut tr = (r < plan.config.output.trace_rollouts).then(Trace::default);
+            if let Some(t) = tr.as_mut() {
+                sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
+            }
+            traces.push(tr);
+            obstacles.extend_from_slice(&env.obstacles);
+            racc.push(RolloutAcc::from_cpu(&acc));
+            uacc.extend_from_slice(&acc.uav);
+            scratch.extend(
+                acc.pair_flags
+                    .iter()
+                    .chain(&acc.obstacle_flags)
+                    .map(|&f| u32::from(f)),
+            );
+            scratch.extend(std::iter::repeat_n(0u32, n));
+            states.extend_from_slice(&s);
+        }
+        let traced = traces.iter().take_while(|t| t.is_some()).count();
+
+        let scope_v = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let scope_m = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let params = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("params"),
+            contents: bytemuck::bytes_of(&model.params),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let dispatch_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("dispatch"),
+            size: std::mem::size_of::<Dispatch>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut graph: Vec<u32> = model.graph.row_start.clone();
+        graph.extend_from_slice(&model.graph.src);
+        let b_graph = self.storage("graph", &graph);
+        let b_edges = self.storage("edges", &model.graph.edge);
+        let b_obst = self.storage("obstacles", &obstacles);
+        let b_states = self.storage("states", &states);
+        let layout = self.layout_for(n);
+        // Only the per-rollout kernel keeps terms in a buffer (above its private arrays).
+        let terms_len = if layout == KernelLayout::Rollout {
+            count * n
+        } else {
+            1
+        };
+        let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); terms_len]);
+        let b_racc = self.storage("racc", &racc);
+        let b_uacc = self.storage("uacc", &uacc);
+        let b_scratch = self.storage("scratch", &scratch);
+
+        // Chunk length: the first from the work per dispatch; never beyond the software loop
+        // budget, the trace buffer or the horizon; growing on a hardware adapter (below).
+        let every = u64::from(plan.config.output.trace_every_steps).max(1);
+        let words = trace_words(n);
+        let mut cap = plan.steps.max(1);
+        if self.adapter.software && self.software_step_cap {
+            cap = cap.min(software_step_cap(plan, m, layout));
+        }
+        if traced > 0 {
+            let max_samples =
+                (TRACE_BUFFER_BYTES.min(self.max_binding_bytes) / 4 / (traced * words) as u64).max(1);
+            cap = cap.min(max_samples * every).max(1);
+        }
+        let grow = self.grow_dispatches;
+        let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1))
+            .max(1)
+            .min(cap);
+        // The trace buffer holds the samples of the longest chunk this batch may take.
+        let slots = if traced > 0 {
+            (if grow { cap } else { chunk }).div_ceil(every) as usize + 1
+        } else {
+            1
+        };
+        let b_trace = self.storage("trace", &vec![0.0f32; slots * traced.max(1) * words]);
+        let entries: Vec<wgpu::BindGroupEntry> = [
+            &params,
+            &dispatch_buf,
+            &b_graph,
+            &b_edges,
+            &b_obst,
+            &b_states,
+            &b_terms,
+            &b_racc,
+            &b_uacc,
+            &b_scratch,
+            &b_trace,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, b)| wgpu::BindGroupEntry {
+            binding: i as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("step"),
+            layout: &self.bind_layout,
+            entries: &entries,
+        });
+        if let Some(e) = pollster::block_on(scope_m.pop()) {
+            return Err(dev_err(e));
+        }
+        if let Some(e) = pollster::block_on(scope_v.pop()) {
+            return Err(dev_err(e));
+        }
+
+        // The link model is the same for every rollout but its key (derived in the kernel from
+        // the point's key and the rollout index, as rng::rollout_key does).
+        let link = plan.rollout_env::<f32>(point, 0).link;
+        let link_key =
+            crate::model::rng::stream_key(plan.config.run.seed, point, crate::model::rng::Stream::Link);
+        let mut d = Dispatch {
+            n: n as u32,
+            m: m as u32,
+            rollouts: count as u32,
+            step0: 1,
+            steps: 0,
+            switches: switch_bits(&model.switches) | if link.active { SW_LINK } else { 0 },
+            final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
+            settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
+            traced: traced as u32,
+            trace_every: every as u32,
+            trace_slot0: 0,
+            rollout0: rollouts.first().copied().unwrap_or(0),
+            link_key0: link_key[0],
+            link_key1: link_key[1],
+            loss_threshold: link.loss_threshold,
+            pad: 0,
+        };
+        let pipeline = &self.pipelines[layout as usize];
+        let groups = match layout {
+            // 64: `@workgroup_size` of shaders/step.wgsl (16 and 256 ran no faster on llvmpipe).
+            KernelLayout::Rollout => ((count as u32).div_ceil(64), 1),
+            // A workgroup per rollout; beyond the per-dimension limit, rows of them.
+            KernelLayout::Workgroup => {
+                let per_dim = self.device.limits().max_compute_workgroups_per_dimension.max(1);
+                let x = (count as u32).clamp(1, per_dim);
+                (x, (count as u32).div_ceil(x))
+            }
+        };
+        let mut k = 1u64;
+        while k <= plan.steps {
+            let steps = chunk.min(plan.steps - k + 1);
+            d.step0 = k as u32;
+            d.steps = steps as u32;
+            d.trace_slot0 = k.div_ceil(every) as u32;
+            self.queue.write_buffer(&dispatch_buf, 0, bytemuck::bytes_of(&d));
+            let began = std::time::Instant::now();
+            let mut enc = self.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.dispatch_workgroups(groups.0, groups.1, 1);
+            }
+            self.queue.submit([enc.finish()]);
+            self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let last = k + steps - 1;
+            // Every dispatch is checked: each rollout either took all its steps or went
+            // non-finite. (llvmpipe silently ends an invocation after ~65535 loop iterations;
+            // any driver that cuts a rollout short must fail loudly, never shorten it.)
+            let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
+            if grow && steps == chunk {
+                // Time is about linear in steps: aim the next dispatch at the target.
+                let secs = began.elapsed().as_secs_f64().max(1e-6);
+                let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
+                chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(cap);
+            }
+            if let Some((idx, a)) = accs
+                .iter()
+                .enumerate()
+                .find(|(_, a)| a.status != STATUS_NONFINITE && u64::from(a.completed) != last)
+            {
+                return Err(GpuError::Device(format!(
+                    "the adapter stopped rollout {} at step {} of a dispatch that ends at step {last}; \
+                     its results are discarded (a driver limit on loop iterations per invocation?)",
+                    rollouts[idx], a.completed
+                )));
+            }
+            // Samples q with k ≤ q·every ≤ last were written to slots q − trace_slot0.
+            let (q0, q1) = (k.div_ceil(every), last / every);
+            if traced > 0 && q1 >= q0 {
+                let got = (q1 - q0 + 1) as usize;
+                let buf: Vec<f32> = self.read(&b_trace, 0, got * traced * words)?;
+                for (slot, q) in (q0..=q1).enumerate() {
+                    let step = q * every;
+                    for (t, tr) in traces.iter_mut().take(traced).enumerate() {
+                        // A rollout that went non-finite stopped before this sample.
+                        if accs[t].status == STATUS_NONFINITE && u64::from(accs[t].completed) < step {
+                            continue;
+                        }
+                        let w = &buf[(slot * traced + t) * words..][..words];
+                        let s: Vec<UavState<f32>> = (0..n)
+                            .map(|i| UavState {
+                                pos: [w[6 * i], w[6 * i + 1], w[6 * i + 2]],
+                                vel: [w[6 * i + 3], w[6 * i + 4], w[6 * i + 5]],
+                            })
+                            .collect();
+                        let tr = tr.as_mut().expect("traced");
+                        sample(
+                            tr,
+                            plan,
+                            point,
+                            rollouts[t],
+                            step as f64 * plan.config.run.dt_s,
+                            &s,
+                            f64::from(w[6 * n]),
+                        );
+                    }
+                }
+            }
+            k += steps;
+        }
+
+        let racc: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
+        let uacc: Vec<UavAcc<f32>> = self.read(&b_uacc, 0, count * n)?;
+        let finals: Vec<UavState<f32>> = if init.is_some() {
+            self.read(&b_states, 0, count * n)?
+        } else {
+            Vec::new()
+        };
+        let mut out = Vec::with_capacity(count);
+        for (idx, (&r, tr)) in rollouts.iter().zip(traces).enumerate() {
+            let g = &racc[idx];
+            let mut acc = CpuAcc::<f32>::new(n, m);
+            g.to_cpu(&mut acc);
+            acc.uav.copy_from_slice(&uacc[idx * n..(idx + 1) * n]);
+            let status = if g.status == STATUS_NONFINITE {
+                Status::Nonfinite
+            } else {
+                Status::Ok
+            };
+            out.push(finish(
+                plan,
+                point,
+                r,
+                "f32",
+                BACKEND,
+                status,
+                u64::from(g.completed),
+                &acc,
+                tr,
+            ));
+        }
+        Ok((out, finals))
+    }
+}
+
+/// `range` cut into consecutive batches of at most `per` (≥ 1) rollouts.
+fn batches(range: Range<u32>, per: u32) -> impl Iterator<Item = Range<u32>> {
+    let per = per.max(1);
+    (range.start..range.end)
+        .step_by(per as usize)
+        .map(move |s| s..s.saturating_add(per).min(range.end))
+}
+
+/// Loop iterations one invocation may run on a software adapter: half of llvmpipe's limit
+/// (gallivm ends an invocation's loops after 65535 iterations in all, silently).
+const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
+
+/// Most steps per dispatch on a software adapter, from a generous count of one invocation's
+/// loop iterations per step (measured on llvmpipe for the per-rollout kernel: about 190 for
+/// the paper scenario, 210 with two obstacles; the estimate gives 230 and 310). In the
+/// per-UAV kernel an invocation loops over its own UAVs' edges, obstacles and all-pairs row,
+/// and the reduction tree. Every dispatch is also checked after the fact.
+fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
+    let n = plan.n as u64;
+    let edges = plan.edges.len() as u64;
+    let per_step = match layout {
+        KernelLayout::Rollout => {
+            let pairs = n * n.saturating_sub(1) / 2;
+            8 * (n + edges + pairs + n * m as u64) + 30
+        }
+        KernelLayout::Workgroup => {
+            let own = n.div_ceil(u64::from(WORKGROUP_SIZE));
+            let mut incoming = vec![0u64; plan.n];
+            for e in &plan.edges {
+                incoming[e.to] += 1;
+            }
+            let max_in = incoming.into_iter().max().unwrap_or(0);
+            8 * (own * (n + 2 * max_in + m as u64 + 1) + 8) + 30
+        }
+    };
+    (SOFTWARE_LOOP_BUDGET / per_step).max(1)
+}
+
+/// Up to this many UAVs the per-UAV kernel runs ([`KernelLayout::Workgroup`]): `WG_SIZE` ×
+/// `UAVS_PER_INVOCATION` of shaders/shared/workgroup_state.wgsl.
+pub const WORKGROUP_MAX_UAVS: usize = 64 * 16;
+/// `WG_SIZE` of shaders/shared/workgroup_state.wgsl.
+const WORKGROUP_SIZE: u32 = 64;
+
+/// The layout `auto` picks for `n` UAVs. On a hardware GPU: the per-rollout kernel up to its
+/// private arrays' 16 UAVs, the per-UAV kernel up to [`WORKGROUP_MAX_UAVS`] (a batch of 1024
+/// rollouts is then 65,536 invocations rather than 1024), the per-rollout kernel (on the storage
+/// buffers) above. On a software adapter (lavapipe), always the per-rollout kernel: its lanes are
+/// already full with one rollout each, and it measured 2.4-4.8× faster there for 20-100 UAVs
+/// (docs/gpu.md).
+pub fn auto_layout(n: usize, software: bool) -> KernelLayout {
+    if software || n <= 16 || n > WORKGROUP_MAX_UAVS {
+        KernelLayout::Rollout
+    } else {
+        KernelLayout::Workgroup
+    }
+}
+
+/// The bind group layout of both step kernels (shaders/shared/bindings.wgsl).
+fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
+    let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    };
+    let read_only = wgpu::BufferBindingType::Storage { read_only: true };
+    let read_write = wgpu::BufferBindingType::Storage { read_only: false };
+    let mut entries = vec![
+        entry(0, wgpu::BufferBindingType::Uniform),
+        entry(1, wgpu::BufferBindingType::Uniform),
+    ];
+    entries.extend((2..5).map(|b| entry(b, read_only)));
+    entries.extend((5..11).map(|b| entry(b, read_write)));
+    device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("step"),
+        entries: &entries,
+    })
+}
+
+/// A compute pipeline of the `main` entry point of WGSL `source`, layout inferred.
+fn compute_pipeline(device: &wgpu::Device, label: &str, source: String) -> wgpu::ComputePipeline {
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: None,
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
+    })
+}
+
+/// Runs Threefry2x32-20 on the device for (ctr, key) quadruples (tests).
+pub fn threefry_on_device(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    inputs: &[[u32; 4]],
+) -> Result<Vec<[u32; 2]>, GpuError> {
+    let pipeline = compute_pipeline(device, "threefry_kat.wgsl", super::threefry_source());
+    let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("in"),
+        contents: bytemuck::cast_slice(inputs),
+        usage: wgpu::BufferUsages::STORAGE,
+    });
+    let size = (inputs.len() * 8) as u64;
+    let output = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("out"),
+        size,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let staging = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("staging"),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: None,
+        layout: &pipeline.get_bind_group_layout(0),
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: input.as_entire_binding(),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: output.as_entire_binding(),
+            },
+        ],
+    });
+    let mut enc = device.create_command_encoder(&Default::default());
+    {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups((inputs.len() as u32).div_ceil(64), 1, 1);
+    }
+    enc.copy_buffer_to_buffer(&output, 0, &staging, 0, size);
+    queue.submit([enc.finish()]);
+    let slice = staging.slice(..);
+    slice.map_async(wgpu::MapMode::Read, |_| {});
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(dev_err)?;
+    let out = bytemuck::cast_slice::<u8, [u32; 2]>(&slice.get_mapped_range().map_err(dev_err)?).to_vec();
+    Ok(out)
+}
