@@ -2,6 +2,7 @@
 //! the paper scenario, and the `fmc` command line end to end.
 
 mod analytics;
+mod architecture;
 mod cli;
 mod gpu;
 mod model;
