@@ -131,7 +131,7 @@ pub fn check_one_step(plan: &Plan, init: &[UavState<f32>], gpu: &[UavState<f32>]
     let mut out = StepCheck::default();
     for (r, (s0, g)) in init.chunks(n).zip(gpu.chunks(n)).enumerate() {
         let mut a = s0.to_vec();
-        let b0: Vec<UavState<f64>> = cpu::to_precision(s0);
+        let b0: Vec<UavState<f64>> = crate::model::step::to_precision(s0);
         let mut b = b0.clone();
         let (e32, e64) = (
             plan.rollout_env::<f32>(0, r as u32),
@@ -233,7 +233,7 @@ fn horizon_deviation<R: crate::model::step::Real>(
     let (mut dp, mut dv) = (0.0f64, 0.0f64);
     for (r, (s0, g)) in init.chunks(n).zip(gpu.chunks(n)).enumerate() {
         let env = plan.rollout_env::<R>(0, r as u32);
-        let mut s: Vec<UavState<R>> = cpu::to_precision(s0);
+        let mut s: Vec<UavState<R>> = crate::model::step::to_precision(s0);
         let (mut terms, mut effort) = (vec![Terms::default(); n], vec![R::zero(); n]);
         for k in 1..=plan.steps {
             cpu::step(
@@ -423,7 +423,7 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
 
     // The scenario's own initial states (up to 64 rollouts), shared by checks 1 and 2.
     let starts: Vec<UavState<f32>> = (0..plan.rollouts().min(64))
-        .flat_map(|r| cpu::to_precision::<f32>(&plan.initial_states(0, r)))
+        .flat_map(|r| crate::model::step::to_precision::<f32>(&plan.initial_states(0, r)))
         .collect();
 
     // 1. One step from identical states.

@@ -1,6 +1,28 @@
 //! Result records: what a backend hands to the output writer, one per rollout and per UAV,
 //! plus sampled traces. The writer cannot tell the backends apart except by `backend`.
 
+use crate::model::Precision;
+
+/// Which backend ran a rollout: the `backend` column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The CPU path (rayon).
+    Cpu,
+    /// The GPU path (wgpu).
+    Gpu,
+}
+
+impl Backend {
+    /// Column value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Backend::Cpu => "cpu",
+            Backend::Gpu => "gpu",
+        }
+    }
+}
+
 /// How a rollout ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Status {
@@ -29,10 +51,10 @@ pub struct RolloutRecord {
     pub rollout: u32,
     /// Run seed.
     pub seed: u64,
-    /// "cpu" or "gpu".
-    pub backend: &'static str,
-    /// "f32" or "f64".
-    pub precision: &'static str,
+    /// The backend that ran it.
+    pub backend: Backend,
+    /// The precision it ran in.
+    pub precision: Precision,
     /// How it ended.
     pub status: Status,
     /// Steps that ran.

@@ -5,6 +5,7 @@
 pub mod cpu;
 pub mod gpu;
 pub mod progress;
+pub mod record;
 pub mod summary;
 
 use std::fmt::Write as _;
@@ -527,10 +528,15 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         ];
         metadata.push((
             "fmc.backend".into(),
-            results.first().map_or("cpu", |r| r.rollout.backend).into(),
+            results
+                .first()
+                .map_or("cpu", |r| r.rollout.backend.as_str())
+                .into(),
         ));
         // The CPU step that produced the chunk ("none" for a GPU chunk).
-        let cpu_chunk = results.first().is_none_or(|r| r.rollout.backend == cpu::BACKEND);
+        let cpu_chunk = results
+            .first()
+            .is_none_or(|r| r.rollout.backend == crate::data::records::Backend::Cpu);
         metadata.push((
             "fmc.cpu_kernel".into(),
             if cpu_chunk {
@@ -551,7 +557,10 @@ pub fn run(opts: &RunOptions) -> Result<RunReport> {
         ));
         metadata.push((
             "fmc.precision".into(),
-            results.first().map_or("f64", |r| r.rollout.precision).into(),
+            results
+                .first()
+                .map_or("f64", |r| r.rollout.precision.as_str())
+                .into(),
         ));
         let mut rows: Vec<RolloutRecord> = Vec::with_capacity(results.len());
         let mut uavs: Vec<UavRecord> = Vec::with_capacity(results.len() * plan.n);

@@ -451,7 +451,7 @@ fn short_horizon_metrics_match_the_cpu_f32_path() {
         let mut mismatched = 0;
         for (g, c) in g.iter().zip(&c) {
             let (g, c) = (&g.rollout, &c.rollout);
-            assert_eq!(g.backend, "gpu");
+            assert_eq!(g.backend, fmc::data::records::Backend::Gpu);
             assert!(
                 (g.min_separation_m - c.min_separation_m).abs() < 5e-3,
                 "{layout:?}\n{g:?}\n{c:?}"
@@ -867,7 +867,10 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
         let mut mismatched = 0;
         for (g, c) in g.iter().zip(&cpu) {
             let (g, c) = (&g.rollout, &c.rollout);
-            assert_eq!((g.backend, g.steps_completed), ("gpu", c.steps_completed));
+            assert_eq!(
+                (g.backend, g.steps_completed),
+                (fmc::data::records::Backend::Gpu, c.steps_completed)
+            );
             // (The max formation error is NaN on both sides: the flight ends before settle_s.)
             let near = |a: f64, b: f64| (a - b).abs() < 5e-3 || (a.is_nan() && b.is_nan());
             assert!(
@@ -917,7 +920,7 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
 /// The first `count` rollouts' initial states of point 0, in f32, rollout after rollout.
 fn initial_states_f32(p: &fmc::model::plan::Plan, count: u32) -> Vec<UavState<f32>> {
     (0..count)
-        .flat_map(|r| cpu::to_precision::<f32>(&p.initial_states(0, r)))
+        .flat_map(|r| fmc::model::step::to_precision::<f32>(&p.initial_states(0, r)))
         .collect()
 }
 

@@ -15,8 +15,9 @@
 use fmc::data::records::{RolloutRecord, Status};
 use fmc::model::step::Precision;
 use fmc::model::step::metrics::formation_error;
+use fmc::model::step::to_precision;
 use fmc::model::step::{Terms, UavState};
-use fmc::run::cpu::{self, run_batch, simulate, to_precision};
+use fmc::run::cpu::{self, run_batch, simulate};
 
 use crate::plan;
 

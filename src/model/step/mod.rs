@@ -26,6 +26,8 @@ pub trait Real:
 {
     /// "f32" or "f64".
     const NAME: &'static str;
+    /// The same as a [`Precision`].
+    const PRECISION: Precision;
     /// Converts from f64 (rounding to nearest for f32).
     fn of(x: f64) -> Self;
     /// Widens to f64.
@@ -38,6 +40,7 @@ pub trait Real:
 
 impl Real for f32 {
     const NAME: &'static str = "f32";
+    const PRECISION: Precision = Precision::F32;
     fn of(x: f64) -> Self {
         x as f32
     }
@@ -54,6 +57,7 @@ impl Real for f32 {
 
 impl Real for f64 {
     const NAME: &'static str = "f64";
+    const PRECISION: Precision = Precision::F64;
     fn of(x: f64) -> Self {
         x
     }
@@ -69,7 +73,10 @@ impl Real for f64 {
 }
 
 /// Float precision of a run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Default, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// Single precision, what GPUs run.
     F32,
@@ -102,6 +109,16 @@ pub struct UavState<R> {
     pub pos: [R; 3],
     /// Velocity v_i.
     pub vel: [R; 3],
+}
+
+/// Converts states of any precision to precision R.
+pub fn to_precision<R: Real>(s: &[UavState<impl Real>]) -> Vec<UavState<R>> {
+    s.iter()
+        .map(|u| UavState {
+            pos: u.pos.map(|x| R::of(x.f64())),
+            vel: u.vel.map(|x| R::of(x.f64())),
+        })
+        .collect()
 }
 
 /// Per-edge constants of edge j → i (stored in the receiver's CSR row).

@@ -10,14 +10,14 @@ use wgpu::util::DeviceExt;
 
 use super::KernelLayout;
 use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, SW_LINK, switch_bits, trace_words};
+use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
 use crate::model::plan::Plan;
 use crate::model::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
+use crate::model::step::to_precision;
 use crate::model::step::{Obstacle, Terms, UavState};
-use crate::run::cpu::{finish, sample, to_precision};
+use crate::run::record::{finish, sample};
 
-/// Name in the `backend` column.
-pub const BACKEND: &str = "gpu";
 /// Agent-steps of a batch's first dispatch (about 0.1-1 s on lavapipe, milliseconds on a
 /// discrete GPU).
 const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
@@ -587,8 +587,7 @@ impl GpuContext {
                 plan,
                 point,
                 r,
-                "f32",
-                BACKEND,
+                Backend::Gpu,
                 status,
                 u64::from(g.completed),
                 &acc,

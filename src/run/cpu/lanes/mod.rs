@@ -24,11 +24,12 @@ use rayon::prelude::*;
 use self::metrics::LaneAcc;
 use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, Scratch};
 use self::wide::{Fast, L, V3, W};
-use super::{BACKEND, finish, sample, to_precision};
+use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
 use crate::model::plan::{Model, Plan, RolloutEnv};
 use crate::model::step::metrics::{PairMethod, RolloutAcc};
-use crate::model::step::{Real, UavState};
+use crate::model::step::{Real, UavState, to_precision};
+use crate::run::record::{finish, sample};
 
 /// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
 /// metrics of large formations through the same uniform grid (the lane path per lane, above
@@ -209,8 +210,7 @@ pub fn run_group<R: Fast>(
             plan,
             point,
             rollouts[l],
-            R::NAME,
-            BACKEND,
+            Backend::Cpu,
             status,
             completed,
             &lane_acc,
