@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use fmc::model::Precision;
-use fmc::run as app;
 use fmc::run::cpu::CpuKernel;
+use fmc::run::plan::{BackendChoice, RunOptions, parse_shard};
 
 #[derive(Parser)]
 #[command(
@@ -156,9 +156,10 @@ enum Command {
         /// Backend.
         #[arg(long, value_enum, default_value = "auto")]
         backend: BackendArg,
-        /// Float precision of the step; f64 is the reference.
-        #[arg(long, value_enum, default_value = "f64")]
-        precision: PrecisionArg,
+        /// Float precision of the rows [default: the dataset's when continuing one, else f32 on a
+        /// GPU and f64 (the reference) on the CPU]; f64 runs on the CPU.
+        #[arg(long, value_enum)]
+        precision: Option<PrecisionArg>,
         /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 2048 UAVs).
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
@@ -355,18 +356,18 @@ fn main() -> ExitCode {
             quiet,
             chunk_rollouts,
         } => (|| {
-            let shard = shard.map(|s| app::Shard::parse(&s, "--shard")).transpose()?;
-            let opts = app::RunOptions {
+            let shard = shard.map(|s| parse_shard(&s, "--shard")).transpose()?;
+            let opts = RunOptions {
                 file,
                 out,
                 rollouts,
                 seed,
                 backend: match backend {
-                    BackendArg::Auto => app::BackendChoice::Auto,
-                    BackendArg::Gpu => app::BackendChoice::Gpu,
-                    BackendArg::Cpu => app::BackendChoice::Cpu,
+                    BackendArg::Auto => BackendChoice::Auto,
+                    BackendArg::Gpu => BackendChoice::Gpu,
+                    BackendArg::Cpu => BackendChoice::Cpu,
                 },
-                precision: precision.into(),
+                precision: precision.map(Into::into),
                 cpu_kernel: cpu_kernel.kernel("--cpu-kernel")?,
                 gpu_kernel: gpu_kernel.layout("--gpu-kernel")?,
                 threads: threads.map(|t| t as usize),
@@ -376,7 +377,7 @@ fn main() -> ExitCode {
                 quiet,
                 chunk_rollouts,
             };
-            app::run(&opts).map(|r| r.text)
+            fmc::run::run(&opts).map(|r| r.render())
         })(),
         Command::Check { file } => fmc::analysis::check::check(&file),
         Command::Report { dir, out } => {

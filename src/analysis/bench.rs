@@ -7,12 +7,12 @@ use std::time::Instant;
 
 use serde_json::json;
 
+use crate::data::dataset::Unit;
 use crate::error::{Error, Result};
 use crate::model::Precision;
-use crate::model::plan::Plan;
-use crate::run::cpu::{self, CpuKernel};
+use crate::run::cpu::CpuKernel;
+use crate::run::executor::{CpuExecutor, Executor, GpuExecutor};
 use crate::run::gpu::KernelLayout;
-use crate::run::gpu::runner::GpuContext;
 
 /// Options of `fmc bench`.
 #[derive(Clone, Debug)]
@@ -101,10 +101,14 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         }
     }
     let text = bench_config(o);
-    let cfg = crate::model::config::parse(&text, "<fmc bench>")?;
-    let plan = Plan::new(cfg);
+    let study = crate::model::sweep::parse(&text, "<fmc bench>", Default::default())?;
+    let plan = &study.points[0].plan;
     let agent_steps = plan.agent_steps();
-    let (pool, threads) = crate::run::thread_pool(o.threads)?;
+    let unit = Unit {
+        point: 0,
+        start: 0,
+        end: o.rollouts,
+    };
     let mut rows = Vec::new();
     let mut report = |backend: String, mut secs: Vec<f64>, dispatches: Option<f64>| {
         let mut rates: Vec<f64> = secs.iter().map(|s| agent_steps / s).collect();
@@ -120,31 +124,32 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             "ms_per_dispatch": dispatches.map(|d| 1e3 * msec / d),
         }));
     };
+    // One timed run: the unit through the executor, its results dropped unseen.
+    let time = |ex: &mut dyn Executor| -> Result<f64> {
+        let t = Instant::now();
+        ex.execute(&study, &[unit], &mut |out| {
+            std::hint::black_box(out);
+            Ok(())
+        })?;
+        Ok(t.elapsed().as_secs_f64())
+    };
     if o.cpu {
         for &k in &o.kernels {
             let k = k.resolve(plan.n, o.precision);
-            let time = || {
-                let t = Instant::now();
-                let r = pool.install(|| cpu::run_batch_with(&plan, o.precision, k, 0, 0..o.rollouts));
-                std::hint::black_box(r);
-                t.elapsed().as_secs_f64()
-            };
-            time();
-            let secs: Vec<f64> = (0..o.repeats).map(|_| time()).collect();
+            let mut ex = CpuExecutor::new(o.threads, o.precision, k)?;
+            time(&mut ex)?;
+            let secs: Vec<f64> = (0..o.repeats).map(|_| time(&mut ex)).collect::<Result<_>>()?;
             report(
-                format!("cpu {} {} ({threads} threads)", o.precision, k.as_str()),
+                format!("cpu {} {} ({} threads)", o.precision, k.as_str(), ex.threads),
                 secs,
                 None,
             );
         }
     }
     if o.gpu {
-        let mut ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
+        let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {
             message: format!("fmc bench --backend gpu: {e}"),
         })?;
-        let gpu_err = |e: crate::run::gpu::runner::GpuError| Error::Gpu {
-            message: e.to_string(),
-        };
         for layout in &o.gpu_layouts {
             let too_big = plan.n > crate::run::gpu::runner::WORKGROUP_MAX_UAVS;
             if *layout == Some(KernelLayout::Workgroup) && too_big && o.gpu_layouts.len() > 1 {
@@ -154,23 +159,22 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
                 );
                 continue;
             }
-            ctx.layout = *layout;
-            let count = || ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
-            ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?;
+            ex.ctx.layout = *layout;
+            let count = |ex: &GpuExecutor| ex.ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+            time(&mut ex)?;
             let mut secs = Vec::new();
-            let d0 = count();
+            let d0 = count(&ex);
             for _ in 0..o.repeats {
-                let t = Instant::now();
-                std::hint::black_box(ctx.run_batch(&plan, 0, 0..o.rollouts).map_err(gpu_err)?);
-                secs.push(t.elapsed().as_secs_f64());
+                secs.push(time(&mut ex)?);
             }
-            let per_run = (count() - d0) as f64 / o.repeats as f64;
+            let per_run = (count(&ex) - d0) as f64 / o.repeats as f64;
+            let a = &ex.ctx.adapter;
             report(
                 format!(
                     "gpu {} ({}, {} kernel)",
-                    ctx.adapter.name,
-                    ctx.adapter.api,
-                    ctx.layout_for(plan.n).name()
+                    a.name,
+                    a.api,
+                    ex.ctx.layout_for(plan.n).name()
                 ),
                 secs,
                 Some(per_run),

@@ -4,11 +4,13 @@
 
 use std::fmt::Write as _;
 
+use crate::data::dataset::Unit;
 use crate::data::records::RolloutResult;
 use crate::error::Result;
 use crate::model::Precision;
-use crate::model::sweep::{self, Overrides};
-use crate::run::cpu;
+use crate::model::sweep::{self, Overrides, Study};
+use crate::run::cpu::CpuKernel;
+use crate::run::executor::{CpuExecutor, collect};
 use crate::statistics::{quantile_ci, quantile_sorted, sorted, wilson};
 
 /// "Within a few seconds", read as 5 s (the bound of the model tests).
@@ -28,9 +30,17 @@ pub struct ClaimsOptions {
     pub threads: Option<usize>,
 }
 
-fn run_point(p: &sweep::Point, pool: &rayon::ThreadPool) -> Vec<RolloutResult> {
-    let plan = &p.plan;
-    pool.install(|| cpu::run_batch(plan, Precision::F64, p.index, 0..plan.rollouts()))
+/// Every rollout of point `p` of `study`, on the CPU in f64.
+fn run_point(cpu: &mut CpuExecutor, study: &Study, p: &sweep::Point) -> Result<Vec<RolloutResult>> {
+    let unit = Unit {
+        point: p.index,
+        start: 0,
+        end: p.plan.rollouts(),
+    };
+    Ok(collect(cpu, study, &[unit])?
+        .into_iter()
+        .flat_map(|u| u.results)
+        .collect())
 }
 
 fn pct(s: &[f64], q: f64) -> String {
@@ -40,7 +50,8 @@ fn pct(s: &[f64], q: f64) -> String {
 
 /// Runs the scenarios and returns the claims table as Markdown.
 pub fn claims(o: &ClaimsOptions) -> Result<String> {
-    let (pool, threads) = crate::run::thread_pool(o.threads)?;
+    let mut cpu = CpuExecutor::new(o.threads, Precision::F64, CpuKernel::Auto)?;
+    let threads = cpu.threads;
     let ov = Overrides {
         rollouts: Some(o.rollouts),
         seed: None,
@@ -82,7 +93,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
          | NSB reading | recovery p50 s | recovery p95 s | never recovered | claim 1 (p95 ≤ {FEW_SECONDS} s) | mean effort per UAV, U1…U5 | claim 2 |\n|---|---|---|---|---|---|---|"
     );
     for p in &readings.points {
-        let res = run_point(p, &pool);
+        let res = run_point(&mut cpu, &readings, p)?;
         let rec = sorted(&res.iter().map(|r| r.rollout.recovery_time_s).collect::<Vec<_>>());
         let never = rec.iter().filter(|x| x.is_infinite()).count();
         let p95 = quantile_sorted(&rec, 0.95);
@@ -141,7 +152,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
     for pair in aux.points.chunks(2) {
         let mut p50 = Vec::new();
         for p in pair {
-            let res = run_point(p, &pool);
+            let res = run_point(&mut cpu, &aux, p)?;
             let hits = res.iter().filter(|r| r.rollout.obstacle_hits > 0).count() as u64;
             let (lo, hi) = wilson(hits, res.len() as u64);
             let cl = sorted(

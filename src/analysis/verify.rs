@@ -34,8 +34,9 @@ use crate::model::rng::{Stream, normal_pair, stream_key, threefry2x32_20};
 use crate::model::step::obstacle_terms::{obstacle_center, obstacle_geometry};
 use crate::model::step::{Obstacle, Terms, UavState, norm, sub};
 use crate::run::cpu;
-use crate::run::gpu::runner::GpuContext;
-use crate::run::{CHUNK_ROLLOUTS, load_with_overrides, thread_pool};
+use crate::run::cpu::CpuKernel;
+use crate::run::executor::{CpuExecutor, Executor, GpuExecutor, collect};
+use crate::run::plan::{CHUNK_ROLLOUTS, units};
 use crate::statistics::{
     Z95, ks_critical_001, ks_statistic, overlap, quantile_ci, quantile_sorted, sorted, wilson,
 };
@@ -396,15 +397,22 @@ pub fn compare_statistics(g: &[RolloutRecord], c: &[RolloutRecord], obstacles: b
 
 /// Runs `fmc verify`.
 pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
-    let plan = load_with_overrides(&opts.file, opts.rollouts, opts.seed)?;
-    let (pool, _) = thread_pool(opts.threads)?;
-    let mut ctx = GpuContext::new(true).map_err(|e| Error::Gpu {
+    let study = crate::model::sweep::load(
+        &opts.file,
+        crate::model::sweep::Overrides {
+            rollouts: opts.rollouts,
+            seed: opts.seed,
+        },
+    )?;
+    let plan = &study.points[0].plan;
+    let mut cpu = CpuExecutor::new(opts.threads, opts.precision, CpuKernel::Auto)?;
+    let mut gpu = GpuExecutor::open(true, opts.gpu_kernel).map_err(|e| Error::Gpu {
         message: format!(
             "fmc verify needs a GPU adapter to compare with the CPU: {e}. Install a Vulkan driver \
              (on Debian: apt-get install mesa-vulkan-drivers libvulkan1 for lavapipe) or select one with WGPU_ADAPTER_NAME"
         ),
     })?;
-    ctx.layout = opts.gpu_kernel;
+    let ctx = &gpu.ctx;
     let gpu_err = |e: crate::run::gpu::runner::GpuError| Error::Gpu {
         message: e.to_string(),
     };
@@ -419,6 +427,19 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
         ctx.layout_for(plan.n).name(),
         opts.precision
     );
+    if study.points.len() > 1 {
+        let _ = writeln!(
+            o,
+            "(a sweep of {} points: point 0 is verified, {})",
+            study.points.len(),
+            study.points[0]
+                .values
+                .iter()
+                .map(|(k, v)| format!("{k} = {}", crate::model::sweep::show(v)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     let mut agree = true;
 
     // The scenario's own initial states (up to 64 rollouts), shared by checks 1 and 2.
@@ -427,11 +448,11 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
         .collect();
 
     // 1. One step from identical states.
-    let one = with_steps(&plan, 1);
+    let one = with_steps(plan, 1);
     let mut init = starts.clone();
-    init.extend(probe_states(&plan, PROBES));
-    let gpu = ctx.run_from_states(&one, &init).map_err(gpu_err)?;
-    let sc = check_one_step(&one, &init, &gpu);
+    init.extend(probe_states(plan, PROBES));
+    let stepped = ctx.run_from_states(&one, &init).map_err(gpu_err)?;
+    let sc = check_one_step(&one, &init, &stepped);
     let pass1 = sc.beyond.is_empty();
     agree &= pass1;
     let _ = writeln!(
@@ -454,11 +475,11 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
 
     // 2. Short horizon.
     let steps = ((SHORT_HORIZON_S / plan.config.run.dt_s).round() as u64).clamp(1, plan.steps);
-    let short = with_steps(&plan, steps);
+    let short = with_steps(plan, steps);
     let init = starts;
-    let gpu = ctx.run_from_states(&short, &init).map_err(gpu_err)?;
-    let (p32, v32) = horizon_deviation::<f32>(&short, &init, &gpu);
-    let (p64, v64) = horizon_deviation::<f64>(&short, &init, &gpu);
+    let stepped = ctx.run_from_states(&short, &init).map_err(gpu_err)?;
+    let (p32, v32) = horizon_deviation::<f32>(&short, &init, &stepped);
+    let (p64, v64) = horizon_deviation::<f64>(&short, &init, &stepped);
     // The verdict is on the twin (CPU f32); the f64 figure says what single precision itself
     // does over the horizon, which in close encounters can exceed the tolerance on either
     // backend (random spheres dead ahead: 3.9e-2 m in 3 s for the GPU and CPU f32 alike).
@@ -478,24 +499,19 @@ pub fn verify(opts: &VerifyOptions) -> Result<VerifyReport> {
         v64
     );
 
-    // 3. Statistics over the whole horizon.
-    let mut g = Vec::with_capacity(plan.rollouts() as usize);
-    let mut start = 0;
-    while start < plan.rollouts() {
-        let end = start.saturating_add(CHUNK_ROLLOUTS).min(plan.rollouts());
-        g.extend(
-            ctx.run_batch(&plan, 0, start..end)
-                .map_err(gpu_err)?
-                .into_iter()
-                .map(|r| r.rollout),
-        );
-        start = end;
-    }
-    let c: Vec<RolloutRecord> = pool
-        .install(|| cpu::run_batch(&plan, opts.precision, 0, 0..plan.rollouts()))
+    // 3. Statistics over the whole horizon: point 0 in the run's chunks on each backend.
+    let work: Vec<_> = units(&study, CHUNK_ROLLOUTS)
         .into_iter()
-        .map(|r| r.rollout)
+        .filter(|u| u.point == 0)
         .collect();
+    let records = |ex: &mut dyn Executor| -> Result<Vec<RolloutRecord>> {
+        Ok(collect(ex, &study, &work)?
+            .into_iter()
+            .flat_map(|u| u.results.into_iter().map(|r| r.rollout))
+            .collect())
+    };
+    let g = records(&mut gpu)?;
+    let c = records(&mut cpu)?;
     let (table, pass3) = compare_statistics(&g, &c, !plan.config.obstacles.is_empty());
     agree &= pass3;
     let _ = writeln!(

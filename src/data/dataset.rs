@@ -1,11 +1,12 @@
 //! The dataset on disk: `DIR/manifest.json` plus Parquet part files in `DIR/rollouts/`,
-//! `DIR/uavs/` and `DIR/traces/`. Every file is written under a temporary name, synced and
-//! renamed, so a reader (or an interrupted run) never sees half a file.
+//! `DIR/uavs/` and `DIR/traces/`, one per work [`Unit`]. Every file is written under a temporary
+//! name, synced and renamed, so a reader (or an interrupted run) never sees half a file.
 
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use crate::data::manifest::Manifest;
 use crate::error::{Error, Result};
 
 /// Folder names of the three tables.
@@ -33,6 +34,86 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut fs::File) -> Result<()>
     result
 }
 
+/// One part file's worth of work: rollouts `start..end` of point `point`. The three tables hold
+/// one part file per unit, of the same name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Unit {
+    /// Sweep point.
+    pub point: u32,
+    /// First rollout.
+    pub start: u32,
+    /// One past the last rollout.
+    pub end: u32,
+}
+
+impl Unit {
+    /// The part file name shared by the three tables.
+    pub fn file_name(&self) -> String {
+        format!("part-p{:05}-r{:010}.parquet", self.point, self.start)
+    }
+
+    /// Rollouts in the unit.
+    pub fn rollouts(&self) -> u32 {
+        self.end - self.start
+    }
+}
+
+/// What an output folder holds before a run touches it.
+#[derive(Debug)]
+pub enum Existing {
+    /// Nothing at that path.
+    Missing,
+    /// An empty folder.
+    Empty,
+    /// An fmc dataset: its manifests (one, or one per shard), read and checked.
+    Dataset(Vec<(PathBuf, Manifest)>),
+    /// A folder with other content and no manifest.
+    Foreign,
+    /// A file, not a folder.
+    NotAFolder,
+}
+
+fn is_manifest_name(name: &str) -> bool {
+    name.starts_with("manifest") && name.ends_with(".json")
+}
+
+/// Looks at `dir` without changing it; a manifest that cannot be read is an error.
+pub fn inspect(dir: &Path) -> Result<Existing> {
+    if !dir.exists() {
+        return Ok(Existing::Missing);
+    }
+    if !dir.is_dir() {
+        return Ok(Existing::NotAFolder);
+    }
+    let entries: Vec<PathBuf> = fs::read_dir(dir)
+        .map_err(|e| Error::Output {
+            path: dir.to_path_buf(),
+            message: format!("cannot read it: {e}"),
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    if entries.is_empty() {
+        return Ok(Existing::Empty);
+    }
+    let mut manifests: Vec<PathBuf> = entries
+        .into_iter()
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(is_manifest_name)
+        })
+        .collect();
+    manifests.sort();
+    if manifests.is_empty() {
+        return Ok(Existing::Foreign);
+    }
+    let read = manifests
+        .into_iter()
+        .map(|p| Manifest::read(&p).map(|m| (p, m)))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Existing::Dataset(read))
+}
+
 /// An output folder being filled.
 #[derive(Debug)]
 pub struct Dataset {
@@ -42,40 +123,59 @@ pub struct Dataset {
 
 impl Dataset {
     /// Creates `dir` with its table folders. An existing folder is refused unless `force`, and
-    /// even then only replaced when it is empty or holds an fmc dataset (a `manifest.json`), so a
+    /// even then only replaced when it is empty or holds an fmc dataset (a manifest), so a
     /// mistyped `--out` cannot delete unrelated files.
-    pub fn create(dir: &Path, force: bool) -> Result<Self> {
+    pub fn create(dir: &Path, force: bool, existing: &Existing) -> Result<Self> {
         let out_err = |message: String| Error::Output {
             path: dir.to_path_buf(),
             message,
         };
-        if dir.exists() {
-            if !force {
+        match existing {
+            Existing::Missing => {}
+            _ if !force => {
                 return Err(out_err(
                     "already exists; choose another folder or pass --force to replace it".into(),
                 ));
             }
-            if !dir.is_dir() {
-                return Err(out_err("exists and is not a folder".into()));
-            }
-            let empty = fs::read_dir(dir).map(|mut d| d.next().is_none()).unwrap_or(false);
-            let has_manifest = fs::read_dir(dir).into_iter().flatten().flatten().any(|e| {
-                e.file_name()
-                    .to_str()
-                    .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
-            });
-            if !empty && !has_manifest {
+            Existing::NotAFolder => return Err(out_err("exists and is not a folder".into())),
+            Existing::Foreign => {
                 return Err(out_err(
                     "exists and does not look like an fmc dataset (no manifest.json); --force only replaces fmc datasets".into(),
                 ));
             }
-            fs::remove_dir_all(dir).map_err(|e| out_err(format!("cannot remove it for --force: {e}")))?;
+            Existing::Empty | Existing::Dataset(_) => {
+                fs::remove_dir_all(dir).map_err(|e| out_err(format!("cannot remove it for --force: {e}")))?;
+            }
         }
+        Self::make(dir)
+    }
+
+    /// Opens `dir` to continue a dataset (`--resume`, shards), creating it when missing. The
+    /// caller has checked that `existing` is this run's dataset (or missing or empty).
+    pub fn join(dir: &Path, existing: &Existing) -> Result<Self> {
+        let out_err = |message: &str| Error::Output {
+            path: dir.to_path_buf(),
+            message: message.into(),
+        };
+        match existing {
+            Existing::NotAFolder => Err(out_err("exists and is not a folder")),
+            Existing::Foreign => Err(out_err(
+                "exists and is not an fmc dataset (no manifest*.json); choose another folder",
+            )),
+            Existing::Missing | Existing::Empty | Existing::Dataset(_) => Self::make(dir),
+        }
+    }
+
+    /// The folder and its table folders, and a write probe so a run cannot fail only at its end.
+    fn make(dir: &Path) -> Result<Self> {
+        let out_err = |message: String| Error::Output {
+            path: dir.to_path_buf(),
+            message,
+        };
         fs::create_dir_all(dir).map_err(|e| out_err(format!("cannot create it: {e}")))?;
         for t in TABLES {
             fs::create_dir_all(dir.join(t)).map_err(|e| out_err(format!("cannot create {t}/: {e}")))?;
         }
-        // Probe writability now, so the run cannot fail only at the end.
         let probe = dir.join(".fmc-write-probe");
         fs::write(&probe, b"ok").map_err(|e| out_err(format!("cannot write into it: {e}")))?;
         let _ = fs::remove_file(probe);
@@ -84,83 +184,29 @@ impl Dataset {
         })
     }
 
-    /// Opens `dir` to continue a dataset (`--resume`, shards): creates it when missing; an
-    /// existing folder must hold an fmc manifest with config hash `hash` (any shard's manifest
-    /// will do), or be empty. Returns the dataset and the manifest found.
-    pub fn join(dir: &Path, hash: &str) -> Result<(Self, Option<serde_json::Value>)> {
-        let out_err = |message: String| Error::Output {
-            path: dir.to_path_buf(),
-            message,
-        };
-        let mut found = None;
-        if dir.exists() {
-            let entries: Vec<PathBuf> = fs::read_dir(dir)
-                .map_err(|e| out_err(format!("cannot read it: {e}")))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .collect();
-            let manifests: Vec<&PathBuf> = entries
-                .iter()
-                .filter(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
-                })
-                .collect();
-            if manifests.is_empty() && !entries.is_empty() {
-                return Err(out_err(
-                    "exists and is not an fmc dataset (no manifest*.json); choose another folder".into(),
-                ));
-            }
-            for m in manifests {
-                let v: serde_json::Value = fs::read(m)
-                    .ok()
-                    .and_then(|b| serde_json::from_slice(&b).ok())
-                    .ok_or_else(|| out_err(format!("{} is not readable JSON", m.display())))?;
-                if v["config_hash"].as_str() != Some(hash) {
-                    return Err(out_err(format!(
-                        "was made by a different configuration ({} has config hash {}, this run file gives {hash}); \
-                         use a new --out, or --force without --resume to start over",
-                        m.display(),
-                        v["config_hash"].as_str().unwrap_or("none")
-                    )));
-                }
-                found = Some(v);
-            }
-        }
-        fs::create_dir_all(dir).map_err(|e| out_err(format!("cannot create it: {e}")))?;
-        for t in TABLES {
-            fs::create_dir_all(dir.join(t)).map_err(|e| out_err(format!("cannot create {t}/: {e}")))?;
-        }
-        Ok((
-            Self {
-                dir: dir.to_path_buf(),
-            },
-            found,
-        ))
-    }
-
     /// Path of a part file of `table`.
     pub fn part_path(&self, table: &str, name: &str) -> PathBuf {
         self.dir.join(table).join(name)
     }
 
-    /// Writes `manifest.json` atomically.
-    pub fn write_manifest(&self, manifest: &serde_json::Value) -> Result<()> {
-        self.write_named_manifest("manifest.json", manifest)
+    /// Removes what a killed write of `unit` left behind (its hidden temporary files).
+    pub fn remove_temporaries(&self, unit: &Unit) {
+        for t in TABLES {
+            let _ = fs::remove_file(self.dir.join(t).join(format!(".{}.tmp", unit.file_name())));
+        }
     }
 
     /// Writes a manifest (`manifest.json`, or a shard's `manifest-shard-K-of-N.json`) atomically.
-    pub fn write_named_manifest(&self, name: &str, manifest: &serde_json::Value) -> Result<()> {
+    pub fn write_manifest(&self, name: &str, manifest: &Manifest) -> Result<()> {
         let path = self.dir.join(name);
+        let werr = |e: String| Error::Write {
+            path: path.clone(),
+            message: e,
+        };
+        let mut text = serde_json::to_string_pretty(manifest).map_err(|e| werr(e.to_string()))?;
+        text.push('\n');
         write_atomic(&path, |f| {
-            serde_json::to_writer_pretty(&mut *f, manifest).map_err(|e| Error::Write {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
-            f.write_all(b"\n").map_err(|e| Error::Write {
-                path: path.clone(),
-                message: e.to_string(),
-            })
+            f.write_all(text.as_bytes()).map_err(|e| werr(e.to_string()))
         })
     }
 }

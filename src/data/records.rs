@@ -137,22 +137,22 @@ impl Trace {
     pub fn is_empty(&self) -> bool {
         self.t.is_empty()
     }
-    /// Appends another trace's rows.
-    pub fn append(&mut self, other: &mut Trace) {
-        self.point.append(&mut other.point);
-        self.rollout.append(&mut other.rollout);
-        self.uav.append(&mut other.uav);
-        self.t.append(&mut other.t);
+    /// Appends a copy of another trace's rows.
+    pub fn extend_from(&mut self, other: &Trace) {
+        self.point.extend_from_slice(&other.point);
+        self.rollout.extend_from_slice(&other.rollout);
+        self.uav.extend_from_slice(&other.uav);
+        self.t.extend_from_slice(&other.t);
         for k in 0..3 {
-            self.pos[k].append(&mut other.pos[k]);
-            self.vel[k].append(&mut other.vel[k]);
+            self.pos[k].extend_from_slice(&other.pos[k]);
+            self.vel[k].extend_from_slice(&other.vel[k]);
         }
-        self.speed.append(&mut other.speed);
-        self.pitch_deg.append(&mut other.pitch_deg);
-        self.heading_deg.append(&mut other.heading_deg);
-        self.formation_error_m.append(&mut other.formation_error_m);
+        self.speed.extend_from_slice(&other.speed);
+        self.pitch_deg.extend_from_slice(&other.pitch_deg);
+        self.heading_deg.extend_from_slice(&other.heading_deg);
+        self.formation_error_m.extend_from_slice(&other.formation_error_m);
         self.reference_deviation_m
-            .append(&mut other.reference_deviation_m);
+            .extend_from_slice(&other.reference_deviation_m);
     }
 }
 

@@ -1,9 +1,204 @@
-//! The one-screen summary printed after a run, and the small statistics it needs.
+//! The one-screen summary printed after a run: what ran, how fast, and per point the rates and
+//! spreads of its rollouts ([`Tally`] keeps what it needs while the run goes on; [`RunSummary`]
+//! renders it).
 
 use std::fmt::Write;
+use std::path::PathBuf;
 
+use crate::data::manifest::{Execution, Shard};
 use crate::data::records::{RolloutRecord, Status};
+use crate::model::sweep::Study;
+use crate::run::executor::UnitOutput;
 use crate::statistics::quantile;
+
+/// Rollouts of a study kept for the summary's quantiles (split over its points).
+const KEEP_ROWS: usize = 200_000;
+
+/// Per point: the rollouts this invocation ran (the first of them kept for quantiles) and the
+/// sum of each UAV's control effort.
+#[derive(Debug, Default)]
+pub struct PointTally {
+    /// The kept rows.
+    pub rows: Vec<RolloutRecord>,
+    /// Rollouts run.
+    pub ran: u64,
+    /// Σ over rollouts of each UAV's control effort.
+    pub effort_sum: Vec<f64>,
+}
+
+/// What the summary needs of the units a run finished.
+#[derive(Debug)]
+pub struct Tally {
+    /// One per sweep point.
+    pub points: Vec<PointTally>,
+    cap: usize,
+    /// Agent-steps run.
+    pub agent_steps: f64,
+}
+
+impl Tally {
+    /// An empty tally for `study`.
+    pub fn new(study: &Study) -> Self {
+        Self {
+            points: (0..study.points.len()).map(|_| PointTally::default()).collect(),
+            cap: (KEEP_ROWS / study.points.len()).max(200),
+            agent_steps: 0.0,
+        }
+    }
+
+    /// Counts one finished unit.
+    pub fn add(&mut self, study: &Study, out: &UnitOutput) {
+        let plan = &study.points[out.unit.point as usize].plan;
+        let t = &mut self.points[out.unit.point as usize];
+        t.effort_sum.resize(plan.n, 0.0);
+        for r in &out.results {
+            for x in &r.uavs {
+                t.effort_sum[x.uav as usize - 1] += x.control_effort;
+            }
+        }
+        t.ran += out.results.len() as u64;
+        let room = self.cap.saturating_sub(t.rows.len());
+        t.rows
+            .extend(out.results.iter().take(room).map(|r| r.rollout.clone()));
+        self.agent_steps += plan.n as f64 * plan.steps as f64 * out.results.len() as f64;
+    }
+}
+
+/// What `fmc run` did, for the user.
+#[derive(Debug)]
+pub struct RunSummary {
+    /// The backend line printed at the start.
+    pub backend_line: String,
+    /// The study.
+    pub study: Study,
+    /// The shard run, if any.
+    pub shard: Option<Shard>,
+    /// Rollouts this invocation ran.
+    pub ran: u64,
+    /// Rollouts it found finished.
+    pub skipped: u64,
+    /// Seconds it took.
+    pub elapsed_s: f64,
+    /// What ran, per backend (more than one after a GPU failure).
+    pub executions: Vec<Execution>,
+    /// The per-point tallies.
+    pub tally: Tally,
+    /// The dataset folder.
+    pub dir: PathBuf,
+    /// The manifest written.
+    pub manifest_name: String,
+}
+
+impl RunSummary {
+    /// The text printed after the run.
+    pub fn render(&self) -> String {
+        let mut text = String::new();
+        let first = &self.study.points[0].plan;
+        let _ = writeln!(text, "{}", self.backend_line);
+        if self.executions.len() > 1 {
+            let each: Vec<String> = self
+                .executions
+                .iter()
+                .map(|e| {
+                    format!(
+                        "{} {} {} kernel: {} units, {} rollouts",
+                        e.backend.as_str(),
+                        e.precision,
+                        e.kernel,
+                        e.units,
+                        e.rollouts
+                    )
+                })
+                .collect();
+            let _ = writeln!(text, "ran on: {}", each.join("; "));
+        }
+        let _ = writeln!(
+            text,
+            "run {}: {} point{} × {} UAVs{}: {} rollouts run, {} already finished; {:.3e} agent-steps in {:.2} s ({:.3e} agent-steps/s)",
+            first.config.name,
+            self.study.points.len(),
+            if self.study.points.len() == 1 { "" } else { "s" },
+            first.n,
+            self.shard
+                .map(|s| format!(", shard {}/{}", s.index, s.count))
+                .unwrap_or_default(),
+            self.ran,
+            self.skipped,
+            self.tally.agent_steps,
+            self.elapsed_s,
+            self.tally.agent_steps / self.elapsed_s.max(1e-9)
+        );
+        text.push_str(&point_summaries(&self.study, &self.tally.points));
+        let _ = writeln!(
+            text,
+            "\n{:<22}{}/ (rollouts/, uavs/, traces/, {})",
+            "dataset",
+            self.dir.display(),
+            self.manifest_name
+        );
+        text
+    }
+}
+
+/// The end-of-run summary: the full summary of each point for a few points, one line each for many.
+fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
+    let mut o = String::new();
+    let ran: Vec<usize> = (0..tallies.len()).filter(|&i| tallies[i].ran > 0).collect();
+    let label = |i: usize| {
+        let v: Vec<String> = study.points[i]
+            .values
+            .iter()
+            .map(|(k, v)| format!("{k} = {}", crate::model::sweep::show(v)))
+            .collect();
+        v.join(", ")
+    };
+    if ran.len() <= 4 {
+        for &i in &ran {
+            let t = &tallies[i];
+            let plan = &study.points[i].plan;
+            if study.points.len() > 1 {
+                let _ = writeln!(o, "\npoint {i}: {}", label(i));
+            } else {
+                o.push('\n');
+            }
+            if (t.rows.len() as u64) < t.ran {
+                let _ = writeln!(o, "(summary of the first {} of {} rollouts)", t.rows.len(), t.ran);
+            }
+            let effort: Vec<f64> = t.effort_sum.iter().map(|e| e / t.ran as f64).collect();
+            o.push_str(&summarize(&t.rows, &effort, !plan.config.obstacles.is_empty()));
+        }
+    } else {
+        let _ = writeln!(
+            o,
+            "\n{:>6} {:>9} {:>13} {:>16} {:>13}  values",
+            "point", "rollouts", "P(collision)", "min sep p50 m", "final e p50"
+        );
+        for &i in ran.iter().take(60) {
+            let t = &tallies[i];
+            let coll = t.rows.iter().filter(|r| r.collisions > 0).count();
+            let ms: Vec<f64> = t.rows.iter().map(|r| r.min_separation_m).collect();
+            let fe: Vec<f64> = t.rows.iter().map(|r| r.formation_error_final_m).collect();
+            let _ = writeln!(
+                o,
+                "{:>6} {:>9} {:>13.3} {:>16.3} {:>13.3}  {}",
+                i,
+                t.ran,
+                coll as f64 / t.rows.len().max(1) as f64,
+                quantile(&ms, 0.5),
+                quantile(&fe, 0.5),
+                label(i)
+            );
+        }
+        if ran.len() > 60 {
+            let _ = writeln!(
+                o,
+                "… {} more points (fmc stats DIR --by point for all)",
+                ran.len() - 60
+            );
+        }
+    }
+    o
+}
 
 /// A number for the summary: fixed decimals, "inf" for infinity, "-" for NaN.
 pub fn num(x: f64, decimals: usize) -> String {

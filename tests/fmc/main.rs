@@ -6,6 +6,7 @@ mod architecture;
 mod cli;
 mod gpu;
 mod model;
+mod pipeline;
 mod sweep;
 
 use fmc::model::config::parse;

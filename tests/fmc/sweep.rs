@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 use arrow_array::{Array, RecordBatch};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
-fn fmc_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+pub(crate) fn fmc_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_fmc"));
     c.args(args);
     for v in [
@@ -25,7 +25,7 @@ fn fmc_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     c.output().expect("run fmc")
 }
 
-fn ok(o: &Output) -> String {
+pub(crate) fn ok(o: &Output) -> String {
     assert!(
         o.status.success(),
         "{}\n{}",
@@ -36,16 +36,16 @@ fn ok(o: &Output) -> String {
 }
 
 /// A 2 × 2 grid, 12 rollouts a point, one traced rollout, 4 s.
-const GRID: &str = "name = \"g\"\n[run]\nduration_s = 4.0\nrollouts = 12\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\ninitial_speed_sigma_mps = 0.5\ninitial_heading_sigma_deg = 2.0\n[output]\ntrace_rollouts = 1\ntrace_every_steps = 10\n[sweep]\n\"nsb.active_set\" = [\"repulsive\", \"domain\"]\n\"consensus.gamma\" = [1.5, 3.0]\n";
+pub(crate) const GRID: &str = "name = \"g\"\n[run]\nduration_s = 4.0\nrollouts = 12\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\ninitial_speed_sigma_mps = 0.5\ninitial_heading_sigma_deg = 2.0\n[output]\ntrace_rollouts = 1\ntrace_every_steps = 10\n[sweep]\n\"nsb.active_set\" = [\"repulsive\", \"domain\"]\n\"consensus.gamma\" = [1.5, 3.0]\n";
 
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+pub(crate) fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p
 }
 
 /// Every row of `table` as text, sorted: the dataset's content whatever its file layout.
-fn rows(dir: &Path, table: &str) -> Vec<String> {
+pub(crate) fn rows(dir: &Path, table: &str) -> Vec<String> {
     let mut out = Vec::new();
     for e in std::fs::read_dir(dir.join(table)).unwrap() {
         let p = e.unwrap().path();
@@ -73,7 +73,7 @@ fn rows(dir: &Path, table: &str) -> Vec<String> {
     out
 }
 
-fn dataset(dir: &Path) -> Vec<Vec<String>> {
+pub(crate) fn dataset(dir: &Path) -> Vec<Vec<String>> {
     ["rollouts", "uavs", "traces"]
         .iter()
         .map(|t| rows(dir, t))
@@ -192,7 +192,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
         return;
     }
     // With chunks of 3 grouped (as on a hardware GPU; forced here, lavapipe does not group), one
-    // GPU call runs a point's 4 chunks at once (app::GPU_GROUP_AGENTS) and the run writes them one
+    // GPU call runs a point's 4 chunks at once (run::executor::GPU_GROUP_AGENTS) and the run writes them one
     // by one: the same rows as ungrouped chunks of 12, 16 part files, each saying which kernel
     // wrote it. Both layouts.
     let tmp = tempfile::tempdir().unwrap();
@@ -218,7 +218,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
                     chunk,
                     "-q",
                 ],
-                &[(fmc::run::GPU_GROUP_ENV, group)],
+                &[(fmc::run::executor::GPU_GROUP_ENV, group)],
             ))
         };
         let text = run(&a, "3", "1");

@@ -27,8 +27,19 @@ const AGENT_STEPS_PER_DISPATCH: u64 = 4_000_000;
 const DISPATCH_TARGET_S: f64 = 0.1;
 /// Largest trace buffer (bytes); long chunks with many traced rollouts are shortened to fit.
 const TRACE_BUFFER_BYTES: u64 = 64 << 20;
-/// Set to make the runner fail on purpose (tests of the CPU fallback).
+/// Set to make the runner fail on purpose (tests of the CPU fallback): `batch:K` fails the
+/// K-th GPU call (0-based) of the process, any other value fails opening the device.
 pub const FAIL_ENV: &str = "FMC_GPU_FAIL";
+
+/// The GPU call [`FAIL_ENV`] asks to fail, if it asks for one.
+fn fail_at_batch() -> Option<u64> {
+    std::env::var(FAIL_ENV)
+        .ok()?
+        .strip_prefix("batch:")?
+        .trim()
+        .parse()
+        .ok()
+}
 
 /// Why the GPU path could not run (the caller falls back to the CPU).
 #[derive(Debug, thiserror::Error)]
@@ -79,6 +90,10 @@ pub struct GpuContext {
     pub max_binding_bytes: u64,
     /// Dispatches submitted so far (for `fmc bench`).
     pub dispatches: std::sync::atomic::AtomicU64,
+    /// GPU calls ([`GpuContext::run_batch`]) so far.
+    calls: std::sync::atomic::AtomicU64,
+    /// The call that fails on purpose ([`FAIL_ENV`]).
+    fail_at: Option<u64>,
 }
 
 fn dev_err(e: impl std::fmt::Display) -> GpuError {
@@ -88,7 +103,7 @@ fn dev_err(e: impl std::fmt::Display) -> GpuError {
 /// Opens an adapter: `WGPU_ADAPTER_NAME` picks by name; otherwise the first hardware adapter,
 /// or (when `allow_software`) a software one such as lavapipe.
 pub fn open_device(allow_software: bool) -> Result<(wgpu::Device, wgpu::Queue, AdapterDesc), GpuError> {
-    if std::env::var_os(FAIL_ENV).is_some() {
+    if std::env::var_os(FAIL_ENV).is_some() && fail_at_batch().is_none() {
         return Err(GpuError::Device(format!("{FAIL_ENV} is set: failing on purpose")));
     }
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
@@ -183,6 +198,8 @@ impl GpuContext {
             grow_dispatches: hardware,
             software_step_cap: true,
             dispatches: std::sync::atomic::AtomicU64::new(0),
+            calls: std::sync::atomic::AtomicU64::new(0),
+            fail_at: fail_at_batch(),
         })
     }
 
@@ -243,6 +260,12 @@ impl GpuContext {
         point: u32,
         range: Range<u32>,
     ) -> Result<Vec<RolloutResult>, GpuError> {
+        let call = self.calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        if self.fail_at == Some(call) {
+            return Err(GpuError::Device(format!(
+                "{FAIL_ENV}=batch:{call}: GPU call {call} fails on purpose"
+            )));
+        }
         self.check_layout(plan)?;
         let mut out = Vec::with_capacity(range.len());
         for batch in batches(range, self.rollouts_per_batch(plan)?) {

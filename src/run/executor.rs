@@ -1,0 +1,383 @@
+//! Executors run work units and hand each unit's results on as soon as they are complete. One
+//! interface, three implementations: [`CpuExecutor`] (rayon, the plain or the lane step),
+//! [`GpuExecutor`] (wgpu; it groups consecutive units of a point into one GPU call on a
+//! hardware adapter) and [`Fallback`] (the GPU until it fails, then the CPU for every unit it had
+//! not delivered). `fmc run`, `fmc bench`, `fmc verify` and `fmc claims` all run through these.
+
+use crate::data::dataset::Unit;
+use crate::data::records::{Backend, RolloutResult};
+use crate::error::{Error, Result};
+use crate::model::Precision;
+use crate::model::sweep::Study;
+use crate::run::cpu::{self, CpuKernel};
+use crate::run::gpu::KernelLayout;
+use crate::run::gpu::runner::{GpuContext, GpuError};
+
+/// What ran a unit: the backend, the precision of its rows and the kernel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ran {
+    /// The backend.
+    pub backend: Backend,
+    /// The precision of its rows.
+    pub precision: Precision,
+    /// The CPU step (`lanes`, `plain`) or the GPU kernel layout (`rollout`, `workgroup`).
+    pub kernel: &'static str,
+    /// The GPU adapter, `name (API, driver)`.
+    pub adapter: Option<String>,
+}
+
+/// One unit's results, with what ran them.
+#[derive(Debug)]
+pub struct UnitOutput {
+    /// The unit.
+    pub unit: Unit,
+    /// What ran it.
+    pub ran: Ran,
+    /// One result per rollout, in rollout order.
+    pub results: Vec<RolloutResult>,
+}
+
+/// Where an executor hands each finished unit (the chunk writer, a collector, a benchmark's
+/// black box). An error stops the executor and comes back as [`ExecError::Sink`].
+pub type Sink<'a> = dyn FnMut(UnitOutput) -> Result<()> + 'a;
+
+/// Why an executor stopped.
+#[derive(Debug)]
+pub enum ExecError {
+    /// The sink failed (a write error): nothing to fall back from.
+    Sink(Error),
+    /// The GPU failed; the units it had not delivered are unfinished.
+    Gpu(GpuError),
+}
+
+impl From<ExecError> for Error {
+    fn from(e: ExecError) -> Self {
+        match e {
+            ExecError::Sink(e) => e,
+            ExecError::Gpu(e) => Error::Gpu {
+                message: e.to_string(),
+            },
+        }
+    }
+}
+
+/// Runs work units.
+pub trait Executor {
+    /// Runs `units` (of `study`'s points) in order, handing each one's results to `sink` as soon
+    /// as they are complete.
+    fn execute(
+        &mut self,
+        study: &Study,
+        units: &[Unit],
+        sink: &mut Sink<'_>,
+    ) -> std::result::Result<(), ExecError>;
+
+    /// One line for the user: what runs and where.
+    fn describe(&self, study: &Study) -> String;
+}
+
+/// Runs every unit and collects the results in unit order (for the commands that keep them all).
+pub fn collect(executor: &mut dyn Executor, study: &Study, units: &[Unit]) -> Result<Vec<UnitOutput>> {
+    let mut out = Vec::with_capacity(units.len());
+    executor.execute(study, units, &mut |u| {
+        out.push(u);
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// A rayon pool of `threads` workers (default: all cores) and its size.
+pub fn thread_pool(threads: Option<usize>) -> Result<(rayon::ThreadPool, usize)> {
+    let threads = match threads {
+        Some(0) => {
+            return Err(Error::Flag {
+                flag: "--threads",
+                message: "must be ≥ 1".into(),
+            });
+        }
+        Some(t) => t,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Flag {
+            flag: "--threads",
+            message: e.to_string(),
+        })?;
+    Ok((pool, threads))
+}
+
+/// The distinct names, sorted, joined by "+" ("lanes+plain").
+pub fn distinct<'a>(names: impl Iterator<Item = &'a str>) -> String {
+    let mut k: Vec<&str> = names.collect();
+    k.sort_unstable();
+    k.dedup();
+    k.join("+")
+}
+
+/// The CPU path: each unit's rollouts in parallel on a rayon pool.
+#[derive(Debug)]
+pub struct CpuExecutor {
+    pool: rayon::ThreadPool,
+    /// Worker threads.
+    pub threads: usize,
+    /// Precision of the rows.
+    pub precision: Precision,
+    /// Which step (resolved per point by formation size).
+    pub kernel: CpuKernel,
+}
+
+impl CpuExecutor {
+    /// A CPU executor on `threads` workers (default: all cores).
+    pub fn new(threads: Option<usize>, precision: Precision, kernel: CpuKernel) -> Result<Self> {
+        let (pool, threads) = thread_pool(threads)?;
+        Ok(Self {
+            pool,
+            threads,
+            precision,
+            kernel,
+        })
+    }
+
+    /// The step each point runs, distinct names joined ("lanes+plain").
+    pub fn kernels(&self, study: &Study) -> String {
+        distinct(
+            study
+                .points
+                .iter()
+                .map(|p| self.kernel.resolve(p.plan.n, self.precision).as_str()),
+        )
+    }
+}
+
+impl Executor for CpuExecutor {
+    fn execute(
+        &mut self,
+        study: &Study,
+        units: &[Unit],
+        sink: &mut Sink<'_>,
+    ) -> std::result::Result<(), ExecError> {
+        for u in units {
+            let plan = &study.points[u.point as usize].plan;
+            let (precision, kernel) = (self.precision, self.kernel.resolve(plan.n, self.precision));
+            let results = self
+                .pool
+                .install(|| cpu::run_batch_with(plan, precision, kernel, u.point, u.start..u.end));
+            let ran = Ran {
+                backend: Backend::Cpu,
+                precision,
+                kernel: kernel.as_str(),
+                adapter: None,
+            };
+            sink(UnitOutput {
+                unit: *u,
+                ran,
+                results,
+            })
+            .map_err(ExecError::Sink)?;
+        }
+        Ok(())
+    }
+
+    fn describe(&self, study: &Study) -> String {
+        format!(
+            "cpu ({}, {} kernel, {} threads)",
+            self.precision,
+            self.kernels(study),
+            self.threads
+        )
+    }
+}
+
+/// UAV-rollouts one GPU call holds at most: on a hardware adapter, consecutive units of a point
+/// run as one GPU call up to this size, so the GPU sees tens of thousands of invocations rather
+/// than one unit's 1024 (results are still handed on unit by unit). 2^18 holds 52,428 paper
+/// rollouts, 2,621 of 100 UAVs, and keeps the records held for writing to tens of MB.
+pub const GPU_GROUP_AGENTS: u64 = 1 << 18;
+/// Set to `1` or `0` to group units into GPU calls or not whatever the adapter.
+pub const GPU_GROUP_ENV: &str = "FMC_GPU_GROUP_CHUNKS";
+
+/// One past the last rollout of the GPU call that starts with `units[0]`: the following units
+/// of the same point that continue its range, while the group holds at most
+/// [`GPU_GROUP_AGENTS`] UAV-rollouts (always at least the first unit).
+pub fn gpu_group(units: &[Unit], n: usize) -> u32 {
+    let first = units[0];
+    let mut end = first.end;
+    for u in &units[1..] {
+        let total = u64::from(u.end - first.start) * n as u64;
+        if u.point != first.point || u.start != end || total > GPU_GROUP_AGENTS {
+            break;
+        }
+        end = u.end;
+    }
+    end
+}
+
+/// The GPU path, f32, in the layout `auto` or `--gpu-kernel` picks per point.
+#[derive(Debug)]
+pub struct GpuExecutor {
+    /// The device and its pipelines.
+    pub ctx: GpuContext,
+    /// Group consecutive units of a point into one GPU call (on by default on a hardware
+    /// adapter: a software adapter's lanes are full with one unit, and grouping would only delay
+    /// its files and progress; [`GPU_GROUP_ENV`] overrides).
+    pub group: bool,
+}
+
+impl GpuExecutor {
+    /// Opens an adapter (a software one only when `allow_software`) with the kernel `layout`
+    /// (None: by formation size).
+    pub fn open(allow_software: bool, layout: Option<KernelLayout>) -> std::result::Result<Self, GpuError> {
+        let mut ctx = GpuContext::new(allow_software)?;
+        ctx.layout = layout;
+        let group = match std::env::var(GPU_GROUP_ENV).as_deref() {
+            Ok("1") => true,
+            Ok("0") => false,
+            _ => !ctx.adapter.software,
+        };
+        Ok(Self { ctx, group })
+    }
+
+    /// `name (API, driver)` of the adapter.
+    pub fn adapter(&self) -> String {
+        let a = &self.ctx.adapter;
+        format!("{} ({}, {})", a.name, a.api, a.driver)
+    }
+
+    /// The layout each point runs, distinct names joined ("rollout+workgroup").
+    pub fn kernels(&self, study: &Study) -> String {
+        distinct(study.points.iter().map(|p| self.ctx.layout_for(p.plan.n).name()))
+    }
+}
+
+impl Executor for GpuExecutor {
+    fn execute(
+        &mut self,
+        study: &Study,
+        units: &[Unit],
+        sink: &mut Sink<'_>,
+    ) -> std::result::Result<(), ExecError> {
+        let mut i = 0;
+        while i < units.len() {
+            let first = units[i];
+            let plan = &study.points[first.point as usize].plan;
+            let end = if self.group {
+                gpu_group(&units[i..], plan.n)
+            } else {
+                first.end
+            };
+            let mut results = self
+                .ctx
+                .run_batch(plan, first.point, first.start..end)
+                .map_err(ExecError::Gpu)?
+                .into_iter();
+            let ran = Ran {
+                backend: Backend::Gpu,
+                precision: Precision::F32,
+                kernel: self.ctx.layout_for(plan.n).name(),
+                adapter: Some(self.adapter()),
+            };
+            // The call ran units i.. up to `end`; hand them on one by one.
+            while i < units.len() && units[i].point == first.point && units[i].end <= end {
+                let u = units[i];
+                let part: Vec<RolloutResult> = results.by_ref().take(u.rollouts() as usize).collect();
+                sink(UnitOutput {
+                    unit: u,
+                    ran: ran.clone(),
+                    results: part,
+                })
+                .map_err(ExecError::Sink)?;
+                i += 1;
+            }
+        }
+        Ok(())
+    }
+
+    fn describe(&self, study: &Study) -> String {
+        let a = &self.ctx.adapter;
+        format!(
+            "gpu ({} via {}, driver {}{}, f32, {} kernel)",
+            a.name,
+            a.api,
+            a.driver,
+            if a.software { ", software adapter" } else { "" },
+            self.kernels(study)
+        )
+    }
+}
+
+/// The GPU until it fails, then the CPU: a GPU failure at any call hands every unit it had not
+/// delivered to the CPU executor (at the GPU's precision, so the dataset keeps one), with a
+/// warning on stderr. The units the GPU delivered stay as they are.
+#[derive(Debug)]
+pub struct Fallback {
+    /// The GPU, until it fails.
+    pub gpu: Option<GpuExecutor>,
+    /// The CPU that takes over.
+    pub cpu: CpuExecutor,
+}
+
+impl Executor for Fallback {
+    fn execute(
+        &mut self,
+        study: &Study,
+        units: &[Unit],
+        sink: &mut Sink<'_>,
+    ) -> std::result::Result<(), ExecError> {
+        let Some(gpu) = self.gpu.as_mut() else {
+            return self.cpu.execute(study, units, sink);
+        };
+        let mut delivered = 0;
+        let result = gpu.execute(study, units, &mut |out| {
+            delivered += 1;
+            sink(out)
+        });
+        match result {
+            Err(ExecError::Gpu(e)) => {
+                let u = units[delivered];
+                eprintln!(
+                    "warning: {e}; finishing rollouts {}.. of point {} and the {} units after them on the CPU path ({}, {} kernel)",
+                    u.start,
+                    u.point,
+                    units.len() - delivered - 1,
+                    self.cpu.precision,
+                    self.cpu.kernels(study)
+                );
+                self.gpu = None;
+                self.cpu.execute(study, &units[delivered..], sink)
+            }
+            other => other,
+        }
+    }
+
+    fn describe(&self, study: &Study) -> String {
+        match &self.gpu {
+            Some(g) => g.describe(study),
+            None => self.cpu.describe(study),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn u(point: u32, start: u32, end: u32) -> Unit {
+        Unit { point, start, end }
+    }
+
+    #[test]
+    fn a_gpu_group_takes_the_following_chunks_of_its_point_up_to_its_size() {
+        let units = [u(0, 0, 3), u(0, 3, 6), u(0, 6, 9), u(1, 0, 3), u(1, 3, 6)];
+        assert_eq!(gpu_group(&units, 5), 9);
+        assert_eq!(gpu_group(&units[3..], 5), 6);
+        // A gap (a finished chunk skipped on resume) ends the group.
+        assert_eq!(gpu_group(&[u(0, 0, 3), u(0, 6, 9)], 5), 3);
+        // Size: 2^18 UAV-rollouts; one chunk always.
+        let big = GPU_GROUP_AGENTS as usize / 3;
+        assert_eq!(gpu_group(&units, big), 3);
+        assert_eq!(gpu_group(&units, big / 2), 6);
+        assert_eq!(gpu_group(&units[..1], usize::MAX / 8), 3);
+    }
+}
