@@ -463,22 +463,22 @@ fn main() -> ExitCode {
             threads: threads.map(|t| t as usize),
             json: format == FormatArg::Json,
         }),
-        Command::Stats { dir, by, format } => fmc::analysis::stats::stats(
-            &dir,
-            &by,
-            match format.unwrap_or_else(|| {
-                use std::io::IsTerminal;
-                if std::io::stdout().is_terminal() {
-                    FormatArg::Table
-                } else {
-                    FormatArg::Json
-                }
-            }) {
-                FormatArg::Table => fmc::analysis::stats::Format::Table,
-                FormatArg::Csv => fmc::analysis::stats::Format::Csv,
-                FormatArg::Json => fmc::analysis::stats::Format::Json,
-            },
-        ),
+        Command::Stats { dir, by, format } => fmc::analysis::stats::Stats::compute(&dir, &by).map(|s| {
+            s.render(
+                match format.unwrap_or_else(|| {
+                    use std::io::IsTerminal;
+                    if std::io::stdout().is_terminal() {
+                        FormatArg::Table
+                    } else {
+                        FormatArg::Json
+                    }
+                }) {
+                    FormatArg::Table => fmc::analysis::stats::Format::Table,
+                    FormatArg::Csv => fmc::analysis::stats::Format::Csv,
+                    FormatArg::Json => fmc::analysis::stats::Format::Json,
+                },
+            )
+        }),
         Command::Verify {
             file,
             rollouts,

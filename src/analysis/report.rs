@@ -5,7 +5,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::analysis::plot::{self, Kind};
-use crate::analysis::stats::{self, Format, LEVELS, METRICS};
+use crate::analysis::stats::{Metric, Rate, Stats};
+use crate::data::reader::DatasetReader;
 use crate::error::{Error, Result};
 
 fn esc(s: &str) -> String {
@@ -17,26 +18,10 @@ fn esc(s: &str) -> String {
 
 /// Writes the report of `dir` to `out` (default `DIR/report.html`) and returns its path.
 pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
-    let stats: serde_json::Value =
-        serde_json::from_str(&stats::stats(dir, &[], Format::Json)?).expect("fmc stats JSON");
-    let manifest: serde_json::Value = std::fs::read_dir(dir)
-        .map_err(|e| Error::Dataset {
-            path: dir.to_path_buf(),
-            message: e.to_string(),
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("manifest") && n.ends_with(".json"))
-        })
-        .find_map(|p| {
-            std::fs::read(p)
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok())
-        })
-        .unwrap_or_default();
-    let name = manifest["name"].as_str().unwrap_or("dataset");
+    let stats = Stats::compute(dir, &[])?;
+    let reader = DatasetReader::open(dir)?;
+    let manifest = reader.manifest();
+    let name = manifest.map_or("dataset", |m| m.name.as_str());
     let mut h = String::new();
     let _ = write!(
         h,
@@ -51,9 +36,9 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         h,
         "<p>Dataset <code>{}</code>, config hash <code>{}</code>, {} part files; {}; fmc {}.</p>",
         esc(&dir.display().to_string()),
-        esc(stats["config_hash"].as_str().unwrap_or("")),
-        stats["files"],
-        esc(manifest["backend_detail"].as_str().unwrap_or("unknown")),
+        esc(&stats.config_hash),
+        stats.files,
+        esc(manifest.map_or("unknown", |m| m.backend_detail.as_str())),
         env!("CARGO_PKG_VERSION")
     );
     // The statistics table.
@@ -61,68 +46,64 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         h,
         "<h2>Statistics</h2><p>Rates are rollouts with at least one event, with 95% Wilson intervals; quantiles are type 7.</p>\n<table><tr><th>point</th><th>rollouts</th><th>P(collision)</th><th>P(safety violation)</th><th>P(obstacle hit)</th>"
     );
-    for m in METRICS {
-        let _ = write!(h, "<th>{} p5 / p50 / p95</th>", esc(m));
+    for m in Metric::ALL {
+        let _ = write!(h, "<th>{} p5 / p50 / p95</th>", esc(m.column()));
     }
     let _ = writeln!(h, "<th>effort per UAV</th></tr>");
-    let rate = |v: &serde_json::Value| {
-        if v.is_null() {
-            "–".to_string()
-        } else {
-            format!(
-                "{:.3} [{:.3}, {:.3}]",
-                v["p"].as_f64().unwrap_or(f64::NAN),
-                v["lo"].as_f64().unwrap_or(0.0),
-                v["hi"].as_f64().unwrap_or(1.0)
-            )
-        }
+    let rate = |r: Option<Rate>| match r {
+        None => "–".to_string(),
+        Some(r) => format!("{:.3} [{:.3}, {:.3}]", r.p, r.lo, r.hi),
     };
-    let q = |v: &serde_json::Value| match v {
-        serde_json::Value::Number(n) => format!("{:.3}", n.as_f64().unwrap_or(f64::NAN)),
-        serde_json::Value::String(s) => s.clone(),
-        _ => "–".into(),
+    let q = |x: Option<f64>| match x {
+        None => "–".to_string(),
+        Some(x) if x.is_finite() => format!("{x:.3}"),
+        Some(x) => x.to_string(),
     };
-    for g in stats["groups"].as_array().into_iter().flatten() {
+    for g in &stats.groups {
         let _ = write!(
             h,
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td>",
-            g["group"]["point"],
-            g["rollouts"],
-            rate(&g["p_collision"]),
-            rate(&g["p_safety_violation"]),
-            rate(&g["p_obstacle_hit"])
+            g.group.get("point").map_or(String::new(), |k| k.cell()),
+            g.rollouts,
+            rate(Some(g.p_collision)),
+            rate(Some(g.p_safety_violation)),
+            rate(g.p_obstacle_hit)
         );
-        for m in METRICS {
-            let v = &g["quantiles"][m];
-            let cells: Vec<String> = LEVELS
+        for m in Metric::ALL {
+            let v = g.quantiles.of(m);
+            let cells: Vec<String> = ["p5", "p50", "p95"]
                 .iter()
-                .filter(|(_, l)| *l != "p1")
-                .map(|(_, l)| q(&v[*l]))
+                .map(|l| q(v.and_then(|v| v.get(l))))
                 .collect();
             let _ = write!(h, "<td>{}</td>", cells.join(" / "));
         }
-        let _ = writeln!(h, "<td>{}</td></tr>", q(&g["control_effort_per_uav_mean"]));
+        let _ = writeln!(h, "<td>{}</td></tr>", q(g.control_effort_per_uav_mean));
     }
     let _ = writeln!(h, "</table>");
     // Sweep points.
-    if let Some(points) = manifest["points"].as_array().filter(|p| p.len() > 1) {
+    if let Some(points) = manifest.map(|m| &m.points).filter(|p| p.len() > 1) {
         let _ = writeln!(
             h,
             "<h2>Sweep points</h2><table><tr><th>point</th><th>values</th></tr>"
         );
         for p in points {
+            let values: Vec<String> = p
+                .values
+                .iter()
+                .map(|(k, v)| format!("{k} = {}", crate::model::sweep::show(v)))
+                .collect();
             let _ = writeln!(
                 h,
                 "<tr><td>{}</td><td style=\"text-align:left\">{}</td></tr>",
-                p["point"],
-                esc(&p["values"].to_string())
+                p.point,
+                esc(&values.join(", "))
             );
         }
         let _ = writeln!(h, "</table>");
     }
     // Plots of point 0 (traces only when the run traced a rollout).
     let _ = writeln!(h, "<h2>Plots (point 0, rollout 0)</h2>");
-    let has_traces = analytics_has(dir, "traces");
+    let has_traces = reader.has("traces");
     for (kind, label) in Kind::ALL {
         if kind != Kind::Effort && !has_traces {
             continue;
@@ -140,8 +121,8 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         );
     }
     // The configuration.
-    let toml = manifest["config_toml"]
-        .as_str()
+    let toml = manifest
+        .and_then(|m| m.config_toml.as_deref())
         .unwrap_or("(a sweep: see each point's fmc.config metadata)");
     let _ = writeln!(h, "<h2>Configuration</h2><pre>{}</pre>", esc(toml));
     // A check the browser test reads: every chart laid out with a non-empty box.
@@ -162,13 +143,4 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         })
     })?;
     Ok(out)
-}
-
-fn analytics_has(dir: &Path, table: &str) -> bool {
-    std::fs::read_dir(dir.join(table))
-        .map(|r| {
-            r.flatten()
-                .any(|e| e.path().extension().is_some_and(|x| x == "parquet"))
-        })
-        .unwrap_or(false)
 }

@@ -1,4 +1,5 @@
-//! `fmc stats`: statistics over a dataset folder, read back from its Parquet files with arrow-rs.
+//! `fmc stats`: statistics over a dataset folder as one typed result, [`Stats`], and its three
+//! renderings (JSON, CSV, an aligned table). `fmc plot` and `fmc report` use the same type.
 //!
 //! Streams every `rollouts/*.parquet` file batch by batch; per group (default: sweep point) it
 //! keeps counts and the values the quantiles need (8 bytes per rollout and metric). Quantiles are
@@ -6,14 +7,14 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use arrow_array::{Array, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_array::{Array, BooleanArray, Float64Array, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::DataType;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use serde_json::{Value, json};
+use serde::ser::SerializeMap;
+use serde::{Serialize, Serializer};
 
+use crate::data::reader::{DatasetReader, column, f64s, meta, u32s};
 use crate::error::{Error, Result};
 use crate::statistics::{quantile_sorted, sorted, wilson};
 
@@ -30,20 +31,50 @@ pub enum Format {
 
 /// Quantile levels reported for each continuous metric.
 pub const LEVELS: [(f64, &str); 4] = [(0.01, "p1"), (0.05, "p5"), (0.5, "p50"), (0.95, "p95")];
-/// The continuous metrics, by column.
-pub const METRICS: [&str; 4] = [
-    "min_separation_m",
-    "min_obstacle_clearance_m",
-    "recovery_time_s",
-    "formation_error_final_m",
-];
+
+/// The continuous metrics whose quantiles are reported, by column.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Metric {
+    /// `min_separation_m`.
+    MinSeparation,
+    /// `min_obstacle_clearance_m` (null without obstacles).
+    MinObstacleClearance,
+    /// `recovery_time_s`.
+    RecoveryTime,
+    /// `formation_error_final_m`.
+    FormationErrorFinal,
+}
+
+impl Metric {
+    /// Every metric, in column order.
+    pub const ALL: [Metric; 4] = [
+        Metric::MinSeparation,
+        Metric::MinObstacleClearance,
+        Metric::RecoveryTime,
+        Metric::FormationErrorFinal,
+    ];
+
+    /// The column (and JSON key).
+    pub fn column(self) -> &'static str {
+        match self {
+            Metric::MinSeparation => "min_separation_m",
+            Metric::MinObstacleClearance => "min_obstacle_clearance_m",
+            Metric::RecoveryTime => "recovery_time_s",
+            Metric::FormationErrorFinal => "formation_error_final_m",
+        }
+    }
+}
 
 /// A group key value, ordered (numbers numerically).
 #[derive(Clone, Debug, PartialEq)]
-enum Key {
+pub enum Key {
+    /// An unsigned integer column (`point`, `rollout`, `seed`).
     Int(u64),
+    /// A float column (a swept number).
     Num(f64),
+    /// A boolean column (a swept switch).
     Bool(bool),
+    /// A string column (`backend`, a swept reading).
     Str(String),
 }
 
@@ -75,19 +106,228 @@ impl Ord for Key {
     }
 }
 
-impl Key {
-    fn json(&self) -> Value {
+impl Serialize for Key {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
         match self {
-            Key::Int(i) => json!(i),
-            Key::Num(x) => json!(x),
-            Key::Bool(b) => json!(b),
-            Key::Str(s) => json!(s),
+            Key::Int(i) => s.serialize_u64(*i),
+            Key::Num(x) => s.serialize_f64(*x),
+            Key::Bool(b) => s.serialize_bool(*b),
+            Key::Str(t) => s.serialize_str(t),
         }
     }
 }
 
+impl Key {
+    /// The value as a table or CSV cell (strings unquoted).
+    pub fn cell(&self) -> String {
+        match self {
+            Key::Int(i) => i.to_string(),
+            Key::Num(x) => serde_json::to_string(x).unwrap_or_else(|_| x.to_string()),
+            Key::Bool(b) => b.to_string(),
+            Key::Str(s) => s.clone(),
+        }
+    }
+
+    /// The value as a number, if it is one.
+    pub fn as_f64(&self) -> Option<f64> {
+        match self {
+            Key::Int(i) => Some(*i as f64),
+            Key::Num(x) => Some(*x),
+            _ => None,
+        }
+    }
+}
+
+/// A number that JSON carries even when it is not finite (as the string `"inf"`, `"-inf"`,
+/// `"NaN"`, which DuckDB, pandas and polars read back as floats).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Num(pub f64);
+
+impl Serialize for Num {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        if self.0.is_finite() {
+            s.serialize_f64(self.0)
+        } else {
+            s.serialize_str(&self.0.to_string())
+        }
+    }
+}
+
+/// The share of rollouts with at least one event, with its 95% Wilson interval.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Rate {
+    /// Rollouts with the event.
+    pub count: u64,
+    /// count / rollouts (NaN, written as null, for no rollouts).
+    pub p: f64,
+    /// Lower end of the interval.
+    pub lo: f64,
+    /// Upper end of the interval.
+    pub hi: f64,
+}
+
+impl Rate {
+    /// `k` of `n`.
+    pub fn of(k: u64, n: u64) -> Self {
+        let (lo, hi) = wilson(k, n);
+        Self {
+            count: k,
+            p: if n > 0 { k as f64 / n as f64 } else { f64::NAN },
+            lo,
+            hi,
+        }
+    }
+}
+
+/// Quantiles p1, p5, p50, p95 of one metric.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Levels {
+    /// 1%.
+    pub p1: Num,
+    /// 5%.
+    pub p5: Num,
+    /// Median.
+    pub p50: Num,
+    /// 95%.
+    pub p95: Num,
+}
+
+impl Levels {
+    fn of(values: &[f64]) -> Option<Self> {
+        let s = sorted(values);
+        if s.is_empty() {
+            return None;
+        }
+        let q = |l: f64| Num(quantile_sorted(&s, l));
+        Some(Self {
+            p1: q(0.01),
+            p5: q(0.05),
+            p50: q(0.5),
+            p95: q(0.95),
+        })
+    }
+
+    /// The level named `p1`, `p5`, `p50` or `p95`.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        Some(match name {
+            "p1" => self.p1.0,
+            "p5" => self.p5.0,
+            "p50" => self.p50.0,
+            "p95" => self.p95.0,
+            _ => return None,
+        })
+    }
+}
+
+/// The quantiles of every continuous metric (None where a metric has no value, such as the
+/// clearance without obstacles).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Quantiles {
+    /// Of `min_separation_m`.
+    pub min_separation_m: Option<Levels>,
+    /// Of `min_obstacle_clearance_m`.
+    pub min_obstacle_clearance_m: Option<Levels>,
+    /// Of `recovery_time_s`.
+    pub recovery_time_s: Option<Levels>,
+    /// Of `formation_error_final_m`.
+    pub formation_error_final_m: Option<Levels>,
+}
+
+impl Quantiles {
+    /// The quantiles of `m`.
+    pub fn of(&self, m: Metric) -> Option<&Levels> {
+        match m {
+            Metric::MinSeparation => self.min_separation_m.as_ref(),
+            Metric::MinObstacleClearance => self.min_obstacle_clearance_m.as_ref(),
+            Metric::RecoveryTime => self.recovery_time_s.as_ref(),
+            Metric::FormationErrorFinal => self.formation_error_final_m.as_ref(),
+        }
+    }
+}
+
+/// The group's key: (column, value) in the order of [`Stats::by`], a JSON object.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Group(pub Vec<(String, Key)>);
+
+impl Serialize for Group {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(self.0.len()))?;
+        for (k, v) in &self.0 {
+            m.serialize_entry(k, v)?;
+        }
+        m.end()
+    }
+}
+
+impl Group {
+    /// The value of column `name`.
+    pub fn get(&self, name: &str) -> Option<&Key> {
+        self.0.iter().find(|(k, _)| k == name).map(|(_, v)| v)
+    }
+}
+
+/// The statistics of one group of rollouts.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct GroupStats {
+    /// Its key.
+    pub group: Group,
+    /// Rollouts in it.
+    pub rollouts: u64,
+    /// Rollouts with at least one collision.
+    pub p_collision: Rate,
+    /// Rollouts with at least one safety violation.
+    pub p_safety_violation: Rate,
+    /// Rollouts with at least one obstacle hit, over the rollouts with obstacles (None without).
+    pub p_obstacle_hit: Option<Rate>,
+    /// Quantiles of the continuous metrics.
+    pub quantiles: Quantiles,
+    /// Mean over rollouts of the control effort per UAV (None when the `uavs/` twins are
+    /// missing).
+    pub control_effort_per_uav_mean: Option<f64>,
+}
+
+impl GroupStats {
+    /// (value, low, high) of a metric named on the command line: a rate (`p_collision`,
+    /// `p_safety_violation`, `p_obstacle_hit`) with its Wilson interval, or a quantile
+    /// `<metric>.<p1|p5|p50|p95>` (such as `min_separation_m.p5`) with the p5..p95 range of its
+    /// metric as the band. None for a name that is neither.
+    pub fn metric(&self, name: &str) -> Option<(f64, f64, f64)> {
+        let rate = |r: &Rate| Some((r.p, r.lo, r.hi));
+        match name {
+            "p_collision" => return rate(&self.p_collision),
+            "p_safety_violation" => return rate(&self.p_safety_violation),
+            "p_obstacle_hit" => return self.p_obstacle_hit.as_ref().and_then(rate),
+            _ => {}
+        }
+        let (m, level) = name.split_once('.')?;
+        let metric = Metric::ALL.into_iter().find(|x| x.column() == m)?;
+        let l = self.quantiles.of(metric)?;
+        Some((l.get(level)?, l.p5.0, l.p95.0))
+    }
+}
+
+/// What `fmc stats` computes for a dataset.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Stats {
+    /// The folder.
+    pub dataset: String,
+    /// Its study hash.
+    pub config_hash: String,
+    /// Part files read.
+    pub files: usize,
+    /// The grouping columns.
+    pub by: Vec<String>,
+    /// How quantiles are defined.
+    pub quantile_definition: &'static str,
+    /// How rates' intervals are defined.
+    pub interval: &'static str,
+    /// One entry per group, in key order.
+    pub groups: Vec<GroupStats>,
+}
+
+/// A group while the files are read.
 #[derive(Debug, Default)]
-struct Group {
+struct Acc {
     n: u64,
     collided: u64,
     violated: u64,
@@ -96,13 +336,6 @@ struct Group {
     values: [Vec<f64>; 4],
     effort_per_uav_sum: f64,
     effort_rows: u64,
-}
-
-fn data_err(path: &Path, message: impl Into<String>) -> Error {
-    Error::Dataset {
-        path: path.to_path_buf(),
-        message: message.into(),
-    }
 }
 
 fn key_at(col: &dyn Array, i: usize, path: &Path, name: &str) -> Result<Key> {
@@ -121,351 +354,293 @@ fn key_at(col: &dyn Array, i: usize, path: &Path, name: &str) -> Result<Key> {
                 .to_string(),
         ),
         t => {
-            return Err(data_err(
-                path,
-                format!("cannot group by column {name:?} of type {t}"),
-            ));
+            return Err(Error::Dataset {
+                path: path.to_path_buf(),
+                message: format!("cannot group by column {name:?} of type {t}"),
+            });
         }
     })
 }
 
-fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| {
-            data_err(
-                path,
-                format!("has no column {name:?} of the expected type: not an fmc rollouts file"),
-            )
-        })
-}
-
-/// The `rollouts/` part files of a dataset folder, sorted, after checking the folder.
-pub fn part_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    if !dir.is_dir() {
-        return Err(data_err(
-            dir,
-            "no such folder; give the folder `fmc run --out` wrote",
-        ));
-    }
-    let rollouts = dir.join("rollouts");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&rollouts)
-        .map_err(|_| data_err(dir, "has no rollouts/ folder: not an fmc dataset"))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        return Err(data_err(
-            &rollouts,
-            "holds no .parquet files: nothing to summarize (has the run finished a chunk?)",
-        ));
-    }
-    Ok(files)
-}
-
-/// Computes the statistics of `dir` grouped by the columns `by` (default `point`).
-pub fn stats(dir: &Path, by: &[String], format: Format) -> Result<String> {
-    let by: Vec<String> = if by.is_empty() {
-        vec!["point".into()]
-    } else {
-        by.to_vec()
-    };
-    let files = part_files(dir)?;
-    let mut groups: BTreeMap<Vec<Key>, Group> = BTreeMap::new();
-    let mut hash: Option<(String, PathBuf)> = None;
-    for path in &files {
-        let corrupt = |e: &dyn std::fmt::Display| {
-            data_err(
-                path,
-                format!("is not a readable Parquet file ({e}); remove it or rerun that chunk with --resume"),
-            )
+impl Stats {
+    /// The statistics of the dataset in `dir`, grouped by the columns `by` (default `point`).
+    pub fn compute(dir: &Path, by: &[String]) -> Result<Stats> {
+        let by: Vec<String> = if by.is_empty() {
+            vec!["point".into()]
+        } else {
+            by.to_vec()
         };
-        let builder = ParquetRecordBatchReaderBuilder::try_new(File::open(path).map_err(|e| corrupt(&e))?)
-            .map_err(|e| corrupt(&e))?;
-        let meta: Vec<(String, String)> = builder
-            .metadata()
-            .file_metadata()
-            .key_value_metadata()
-            .map(|kv| {
-                kv.iter()
-                    .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
-                    .collect()
-            })
-            .unwrap_or_default();
-        let h = meta
-            .iter()
-            .find(|(k, _)| k == "fmc.config_hash")
-            .map(|(_, v)| v.clone())
-            .ok_or_else(|| data_err(path, "has no fmc.config_hash metadata: not written by fmc"))?;
-        match &hash {
-            None => hash = Some((h, path.clone())),
-            Some((first, fp)) if *first != h => {
-                return Err(data_err(
-                    dir,
-                    format!(
-                        "mixes files of two configurations: {} (config hash {}…) and {} ({}…); fmc stats reads one dataset at a time",
-                        fp.display(),
-                        &first[..12.min(first.len())],
-                        path.display(),
-                        &h[..12.min(h.len())]
-                    ),
-                ));
-            }
-            Some(_) => {}
-        }
-        let rollout_rows = builder.metadata().file_metadata().num_rows();
-        // UAVs per rollout of this part file, from its twin in uavs/ (for effort per UAV).
-        let uavs = dir.join("uavs").join(path.file_name().expect("a file"));
-        let n_uavs = crate::data::parquet::parquet_rows(&uavs).map(|u| u as f64 / rollout_rows.max(1) as f64);
-        for b in builder.build().map_err(|e| corrupt(&e))? {
-            let b = b.map_err(|e| corrupt(&e))?;
-            let keys: Vec<&dyn Array> = by
-                .iter()
-                .map(|k| {
-                    b.column_by_name(k).map(|c| c.as_ref()).ok_or_else(|| {
-                        let names: Vec<String> =
-                            b.schema().fields().iter().map(|f| f.name().clone()).collect();
-                        Error::Flag {
-                            flag: "--by",
-                            message: format!(
-                                "no column {k:?} in {}; columns: {}",
-                                path.display(),
-                                names.join(", ")
-                            ),
-                        }
-                    })
-                })
-                .collect::<Result<_>>()?;
-            let coll = column::<UInt32Array>(&b, "collisions", path)?;
-            let viol = column::<UInt32Array>(&b, "safety_violations", path)?;
-            let hits = column::<UInt32Array>(&b, "obstacle_hits", path)?;
-            let effort = column::<Float64Array>(&b, "control_effort", path)?;
-            let metrics: Vec<&Float64Array> = METRICS
-                .iter()
-                .map(|m| column::<Float64Array>(&b, m, path))
-                .collect::<Result<_>>()?;
-            for i in 0..b.num_rows() {
-                let key: Vec<Key> = keys
+        let reader = DatasetReader::open(dir)?;
+        let files = reader.parts("rollouts")?;
+        let mut groups: BTreeMap<Vec<Key>, Acc> = BTreeMap::new();
+        let mut identity: Option<(String, String, PathBuf)> = None;
+        for path in &files {
+            // UAVs per rollout of this part file, from its twin in uavs/ (for effort per UAV).
+            let uavs = dir.join("uavs").join(path.file_name().expect("a file"));
+            let uav_rows = crate::data::parquet::parquet_rows(&uavs);
+            let rollout_rows = crate::data::parquet::parquet_rows(path).unwrap_or(0);
+            let n_uavs = uav_rows.map(|u| u as f64 / rollout_rows.max(1) as f64);
+            let m = reader.read(path, |b| {
+                let keys: Vec<&dyn Array> = by
                     .iter()
-                    .zip(&by)
-                    .map(|(c, name)| key_at(*c, i, path, name))
+                    .map(|k| {
+                        b.column_by_name(k).map(|c| c.as_ref()).ok_or_else(|| {
+                            let names: Vec<String> =
+                                b.schema().fields().iter().map(|f| f.name().clone()).collect();
+                            Error::Flag {
+                                flag: "--by",
+                                message: format!(
+                                    "no column {k:?} in {}; columns: {}",
+                                    path.display(),
+                                    names.join(", ")
+                                ),
+                            }
+                        })
+                    })
                     .collect::<Result<_>>()?;
-                let g = groups.entry(key).or_default();
-                g.n += 1;
-                g.collided += u64::from(coll.value(i) > 0);
-                g.violated += u64::from(viol.value(i) > 0);
-                for (k, m) in metrics.iter().enumerate() {
-                    if m.is_valid(i) {
-                        g.values[k].push(m.value(i));
+                let coll = u32s(b, "collisions", path)?;
+                let viol = u32s(b, "safety_violations", path)?;
+                let hits = u32s(b, "obstacle_hits", path)?;
+                let effort = f64s(b, "control_effort", path)?;
+                let metrics: Vec<&Float64Array> = Metric::ALL
+                    .iter()
+                    .map(|m| column::<Float64Array>(b, m.column(), path))
+                    .collect::<Result<_>>()?;
+                for i in 0..b.num_rows() {
+                    let key: Vec<Key> = keys
+                        .iter()
+                        .zip(&by)
+                        .map(|(c, name)| key_at(*c, i, path, name))
+                        .collect::<Result<_>>()?;
+                    let g = groups.entry(key).or_default();
+                    g.n += 1;
+                    g.collided += u64::from(coll.value(i) > 0);
+                    g.violated += u64::from(viol.value(i) > 0);
+                    for (k, m) in metrics.iter().enumerate() {
+                        if m.is_valid(i) {
+                            g.values[k].push(m.value(i));
+                        }
+                    }
+                    if metrics[1].is_valid(i) {
+                        g.with_obstacles += 1;
+                        g.hit += u64::from(hits.value(i) > 0);
+                    }
+                    if let Some(n) = n_uavs {
+                        g.effort_per_uav_sum += effort.value(i) / n;
+                        g.effort_rows += 1;
                     }
                 }
-                if metrics[1].is_valid(i) {
-                    g.with_obstacles += 1;
-                    g.hit += u64::from(hits.value(i) > 0);
-                }
-                if let Some(n) = n_uavs {
-                    g.effort_per_uav_sum += effort.value(i) / n;
-                    g.effort_rows += 1;
-                }
-            }
+                Ok(())
+            })?;
+            check_identity(dir, path, &m, &mut identity)?;
         }
+        let (config_hash, _, _) = identity.expect("at least one file");
+        Ok(Stats {
+            dataset: dir.display().to_string(),
+            config_hash,
+            files: files.len(),
+            quantile_definition: "type 7 (linear interpolation; DuckDB quantile_cont, numpy default)",
+            interval: "95% Wilson score",
+            groups: groups
+                .into_iter()
+                .map(|(key, g)| GroupStats {
+                    group: Group(by.iter().cloned().zip(key).collect()),
+                    rollouts: g.n,
+                    p_collision: Rate::of(g.collided, g.n),
+                    p_safety_violation: Rate::of(g.violated, g.n),
+                    p_obstacle_hit: (g.with_obstacles > 0).then(|| Rate::of(g.hit, g.with_obstacles)),
+                    quantiles: Quantiles {
+                        min_separation_m: Levels::of(&g.values[0]),
+                        min_obstacle_clearance_m: Levels::of(&g.values[1]),
+                        recovery_time_s: Levels::of(&g.values[2]),
+                        formation_error_final_m: Levels::of(&g.values[3]),
+                    },
+                    control_effort_per_uav_mean: (g.effort_rows > 0)
+                        .then(|| g.effort_per_uav_sum / g.effort_rows as f64),
+                })
+                .collect(),
+            by,
+        })
     }
-    let (hash, _) = hash.expect("at least one file");
-    let rate = |k: u64, n: u64| {
-        let (lo, hi) = wilson(k, n);
-        json!({"count": k, "p": if n > 0 { k as f64 / n as f64 } else { f64::NAN }, "lo": lo, "hi": hi})
-    };
-    let finite = |x: f64| {
-        if x.is_finite() {
-            json!(x)
-        } else {
-            json!(x.to_string())
-        }
-    };
-    let mut out_groups = Vec::new();
-    for (key, g) in &groups {
-        let mut q = serde_json::Map::new();
-        for (k, m) in METRICS.iter().enumerate() {
-            let s = sorted(&g.values[k]);
-            if s.is_empty() {
-                q.insert((*m).into(), Value::Null);
-                continue;
-            }
-            let levels: serde_json::Map<String, Value> = LEVELS
-                .iter()
-                .map(|(l, name)| ((*name).to_string(), finite(quantile_sorted(&s, *l))))
-                .collect();
-            q.insert((*m).into(), Value::Object(levels));
-        }
-        let group: serde_json::Map<String, Value> =
-            by.iter().cloned().zip(key.iter().map(Key::json)).collect();
-        out_groups.push(json!({
-            "group": group,
-            "rollouts": g.n,
-            "p_collision": rate(g.collided, g.n),
-            "p_safety_violation": rate(g.violated, g.n),
-            "p_obstacle_hit": if g.with_obstacles > 0 { rate(g.hit, g.with_obstacles) } else { Value::Null },
-            "quantiles": q,
-            "control_effort_per_uav_mean": if g.effort_rows > 0 { json!(g.effort_per_uav_sum / g.effort_rows as f64) } else { Value::Null },
-        }));
-    }
-    let doc = json!({
-        "dataset": dir.display().to_string(),
-        "config_hash": hash,
-        "files": files.len(),
-        "by": by,
-        "quantile_definition": "type 7 (linear interpolation; DuckDB quantile_cont, numpy default)",
-        "interval": "95% Wilson score",
-        "groups": out_groups,
-    });
-    Ok(match format {
-        Format::Json => serde_json::to_string_pretty(&doc).expect("serializable") + "\n",
-        Format::Csv => csv(&doc, &by),
-        Format::Table => table(&doc, &by),
-    })
-}
 
-/// A group value as a table or CSV cell (strings unquoted).
-pub fn cell(v: &Value) -> String {
-    match v {
-        Value::String(s) => s.clone(),
-        v => v.to_string(),
+    /// The JSON document.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("serializable") + "\n"
     }
-}
 
-fn num(v: &Value) -> String {
-    match v {
-        Value::Number(n) => n.as_f64().map_or("-".into(), |x| format!("{x:.4}")),
-        Value::String(s) => s.clone(),
-        _ => "-".into(),
-    }
-}
-
-fn csv(doc: &Value, by: &[String]) -> String {
-    let mut head: Vec<String> = by.to_vec();
-    head.push("rollouts".into());
-    for r in ["p_collision", "p_safety_violation", "p_obstacle_hit"] {
-        for f in ["p", "lo", "hi"] {
-            head.push(format!("{r}_{f}"));
-        }
-    }
-    for m in METRICS {
-        for (_, l) in LEVELS {
-            head.push(format!("{m}_{l}"));
-        }
-    }
-    head.push("control_effort_per_uav_mean".into());
-    let quote = |s: String| {
-        if s.contains([',', '"', '\n']) {
-            format!("\"{}\"", s.replace('"', "\"\""))
-        } else {
-            s
-        }
-    };
-    let mut o = head
-        .iter()
-        .map(|h| quote(h.clone()))
-        .collect::<Vec<_>>()
-        .join(",")
-        + "\n";
-    for g in doc["groups"].as_array().expect("groups") {
-        let mut row: Vec<String> = by.iter().map(|k| cell(&g["group"][k])).collect();
-        row.push(g["rollouts"].to_string());
+    /// One CSV row per group.
+    pub fn to_csv(&self) -> String {
+        let mut head: Vec<String> = self.by.clone();
+        head.push("rollouts".into());
         for r in ["p_collision", "p_safety_violation", "p_obstacle_hit"] {
             for f in ["p", "lo", "hi"] {
-                row.push(match &g[r][f] {
-                    Value::Null => String::new(),
-                    v => v.to_string(),
-                });
+                head.push(format!("{r}_{f}"));
             }
         }
-        for m in METRICS {
+        for m in Metric::ALL {
             for (_, l) in LEVELS {
-                row.push(match &g["quantiles"][m][l] {
-                    Value::Null => String::new(),
-                    Value::String(s) => s.clone(),
-                    v => v.to_string(),
-                });
+                head.push(format!("{}_{l}", m.column()));
             }
         }
-        row.push(match &g["control_effort_per_uav_mean"] {
-            Value::Null => String::new(),
-            v => v.to_string(),
-        });
-        o += &(row.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n");
+        head.push("control_effort_per_uav_mean".into());
+        let quote = |s: String| {
+            if s.contains([',', '"', '\n']) {
+                format!("\"{}\"", s.replace('"', "\"\""))
+            } else {
+                s
+            }
+        };
+        let num = |x: f64| {
+            if x.is_nan() {
+                String::new()
+            } else {
+                serde_json::to_string(&Num(x))
+                    .expect("a number")
+                    .trim_matches('"')
+                    .to_string()
+            }
+        };
+        let mut o = head.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n";
+        for g in &self.groups {
+            let mut row: Vec<String> = g.group.0.iter().map(|(_, v)| v.cell()).collect();
+            row.push(g.rollouts.to_string());
+            for r in [Some(g.p_collision), Some(g.p_safety_violation), g.p_obstacle_hit] {
+                match r {
+                    Some(r) => row.extend([num(r.p), num(r.lo), num(r.hi)]),
+                    None => row.extend([String::new(), String::new(), String::new()]),
+                }
+            }
+            for m in Metric::ALL {
+                for (_, l) in LEVELS {
+                    row.push(
+                        g.quantiles
+                            .of(m)
+                            .and_then(|q| q.get(l))
+                            .map_or(String::new(), num),
+                    );
+                }
+            }
+            row.push(g.control_effort_per_uav_mean.map_or(String::new(), num));
+            o += &(row.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n");
+        }
+        o
     }
-    o
+
+    /// An aligned table for a terminal.
+    pub fn to_table(&self) -> String {
+        let mut o = String::new();
+        let _ = writeln!(
+            o,
+            "{}: {} files, config {}…; rates with 95% Wilson intervals, quantiles type 7",
+            self.dataset,
+            self.files,
+            &self.config_hash[..12.min(self.config_hash.len())]
+        );
+        let rate = |r: Option<Rate>| match r {
+            None => "-".to_string(),
+            Some(r) => format!("{:.3} [{:.3},{:.3}]", r.p, r.lo, r.hi),
+        };
+        let num = |x: Option<f64>| match x {
+            None => "-".to_string(),
+            Some(x) if x.is_finite() => format!("{x:.4}"),
+            Some(x) => x.to_string(),
+        };
+        let levels = |q: Option<&Levels>, names: &[&str]| match q {
+            None => "-".to_string(),
+            Some(q) => names.iter().map(|l| num(q.get(l))).collect::<Vec<_>>().join("/"),
+        };
+        let mut rows: Vec<Vec<String>> = Vec::new();
+        let mut head: Vec<String> = self.by.clone();
+        head.extend(
+            [
+                "rollouts",
+                "P(collision)",
+                "P(safety viol.)",
+                "P(obstacle hit)",
+                "min sep p1/p5/p50 m",
+                "clearance p5/p50 m",
+                "recovery p50/p95 s",
+                "final e p50/p95 m",
+                "effort/UAV",
+            ]
+            .map(String::from),
+        );
+        rows.push(head);
+        for g in &self.groups {
+            let q = &g.quantiles;
+            let mut row: Vec<String> = g.group.0.iter().map(|(_, v)| v.cell()).collect();
+            row.push(g.rollouts.to_string());
+            row.push(rate(Some(g.p_collision)));
+            row.push(rate(Some(g.p_safety_violation)));
+            row.push(rate(g.p_obstacle_hit));
+            row.push(levels(q.of(Metric::MinSeparation), &["p1", "p5", "p50"]));
+            row.push(levels(q.of(Metric::MinObstacleClearance), &["p5", "p50"]));
+            row.push(levels(q.of(Metric::RecoveryTime), &["p50", "p95"]));
+            row.push(levels(q.of(Metric::FormationErrorFinal), &["p50", "p95"]));
+            row.push(num(g.control_effort_per_uav_mean));
+            rows.push(row);
+        }
+        let widths: Vec<usize> = (0..rows[0].len())
+            .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
+            .collect();
+        for r in &rows {
+            let cells: Vec<String> = r.iter().zip(&widths).map(|(s, w)| format!("{s:>w$}")).collect();
+            let _ = writeln!(o, "{}", cells.join("  "));
+        }
+        o
+    }
+
+    /// The rendering `format` asks for.
+    pub fn render(&self, format: Format) -> String {
+        match format {
+            Format::Json => self.to_json(),
+            Format::Csv => self.to_csv(),
+            Format::Table => self.to_table(),
+        }
+    }
 }
 
-fn table(doc: &Value, by: &[String]) -> String {
-    let mut o = String::new();
-    let _ = writeln!(
-        o,
-        "{}: {} files, config {}…; rates with 95% Wilson intervals, quantiles type 7",
-        doc["dataset"].as_str().unwrap_or(""),
-        doc["files"],
-        &doc["config_hash"].as_str().unwrap_or("")[..12]
-    );
-    let rate = |v: &Value| {
-        if v.is_null() {
-            "-".to_string()
-        } else {
-            format!(
-                "{:.3} [{:.3},{:.3}]",
-                v["p"].as_f64().unwrap_or(f64::NAN),
-                v["lo"].as_f64().unwrap_or(0.0),
-                v["hi"].as_f64().unwrap_or(1.0)
-            )
+/// Every part file of one dataset has the same configuration hash and precision; the first
+/// file read sets them.
+fn check_identity(
+    dir: &Path,
+    path: &Path,
+    m: &crate::data::reader::Metadata,
+    first: &mut Option<(String, String, PathBuf)>,
+) -> Result<()> {
+    let hash = meta(m, "fmc.config_hash").ok_or_else(|| Error::Dataset {
+        path: path.to_path_buf(),
+        message: "has no fmc.config_hash metadata: not written by fmc".into(),
+    })?;
+    let precision = meta(m, "fmc.precision").unwrap_or("unknown");
+    match first {
+        None => *first = Some((hash.to_string(), precision.to_string(), path.to_path_buf())),
+        Some((h, p, fp)) => {
+            if h != hash {
+                return Err(Error::Dataset {
+                    path: dir.to_path_buf(),
+                    message: format!(
+                        "mixes files of two configurations: {} (config hash {}…) and {} ({}…); fmc stats reads one dataset at a time",
+                        fp.display(),
+                        &h[..12.min(h.len())],
+                        path.display(),
+                        &hash[..12.min(hash.len())]
+                    ),
+                });
+            }
+            if p != precision {
+                return Err(Error::Dataset {
+                    path: dir.to_path_buf(),
+                    message: format!(
+                        "mixes rows of two precisions: {} is {p}, {} is {precision}; a dataset holds one precision (see docs/dataset.md)",
+                        fp.display(),
+                        path.display()
+                    ),
+                });
+            }
         }
-    };
-    let mut rows: Vec<Vec<String>> = Vec::new();
-    let mut head: Vec<String> = by.to_vec();
-    head.extend(
-        [
-            "rollouts",
-            "P(collision)",
-            "P(safety viol.)",
-            "P(obstacle hit)",
-            "min sep p1/p5/p50 m",
-            "clearance p5/p50 m",
-            "recovery p50/p95 s",
-            "final e p50/p95 m",
-            "effort/UAV",
-        ]
-        .map(String::from),
-    );
-    rows.push(head);
-    for g in doc["groups"].as_array().expect("groups") {
-        let q = &g["quantiles"];
-        let mut row: Vec<String> = by.iter().map(|k| cell(&g["group"][k])).collect();
-        row.push(g["rollouts"].to_string());
-        row.push(rate(&g["p_collision"]));
-        row.push(rate(&g["p_safety_violation"]));
-        row.push(rate(&g["p_obstacle_hit"]));
-        let m = &q["min_separation_m"];
-        row.push(format!("{}/{}/{}", num(&m["p1"]), num(&m["p5"]), num(&m["p50"])));
-        let c = &q["min_obstacle_clearance_m"];
-        row.push(if c.is_null() {
-            "-".into()
-        } else {
-            format!("{}/{}", num(&c["p5"]), num(&c["p50"]))
-        });
-        let r = &q["recovery_time_s"];
-        row.push(format!("{}/{}", num(&r["p50"]), num(&r["p95"])));
-        let f = &q["formation_error_final_m"];
-        row.push(format!("{}/{}", num(&f["p50"]), num(&f["p95"])));
-        row.push(num(&g["control_effort_per_uav_mean"]));
-        rows.push(row);
     }
-    let widths: Vec<usize> = (0..rows[0].len())
-        .map(|c| rows.iter().map(|r| r[c].chars().count()).max().unwrap_or(0))
-        .collect();
-    for r in &rows {
-        let cells: Vec<String> = r.iter().zip(&widths).map(|(s, w)| format!("{s:>w$}")).collect();
-        let _ = writeln!(o, "{}", cells.join("  "));
-    }
-    o
+    Ok(())
 }
 
 #[cfg(test)]
@@ -492,5 +667,41 @@ mod tests {
                 Key::Str("a".into())
             ]
         );
+    }
+
+    #[test]
+    fn non_finite_numbers_survive_json_and_metrics_are_found_by_name() {
+        let l = Levels {
+            p1: Num(0.5),
+            p5: Num(1.0),
+            p50: Num(2.0),
+            p95: Num(f64::INFINITY),
+        };
+        let j = serde_json::to_string(&l).unwrap();
+        assert_eq!(j, r#"{"p1":0.5,"p5":1.0,"p50":2.0,"p95":"inf"}"#);
+        let g = GroupStats {
+            group: Group(vec![("point".into(), Key::Int(0))]),
+            rollouts: 10,
+            p_collision: Rate::of(1, 10),
+            p_safety_violation: Rate::of(0, 10),
+            p_obstacle_hit: None,
+            quantiles: Quantiles {
+                min_separation_m: Some(l),
+                min_obstacle_clearance_m: None,
+                recovery_time_s: None,
+                formation_error_final_m: None,
+            },
+            control_effort_per_uav_mean: None,
+        };
+        assert_eq!(g.metric("p_collision").map(|m| m.0), Some(0.1));
+        assert_eq!(g.metric("min_separation_m.p50"), Some((2.0, 1.0, f64::INFINITY)));
+        assert_eq!(g.metric("p_obstacle_hit"), None);
+        assert_eq!(g.metric("min_obstacle_clearance_m.p5"), None);
+        assert_eq!(g.metric("speed"), None);
+        assert_eq!(g.metric("min_separation_m.p7"), None);
+        let doc = serde_json::to_value(&g).unwrap();
+        assert_eq!(doc["group"]["point"], 0);
+        assert_eq!(doc["p_collision"]["count"], 1);
+        assert!(doc["p_obstacle_hit"].is_null() && doc["quantiles"]["recovery_time_s"].is_null());
     }
 }

@@ -1,7 +1,9 @@
 //! What is stored: the records a rollout produces ([`records`]), the dataset folder and its
-//! atomic writes ([`dataset`]), its manifest ([`manifest`]), the Parquet tables ([`parquet`]).
+//! atomic writes ([`dataset`]), its manifest ([`manifest`]), the Parquet tables ([`parquet`]), and reading it all back
+//! ([`reader`]).
 
 pub mod dataset;
 pub mod manifest;
 pub mod parquet;
+pub mod reader;
 pub mod records;

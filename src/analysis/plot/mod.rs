@@ -2,14 +2,14 @@
 //! SVG; PNG is that SVG rasterized by resvg with the bundled DejaVu Sans (no system fonts).
 
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use arrow_array::{Array, Float64Array, UInt32Array};
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use crate::analysis::stats::{GroupStats, Key, Stats};
+use crate::data::reader::{DatasetReader, f64s, u32s};
+use crate::data::records::Trace;
 use crate::error::{Error, Result};
 
 /// The bundled font (Bitstream Vera license, `src/plot/DejaVuSans.LICENSE`).
@@ -73,110 +73,84 @@ fn plot_err(e: impl std::fmt::Display) -> Error {
     }
 }
 
-fn files(dir: &Path, table: &str) -> Result<Vec<PathBuf>> {
-    let mut f: Vec<PathBuf> = std::fs::read_dir(dir.join(table))
-        .map_err(|_| {
-            err(
-                dir,
-                format!("has no {table}/ folder: not an fmc dataset, or a run without it"),
-            )
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
-        .collect();
-    f.sort();
-    if f.is_empty() {
-        return Err(err(
-            &dir.join(table),
-            format!(
-                "holds no .parquet files{}",
-                if table == "traces" {
-                    ": set [output] trace_rollouts ≥ 1 in the run file"
-                } else {
-                    ""
-                }
-            ),
-        ));
-    }
-    Ok(f)
-}
-
-fn f64s<'a>(b: &'a arrow_array::RecordBatch, n: &str, p: &Path) -> Result<&'a Float64Array> {
-    b.column_by_name(n)
-        .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
-        .ok_or_else(|| err(p, format!("has no column {n}")))
-}
-fn u32s<'a>(b: &'a arrow_array::RecordBatch, n: &str, p: &Path) -> Result<&'a UInt32Array> {
-    b.column_by_name(n)
-        .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
-        .ok_or_else(|| err(p, format!("has no column {n}")))
-}
-
-/// One traced rollout: per UAV, time series of the trace columns; plus its configuration.
-#[derive(Debug, Default)]
-struct Trace {
-    /// uav → (t, x, y, z, speed, pitch, heading, formation error)
-    uav: BTreeMap<u32, Vec<[f64; 8]>>,
+/// One traced rollout by UAV: the rows of each UAV in time order, over the trace's columns.
+#[derive(Debug)]
+struct Tracks {
+    trace: Trace,
+    /// uav → its rows of `trace`, by time.
+    by_uav: BTreeMap<u32, Vec<usize>>,
+    /// The point's configuration (`fmc.config`).
     config: String,
 }
 
-fn read_trace(dir: &Path, point: u32, rollout: u32) -> Result<Trace> {
-    let mut t = Trace::default();
-    for p in files(dir, "traces")? {
-        let b = ParquetRecordBatchReaderBuilder::try_new(File::open(&p).map_err(|e| err(&p, e.to_string()))?)
-            .map_err(|e| err(&p, format!("is not readable Parquet: {e}")))?;
-        let config = b.metadata().file_metadata().key_value_metadata().and_then(|kv| {
-            kv.iter()
-                .find(|e| e.key == "fmc.config")
-                .and_then(|e| e.value.clone())
-        });
-        for batch in b.build().map_err(|e| err(&p, e.to_string()))? {
-            let batch = batch.map_err(|e| err(&p, e.to_string()))?;
-            let (pt, ro, uav) = (
-                u32s(&batch, "point", &p)?,
-                u32s(&batch, "rollout", &p)?,
-                u32s(&batch, "uav", &p)?,
-            );
-            let cols: Vec<&Float64Array> = [
-                "t_s",
-                "x_m",
-                "y_m",
-                "z_m",
-                "speed_mps",
-                "pitch_deg",
-                "heading_deg",
-                "formation_error_m",
-            ]
-            .iter()
-            .map(|c| f64s(&batch, c, &p))
-            .collect::<Result<_>>()?;
-            for i in 0..batch.num_rows() {
-                if pt.value(i) == point && ro.value(i) == rollout {
-                    t.uav
-                        .entry(uav.value(i))
-                        .or_default()
-                        .push(std::array::from_fn(|k| cols[k].value(i)));
-                    if t.config.is_empty()
-                        && let Some(c) = &config
-                    {
-                        t.config = c.clone();
-                    }
-                }
-            }
+/// Columns of [`Tracks::col`].
+const T: usize = 0;
+const X: usize = 1;
+const Y: usize = 2;
+const Z: usize = 3;
+const SPEED: usize = 4;
+const PITCH: usize = 5;
+const HEADING: usize = 6;
+const FORMATION_ERROR: usize = 7;
+
+impl Tracks {
+    fn read(reader: &DatasetReader, point: u32, rollout: u32) -> Result<Self> {
+        let (trace, config) = reader.trace(point, rollout)?;
+        let mut by_uav: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+        for (i, u) in trace.uav.iter().enumerate() {
+            by_uav.entry(*u).or_default().push(i);
+        }
+        for rows in by_uav.values_mut() {
+            rows.sort_by(|a, b| trace.t[*a].total_cmp(&trace.t[*b]));
+        }
+        Ok(Self {
+            trace,
+            by_uav,
+            config,
+        })
+    }
+
+    /// Column `k`: [`T`], [`X`], [`Y`], [`Z`], [`SPEED`], [`PITCH`], [`HEADING`],
+    /// [`FORMATION_ERROR`].
+    fn col(&self, k: usize) -> &[f64] {
+        let t = &self.trace;
+        match k {
+            T => &t.t,
+            X | Y | Z => &t.pos[k - X],
+            SPEED => &t.speed,
+            PITCH => &t.pitch_deg,
+            HEADING => &t.heading_deg,
+            _ => &t.formation_error_m,
         }
     }
-    if t.uav.is_empty() {
-        return Err(err(
-            dir,
-            format!(
-                "has no trace of point {point}, rollout {rollout}: only the first [output] trace_rollouts rollouts of each point are traced"
-            ),
-        ));
+
+    /// Every value of column `k`.
+    fn values(&self, k: usize) -> impl Iterator<Item = f64> + '_ {
+        self.col(k).iter().copied()
     }
-    for s in t.uav.values_mut() {
-        s.sort_by(|a, b| a[0].total_cmp(&b[0]));
+
+    /// Per UAV, its (column `xk`, column `yk`) points in time order.
+    fn lines(&self, xk: usize, yk: usize) -> impl Iterator<Item = (u32, Vec<(f64, f64)>)> + '_ {
+        let (xs, ys) = (self.col(xk), self.col(yk));
+        self.by_uav
+            .iter()
+            .map(move |(u, rows)| (*u, rows.iter().map(|&i| (xs[i], ys[i])).collect()))
     }
-    Ok(t)
+
+    /// Distance between UAVs `a` and `b` over time (their samples pair up by time order).
+    fn distance(&self, a: u32, b: u32) -> Option<Vec<(f64, f64)>> {
+        let (ra, rb) = (self.by_uav.get(&a)?, self.by_uav.get(&b)?);
+        let p = &self.trace.pos;
+        Some(
+            ra.iter()
+                .zip(rb)
+                .map(|(&i, &j)| {
+                    let d = (0..3).map(|k| (p[k][i] - p[k][j]).powi(2)).sum::<f64>().sqrt();
+                    (self.trace.t[i], d)
+                })
+                .collect(),
+        )
+    }
 }
 
 fn range(v: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
@@ -206,13 +180,13 @@ fn uav_lines<'a, 'b: 'a>(
         SVGBackend<'b>,
         Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
     >,
-    tr: &Trace,
+    tr: &Tracks,
     xcol: usize,
     ycol: usize,
 ) -> Result<()> {
-    for (k, (u, s)) in tr.uav.iter().enumerate() {
+    for (k, (u, line)) in tr.lines(xcol, ycol).enumerate() {
         let col = color(k);
-        c.draw_series(LineSeries::new(s.iter().map(|r| (r[xcol], r[ycol])), &col))
+        c.draw_series(LineSeries::new(line, &col))
             .map_err(plot_err)?
             .label(format!("U{u}"))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col));
@@ -226,9 +200,9 @@ fn uav_lines<'a, 'b: 'a>(
 }
 
 /// Time series of one column for every UAV on one panel.
-fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<()> {
-    let xs = range(tr.uav.values().flatten().map(|r| r[0]));
-    let ys = range(tr.uav.values().flatten().map(|r| r[col]));
+fn series(area: &Area, tr: &Tracks, col: usize, title: &str, y: &str) -> Result<()> {
+    let xs = range(tr.values(T));
+    let ys = range(tr.values(col));
     let mut c = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 20))
         .margin(10)
@@ -241,19 +215,7 @@ fn series(area: &Area, tr: &Trace, col: usize, title: &str, y: &str) -> Result<(
         .y_desc(y)
         .draw()
         .map_err(plot_err)?;
-    uav_lines(&mut c, tr, 0, col)
-}
-
-/// (value, low, high) of `metric` in one `fmc stats` group: a rate with its Wilson interval, or
-/// a quantile with the p5..p95 range of its metric as the band.
-fn metric_of(g: &serde_json::Value, metric: &str) -> Option<(f64, f64, f64)> {
-    if metric.starts_with("p_") {
-        let r = &g[metric];
-        return Some((r["p"].as_f64()?, r["lo"].as_f64()?, r["hi"].as_f64()?));
-    }
-    let (m, level) = metric.split_once('.')?;
-    let q = &g["quantiles"][m];
-    Some((q[level].as_f64()?, q["p5"].as_f64()?, q["p95"].as_f64()?))
+    uav_lines(&mut c, tr, T, col)
 }
 
 fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
@@ -275,23 +237,16 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
                 .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
         );
     }
-    let doc: serde_json::Value = serde_json::from_str(&crate::analysis::stats::stats(
-        dir,
-        &by,
-        crate::analysis::stats::Format::Json,
-    )?)
-    .expect("stats JSON");
-    let groups = doc["groups"].as_array().cloned().unwrap_or_default();
-    let val = |g: &serde_json::Value| {
-        metric_of(g, &axes.metric).ok_or_else(|| {
+    let groups = Stats::compute(dir, &by)?.groups;
+    let val = |g: &GroupStats| {
+        g.metric(&axes.metric).ok_or_else(|| {
             flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))
         })
     };
-    let label = crate::analysis::stats::cell;
     if kind == Kind::Line {
         let mut pts = Vec::new();
         for g in &groups {
-            let xv = g["group"][&x].as_f64().ok_or_else(|| {
+            let xv = g.group.get(&x).and_then(Key::as_f64).ok_or_else(|| {
                 flag(
                     "--x",
                     "a line chart needs a numeric key; use a heat map for strings",
@@ -341,20 +296,22 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
         return Ok(());
     }
     let y = by[1].clone();
-    let mut xv: Vec<serde_json::Value> = Vec::new();
-    let mut yv: Vec<serde_json::Value> = Vec::new();
+    let key = |g: &GroupStats, k: &str| g.group.get(k).cloned().expect("grouped by it");
+    let mut xv: Vec<Key> = Vec::new();
+    let mut yv: Vec<Key> = Vec::new();
     for g in &groups {
         for (list, k) in [(&mut xv, &x), (&mut yv, &y)] {
-            if !list.contains(&g["group"][k]) {
-                list.push(g["group"][k].clone());
+            let v = key(g, k);
+            if !list.contains(&v) {
+                list.push(v);
             }
         }
     }
     let cells: Vec<(usize, usize, f64)> = groups
         .iter()
         .map(|g| {
-            let i = xv.iter().position(|v| *v == g["group"][&x]).expect("listed");
-            let j = yv.iter().position(|v| *v == g["group"][&y]).expect("listed");
+            let i = xv.iter().position(|v| *v == key(g, &x)).expect("listed");
+            let j = yv.iter().position(|v| *v == key(g, &y)).expect("listed");
             val(g).map(|v| (i, j, v.0))
         })
         .collect::<Result<_>>()?;
@@ -383,7 +340,7 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
         .x_label_formatter(&|v| {
             let k = v.floor() as usize;
             if (v - k as f64 - 0.5).abs() < 1e-9 && k < xl.len() {
-                label(&xl[k])
+                xl[k].cell()
             } else {
                 String::new()
             }
@@ -391,7 +348,7 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
         .y_label_formatter(&|v| {
             let k = v.floor() as usize;
             if (v - k as f64 - 0.5).abs() < 1e-9 && k < yl.len() {
-                label(&yl[k])
+                yl[k].cell()
             } else {
                 String::new()
             }
@@ -416,13 +373,14 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
 
 fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Area) -> Result<()> {
     root.fill(&WHITE).map_err(plot_err)?;
+    let reader = DatasetReader::open(dir)?;
     match kind {
         Kind::Heatmap | Kind::Line => sweep_chart(kind, dir, axes, root),
         Kind::Trajectories => {
-            let tr = read_trace(dir, point, rollout)?;
+            let tr = Tracks::read(&reader, point, rollout)?;
             let (top, alt) = root.split_horizontally(SIZE.0 / 2);
-            let xs = range(tr.uav.values().flatten().map(|r| r[1]));
-            let ys = range(tr.uav.values().flatten().map(|r| r[2]));
+            let xs = range(tr.values(X));
+            let ys = range(tr.values(Y));
             let mut c = ChartBuilder::on(&top)
                 .caption(
                     format!("top view, point {point} rollout {rollout}"),
@@ -438,28 +396,28 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
                 .y_desc("y, m")
                 .draw()
                 .map_err(plot_err)?;
-            uav_lines(&mut c, &tr, 1, 2)?;
-            series(&alt, &tr, 3, "altitude", "z, m")
+            uav_lines(&mut c, &tr, X, Y)?;
+            series(&alt, &tr, Z, "altitude", "z, m")
         }
         Kind::FormationError => {
-            let tr = read_trace(dir, point, rollout)?;
+            let tr = Tracks::read(&reader, point, rollout)?;
             series(
                 root,
                 &tr,
-                7,
+                FORMATION_ERROR,
                 &format!("formation error, point {point} rollout {rollout}"),
                 "e, m",
             )
         }
         Kind::Speed => {
-            let tr = read_trace(dir, point, rollout)?;
+            let tr = Tracks::read(&reader, point, rollout)?;
             let panels = root.split_evenly((3, 1));
-            series(&panels[0], &tr, 4, "speed", "m/s")?;
-            series(&panels[1], &tr, 5, "pitch", "deg")?;
-            series(&panels[2], &tr, 6, "heading", "deg")
+            series(&panels[0], &tr, SPEED, "speed", "m/s")?;
+            series(&panels[1], &tr, PITCH, "pitch", "deg")?;
+            series(&panels[2], &tr, HEADING, "heading", "deg")
         }
         Kind::Separations => {
-            let tr = read_trace(dir, point, rollout)?;
+            let tr = Tracks::read(&reader, point, rollout)?;
             let cfg =
                 crate::model::config::parse(&tr.config, "fmc.config").map_err(|e| err(dir, e.to_string()))?;
             let edges = cfg.formation.edges.clone().unwrap_or_default();
@@ -469,18 +427,9 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
                 .collect();
             pairs.sort();
             pairs.dedup();
-            let dist = |a: &[f64; 8], b: &[f64; 8]| {
-                ((a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2) + (a[3] - b[3]).powi(2)).sqrt()
-            };
             let lines: Vec<(String, Vec<(f64, f64)>)> = pairs
                 .iter()
-                .filter_map(|&(i, j)| {
-                    let (a, b) = (tr.uav.get(&i)?, tr.uav.get(&j)?);
-                    Some((
-                        format!("U{i}–U{j}"),
-                        a.iter().zip(b).map(|(p, q)| (p[0], dist(p, q))).collect(),
-                    ))
-                })
+                .filter_map(|&(i, j)| Some((format!("U{i}–U{j}"), tr.distance(i, j)?)))
                 .collect();
             let a = &cfg.iapf;
             let xs = range(lines.iter().flat_map(|l| l.1.iter().map(|p| p.0)));
@@ -530,17 +479,12 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
         }
         Kind::Effort => {
             let mut sum: BTreeMap<u32, (f64, u64)> = BTreeMap::new();
-            for p in files(dir, "uavs")? {
-                let b = ParquetRecordBatchReaderBuilder::try_new(
-                    File::open(&p).map_err(|e| err(&p, e.to_string()))?,
-                )
-                .map_err(|e| err(&p, format!("is not readable Parquet: {e}")))?;
-                for batch in b.build().map_err(|e| err(&p, e.to_string()))? {
-                    let batch = batch.map_err(|e| err(&p, e.to_string()))?;
+            for p in reader.parts("uavs")? {
+                reader.read(&p, |batch| {
                     let (pt, u, e) = (
-                        u32s(&batch, "point", &p)?,
-                        u32s(&batch, "uav", &p)?,
-                        f64s(&batch, "control_effort", &p)?,
+                        u32s(batch, "point", &p)?,
+                        u32s(batch, "uav", &p)?,
+                        f64s(batch, "control_effort", &p)?,
                     );
                     for i in 0..batch.num_rows() {
                         if pt.value(i) == point {
@@ -549,7 +493,8 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
                             s.1 += 1;
                         }
                     }
-                }
+                    Ok(())
+                })?;
             }
             if sum.is_empty() {
                 return Err(err(dir, format!("has no UAV rows of point {point}")));
