@@ -1,6 +1,5 @@
-// Stage 3, twin of src/step/fuse.rs: saturation of V^t, NSB projection, commanded velocity.
-
-const NSB_EPS: f32 = 1e-12;
+// Stage 3, twin of src/model/step/fuse.rs: saturation of V^t, NSB projection, commanded velocity.
+// NSB_EPS (the empty-Jacobian threshold) comes from the Rust side (src/run/gpu/layout.rs).
 
 fn saturate(v: vec3<f32>, limit: f32) -> vec3<f32> {
     let n = length(v);

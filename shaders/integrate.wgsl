@@ -1,4 +1,4 @@
-// Stage 4, twin of src/step/integrate.rs: orders (32), autopilot lag and limits, Euler step.
+// Stage 4, twin of src/model/step/integrate.rs: orders (32), autopilot lag and limits, Euler step.
 
 fn orders(vcmd: vec3<f32>) -> vec3<f32> {
     let speed = clamp(length(vcmd), params.v_min, params.v_max);

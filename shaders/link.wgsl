@@ -1,4 +1,4 @@
-// Stage 0, twin of src/step/link.rs: what UAV i receives from neighbour j over edge e in step k.
+// Stage 0, twin of src/model/step/link.rs: what UAV i receives from neighbour j over edge e in step k.
 // A lost message drops the edge's terms that step; otherwise j's state arrives with Gaussian
 // noise. Counter [k, e << 2 | d] under the rollout's link key: d = 0 loss, d = 1..3 noise pairs.
 

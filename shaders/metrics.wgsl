@@ -1,4 +1,4 @@
-// Stage 5, twin of src/step/metrics.rs: metrics folded in on the fly, sample by sample.
+// Stage 5, twin of src/model/step/metrics.rs: metrics folded in on the fly, sample by sample.
 //
 // A sample is taken in two passes over the UAVs, so that both kernels share it: `observe_uav`
 // folds UAV i's pair, obstacle, edge and speed terms into a `MetricPart` (and its own event
@@ -7,10 +7,10 @@
 // kernel (step.wgsl) runs the passes over all UAVs in order, which sums in the CPU's order; the
 // per-UAV kernel (step_workgroup.wgsl) runs them over each invocation's UAVs and combines the
 // parts in a fixed tree, so its sums differ from the CPU's by rounding only.
+//
+// The flag bits BELOW_COLLISION, BELOW_SAFETY and INSIDE are the Rust metrics' own
+// (src/model/step/metrics.rs), prepended by src/run/gpu/layout.rs (wgsl_constants).
 
-const BELOW_COLLISION: u32 = 1u;
-const BELOW_SAFETY: u32 = 2u;
-const INSIDE: u32 = 4u;
 // Identity of `min` in a part (a part without pairs or obstacles is not folded in).
 const NO_DISTANCE: f32 = 3.4028235e38;
 

@@ -1,14 +1,22 @@
-// Stage 2, twin of src/step/obstacle_terms.rs: obstacle IAPF with the auxiliary term (12)-(15).
+// Stage 2, twin of src/model/step/obstacle_terms.rs: obstacle IAPF with the auxiliary term (12)-(15).
 
 fn obstacle_center(o: Obstacle, t: f32) -> vec3<f32> {
     return v3(o.center) + v3(o.vel) * t;
 }
 
-fn obstacle_unit(rel: vec3<f32>, r: f32) -> vec3<f32> {
+// Unit vector from the obstacle centre to the UAV (+z if they coincide) and its length.
+struct Geometry {
+    u: vec3<f32>,
+    r: f32,
+}
+
+fn obstacle_geometry(me: UavState, center: vec3<f32>) -> Geometry {
+    let rel = v3(me.pos) - center;
+    let r = length(rel);
     if (r > 0.0) {
-        return rel * (1.0 / r);
+        return Geometry(rel * (1.0 / r), r);
     }
-    return vec3<f32>(0.0, 0.0, 1.0);
+    return Geometry(vec3<f32>(0.0, 0.0, 1.0), r);
 }
 
 fn closing_speed(me: UavState, o: Obstacle, u: vec3<f32>) -> f32 {
@@ -21,10 +29,9 @@ fn obstacle_terms(me: UavState, t: f32, obase: u32) -> vec3<f32> {
     let aux = (dispatch.switches & SW_AUX) != 0u;
     for (var k = 0u; k < dispatch.m; k++) {
         let o = obstacles[obase + k];
-        let rel = v3(me.pos) - obstacle_center(o, t);
-        let r = length(rel);
-        let u = obstacle_unit(rel, r);
-        let d_o = r - o.radius;
+        let geo = obstacle_geometry(me, obstacle_center(o, t));
+        let u = geo.u;
+        let d_o = geo.r - o.radius;
         vt += u * obstacle_magnitude(d_o, closing_speed(me, o, u), aux);
     }
     return vt;

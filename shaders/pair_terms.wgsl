@@ -1,4 +1,4 @@
-// Stage 1, twin of src/step/pair_terms.rs: IAPF (9), NSB Jacobian rows (28), consensus (22).
+// Stage 1, twin of src/model/step/pair_terms.rs: IAPF (9), NSB Jacobian rows (28), consensus (22).
 
 fn unit_from(rel: vec3<f32>, d: f32, i: u32, j: u32) -> vec3<f32> {
     if (d > 0.0) {

@@ -1,4 +1,4 @@
-// Twin of src/step/potential.rs: the scalar potentials in overflow-free form.
+// Twin of src/model/step/potential.rs: the scalar potentials in overflow-free form.
 
 // expm1 without a builtin (Kahan): exact where exp(x) rounds to 1, accurate elsewhere.
 fn expm1_f32(x: f32) -> f32 {

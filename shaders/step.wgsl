@@ -1,5 +1,5 @@
 // The per-rollout fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
-// (stages 1-5 of src/step/ per step, as src/backend/cpu.rs::simulate does), reading and writing
+// (stages 1-5 of src/model/step/ per step, as src/run/cpu/mod.rs::simulate does), reading and writing
 // only its own slice of the buffers; up to LOCAL_UAVS UAVs its state and terms live in private
 // arrays for the dispatch (shared/private_state.wgsl). The host dispatches chunks of steps and reads back the
 // accumulators (and the trace samples of traced rollouts) at the end of each chunk.
@@ -21,7 +21,7 @@ fn store_local(base: u32) {
     }
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(ROLLOUT_WG_SIZE)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let r = gid.x;
     if (r >= dispatch.rollouts) {

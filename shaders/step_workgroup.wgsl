@@ -1,7 +1,7 @@
 // The per-UAV fused step kernel, for formations of more than LOCAL_UAVS UAVs: one workgroup
 // advances one rollout by `dispatch.steps` steps, invocation l taking UAVs l, l + WG_SIZE, …
-// (shared/workgroup_state.wgsl). Each step runs the stages of src/step/ as
-// src/backend/cpu.rs::simulate does: every invocation computes the terms of its UAVs from the
+// (shared/workgroup_state.wgsl). Each step runs the stages of src/model/step/ as
+// src/run/cpu/mod.rs::simulate does: every invocation computes the terms of its UAVs from the
 // previous state and their next state (kept in `next` until every invocation has read the
 // previous state), a barrier, the writes, the non-finite check, then the metrics: each
 // invocation folds its UAVs into a MetricPart and the parts are combined in a fixed tree.

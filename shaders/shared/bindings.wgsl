@@ -1,4 +1,4 @@
-// Bindings of the fused step kernel (shaders/step.wgsl); the runner in src/gpu/ creates them
+// Bindings of the fused step kernel (shaders/step.wgsl); the runner in src/run/gpu/ creates them
 // in this order. Arrays are indexed rollout-major: UAV i of rollout r is [r * n + i].
 
 @group(0) @binding(0) var<uniform> params: Params;

@@ -4,7 +4,7 @@
 // for the whole dispatch (loaded at the start, stored at the end): the stages then read
 // registers or the invocation's stack, not the storage buffers. Larger formations read and
 // write `states` and `terms` directly. `dispatch.n` is uniform, so the choice never diverges.
-const LOCAL_UAVS: u32 = 16u;
+// LOCAL_UAVS comes from src/run/gpu/layout.rs (wgsl_constants).
 var<private> local_states: array<UavState, LOCAL_UAVS>;
 var<private> local_terms: array<Terms, LOCAL_UAVS>;
 

@@ -1,4 +1,4 @@
-// Threefry2x32-20, bit for bit the same as src/rng.rs (32-bit add, rotate, xor only).
+// Threefry2x32-20, bit for bit the same as src/model/rng.rs (32-bit add, rotate, xor only).
 
 fn rotl32(x: u32, r: u32) -> u32 {
     return (x << r) | (x >> (32u - r));

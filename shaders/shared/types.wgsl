@@ -1,4 +1,4 @@
-// Layouts shared with Rust. Kept in sync with src/step/mod.rs and src/gpu/layout.rs; a test
+// Layouts shared with Rust. Kept in sync with src/model/step/mod.rs and src/run/gpu/layout.rs; a test
 // compares every struct's size and field offsets with naga's layout of these declarations.
 
 struct UavState {
@@ -95,14 +95,8 @@ struct UavAcc {
     max_speed_deviation: f32,
 }
 
-const SW_IAPF: u32 = 1u;
-const SW_AUX: u32 = 2u;
-const SW_NSB: u32 = 4u;
-const SW_SET_DOMAIN: u32 = 8u;
-const SW_SET_ALL: u32 = 16u;
-const SW_LINK: u32 = 32u;
-const NO_STEP: u32 = 0xffffffffu;
-const STATUS_NONFINITE: u32 = 1u;
+// The switch bits (SW_*), NO_STEP and STATUS_NONFINITE come from src/run/gpu/layout.rs, which
+// prepends them to every kernel (wgsl_constants).
 
 fn v3(a: array<f32, 3>) -> vec3<f32> {
     return vec3<f32>(a[0], a[1], a[2]);

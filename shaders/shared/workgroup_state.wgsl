@@ -5,11 +5,9 @@
 // diverges. SHARED_UAVS × 24 bytes (6 KiB) plus the kernel's reduction array stay well inside
 // the 16 KiB of workgroup memory every WebGPU adapter offers.
 
-// Invocations per workgroup (`@workgroup_size` of step_workgroup.wgsl); invocation l owns UAVs
-// l, l + WG_SIZE, l + 2·WG_SIZE, …, at most UAVS_PER_INVOCATION of them.
-const WG_SIZE: u32 = 64u;
-const UAVS_PER_INVOCATION: u32 = 16u;
-const SHARED_UAVS: u32 = 256u;
+// WG_SIZE is the invocations per workgroup (`@workgroup_size` of step_workgroup.wgsl); invocation
+// l owns UAVs l, l + WG_SIZE, l + 2·WG_SIZE, …, at most UAVS_PER_INVOCATION of them. These and
+// SHARED_UAVS come from src/run/gpu/layout.rs (wgsl_constants).
 var<workgroup> shared_states: array<UavState, SHARED_UAVS>;
 
 fn uses_shared() -> bool {

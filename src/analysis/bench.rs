@@ -151,11 +151,11 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             message: format!("fmc bench --backend gpu: {e}"),
         })?;
         for layout in &o.gpu_layouts {
-            let too_big = plan.n > crate::run::gpu::runner::WORKGROUP_MAX_UAVS;
+            let too_big = plan.n > crate::run::gpu::layout::WORKGROUP_MAX_UAVS;
             if *layout == Some(KernelLayout::Workgroup) && too_big && o.gpu_layouts.len() > 1 {
                 eprintln!(
                     "bench: workgroup kernel skipped: it runs at most {} UAVs",
-                    crate::run::gpu::runner::WORKGROUP_MAX_UAVS
+                    crate::run::gpu::layout::WORKGROUP_MAX_UAVS
                 );
                 continue;
             }

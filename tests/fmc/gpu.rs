@@ -34,6 +34,159 @@ fn every_shader_parses_and_validates_with_naga() {
     module(&fmc::run::gpu::threefry_source());
 }
 
+/// Every `.wgsl` file under `shaders/`, with its text.
+fn shader_files() -> Vec<(std::path::PathBuf, String)> {
+    fn walk(dir: &std::path::Path, out: &mut Vec<(std::path::PathBuf, String)>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.extension().is_some_and(|x| x == "wgsl") {
+                let text = std::fs::read_to_string(&p).unwrap();
+                out.push((p, text));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders"),
+        &mut out,
+    );
+    out
+}
+
+#[test]
+fn every_constant_shared_with_wgsl_is_defined_in_rust_only_and_used() {
+    // The shaders get these from src/run/gpu/layout.rs (wgsl_constants); a shader that defined
+    // one itself could drift from the Rust value, and one no shader uses is stale.
+    let generated = fmc::run::gpu::layout::wgsl_constants();
+    let names: Vec<&str> = generated
+        .lines()
+        .filter_map(|l| l.strip_prefix("const "))
+        .map(|l| l.split(':').next().unwrap())
+        .collect();
+    assert!(names.len() >= 16, "{generated}");
+    let files = shader_files();
+    for n in &names {
+        for (p, text) in &files {
+            assert!(
+                !text.contains(&format!("const {n}:")),
+                "{} defines {n}, which src/run/gpu/layout.rs owns",
+                p.display()
+            );
+        }
+        let used = files.iter().any(|(_, t)| {
+            t.match_indices(n).any(|(i, _)| {
+                let after = t[i + n.len()..].chars().next();
+                !after.is_some_and(|c| c.is_alphanumeric() || c == '_')
+            })
+        });
+        assert!(used, "{n} is generated but no shader uses it");
+    }
+    // The values are the Rust ones (spot checks of each kind).
+    use fmc::run::gpu::layout::{LOCAL_UAVS, NO_STEP, SW_LINK, WG_SIZE};
+    for line in [
+        format!("const SW_LINK: u32 = {SW_LINK}u;"),
+        format!("const NO_STEP: u32 = {NO_STEP}u;"),
+        format!("const LOCAL_UAVS: u32 = {LOCAL_UAVS}u;"),
+        format!("const WG_SIZE: u32 = {WG_SIZE}u;"),
+        "const BELOW_SAFETY: u32 = 2u;".to_string(),
+        "const NSB_EPS: f32 = 1e-12;".to_string(),
+    ] {
+        assert!(generated.contains(&line), "{line} not in:\n{generated}");
+    }
+}
+
+/// Public functions of the CPU stage files with no WGSL function of the same name, and why.
+const CPU_ONLY: [(&str, &str); 7] = [
+    (
+        "fuse::null_space_matrix",
+        "the explicit projector, for tests; both sides apply it as null_space_project",
+    ),
+    ("integrate::clamp", "WGSL's built-in clamp"),
+    (
+        "link::loss_threshold",
+        "computed on the host and passed in Dispatch",
+    ),
+    (
+        "metrics::formation_error",
+        "the GPU folds each edge's term into observe_uav",
+    ),
+    (
+        "metrics::observe_pairs",
+        "the CPU's all-pairs pass (uniform grid for large n); the GPU's is in observe_uav",
+    ),
+    (
+        "potential::g_naive",
+        "the literal form of eq (9), a test reference",
+    ),
+    (
+        "potential::k_auto",
+        "eq (11) solved on the host when the plan is built",
+    ),
+];
+
+#[test]
+fn every_stage_function_of_the_cpu_step_has_a_wgsl_twin_of_the_same_name() {
+    let mut wgsl = std::collections::BTreeSet::new();
+    for layout in fmc::run::gpu::KernelLayout::ALL {
+        let (m, _) = module(&fmc::run::gpu::step_source(layout));
+        for (_, f) in m.functions.iter() {
+            wgsl.insert(f.name.clone().unwrap_or_default());
+        }
+    }
+    let step = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/model/step");
+    let mut missing = Vec::new();
+    let mut exempt_seen = Vec::new();
+    for stage in [
+        "pair_terms",
+        "obstacle_terms",
+        "fuse",
+        "integrate",
+        "metrics",
+        "link",
+        "potential",
+    ] {
+        assert!(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("shaders")
+                .join(format!("{stage}.wgsl"))
+                .is_file(),
+            "src/model/step/{stage}.rs has no shaders/{stage}.wgsl"
+        );
+        let text = std::fs::read_to_string(step.join(format!("{stage}.rs"))).unwrap();
+        for line in text.lines() {
+            let Some(rest) = line.strip_prefix("pub fn ") else {
+                continue;
+            };
+            let name: String = rest
+                .chars()
+                .take_while(|c| c.is_alphanumeric() || *c == '_')
+                .collect();
+            let qualified = format!("{stage}::{name}");
+            if let Some((_, why)) = CPU_ONLY.iter().find(|(q, _)| *q == qualified) {
+                assert!(
+                    !wgsl.contains(&name),
+                    "{qualified} is listed as CPU-only ({why}) but has a WGSL twin"
+                );
+                exempt_seen.push(qualified);
+            } else if !wgsl.contains(&name) {
+                missing.push(qualified);
+            }
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "stage functions with no WGSL function of the same name: {missing:?}"
+    );
+    for (q, _) in CPU_ONLY {
+        assert!(
+            exempt_seen.iter().any(|s| s == q),
+            "CPU_ONLY lists {q}, which is not a stage function"
+        );
+    }
+}
+
 /// (size, [(field, offset)]) of a WGSL struct as naga lays it out.
 fn naga_layout(m: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
     let mut layouter = naga::proc::Layouter::default();

@@ -12,7 +12,7 @@ use crate::data::reader::{DatasetReader, f64s, u32s};
 use crate::data::records::Trace;
 use crate::error::{Error, Result};
 
-/// The bundled font (Bitstream Vera license, `src/plot/DejaVuSans.LICENSE`).
+/// The bundled font (Bitstream Vera license, `src/analysis/plot/DejaVuSans.LICENSE`).
 const FONT: &[u8] = include_bytes!("DejaVuSans.ttf");
 /// Picture size, pixels.
 pub const SIZE: (u32, u32) = (1000, 700);

@@ -10,12 +10,13 @@
 use super::obstacle_terms::{obstacle_center, obstacle_geometry};
 use super::{Graph, Obstacle, Params, Real, UavState, dot, is_finite3, norm, sub};
 
-/// Bit of a pair flag: below the collision distance.
-const BELOW_COLLISION: u8 = 1;
+/// Bit of a pair flag: below the collision distance (the lane kernel and the WGSL use the same
+/// bits).
+pub const BELOW_COLLISION: u8 = 1;
 /// Bit of a pair flag: below d_min (or, for obstacles, d_o ≤ d_min,o).
-const BELOW_SAFETY: u8 = 2;
+pub const BELOW_SAFETY: u8 = 2;
 /// Bit of an obstacle flag: d_o ≤ 0 (inside the sphere).
-const INSIDE: u8 = 4;
+pub const INSIDE: u8 = 4;
 
 /// Step indices that bound the metric windows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

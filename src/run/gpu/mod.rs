@@ -20,7 +20,7 @@ const SHARED: [(&str, &str); 3] = [
     ),
 ];
 
-/// Stage files, each the twin of `src/step/<name>.rs`.
+/// Stage files, each the twin of `src/model/step/<name>.rs`.
 const STAGES: [(&str, &str); 7] = [
     ("potential.wgsl", include_str!("../../../shaders/potential.wgsl")),
     ("link.wgsl", include_str!("../../../shaders/link.wgsl")),
@@ -96,15 +96,16 @@ fn concat(parts: &[(&str, &str)]) -> String {
     s
 }
 
-/// The one place includes are resolved: the complete source of a fused step kernel (shared
-/// files, the layout's state accessors, the stages, the kernel).
+/// The one place includes are resolved: the complete source of a fused step kernel (the
+/// constants shared with Rust, [`layout::wgsl_constants`], then the shared files, the layout's
+/// state accessors, the stages, the kernel).
 pub fn step_source(layout: KernelLayout) -> String {
     let [state, kernel] = layout.files();
     let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
     parts.push(state);
     parts.extend_from_slice(&STAGES);
     parts.push(kernel);
-    concat(&parts)
+    layout::wgsl_constants() + &concat(&parts)
 }
 
 /// Source of the Threefry test kernel.

@@ -9,7 +9,10 @@ use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
 use super::KernelLayout;
-use super::layout::{Dispatch, RolloutAcc, STATUS_NONFINITE, SW_LINK, switch_bits, trace_words};
+use super::layout::{
+    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_LINK, WG_SIZE,
+    WORKGROUP_MAX_UAVS, switch_bits, trace_words,
+};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
 use crate::model::plan::Plan;
@@ -505,8 +508,7 @@ impl GpuContext {
         };
         let pipeline = &self.pipelines[layout as usize];
         let groups = match layout {
-            // 64: `@workgroup_size` of shaders/step.wgsl (16 and 256 ran no faster on llvmpipe).
-            KernelLayout::Rollout => ((count as u32).div_ceil(64), 1),
+            KernelLayout::Rollout => ((count as u32).div_ceil(ROLLOUT_WG_SIZE), 1),
             // A workgroup per rollout; beyond the per-dimension limit, rows of them.
             KernelLayout::Workgroup => {
                 let per_dim = self.device.limits().max_compute_workgroups_per_dimension.max(1);
@@ -647,7 +649,7 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
             8 * (n + edges + pairs + n * m as u64) + 30
         }
         KernelLayout::Workgroup => {
-            let own = n.div_ceil(u64::from(WORKGROUP_SIZE));
+            let own = n.div_ceil(u64::from(WG_SIZE));
             let mut incoming = vec![0u64; plan.n];
             for e in &plan.edges {
                 incoming[e.to] += 1;
@@ -659,20 +661,14 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
     (SOFTWARE_LOOP_BUDGET / per_step).max(1)
 }
 
-/// Up to this many UAVs the per-UAV kernel runs ([`KernelLayout::Workgroup`]): `WG_SIZE` ×
-/// `UAVS_PER_INVOCATION` of shaders/shared/workgroup_state.wgsl.
-pub const WORKGROUP_MAX_UAVS: usize = 64 * 16;
-/// `WG_SIZE` of shaders/shared/workgroup_state.wgsl.
-const WORKGROUP_SIZE: u32 = 64;
-
 /// The layout `auto` picks for `n` UAVs. On a hardware GPU: the per-rollout kernel up to its
-/// private arrays' 16 UAVs, the per-UAV kernel up to [`WORKGROUP_MAX_UAVS`] (a batch of 1024
+/// private arrays' [`LOCAL_UAVS`], the per-UAV kernel up to [`WORKGROUP_MAX_UAVS`] (a batch of 1024
 /// rollouts is then 65,536 invocations rather than 1024), the per-rollout kernel (on the storage
 /// buffers) above. On a software adapter (lavapipe), always the per-rollout kernel: its lanes are
 /// already full with one rollout each, and it measured 2.4-4.8× faster there for 20-100 UAVs
 /// (docs/gpu.md).
 pub fn auto_layout(n: usize, software: bool) -> KernelLayout {
-    if software || n <= 16 || n > WORKGROUP_MAX_UAVS {
+    if software || n <= LOCAL_UAVS as usize || n > WORKGROUP_MAX_UAVS {
         KernelLayout::Rollout
     } else {
         KernelLayout::Workgroup

@@ -10,7 +10,7 @@
 
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
-use crate::model::step::metrics::{PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs};
+use crate::model::step::metrics::{self, PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs};
 use crate::model::step::{Graph, Params, Real, UavState};
 
 /// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid.
@@ -35,10 +35,10 @@ pub fn pair_method<R: Real>(n: usize) -> PairMethod {
     }
 }
 
-/// Bits of a flag, as in the plain metrics.
-const BELOW_COLLISION: u32 = 1;
-const BELOW_SAFETY: u32 = 2;
-const INSIDE: u32 = 4;
+/// Bits of a flag: the plain metrics' own.
+const BELOW_COLLISION: u32 = metrics::BELOW_COLLISION as u32;
+const BELOW_SAFETY: u32 = metrics::BELOW_SAFETY as u32;
+const INSIDE: u32 = metrics::INSIDE as u32;
 
 /// Squares that decide a comparison of a distance d = √x with a threshold c without taking the
 /// root: √x < c ⟺ x < [`sq_below`]`(c)` and √x ≤ c ⟺ x ≤ [`sq_at_most`]`(c)`, exactly, because √
