@@ -35,26 +35,21 @@ fn sweep_dataset(dir: &Path) -> std::path::PathBuf {
     out
 }
 
-fn python_has_readers() -> bool {
+/// Fails the test, saying what to do, when python3 lacks the readers it compares with.
+fn require_python_readers() {
     let ok = Command::new("python3")
         .args(["-c", "import duckdb, pyarrow, polars"])
         .status()
         .is_ok_and(|s| s.success());
-    if !ok {
-        if std::env::var_os("CI").is_some() {
-            panic!(
-                "python3 with duckdb, pyarrow and polars is missing under CI: scripts/install-test-deps installs them"
-            );
-        }
-        eprintln!(
-            "\n!!!!! SKIPPED the DuckDB/pyarrow/polars check: pip install duckdb pyarrow polars !!!!!\n"
-        );
-    }
-    ok
+    assert!(
+        ok,
+        "python3 with duckdb, pyarrow and polars is missing: scripts/install-test-deps installs them \
+         (or run the tests without --include-ignored to leave this test out)"
+    );
 }
 
 #[test]
-fn duckdb_pyarrow_and_polars_compute_what_fmc_stats_says() {
+fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
     let tmp = tempfile::tempdir().unwrap();
     let out = sweep_dataset(tmp.path());
     let o = fmc(&[
@@ -105,9 +100,23 @@ fn duckdb_pyarrow_and_polars_compute_what_fmc_stats_says() {
     let c = String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "csv"]).stdout).unwrap();
     assert_eq!(c.lines().count(), 4, "{c}");
     assert!(c.starts_with("point,rollouts,p_collision_p"));
-    if !python_has_readers() {
-        return;
-    }
+}
+
+#[test]
+#[ignore = "needs python3 with duckdb, pyarrow, polars: run with --include-ignored (scripts/install-test-deps)"]
+fn duckdb_pyarrow_and_polars_compute_what_fmc_stats_says() {
+    require_python_readers();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = sweep_dataset(tmp.path());
+    let o = fmc(&[
+        "stats",
+        out.to_str().unwrap(),
+        "--by",
+        "consensus.gamma",
+        "--format",
+        "json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let json = tmp.path().join("stats.json");
     std::fs::write(&json, &o.stdout).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/readers_agree.py");

@@ -560,25 +560,23 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("no trace of point 0, rollout 2"));
 }
 
-/// Chromium for the report test: CI installs it; elsewhere a missing one is a loud SKIP.
-fn chromium() -> Option<&'static str> {
+/// Chromium for the browser test; a missing one fails the test, saying what to do.
+fn chromium() -> &'static str {
     for c in ["/usr/bin/chromium", "/usr/bin/chromium-browser"] {
         if Path::new(c).exists() {
-            return Some(c);
+            return c;
         }
     }
-    if std::env::var_os("CI").is_some() {
-        panic!("chromium is missing under CI: scripts/install-test-deps installs it");
-    }
-    eprintln!("\n!!!!! SKIPPED the browser test of fmc report: apt-get install chromium !!!!!\n");
-    None
+    panic!(
+        "chromium is missing: scripts/install-test-deps installs it (or run the tests without \
+         --include-ignored to leave the browser test out)"
+    );
 }
 
-#[test]
-fn the_report_is_self_contained_and_renders_in_a_real_browser() {
-    let tmp = tempfile::tempdir().unwrap();
-    let file = short_paper(tmp.path(), 4.0, 3);
-    let out = tmp.path().join("d");
+/// A short paper dataset with its report written.
+fn reported(dir: &Path) -> PathBuf {
+    let file = short_paper(dir, 4.0, 3);
+    let out = dir.join("d");
     assert!(
         fmc(&[
             "run",
@@ -594,15 +592,27 @@ fn the_report_is_self_contained_and_renders_in_a_real_browser() {
     );
     let o = fmc(&["report", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let html_path = out.join("report.html");
-    let html = std::fs::read_to_string(&html_path).unwrap();
+    out.join("report.html")
+}
+
+#[test]
+fn the_report_is_self_contained() {
+    let tmp = tempfile::tempdir().unwrap();
+    let html = std::fs::read_to_string(reported(tmp.path())).unwrap();
     assert!(html.contains("<title>fmc report: paper</title>"));
     assert_eq!(html.matches("<figure class=\"plot\"").count(), 5);
     // Self-contained: nothing fetched from anywhere.
     for bad in ["src=\"http", "href=\"http", "<link ", "@import", "url("] {
         assert!(!html.contains(bad), "external reference {bad:?} in the report");
     }
-    let Some(chrome) = chromium() else { return };
+}
+
+#[test]
+#[ignore = "needs chromium: run with --include-ignored (scripts/install-test-deps)"]
+fn the_report_renders_in_a_real_browser() {
+    let chrome = chromium();
+    let tmp = tempfile::tempdir().unwrap();
+    let html_path = reported(tmp.path());
     let url = format!("file://{}", html_path.display());
     let flags = [
         "--headless",

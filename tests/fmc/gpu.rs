@@ -1,8 +1,9 @@
 //! The GPU path: shaders validated by naga (no GPU needed), layouts held against naga's, and —
 //! on a real adapter, lavapipe in CI — Threefry known answers and the step against its CPU twin.
 //!
-//! GPU tests need an adapter. Without one they print a loud SKIP line, except under CI
-//! (`CI` set), where a missing adapter is a failure: CI installs lavapipe.
+//! Tests that need an adapter are `#[ignore]`d: a plain `cargo test` reports them as ignored, and
+//! the README's test command runs them (`--include-ignored`, after installing lavapipe), where a
+//! missing adapter fails them.
 
 use std::process::Command;
 
@@ -310,21 +311,17 @@ fn repr_c_structs_match_their_wgsl_twins() {
     );
 }
 
-/// True when a GPU adapter can be used; otherwise prints a loud SKIP (and fails under CI).
-pub(crate) fn gpu_or_skip(test: &str) -> bool {
-    match open_device(true) {
-        Ok(_) => true,
-        Err(e) => {
-            if std::env::var_os("CI").is_some() {
-                panic!(
-                    "{test}: no GPU adapter under CI ({e}); CI must install lavapipe (scripts/install-test-deps)"
-                );
-            }
-            eprintln!(
-                "\n!!!!! SKIPPED GPU TEST {test}: {e} (install mesa-vulkan-drivers for lavapipe) !!!!!\n"
-            );
-            false
-        }
+/// Fails the test, saying what to do, when no GPU adapter can be used. The GPU tests are
+/// `#[ignore]`d, so a plain `cargo test` counts them as ignored (never as passed); the README's
+/// test command (and CI) runs them with `--include-ignored` after installing lavapipe, and then
+/// a missing adapter is a failure.
+pub(crate) fn require_gpu(test: &str) {
+    if let Err(e) = open_device(true) {
+        panic!(
+            "{test}: no GPU adapter ({e}). Install lavapipe (scripts/install-test-deps, or apt-get install \
+             mesa-vulkan-drivers libvulkan1), or run the tests without --include-ignored to leave the GPU tests out \
+             (they are then counted as ignored)"
+        );
     }
 }
 
@@ -332,10 +329,9 @@ pub(crate) fn gpu_or_skip(test: &str) -> bool {
 const LAYOUTS: [KernelLayout; 2] = KernelLayout::ALL;
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
-    if !gpu_or_skip("threefry_in_wgsl") {
-        return;
-    }
+    require_gpu("threefry_in_wgsl");
     let (device, queue, _) = open_device(true).unwrap();
     let kat = [
         ([0u32, 0], [0u32, 0], [0x6b200159u32, 0x99ba4efe]),
@@ -369,10 +365,9 @@ fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn one_gpu_step_matches_the_cpu_step_on_random_states() {
-    if !gpu_or_skip("one_gpu_step") {
-        return;
-    }
+    require_gpu("one_gpu_step");
     // Tolerance, per component after one step: positions are ~1e3 m (f32 spacing 6.1e-5 m), and
     // the GPU's exp, atan2, sin, cos differ from Rust's by a few ULP (WGSL allows 3 + 2|x| ULP
     // for exp), which moves the commanded velocity by ~1e-5 relative; through a = Δv/τ and dt that
@@ -432,10 +427,9 @@ fn step_cases(p: &fmc::model::plan::Plan, cases: &[Vec<UavState<f32>>]) -> fmc::
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn one_gpu_step_matches_the_cpu_step_on_hand_made_edge_cases() {
-    if !gpu_or_skip("edge_cases") {
-        return;
-    }
+    require_gpu("edge_cases");
     let base = "name = \"t\"\n[run]\nduration_s = 0.02\n";
     let paper = format!("{base}[formation]\npreset = \"paper\"\n");
     for set in ["repulsive", "domain"] {
@@ -584,10 +578,9 @@ fn one_gpu_step_matches_the_cpu_step_on_hand_made_edge_cases() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn short_horizon_metrics_match_the_cpu_f32_path() {
-    if !gpu_or_skip("short_horizon") {
-        return;
-    }
+    require_gpu("short_horizon");
     // 3 s of the paper scenario, 64 jittered rollouts. Trajectories agree to millimetres over this
     // horizon (the f32/f64 test bounds them at 0.03 m over 5 s), so the separations and errors
     // agree to 5 mm and event counts and recovery times (sampled every 0.02 s) agree exactly
@@ -662,10 +655,9 @@ fn a_failing_gpu_falls_back_to_the_cpu_with_a_warning() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn gpu_traces_match_the_cpu_traces_across_dispatches() {
-    if !gpu_or_skip("gpu_traces") {
-        return;
-    }
+    require_gpu("gpu_traces");
     // 3 traced rollouts of 5, a sample every 7 steps, and dispatches of 13 steps: samples fall
     // at every offset within a dispatch and some dispatches hold none or two. Times, UAVs and
     // rollouts must match exactly; states within the short-horizon tolerance (4 s).
@@ -727,10 +719,9 @@ fn verify_run(toml: &str, args: &[&str]) -> (tempfile::TempDir, std::path::PathB
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
-    if !gpu_or_skip("fmc_verify") {
-        return;
-    }
+    require_gpu("fmc_verify");
     // 1000 jittered rollouts of 60 s (3000 steps, 20× the short horizon, long enough for f32
     // trajectories to part in detail) on each backend; the statistics of `fmc verify` must agree.
     let (_tmp, file, o) = verify_run(
@@ -772,10 +763,9 @@ fn fmc_verify_finds_1000_rollouts_statistically_alike_on_both_backends() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn fmc_verify_finds_the_workgroup_kernel_statistically_alike_on_a_20_uav_wedge() {
-    if !gpu_or_skip("fmc_verify_workgroup") {
-        return;
-    }
+    require_gpu("fmc_verify_workgroup");
     // The workgroup kernel is what a hardware GPU runs from 17 UAVs on; lavapipe runs it ~5×
     // slower than the rollout kernel, so this is a smaller sample than the paper test above:
     // 300 jittered rollouts of a 20-UAV wedge, 10 s (500 steps), checked the same way.
@@ -837,10 +827,9 @@ fn the_statistical_comparison_can_tell_different_samples_apart() {
 const RANDOMIZED: &str = "[randomize]\ninitial_position_sigma_m = 0.2\nneighbour_position_sigma_m = 0.3\nneighbour_velocity_sigma_mps = 0.2\nlink_loss_probability = 0.2\nobstacle_center_sigma_m = 3.0\nobstacle_velocity_sigma_mps = 2.0\n[randomize.random_obstacles]\ncount = 3\nradius_min_m = 3.0\nradius_max_m = 6.0\nalong_min_m = 20.0\nalong_max_m = 80.0\ncorridor_radius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon() {
-    if !gpu_or_skip("randomized") {
-        return;
-    }
+    require_gpu("randomized");
     let p = plan(&format!(
         "name = \"t\"\n[run]\nduration_s = 0.02\nrollouts = 64\n[formation]\npreset = \"paper-obstacles\"\n{RANDOMIZED}"
     ));
@@ -889,10 +878,9 @@ fn randomized_links_and_obstacles_match_the_cpu_on_one_step_and_a_short_horizon(
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn growing_dispatches_change_no_result() {
-    if !gpu_or_skip("growing_dispatches") {
-        return;
-    }
+    require_gpu("growing_dispatches");
     // A first dispatch of one step that grows (8× at most each time, towards 0.1 s, within the
     // software loop budget) gives the rollouts one-step dispatches give, in far fewer dispatches.
     let p = plan(
@@ -926,10 +914,9 @@ fn growing_dispatches_change_no_result() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
-    if !gpu_or_skip("long_dispatches") {
-        return;
-    }
+    require_gpu("long_dispatches");
     // 500 steps in one dispatch (the default size), with and without obstacles and per-step
     // draws: every rollout takes every step, as on the CPU. (llvmpipe ends an invocation after
     // about 65535 loop iterations; before the runner kept software dispatches short, these
@@ -985,10 +972,9 @@ fn wedge(n: usize, seconds: f64, rollouts: u32) -> fmc::model::plan::Plan {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn every_state_layout_of_both_kernels_matches_the_cpu() {
-    if !gpu_or_skip("state_layouts") {
-        return;
-    }
+    require_gpu("state_layouts");
     // The per-rollout kernel keeps a rollout's state in private arrays up to 16 UAVs and in the
     // storage buffers above; the per-UAV kernel in workgroup memory up to 256 UAVs and in the
     // storage buffers above, with one UAV per invocation up to 64 and several above. Wedges on
@@ -1078,10 +1064,9 @@ fn initial_states_f32(p: &fmc::model::plan::Plan, count: u32) -> Vec<UavState<f3
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
-    if !gpu_or_skip("layouts_agree") {
-        return;
-    }
+    require_gpu("layouts_agree");
     // The two kernels run the same stage functions on each UAV in the same order, so the states
     // they reach agree closely (on llvmpipe bit for bit; another compiler may contract
     // differently in the two modules, hence 1e-5 m); only the metrics' sums (formation error,
@@ -1139,10 +1124,9 @@ fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn a_rollout_that_goes_non_finite_leaves_the_others_alone_in_both_layouts() {
-    if !gpu_or_skip("non_finite") {
-        return;
-    }
+    require_gpu("non_finite");
     // Rollout 1 of 3 starts with a NaN in one UAV's position: its first step is non-finite. It
     // must end non-finite, and rollouts 0 and 2 exactly as without it.
     let p = wedge(24, 0.4, 3);
@@ -1164,10 +1148,9 @@ fn a_rollout_that_goes_non_finite_leaves_the_others_alone_in_both_layouts() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn fmc_bench_measures_both_gpu_kernels() {
-    if !gpu_or_skip("bench_gpu") {
-        return;
-    }
+    require_gpu("bench_gpu");
     // A functional check (figures are never asserted): one row per kernel layout, with its
     // dispatches; a formation beyond the workgroup kernel's 1024 UAVs skips that row, saying so.
     let run = |uavs: &str| {

@@ -76,10 +76,9 @@ fn manifest(dir: &Path) -> serde_json::Value {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn a_gpu_run_of_many_chunks_on_a_software_adapter_writes_the_rows_the_cpu_would() {
-    if !crate::gpu::gpu_or_skip("gpu_many_chunks") {
-        return;
-    }
+    crate::gpu::require_gpu("gpu_many_chunks");
     let tmp = tempfile::tempdir().unwrap();
     let file = write(
         tmp.path(),
@@ -131,10 +130,9 @@ fn a_gpu_run_of_many_chunks_on_a_software_adapter_writes_the_rows_the_cpu_would(
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn a_gpu_that_fails_mid_run_hands_the_rest_to_the_cpu_and_each_row_says_what_ran_it() {
-    if !crate::gpu::gpu_or_skip("gpu_fails_mid_run") {
-        return;
-    }
+    crate::gpu::require_gpu("gpu_fails_mid_run");
     // 4 points × 12 rollouts in chunks of 3: 16 units. The CPU's own f32 rows are the reference
     // for every unit the CPU takes over (the CPU path is deterministic).
     let tmp = tempfile::tempdir().unwrap();

@@ -187,10 +187,9 @@ fn rows_do_not_depend_on_threads_or_chunk_size() {
 }
 
 #[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks() {
-    if !crate::gpu::gpu_or_skip("gpu_chunks") {
-        return;
-    }
+    crate::gpu::require_gpu("gpu_chunks");
     // With chunks of 3 grouped (as on a hardware GPU; forced here, lavapipe does not group), one
     // GPU call runs a point's 4 chunks at once (run::executor::GPU_GROUP_AGENTS) and the run writes them one
     // by one: the same rows as ungrouped chunks of 12, 16 part files, each saying which kernel
