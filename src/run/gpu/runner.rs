@@ -15,7 +15,7 @@ use super::layout::{
 };
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
-use crate::model::plan::Plan;
+use crate::model::plan::{Model, Plan};
 use crate::model::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
 use crate::model::step::to_precision;
 use crate::model::step::{Obstacle, Terms, UavState};
@@ -336,6 +336,8 @@ impl GpuContext {
         Ok(out)
     }
 
+    /// One batch on the device: its rollouts prepared on the host, uploaded, stepped to the
+    /// horizon in dispatches, and read back into records (and, for `init`, the final states).
     fn run_inner(
         &self,
         plan: &Plan,
@@ -344,58 +346,59 @@ impl GpuContext {
         init: Option<&[UavState<f32>]>,
     ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
         let model = plan.model::<f32>();
+        let layout = self.layout_for(plan.n);
+        let mut host = HostBatch::prepare(plan, &model, point, range, init);
+        let chunking = self.chunking(plan, host.rollouts.len(), host.traced, layout);
+        let dev = self.upload(&model, &host, layout, &chunking)?;
+        let template = dispatch_template(plan, &model, point, &host, &chunking);
+        self.step_to_horizon(plan, point, &mut host, &dev, layout, chunking, template)?;
+        self.results(plan, point, host, &dev, init.is_some())
+    }
+
+    /// How the batch's steps are cut into dispatches: the first from the work per dispatch,
+    /// never beyond the software loop budget, the trace buffer or the horizon; growing on a
+    /// hardware adapter ([`GpuContext::step_to_horizon`]).
+    fn chunking(&self, plan: &Plan, count: usize, traced: usize, layout: KernelLayout) -> Chunking {
         let n = plan.n;
-        let m = plan.obstacles_per_rollout();
-        let rollouts: Vec<u32> = range.collect();
-        let count = rollouts.len();
-        let npairs = n * n.saturating_sub(1) / 2;
-        let stride = npairs + n * m + n;
-
-        // Initial states and the t = 0 sample, computed on the host with the CPU twin in f32.
-        let mut states: Vec<UavState<f32>> = Vec::with_capacity(count * n);
-        let mut racc: Vec<RolloutAcc> = Vec::with_capacity(count);
-        let mut uacc: Vec<UavAcc<f32>> = Vec::with_capacity(count * n);
-        let mut scratch: Vec<u32> = Vec::with_capacity(count * stride);
-        let mut traces: Vec<Option<Trace>> = Vec::with_capacity(count);
-        let mut obstacles: Vec<Obstacle<f32>> = Vec::with_capacity(count * m);
-        let zero = vec![0.0f32; n];
-        for (idx, &r) in rollouts.iter().enumerate() {
-            let s = match init {
-                Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
-                None => to_precision::<f32>(&plan.initial_states(point, r)),
-            };
-            let env = plan.rollout_env::<f32>(point, r);
-            let mut acc = CpuAcc::<f32>::new(n, m);
-            observe(
-                &mut acc,
-                &model.params,
-                &model.graph,
-                &env.obstacles,
-                &plan.windows,
-                0,
-                0.0,
-                &s,
-                &zero,
-            );
-            let mut tr = (r < plan.config.output.trace_rollouts).then(Trace::default);
-            if let Some(t) = tr.as_mut() {
-                sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
-            }
-            traces.push(tr);
-            obstacles.extend_from_slice(&env.obstacles);
-            racc.push(RolloutAcc::from_cpu(&acc));
-            uacc.extend_from_slice(&acc.uav);
-            scratch.extend(
-                acc.pair_flags
-                    .iter()
-                    .chain(&acc.obstacle_flags)
-                    .map(|&f| u32::from(f)),
-            );
-            scratch.extend(std::iter::repeat_n(0u32, n));
-            states.extend_from_slice(&s);
+        let every = u64::from(plan.config.output.trace_every_steps).max(1);
+        let words = trace_words(n);
+        let mut cap = plan.steps.max(1);
+        if self.adapter.software && self.software_step_cap {
+            cap = cap.min(software_step_cap(plan, plan.obstacles_per_rollout(), layout));
         }
-        let traced = traces.iter().take_while(|t| t.is_some()).count();
+        if traced > 0 {
+            let max_samples =
+                (TRACE_BUFFER_BYTES.min(self.max_binding_bytes) / 4 / (traced * words) as u64).max(1);
+            cap = cap.min(max_samples * every).max(1);
+        }
+        let first = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1))
+            .max(1)
+            .min(cap);
+        // The trace buffer holds the samples of the longest chunk this batch may take.
+        let slots = if traced > 0 {
+            (if self.grow_dispatches { cap } else { first }).div_ceil(every) as usize + 1
+        } else {
+            1
+        };
+        Chunking {
+            every,
+            words,
+            cap,
+            first,
+            slots,
+        }
+    }
 
+    /// The batch's buffers and bind group; a validation or out-of-memory error is returned.
+    fn upload(
+        &self,
+        model: &Model<f32>,
+        host: &HostBatch,
+        layout: KernelLayout,
+        chunking: &Chunking,
+    ) -> Result<DeviceBatch, GpuError> {
+        let count = host.rollouts.len();
+        let n = model.graph.n;
         let scope_v = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
         let scope_m = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let params = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -403,7 +406,7 @@ impl GpuContext {
             contents: bytemuck::bytes_of(&model.params),
             usage: wgpu::BufferUsages::UNIFORM,
         });
-        let dispatch_buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let dispatch = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("dispatch"),
             size: std::mem::size_of::<Dispatch>() as u64,
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
@@ -411,58 +414,27 @@ impl GpuContext {
         });
         let mut graph: Vec<u32> = model.graph.row_start.clone();
         graph.extend_from_slice(&model.graph.src);
-        let b_graph = self.storage("graph", &graph);
-        let b_edges = self.storage("edges", &model.graph.edge);
-        let b_obst = self.storage("obstacles", &obstacles);
-        let b_states = self.storage("states", &states);
-        let layout = self.layout_for(n);
         // Only the per-rollout kernel keeps terms in a buffer (above its private arrays).
         let terms_len = if layout == KernelLayout::Rollout {
             count * n
         } else {
             1
         };
+        let b_graph = self.storage("graph", &graph);
+        let b_edges = self.storage("edges", &model.graph.edge);
+        let b_obst = self.storage("obstacles", &host.obstacles);
+        let states = self.storage("states", &host.states);
         let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); terms_len]);
-        let b_racc = self.storage("racc", &racc);
-        let b_uacc = self.storage("uacc", &uacc);
-        let b_scratch = self.storage("scratch", &scratch);
-
-        // Chunk length: the first from the work per dispatch; never beyond the software loop
-        // budget, the trace buffer or the horizon; growing on a hardware adapter (below).
-        let every = u64::from(plan.config.output.trace_every_steps).max(1);
-        let words = trace_words(n);
-        let mut cap = plan.steps.max(1);
-        if self.adapter.software && self.software_step_cap {
-            cap = cap.min(software_step_cap(plan, m, layout));
-        }
-        if traced > 0 {
-            let max_samples =
-                (TRACE_BUFFER_BYTES.min(self.max_binding_bytes) / 4 / (traced * words) as u64).max(1);
-            cap = cap.min(max_samples * every).max(1);
-        }
-        let grow = self.grow_dispatches;
-        let mut chunk = (self.agent_steps_per_dispatch.max(1) / (count as u64 * n as u64).max(1))
-            .max(1)
-            .min(cap);
-        // The trace buffer holds the samples of the longest chunk this batch may take.
-        let slots = if traced > 0 {
-            (if grow { cap } else { chunk }).div_ceil(every) as usize + 1
-        } else {
-            1
-        };
-        let b_trace = self.storage("trace", &vec![0.0f32; slots * traced.max(1) * words]);
+        let racc = self.storage("racc", &host.racc);
+        let uacc = self.storage("uacc", &host.uacc);
+        let b_scratch = self.storage("scratch", &host.scratch);
+        let trace = self.storage(
+            "trace",
+            &vec![0.0f32; chunking.slots * host.traced.max(1) * chunking.words],
+        );
         let entries: Vec<wgpu::BindGroupEntry> = [
-            &params,
-            &dispatch_buf,
-            &b_graph,
-            &b_edges,
-            &b_obst,
-            &b_states,
-            &b_terms,
-            &b_racc,
-            &b_uacc,
-            &b_scratch,
-            &b_trace,
+            &params, &dispatch, &b_graph, &b_edges, &b_obst, &states, &b_terms, &racc, &uacc, &b_scratch,
+            &trace,
         ]
         .iter()
         .enumerate()
@@ -482,123 +454,135 @@ impl GpuContext {
         if let Some(e) = pollster::block_on(scope_v.pop()) {
             return Err(dev_err(e));
         }
+        Ok(DeviceBatch {
+            dispatch,
+            states,
+            racc,
+            uacc,
+            trace,
+            bind,
+        })
+    }
 
-        // The link model is the same for every rollout but its key (derived in the kernel from
-        // the point's key and the rollout index, as rng::rollout_key does).
-        let link = plan.rollout_env::<f32>(point, 0).link;
-        let link_key =
-            crate::model::rng::stream_key(plan.config.run.seed, point, crate::model::rng::Stream::Link);
-        let mut d = Dispatch {
-            n: n as u32,
-            m: m as u32,
-            rollouts: count as u32,
-            step0: 1,
-            steps: 0,
-            switches: switch_bits(&model.switches) | if link.active { SW_LINK } else { 0 },
-            final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
-            settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
-            traced: traced as u32,
-            trace_every: every as u32,
-            trace_slot0: 0,
-            rollout0: rollouts.first().copied().unwrap_or(0),
-            link_key0: link_key[0],
-            link_key1: link_key[1],
-            loss_threshold: link.loss_threshold,
-            pad: 0,
-        };
+    /// Dispatches chunks of steps until the horizon. After every dispatch each rollout either
+    /// took all its steps or went non-finite (llvmpipe silently ends an invocation after ~65535
+    /// loop iterations; any driver that cuts a rollout short must fail loudly, never shorten
+    /// it), and the trace samples it wrote are taken.
+    fn step_to_horizon(
+        &self,
+        plan: &Plan,
+        point: u32,
+        host: &mut HostBatch,
+        dev: &DeviceBatch,
+        layout: KernelLayout,
+        chunking: Chunking,
+        mut d: Dispatch,
+    ) -> Result<(), GpuError> {
+        let count = host.rollouts.len() as u32;
         let pipeline = &self.pipelines[layout as usize];
         let groups = match layout {
-            KernelLayout::Rollout => ((count as u32).div_ceil(ROLLOUT_WG_SIZE), 1),
+            KernelLayout::Rollout => (count.div_ceil(ROLLOUT_WG_SIZE), 1),
             // A workgroup per rollout; beyond the per-dimension limit, rows of them.
             KernelLayout::Workgroup => {
                 let per_dim = self.device.limits().max_compute_workgroups_per_dimension.max(1);
-                let x = (count as u32).clamp(1, per_dim);
-                (x, (count as u32).div_ceil(x))
+                let x = count.clamp(1, per_dim);
+                (x, count.div_ceil(x))
             }
         };
+        let every = chunking.every;
+        let mut chunk = chunking.first;
         let mut k = 1u64;
         while k <= plan.steps {
             let steps = chunk.min(plan.steps - k + 1);
             d.step0 = k as u32;
             d.steps = steps as u32;
             d.trace_slot0 = k.div_ceil(every) as u32;
-            self.queue.write_buffer(&dispatch_buf, 0, bytemuck::bytes_of(&d));
+            self.queue.write_buffer(&dev.dispatch, 0, bytemuck::bytes_of(&d));
             let began = std::time::Instant::now();
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
                 pass.set_pipeline(pipeline);
-                pass.set_bind_group(0, &bind, &[]);
+                pass.set_bind_group(0, &dev.bind, &[]);
                 pass.dispatch_workgroups(groups.0, groups.1, 1);
             }
             self.queue.submit([enc.finish()]);
             self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let last = k + steps - 1;
-            // Every dispatch is checked: each rollout either took all its steps or went
-            // non-finite. (llvmpipe silently ends an invocation after ~65535 loop iterations;
-            // any driver that cuts a rollout short must fail loudly, never shorten it.)
-            let accs: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
-            if grow && steps == chunk {
+            let accs: Vec<RolloutAcc> = self.read(&dev.racc, 0, count as usize)?;
+            if self.grow_dispatches && steps == chunk {
                 // Time is about linear in steps: aim the next dispatch at the target.
                 let secs = began.elapsed().as_secs_f64().max(1e-6);
                 let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
-                chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(cap);
+                chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(chunking.cap);
             }
-            if let Some((idx, a)) = accs
-                .iter()
-                .enumerate()
-                .find(|(_, a)| a.status != STATUS_NONFINITE && u64::from(a.completed) != last)
-            {
-                return Err(GpuError::Device(format!(
-                    "the adapter stopped rollout {} at step {} of a dispatch that ends at step {last}; \
-                     its results are discarded (a driver limit on loop iterations per invocation?)",
-                    rollouts[idx], a.completed
-                )));
-            }
-            // Samples q with k ≤ q·every ≤ last were written to slots q − trace_slot0.
-            let (q0, q1) = (k.div_ceil(every), last / every);
-            if traced > 0 && q1 >= q0 {
-                let got = (q1 - q0 + 1) as usize;
-                let buf: Vec<f32> = self.read(&b_trace, 0, got * traced * words)?;
-                for (slot, q) in (q0..=q1).enumerate() {
-                    let step = q * every;
-                    for (t, tr) in traces.iter_mut().take(traced).enumerate() {
-                        // A rollout that went non-finite stopped before this sample.
-                        if accs[t].status == STATUS_NONFINITE && u64::from(accs[t].completed) < step {
-                            continue;
-                        }
-                        let w = &buf[(slot * traced + t) * words..][..words];
-                        let s: Vec<UavState<f32>> = (0..n)
-                            .map(|i| UavState {
-                                pos: [w[6 * i], w[6 * i + 1], w[6 * i + 2]],
-                                vel: [w[6 * i + 3], w[6 * i + 4], w[6 * i + 5]],
-                            })
-                            .collect();
-                        let tr = tr.as_mut().expect("traced");
-                        sample(
-                            tr,
-                            plan,
-                            point,
-                            rollouts[t],
-                            step as f64 * plan.config.run.dt_s,
-                            &s,
-                            f64::from(w[6 * n]),
-                        );
-                    }
-                }
-            }
+            check_completed(&host.rollouts, &accs, last)?;
+            self.take_samples(plan, point, host, dev, &chunking, &accs, k, last)?;
             k += steps;
         }
+        Ok(())
+    }
 
-        let racc: Vec<RolloutAcc> = self.read(&b_racc, 0, count)?;
-        let uacc: Vec<UavAcc<f32>> = self.read(&b_uacc, 0, count * n)?;
-        let finals: Vec<UavState<f32>> = if init.is_some() {
-            self.read(&b_states, 0, count * n)?
+    /// The trace samples of steps `k..=last`: sample q (step q·every) is in slot q − trace_slot0.
+    fn take_samples(
+        &self,
+        plan: &Plan,
+        point: u32,
+        host: &mut HostBatch,
+        dev: &DeviceBatch,
+        chunking: &Chunking,
+        accs: &[RolloutAcc],
+        k: u64,
+        last: u64,
+    ) -> Result<(), GpuError> {
+        let (n, every, words, traced) = (plan.n, chunking.every, chunking.words, host.traced);
+        let (q0, q1) = (k.div_ceil(every), last / every);
+        if traced == 0 || q1 < q0 {
+            return Ok(());
+        }
+        let got = (q1 - q0 + 1) as usize;
+        let buf: Vec<f32> = self.read(&dev.trace, 0, got * traced * words)?;
+        for (slot, q) in (q0..=q1).enumerate() {
+            let step = q * every;
+            for (t, tr) in host.traces.iter_mut().take(traced).enumerate() {
+                // A rollout that went non-finite stopped before this sample.
+                if accs[t].status == STATUS_NONFINITE && u64::from(accs[t].completed) < step {
+                    continue;
+                }
+                let w = &buf[(slot * traced + t) * words..][..words];
+                let s: Vec<UavState<f32>> = (0..n)
+                    .map(|i| UavState {
+                        pos: [w[6 * i], w[6 * i + 1], w[6 * i + 2]],
+                        vel: [w[6 * i + 3], w[6 * i + 4], w[6 * i + 5]],
+                    })
+                    .collect();
+                let tr = tr.as_mut().expect("traced");
+                let time = step as f64 * plan.config.run.dt_s;
+                sample(tr, plan, point, host.rollouts[t], time, &s, f64::from(w[6 * n]));
+            }
+        }
+        Ok(())
+    }
+
+    /// The accumulators read back into records (and the final states when asked for).
+    fn results(
+        &self,
+        plan: &Plan,
+        point: u32,
+        host: HostBatch,
+        dev: &DeviceBatch,
+        final_states: bool,
+    ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
+        let (n, m, count) = (plan.n, plan.obstacles_per_rollout(), host.rollouts.len());
+        let racc: Vec<RolloutAcc> = self.read(&dev.racc, 0, count)?;
+        let uacc: Vec<UavAcc<f32>> = self.read(&dev.uacc, 0, count * n)?;
+        let finals: Vec<UavState<f32>> = if final_states {
+            self.read(&dev.states, 0, count * n)?
         } else {
             Vec::new()
         };
         let mut out = Vec::with_capacity(count);
-        for (idx, (&r, tr)) in rollouts.iter().zip(traces).enumerate() {
+        for (idx, (&r, tr)) in host.rollouts.iter().zip(host.traces).enumerate() {
             let g = &racc[idx];
             let mut acc = CpuAcc::<f32>::new(n, m);
             g.to_cpu(&mut acc);
@@ -620,6 +604,158 @@ impl GpuContext {
             ));
         }
         Ok((out, finals))
+    }
+}
+
+/// A batch's rollouts prepared on the host: initial states, the t = 0 sample (computed with the
+/// CPU twin in f32), obstacles, event-flag scratch, and the traces begun.
+struct HostBatch {
+    rollouts: Vec<u32>,
+    states: Vec<UavState<f32>>,
+    racc: Vec<RolloutAcc>,
+    uacc: Vec<UavAcc<f32>>,
+    scratch: Vec<u32>,
+    obstacles: Vec<Obstacle<f32>>,
+    traces: Vec<Option<Trace>>,
+    /// Rollouts 0..traced of the batch are traced.
+    traced: usize,
+}
+
+impl HostBatch {
+    fn prepare(
+        plan: &Plan,
+        model: &Model<f32>,
+        point: u32,
+        range: Range<u32>,
+        init: Option<&[UavState<f32>]>,
+    ) -> Self {
+        let n = plan.n;
+        let m = plan.obstacles_per_rollout();
+        let rollouts: Vec<u32> = range.collect();
+        let count = rollouts.len();
+        let stride = n * n.saturating_sub(1) / 2 + n * m + n;
+        let mut b = HostBatch {
+            states: Vec::with_capacity(count * n),
+            racc: Vec::with_capacity(count),
+            uacc: Vec::with_capacity(count * n),
+            scratch: Vec::with_capacity(count * stride),
+            obstacles: Vec::with_capacity(count * m),
+            traces: Vec::with_capacity(count),
+            traced: 0,
+            rollouts,
+        };
+        let zero = vec![0.0f32; n];
+        for (idx, &r) in b.rollouts.iter().enumerate() {
+            let s = match init {
+                Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
+                None => to_precision::<f32>(&plan.initial_states(point, r)),
+            };
+            let env = plan.rollout_env::<f32>(point, r);
+            let mut acc = CpuAcc::<f32>::new(n, m);
+            observe(
+                &mut acc,
+                &model.params,
+                &model.graph,
+                &env.obstacles,
+                &plan.windows,
+                0,
+                0.0,
+                &s,
+                &zero,
+            );
+            let mut tr = (r < plan.config.output.trace_rollouts).then(Trace::default);
+            if let Some(t) = tr.as_mut() {
+                sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
+            }
+            b.traces.push(tr);
+            b.obstacles.extend_from_slice(&env.obstacles);
+            b.racc.push(RolloutAcc::from_cpu(&acc));
+            b.uacc.extend_from_slice(&acc.uav);
+            b.scratch.extend(
+                acc.pair_flags
+                    .iter()
+                    .chain(&acc.obstacle_flags)
+                    .map(|&f| u32::from(f)),
+            );
+            b.scratch.extend(std::iter::repeat_n(0u32, n));
+            b.states.extend_from_slice(&s);
+        }
+        b.traced = b.traces.iter().take_while(|t| t.is_some()).count();
+        b
+    }
+}
+
+/// How a batch's steps are cut into dispatches ([`GpuContext::chunking`]).
+#[derive(Clone, Copy, Debug)]
+struct Chunking {
+    /// A trace sample every this many steps.
+    every: u64,
+    /// f32 words of one trace sample of one rollout.
+    words: usize,
+    /// Most steps of one dispatch.
+    cap: u64,
+    /// Steps of the first dispatch.
+    first: u64,
+    /// Trace samples the trace buffer holds.
+    slots: usize,
+}
+
+/// A batch's buffers on the device, those the host writes or reads after the upload.
+struct DeviceBatch {
+    dispatch: wgpu::Buffer,
+    states: wgpu::Buffer,
+    racc: wgpu::Buffer,
+    uacc: wgpu::Buffer,
+    trace: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+}
+
+/// The batch's [`Dispatch`] before its first chunk. The link model is the same for every
+/// rollout but its key, which the kernel derives from the point's key and the rollout index as
+/// `rng::rollout_key` does.
+fn dispatch_template(
+    plan: &Plan,
+    model: &Model<f32>,
+    point: u32,
+    host: &HostBatch,
+    c: &Chunking,
+) -> Dispatch {
+    let link = plan.rollout_env::<f32>(point, 0).link;
+    let link_key =
+        crate::model::rng::stream_key(plan.config.run.seed, point, crate::model::rng::Stream::Link);
+    Dispatch {
+        n: plan.n as u32,
+        m: plan.obstacles_per_rollout() as u32,
+        rollouts: host.rollouts.len() as u32,
+        step0: 1,
+        steps: 0,
+        switches: switch_bits(&model.switches) | if link.active { SW_LINK } else { 0 },
+        final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
+        settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
+        traced: host.traced as u32,
+        trace_every: c.every as u32,
+        trace_slot0: 0,
+        rollout0: host.rollouts.first().copied().unwrap_or(0),
+        link_key0: link_key[0],
+        link_key1: link_key[1],
+        loss_threshold: link.loss_threshold,
+        pad: 0,
+    }
+}
+
+/// Every rollout of a dispatch that ends at step `last` took all its steps or went non-finite.
+fn check_completed(rollouts: &[u32], accs: &[RolloutAcc], last: u64) -> Result<(), GpuError> {
+    match accs
+        .iter()
+        .enumerate()
+        .find(|(_, a)| a.status != STATUS_NONFINITE && u64::from(a.completed) != last)
+    {
+        Some((idx, a)) => Err(GpuError::Device(format!(
+            "the adapter stopped rollout {} at step {} of a dispatch that ends at step {last}; \
+             its results are discarded (a driver limit on loop iterations per invocation?)",
+            rollouts[idx], a.completed
+        ))),
+        None => Ok(()),
     }
 }
 
