@@ -42,6 +42,36 @@ pub struct Study {
 }
 
 impl Study {
+    /// A study of one plan (a run file without `[sweep]`): its hash is the plan's.
+    pub fn single(plan: Plan) -> Self {
+        Self {
+            keys: Vec::new(),
+            hash: plan.config_hash.clone(),
+            points: vec![Point {
+                index: 0,
+                values: Vec::new(),
+                plan,
+            }],
+        }
+    }
+
+    /// A study of swept `keys` and its `points`; the hash covers every point's configuration
+    /// and the keys.
+    fn new(keys: Vec<String>, points: Vec<Point>) -> Self {
+        let mut hasher = Sha256::new();
+        for p in &points {
+            hasher.update(p.plan.config_hash.as_bytes());
+        }
+        for k in &keys {
+            hasher.update(k.as_bytes());
+        }
+        Self {
+            keys,
+            points,
+            hash: format!("{:x}", hasher.finalize()),
+        }
+    }
+
     /// Total rollouts over all points.
     pub fn rollouts(&self) -> u64 {
         self.points.iter().map(|p| u64::from(p.plan.rollouts())).sum()
@@ -114,251 +144,333 @@ enum Axis {
     Range { min: f64, max: f64, integer: bool },
 }
 
-/// Parses and expands run-file text.
+/// How ranges are sampled.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Sampling {
+    Random,
+    Lhs,
+}
+
+/// A `[sweep]` table read and checked: its axes (in the order written) and, with ranges, how
+/// many samples of them and how.
+struct SweepSpec {
+    axes: Vec<(String, Axis)>,
+    sampling: Option<Sampling>,
+    samples: u32,
+}
+
+/// The run file's text, for locating errors at their `[sweep]` line.
+struct Source<'a> {
+    text: &'a str,
+    file: &'a str,
+}
+
+impl Source<'_> {
+    fn err(&self, key: &str, message: String) -> ConfigError {
+        ConfigError {
+            file: self.file.to_string(),
+            location: line_of(self.text, &format!("\"{key}\"")).or_else(|| line_of(self.text, key)),
+            key: Some(format!("sweep.\"{key}\"")),
+            message,
+        }
+    }
+}
+
+/// Parses and expands run-file text: the base configuration, the `[sweep]` table read into
+/// axes, the ranges sampled, every point's configuration parsed and validated like a run file.
 pub fn parse(text: &str, file: &str, o: Overrides) -> std::result::Result<Study, ConfigError> {
     let mut base = config::parse(text, file)?;
     apply(&mut base, o);
     let Some(sweep) = base.sweep.take() else {
-        let plan = Plan::new(base);
-        let hash = plan.config_hash.clone();
-        return Ok(Study {
-            keys: Vec::new(),
-            points: vec![Point {
-                index: 0,
-                values: Vec::new(),
-                plan,
-            }],
-            hash,
-        });
+        return Ok(Study::single(Plan::new(base)));
     };
-    let err = |key: &str, message: String| ConfigError {
-        file: file.to_string(),
-        location: line_of(text, &format!("\"{key}\"")).or_else(|| line_of(text, key)),
-        key: Some(format!("sweep.\"{key}\"")),
-        message,
-    };
-    // The schema: every path of a fully written configuration.
-    // Keys written in the file count too: generated sections (formation.shape, .topology) are
-    // consumed by resolution and so absent from the resolved configuration.
-    let schema: toml::Table = toml::Table::try_from(&base).expect("a config serializes");
+    let src = Source { text, file };
+    // The file without its sweep: what every point starts from.
     let mut raw: toml::Table = toml::from_str(text).expect("parsed above");
     raw.remove("sweep");
-    let mut paths = Vec::new();
-    leaves(&schema, "", &mut paths);
-    leaves(&raw, "", &mut paths);
-    paths.sort();
-    paths.dedup();
-
-    let mut sample: Option<String> = None;
-    let mut samples: Option<u32> = None;
-    let mut axes: Vec<(String, Axis)> = Vec::new();
-    for (key, v) in &sweep {
-        match key.as_str() {
-            "sample" => match v.as_str() {
-                Some(s @ ("random" | "lhs")) => sample = Some(s.to_string()),
-                _ => return Err(err(key, "must be \"random\" or \"lhs\"".into())),
-            },
-            "samples" => match v.as_integer() {
-                Some(n) if n >= 1 && n <= i64::from(u32::MAX) => samples = Some(n as u32),
-                _ => return Err(err(key, "must be a whole number ≥ 1".into())),
-            },
-            _ => {
-                if !paths.iter().any(|p| p == key) {
-                    let hint = config::nearest(key, paths.iter().map(String::as_str))
-                        .map(|n| format!("; did you mean \"{n}\"?"))
-                        .unwrap_or_default();
-                    let what = if paths.iter().any(|p| p.starts_with(&format!("{key}."))) {
-                        "names a section, not a value; sweep one of its keys".to_string()
-                    } else {
-                        format!("unknown dotted path{hint}")
-                    };
-                    return Err(err(key, what));
-                }
-                if key == "name" || key.starts_with("formation.edges") || key.starts_with("obstacles") {
-                    return Err(err(
-                        key,
-                        "cannot be swept (lists of tables and the name are not sweep keys)".into(),
-                    ));
-                }
-                let current = lookup(&schema, key).or_else(|| lookup(&raw, key));
-                let axis = match v {
-                    toml::Value::Array(list) => {
-                        if list.is_empty() {
-                            return Err(err(key, "empty list: give at least one value".into()));
-                        }
-                        Axis::List(list.clone())
-                    }
-                    toml::Value::Table(t) => {
-                        let num = |name: &str| -> std::result::Result<f64, ConfigError> {
-                            match t.get(name) {
-                                Some(toml::Value::Float(x)) => Ok(*x),
-                                Some(toml::Value::Integer(x)) => Ok(*x as f64),
-                                Some(_) => Err(err(key, format!("range {name} must be a number"))),
-                                None => Err(err(
-                                    key,
-                                    format!("range needs {name} (write {{ min = …, max = … }})"),
-                                )),
-                            }
-                        };
-                        if let Some(extra) = t.keys().find(|k| *k != "min" && *k != "max") {
-                            return Err(err(
-                                key,
-                                format!("unknown range key {extra:?}: a range is {{ min = …, max = … }}"),
-                            ));
-                        }
-                        let (min, max) = (num("min")?, num("max")?);
-                        if !(min.is_finite() && max.is_finite()) || min > max {
-                            return Err(err(key, format!("range min {min} > max {max}: swap them")));
-                        }
-                        match current {
-                            Some(toml::Value::Float(_)) | Some(toml::Value::Integer(_)) => {}
-                            _ => return Err(err(key, "a range needs a numeric key".into())),
-                        }
-                        Axis::Range {
-                            min,
-                            max,
-                            integer: matches!(current, Some(toml::Value::Integer(_))),
-                        }
-                    }
-                    _ => {
-                        return Err(err(
-                            key,
-                            "must be a list of values [a, b, …] or a range { min = …, max = … }".into(),
-                        ));
-                    }
-                };
-                axes.push((key.clone(), axis));
-            }
-        }
-    }
-    let has_range = axes.iter().any(|(_, a)| matches!(a, Axis::Range { .. }));
-    let n_samples = match (sample.as_deref(), samples, has_range) {
-        (Some(_), Some(n), true) => n,
-        (None, None, false) => 1,
-        (_, _, true) if sample.is_none() || samples.is_none() => {
-            let k = &axes
-                .iter()
-                .find(|(_, a)| matches!(a, Axis::Range { .. }))
-                .expect("has range")
-                .0;
-            return Err(err(
-                k,
-                "a range needs sample = \"random\" or \"lhs\" and samples = N in [sweep]".into(),
-            ));
-        }
-        _ => {
-            let k = if sample.is_some() { "sample" } else { "samples" };
-            return Err(err(
-                k,
-                "sample/samples need at least one range { min, max } to sample".into(),
-            ));
-        }
-    };
-    if axes.is_empty() {
-        return Err(err("sweep", "[sweep] names no key to sweep".into()));
-    }
-
-    // Sampled values: [sample][range dimension].
-    let seed = base.run.seed;
-    let key = stream_key(seed, 0, Stream::Sweep);
-    let ranges: Vec<(usize, f64, f64, bool)> = axes
-        .iter()
-        .enumerate()
-        .filter_map(|(i, (_, a))| match a {
-            Axis::Range { min, max, integer } => Some((i, *min, *max, *integer)),
-            Axis::List(_) => None,
-        })
-        .collect();
-    let mut sampled = vec![vec![0.0f64; ranges.len()]; n_samples as usize];
-    for (d, &(_, min, max, _)) in ranges.iter().enumerate() {
-        let u = |s: u32, perm: bool| uniform(threefry2x32_20([s, sweep_word(d as u32, perm)], key)[0]);
-        if sample.as_deref() == Some("lhs") {
-            let mut order: Vec<u32> = (0..n_samples).collect();
-            order.sort_by_key(|&s| (threefry2x32_20([s, sweep_word(d as u32, true)], key)[1], s));
-            for (stratum, &s) in order.iter().enumerate() {
-                sampled[s as usize][d] =
-                    min + (max - min) * (stratum as f64 + u(s, false)) / f64::from(n_samples);
-            }
-        } else {
-            for s in 0..n_samples {
-                sampled[s as usize][d] = min + (max - min) * u(s, false);
-            }
-        }
-    }
-
-    let lists: Vec<(usize, &Vec<toml::Value>)> = axes
-        .iter()
-        .enumerate()
-        .filter_map(|(i, (_, a))| match a {
-            Axis::List(l) => Some((i, l)),
-            Axis::Range { .. } => None,
-        })
-        .collect();
-    let grid: usize = lists.iter().map(|(_, l)| l.len()).product();
-    let total = u64::from(n_samples) * grid as u64;
-    if total > u64::from(u32::MAX) {
-        return Err(err(&axes[0].0, format!("{total} points: more than 2^32")));
-    }
-    let mut points = Vec::with_capacity(total as usize);
-    let mut hasher = Sha256::new();
-    for s in 0..n_samples as usize {
-        for g in 0..grid {
-            let mut values: Vec<Option<toml::Value>> = vec![None; axes.len()];
-            let mut rem = g;
-            for (i, l) in lists.iter().rev() {
-                values[*i] = Some(l[rem % l.len()].clone());
-                rem /= l.len();
-            }
-            for (d, &(i, _, _, integer)) in ranges.iter().enumerate() {
-                let x = sampled[s][d];
-                values[i] = Some(if integer {
-                    toml::Value::Integer(x.round() as i64)
-                } else {
-                    toml::Value::Float(x)
-                });
-            }
-            let values: Vec<(String, toml::Value)> = axes
-                .iter()
-                .zip(values)
-                .map(|((k, _), v)| (k.clone(), v.expect("every axis set")))
-                .collect();
-            let mut t = raw.clone();
-            for (k, v) in &values {
-                set_path(&mut t, k, v.clone());
-            }
-            let index = points.len() as u32;
-            let described: Vec<String> = values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
-            let point_text = toml::to_string(&t).expect("a table serializes");
-            let mut cfg = config::parse(&point_text, file).map_err(|e| {
-                let blame = e
-                    .key
-                    .as_deref()
-                    .and_then(|k| values.iter().find(|(sk, _)| k.starts_with(sk.as_str())))
-                    .map_or(axes[0].0.as_str(), |(k, _)| k.as_str());
-                err(
-                    blame,
-                    format!(
-                        "point {index} ({}): {}{}",
-                        described.join(", "),
-                        e.key.map(|k| format!("{k}: ")).unwrap_or_default(),
-                        e.message
-                    ),
-                )
-            })?;
-            apply(&mut cfg, o);
-            let plan = Plan::new(cfg);
-            hasher.update(plan.config_hash.as_bytes());
-            points.push(Point { index, values, plan });
-        }
-    }
-    for k in &axes {
-        hasher.update(k.0.as_bytes());
-    }
-    Ok(Study {
-        keys: axes.into_iter().map(|(k, _)| k).collect(),
+    let spec = SweepSpec::read(&sweep, &sweepable_paths(&base, &raw), &src)?;
+    let sampled = spec.sample(base.run.seed);
+    let points = spec.expand(&raw, &sampled, &src, o)?;
+    Ok(Study::new(
+        spec.axes.into_iter().map(|(k, _)| k).collect(),
         points,
-        hash: format!("{:x}", hasher.finalize()),
-    })
+    ))
+}
+
+/// Every dotted path a sweep may name: each leaf of a fully written configuration, and of the
+/// file as written (generated sections, `formation.shape` and `.topology`, are consumed by
+/// resolution and so absent from the resolved configuration).
+fn sweepable_paths(base: &RunConfig, raw: &toml::Table) -> Paths {
+    let schema: toml::Table = toml::Table::try_from(base).expect("a config serializes");
+    let mut names = Vec::new();
+    leaves(&schema, "", &mut names);
+    leaves(raw, "", &mut names);
+    names.sort();
+    names.dedup();
+    Paths {
+        names,
+        schema,
+        raw: raw.clone(),
+    }
+}
+
+/// The dotted paths of a configuration, and the tables they were found in (for a key's type).
+struct Paths {
+    names: Vec<String>,
+    schema: toml::Table,
+    raw: toml::Table,
+}
+
+impl Paths {
+    /// The current value at `key`.
+    fn value(&self, key: &str) -> Option<&toml::Value> {
+        lookup(&self.schema, key).or_else(|| lookup(&self.raw, key))
+    }
+}
+
+impl SweepSpec {
+    /// Reads the `[sweep]` table: `sample`/`samples` and one axis per dotted path.
+    fn read(sweep: &toml::Table, paths: &Paths, src: &Source) -> std::result::Result<Self, ConfigError> {
+        let mut sampling = None;
+        let mut samples = None;
+        let mut axes = Vec::new();
+        for (key, v) in sweep {
+            match key.as_str() {
+                "sample" => match v.as_str() {
+                    Some("random") => sampling = Some(Sampling::Random),
+                    Some("lhs") => sampling = Some(Sampling::Lhs),
+                    _ => return Err(src.err(key, "must be \"random\" or \"lhs\"".into())),
+                },
+                "samples" => match v.as_integer() {
+                    Some(n) if n >= 1 && n <= i64::from(u32::MAX) => samples = Some(n as u32),
+                    _ => return Err(src.err(key, "must be a whole number ≥ 1".into())),
+                },
+                _ => axes.push((key.clone(), axis(key, v, paths, src)?)),
+            }
+        }
+        let has_range = axes.iter().any(|(_, a)| matches!(a, Axis::Range { .. }));
+        let samples = match (sampling, samples, has_range) {
+            (Some(_), Some(n), true) => n,
+            (None, None, false) => 1,
+            (_, _, true) => {
+                let k = &axes
+                    .iter()
+                    .find(|(_, a)| matches!(a, Axis::Range { .. }))
+                    .expect("has range")
+                    .0;
+                return Err(src.err(
+                    k,
+                    "a range needs sample = \"random\" or \"lhs\" and samples = N in [sweep]".into(),
+                ));
+            }
+            _ => {
+                let k = if sampling.is_some() { "sample" } else { "samples" };
+                return Err(src.err(
+                    k,
+                    "sample/samples need at least one range { min, max } to sample".into(),
+                ));
+            }
+        };
+        if axes.is_empty() {
+            return Err(src.err("sweep", "[sweep] names no key to sweep".into()));
+        }
+        Ok(Self {
+            axes,
+            sampling,
+            samples,
+        })
+    }
+
+    /// The ranges' values, `[sample][range dimension]`, from Threefry stream `Sweep`.
+    fn sample(&self, seed: u64) -> Vec<Vec<f64>> {
+        let key = stream_key(seed, 0, Stream::Sweep);
+        let ranges: Vec<(f64, f64)> = self
+            .axes
+            .iter()
+            .filter_map(|(_, a)| match a {
+                Axis::Range { min, max, .. } => Some((*min, *max)),
+                Axis::List(_) => None,
+            })
+            .collect();
+        let n = self.samples;
+        let mut sampled = vec![vec![0.0f64; ranges.len()]; n as usize];
+        for (d, &(min, max)) in ranges.iter().enumerate() {
+            let u = |s: u32, perm: bool| uniform(threefry2x32_20([s, sweep_word(d as u32, perm)], key)[0]);
+            if self.sampling == Some(Sampling::Lhs) {
+                let mut order: Vec<u32> = (0..n).collect();
+                order.sort_by_key(|&s| (threefry2x32_20([s, sweep_word(d as u32, true)], key)[1], s));
+                for (stratum, &s) in order.iter().enumerate() {
+                    sampled[s as usize][d] =
+                        min + (max - min) * (stratum as f64 + u(s, false)) / f64::from(n);
+                }
+            } else {
+                for s in 0..n {
+                    sampled[s as usize][d] = min + (max - min) * u(s, false);
+                }
+            }
+        }
+        sampled
+    }
+
+    /// Every point: samples outer, grid inner (the last listed axis fastest), each the file with
+    /// its values set, parsed and validated like a run file; an error is reported at the sweep
+    /// line that produced it.
+    fn expand(
+        &self,
+        raw: &toml::Table,
+        sampled: &[Vec<f64>],
+        src: &Source,
+        o: Overrides,
+    ) -> std::result::Result<Vec<Point>, ConfigError> {
+        let lists: Vec<(usize, &Vec<toml::Value>)> = self
+            .axes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, (_, a))| match a {
+                Axis::List(l) => Some((i, l)),
+                Axis::Range { .. } => None,
+            })
+            .collect();
+        let ranges: Vec<(usize, bool)> = self
+            .axes
+            .iter()
+            .enumerate()
+            .filter_map(|(i, (_, a))| match a {
+                Axis::Range { integer, .. } => Some((i, *integer)),
+                Axis::List(_) => None,
+            })
+            .collect();
+        let grid: usize = lists.iter().map(|(_, l)| l.len()).product();
+        let total = u64::from(self.samples) * grid as u64;
+        if total > u64::from(u32::MAX) {
+            return Err(src.err(&self.axes[0].0, format!("{total} points: more than 2^32")));
+        }
+        let mut points = Vec::with_capacity(total as usize);
+        for sample in sampled {
+            for g in 0..grid {
+                let mut values: Vec<Option<toml::Value>> = vec![None; self.axes.len()];
+                let mut rem = g;
+                for (i, l) in lists.iter().rev() {
+                    values[*i] = Some(l[rem % l.len()].clone());
+                    rem /= l.len();
+                }
+                for (d, &(i, integer)) in ranges.iter().enumerate() {
+                    values[i] = Some(if integer {
+                        toml::Value::Integer(sample[d].round() as i64)
+                    } else {
+                        toml::Value::Float(sample[d])
+                    });
+                }
+                let values: Vec<(String, toml::Value)> = self
+                    .axes
+                    .iter()
+                    .zip(values)
+                    .map(|((k, _), v)| (k.clone(), v.expect("every axis set")))
+                    .collect();
+                let index = points.len() as u32;
+                let plan = point_plan(raw, &values, index, src, o, &self.axes[0].0)?;
+                points.push(Point { index, values, plan });
+            }
+        }
+        Ok(points)
+    }
+}
+
+/// The axis a `[sweep]` entry gives: a list of values, or a `{ min, max }` range of a numeric key.
+fn axis(key: &str, v: &toml::Value, paths: &Paths, src: &Source) -> std::result::Result<Axis, ConfigError> {
+    if !paths.names.iter().any(|p| p == key) {
+        let hint = config::nearest(key, paths.names.iter().map(String::as_str))
+            .map(|n| format!("; did you mean \"{n}\"?"))
+            .unwrap_or_default();
+        let what = if paths.names.iter().any(|p| p.starts_with(&format!("{key}."))) {
+            "names a section, not a value; sweep one of its keys".to_string()
+        } else {
+            format!("unknown dotted path{hint}")
+        };
+        return Err(src.err(key, what));
+    }
+    if key == "name" || key.starts_with("formation.edges") || key.starts_with("obstacles") {
+        return Err(src.err(
+            key,
+            "cannot be swept (lists of tables and the name are not sweep keys)".into(),
+        ));
+    }
+    match v {
+        toml::Value::Array(list) if list.is_empty() => {
+            Err(src.err(key, "empty list: give at least one value".into()))
+        }
+        toml::Value::Array(list) => Ok(Axis::List(list.clone())),
+        toml::Value::Table(t) => {
+            let num = |name: &str| -> std::result::Result<f64, ConfigError> {
+                match t.get(name) {
+                    Some(toml::Value::Float(x)) => Ok(*x),
+                    Some(toml::Value::Integer(x)) => Ok(*x as f64),
+                    Some(_) => Err(src.err(key, format!("range {name} must be a number"))),
+                    None => Err(src.err(key, format!("range needs {name} (write {{ min = …, max = … }})"))),
+                }
+            };
+            if let Some(extra) = t.keys().find(|k| *k != "min" && *k != "max") {
+                return Err(src.err(
+                    key,
+                    format!("unknown range key {extra:?}: a range is {{ min = …, max = … }}"),
+                ));
+            }
+            let (min, max) = (num("min")?, num("max")?);
+            if !(min.is_finite() && max.is_finite()) || min > max {
+                return Err(src.err(key, format!("range min {min} > max {max}: swap them")));
+            }
+            let current = paths.value(key);
+            match current {
+                Some(toml::Value::Float(_)) | Some(toml::Value::Integer(_)) => {}
+                _ => return Err(src.err(key, "a range needs a numeric key".into())),
+            }
+            Ok(Axis::Range {
+                min,
+                max,
+                integer: matches!(current, Some(toml::Value::Integer(_))),
+            })
+        }
+        _ => Err(src.err(
+            key,
+            "must be a list of values [a, b, …] or a range { min = …, max = … }".into(),
+        )),
+    }
+}
+
+/// The plan of point `index`: the file with `values` set, parsed and validated; an error names
+/// the point and its values and is reported at the line of the key that caused it.
+fn point_plan(
+    raw: &toml::Table,
+    values: &[(String, toml::Value)],
+    index: u32,
+    src: &Source,
+    o: Overrides,
+    first_key: &str,
+) -> std::result::Result<Plan, ConfigError> {
+    let mut t = raw.clone();
+    for (k, v) in values {
+        set_path(&mut t, k, v.clone());
+    }
+    let point_text = toml::to_string(&t).expect("a table serializes");
+    let mut cfg = config::parse(&point_text, src.file).map_err(|e| {
+        let described: Vec<String> = values.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let blame = e
+            .key
+            .as_deref()
+            .and_then(|k| values.iter().find(|(sk, _)| k.starts_with(sk.as_str())))
+            .map_or(first_key, |(k, _)| k.as_str());
+        src.err(
+            blame,
+            format!(
+                "point {index} ({}): {}{}",
+                described.join(", "),
+                e.key.map(|k| format!("{k}: ")).unwrap_or_default(),
+                e.message
+            ),
+        )
+    })?;
+    apply(&mut cfg, o);
+    Ok(Plan::new(cfg))
 }
 
 fn apply(cfg: &mut RunConfig, o: Overrides) {
