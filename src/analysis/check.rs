@@ -7,15 +7,27 @@ use std::path::Path;
 
 use crate::error::Result;
 use crate::model::config::KSpec;
+use crate::model::plan::Plan;
+use crate::model::sweep::Study;
 use crate::model::topology;
 
 /// `fmc check`: the resolved plan and the topology analysis, as text.
 pub fn check(file: &Path) -> Result<String> {
     let study = crate::model::sweep::load(file, crate::model::sweep::Overrides::default())?;
     let plan = &study.points[0].plan;
-    let c = &plan.config;
     let mut o = String::new();
     let _ = writeln!(o, "{}: valid", file.display());
+    sweep_section(&mut o, &study);
+    plan_section(&mut o, plan);
+    edges_section(&mut o, plan);
+    obstacles_section(&mut o, plan);
+    topology_section(&mut o, plan);
+    notes_section(&mut o, plan);
+    Ok(o)
+}
+
+/// The points of a sweep (the first 20).
+fn sweep_section(o: &mut String, study: &Study) {
     if !study.keys.is_empty() {
         let _ = writeln!(
             o,
@@ -39,6 +51,11 @@ pub fn check(file: &Path) -> Result<String> {
         }
         let _ = writeln!(o, "(the plan below is point 0's)");
     }
+}
+
+/// Name, formation, the size of the work and the readings.
+fn plan_section(o: &mut String, plan: &Plan) {
+    let c = &plan.config;
     let _ = writeln!(o, "{:<12}{}", "name", c.name);
     let _ = writeln!(
         o,
@@ -75,6 +92,11 @@ pub fn check(file: &Path) -> Result<String> {
         c.run.seed,
         c.randomize.initial_position_sigma_m
     );
+}
+
+/// Each edge's weight, gain and where its desired length falls in the IAPF domain.
+fn edges_section(o: &mut String, plan: &Plan) {
+    let c = &plan.config;
     let _ = writeln!(
         o,
         "\nedges (i receives from j)\n  {:>4} {:>4} {:>8} {:>10} {:>12}  field at the desired length",
@@ -104,6 +126,11 @@ pub fn check(file: &Path) -> Result<String> {
             d
         );
     }
+}
+
+/// The listed obstacles.
+fn obstacles_section(o: &mut String, plan: &Plan) {
+    let c = &plan.config;
     if !c.obstacles.is_empty() {
         let _ = writeln!(o, "\nobstacles (centre at t = 0, radius, velocity)");
         for (k, ob) in c.obstacles.iter().enumerate() {
@@ -121,6 +148,11 @@ pub fn check(file: &Path) -> Result<String> {
             );
         }
     }
+}
+
+/// Spanning tree, Laplacian eigenvalues, γ_c and the verdict on γ.
+fn topology_section(o: &mut String, plan: &Plan) {
+    let c = &plan.config;
     let weighted: Vec<(usize, usize, f64)> = plan.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
     let an = topology::analyse(plan.n, &weighted, c.consensus.gamma);
     let _ = writeln!(o, "\ntopology");
@@ -166,6 +198,11 @@ pub fn check(file: &Path) -> Result<String> {
         o,
         "  (the autopilot lag and limits of the UAV model make this necessary, not sufficient)"
     );
+}
+
+/// Notes on what the user may not expect: an empty settle window, initial pairs inside d_min.
+fn notes_section(o: &mut String, plan: &Plan) {
+    let (c, a) = (&plan.config, &plan.config.iapf);
     if c.metrics.settle_s >= c.run.duration_s {
         let _ = writeln!(
             o,
@@ -192,5 +229,4 @@ pub fn check(file: &Path) -> Result<String> {
             close.join(", ")
         );
     }
-    Ok(o)
 }

@@ -919,6 +919,17 @@ impl RunConfig {
 
     /// Checks every value; the first problem found is returned with its key.
     pub fn validate(&self) -> std::result::Result<(), Invalid> {
+        self.validate_run()?;
+        self.validate_formation()?;
+        self.validate_iapf()?;
+        self.validate_obstacles()?;
+        self.validate_vehicle()?;
+        self.validate_metrics()?;
+        self.validate_output()
+    }
+
+    /// The horizon: positive times, a whole number of steps within [`MAX_STEPS`], rollouts.
+    fn validate_run(&self) -> std::result::Result<(), Invalid> {
         let r = &self.run;
         positive("run.duration_s", r.duration_s)?;
         positive("run.dt_s", r.dt_s)?;
@@ -941,7 +952,21 @@ impl RunConfig {
         if r.rollouts == 0 {
             return Err(invalid("run.rollouts", "must be ≥ 1"));
         }
+        Ok(())
+    }
 
+    /// Positions, offsets (finite, distinct), edges (to existing UAVs, no self-loops or
+    /// repeats, weights ≥ 0), the initial state, and a directed spanning tree unless allowed.
+    fn validate_formation(&self) -> std::result::Result<(), Invalid> {
+        let n = self.validate_positions()?;
+        self.validate_edges(n)?;
+        self.validate_initial_state()?;
+        self.validate_connectivity(n)
+    }
+
+    /// Positions and offsets: one each per UAV, within [`MAX_UAVS`], finite, offsets distinct.
+    /// Returns the number of UAVs.
+    fn validate_positions(&self) -> std::result::Result<usize, Invalid> {
         let f = &self.formation;
         let offsets = f.offsets_m.as_deref().unwrap_or(&[]);
         let Some(Positions::List(positions)) = &f.positions_m else {
@@ -994,6 +1019,12 @@ impl RunConfig {
                 }
             }
         }
+        Ok(n)
+    }
+
+    /// Edges between existing UAVs, no self-loops or repeats, weights ≥ 0.
+    fn validate_edges(&self, n: usize) -> std::result::Result<(), Invalid> {
+        let f = &self.formation;
         let edges = f.edges.as_deref().unwrap_or(&[]);
         let mut seen = std::collections::HashSet::new();
         for (e, edge) in edges.iter().enumerate() {
@@ -1022,6 +1053,12 @@ impl RunConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The initial speed, heading, pitch and reference point.
+    fn validate_initial_state(&self) -> std::result::Result<(), Invalid> {
+        let f = &self.formation;
         positive("formation.initial_speed_mps", f.initial_speed_mps)?;
         finite("formation.initial_heading_deg", f.initial_heading_deg)?;
         finite("formation.initial_pitch_deg", f.initial_pitch_deg)?;
@@ -1034,6 +1071,13 @@ impl RunConfig {
         for v in f.reference_m {
             finite("formation.reference_m", v)?;
         }
+        Ok(())
+    }
+
+    /// A directed spanning tree over the edges of positive weight, unless allowed without.
+    fn validate_connectivity(&self, n: usize) -> std::result::Result<(), Invalid> {
+        let f = &self.formation;
+        let edges = f.edges.as_deref().unwrap_or(&[]);
         if !f.allow_disconnected {
             let weighted: Vec<(usize, usize)> = edges
                 .iter()
@@ -1047,7 +1091,14 @@ impl RunConfig {
                 ));
             }
         }
+        Ok(())
+    }
 
+    /// The inter-UAV field: d_min < r1 < r2 < d_max, gains, and k = "auto" solvable on every edge.
+    fn validate_iapf(&self) -> std::result::Result<(), Invalid> {
+        let f = &self.formation;
+        let offsets = f.offsets_m.as_deref().unwrap_or(&[]);
+        let edges = f.edges.as_deref().unwrap_or(&[]);
         let a = &self.iapf;
         for (k, v) in [
             ("iapf.d_min_m", a.d_min_m),
@@ -1085,7 +1136,11 @@ impl RunConfig {
                 }
             }
         }
+        Ok(())
+    }
 
+    /// The obstacle field and the listed spheres.
+    fn validate_obstacles(&self) -> std::result::Result<(), Invalid> {
         let o = &self.obstacle_field;
         non_negative("obstacle_field.d_min_m", o.d_min_m)?;
         positive("obstacle_field.d_max_m", o.d_max_m)?;
@@ -1103,7 +1158,11 @@ impl RunConfig {
             }
             non_negative(&format!("obstacles[{i}].radius_m"), ob.radius_m)?;
         }
+        Ok(())
+    }
 
+    /// γ and the vehicle: speeds, lag (not shorter than the step), limits.
+    fn validate_vehicle(&self) -> std::result::Result<(), Invalid> {
         positive("consensus.gamma", self.consensus.gamma)?;
 
         let u = &self.uav;
@@ -1132,7 +1191,11 @@ impl RunConfig {
                 ),
             ));
         }
+        Ok(())
+    }
 
+    /// The metric thresholds and the randomization: σ ≥ 0, a loss probability, random obstacles.
+    fn validate_metrics(&self) -> std::result::Result<(), Invalid> {
         positive("metrics.collision_distance_m", self.metrics.collision_distance_m)?;
         non_negative("metrics.settle_s", self.metrics.settle_s)?;
         let r = &self.randomize;
@@ -1186,6 +1249,11 @@ impl RunConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// Traces.
+    fn validate_output(&self) -> std::result::Result<(), Invalid> {
         if self.output.trace_every_steps == 0 {
             return Err(invalid("output.trace_every_steps", "must be ≥ 1"));
         }
