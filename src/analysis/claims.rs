@@ -1,4 +1,4 @@
-//! `fmc claims`: the paper's Section V claims (MODEL.md section 8) measured on randomized
+//! `fmc claims`: the paper's Section V claims (docs/model.md §8) measured on randomized
 //! rollouts, under each NSB reading, with intervals. It reports what the model gives; nothing
 //! here is tuned toward a claim. Each claim states its measure and its bound before the numbers.
 
@@ -138,7 +138,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
     }
     let _ = writeln!(
         md,
-        "\nThe paper reports 4.8 s with its 6-DOF model; ours is the point-mass model of MODEL.md section 7.\n"
+        "\nThe paper reports 4.8 s with its 6-DOF model; ours is the point-mass model of docs/model.md §7.\n"
     );
 
     // Claims 3 and 4: the auxiliary term and the triangle after avoidance, under each reading.
@@ -204,7 +204,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
         md,
         "\nClaim 3 (median clearance larger with the auxiliary term), by NSB reading:\n{}\n\n\
          With the paper's own obstacle gains (b_o = c_o = 0.1, `sweeps/paper-obstacles.toml`) the field is far too weak to turn \
-         a UAV at 39 m/s and every rollout flies through both spheres (MODEL.md section 3); the comparison above uses gains that \
+         a UAV at 39 m/s and every rollout flies through both spheres (docs/model.md §3); the comparison above uses gains that \
          avoid (b_o = 1000, c_o = 100, found with the tool, see that file). Each row is its own sweep point, so its rollouts \
          draw their own initial jitter.",
         verdicts.join("\n")

@@ -59,7 +59,7 @@ pub struct RolloutRecord {
     pub status: Status,
     /// Steps that ran.
     pub steps_completed: u64,
-    /// MODEL.md section 9, in SI units.
+    /// docs/model.md §9, in SI units.
     pub min_separation_m: f64,
     /// Pair events below the collision distance.
     pub collisions: u32,

@@ -45,13 +45,13 @@ pub struct RunConfig {
     /// Null-space-behavioral fusion, eqs (24)-(31).
     #[serde(default)]
     pub nsb: NsbSection,
-    /// Vehicle model (MODEL.md section 7).
+    /// Vehicle model (docs/model.md §7).
     #[serde(default)]
     pub uav: UavSection,
-    /// Metric thresholds (MODEL.md section 9).
+    /// Metric thresholds (docs/model.md §9).
     #[serde(default)]
     pub metrics: MetricsSection,
-    /// Randomized initial conditions (MODEL.md section 10).
+    /// Randomized initial conditions (docs/model.md §10).
     #[serde(default)]
     pub randomize: RandomizeSection,
     /// Optional trajectory traces.
@@ -88,7 +88,7 @@ impl Default for RunSection {
     }
 }
 
-/// Named formations (MODEL.md section 8).
+/// Named formations (docs/model.md §8).
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
@@ -273,7 +273,7 @@ impl Default for ConsensusSection {
     }
 }
 
-/// Which neighbours make up the NSB task Jacobian P_i (MODEL.md section 6).
+/// Which neighbours make up the NSB task Jacobian P_i (docs/model.md §6).
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum ActiveSet {
@@ -721,7 +721,7 @@ pub fn parse(text: &str, file: &str) -> std::result::Result<RunConfig, ConfigErr
 // ---------------------------------------------------------------------------------------------
 // Presets
 
-/// The paper's offsets (forward, left, up), m: MODEL.md section 8.
+/// The paper's offsets (forward, left, up), m: docs/model.md §8.
 pub fn paper_offsets() -> Vec<[f64; 3]> {
     let s = 3f64.sqrt();
     vec![

@@ -132,7 +132,7 @@ impl Plan {
         self.n as f64 * self.steps as f64 * f64::from(self.rollouts())
     }
 
-    /// Initial states of one rollout, drawn from (seed, point, rollout) only (MODEL.md section 10):
+    /// Initial states of one rollout, drawn from (seed, point, rollout) only (docs/model.md §10):
     /// position jitter (draws 0-1), then speed and heading jitter (draw 2) of each UAV.
     pub fn initial_states(&self, point: u32, rollout: u32) -> Vec<UavState<f64>> {
         let r = &self.config.randomize;

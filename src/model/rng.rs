@@ -1,7 +1,7 @@
 //! Threefry2x32-20 (Salmon et al., SC'11), the counter-based generator shared with WGSL.
 //!
 //! Only 32-bit add, rotate and xor are used, so `shaders/shared/threefry.wgsl` computes the same
-//! words bit for bit. How keys and counters are laid out (MODEL.md section 10) is written down in
+//! words bit for bit. How keys and counters are laid out (docs/model.md §10) is written down in
 //! `docs/model.md`, "Random numbers"; the constants below are that layout.
 
 /// Rotation constants of Threefry2x32 (Random123 `R_32x2_*`).

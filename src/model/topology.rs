@@ -1,4 +1,4 @@
-//! Communication-graph analysis for `fmc check` (MODEL.md sections 1 and 5).
+//! Communication-graph analysis for `fmc check` (docs/model.md §1 and §5).
 //!
 //! Edges are (from, to) with from = j, to = i: U_i receives U_j's state with weight a_ij.
 //! The in-degree Laplacian is L = D − A with D_ii = Σ_j a_ij.

@@ -1,4 +1,4 @@
-//! Behaviour of the model on the paper scenario (MODEL.md sections 5, 6 and 8).
+//! Behaviour of the model on the paper scenario (docs/model.md §5, §6 and §8).
 //!
 //! Horizons and bounds, and why:
 //! - Consensus alone: the slowest closed-loop root of (22) on the paper graph with γ = 2 has

@@ -9,7 +9,7 @@ use super::{Params, Real, Switches, Terms, UavState, add, dot, norm, scale, sub}
 /// ‖P‖² below which the projector is the identity (no active collision task).
 pub const NSB_EPS: f64 = 1e-12;
 
-/// Scales `v` down to length `limit` if it is longer (the saturation of V^t, MODEL.md section 4).
+/// Scales `v` down to length `limit` if it is longer (the saturation of V^t, docs/model.md §4).
 #[inline(always)]
 pub fn saturate<R: Real>(v: [R; 3], limit: R) -> [R; 3] {
     let n = norm(v);

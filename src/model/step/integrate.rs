@@ -1,4 +1,4 @@
-//! Stage 4: the vehicle follows the commanded velocity (MODEL.md section 7).
+//! Stage 4: the vehicle follows the commanded velocity (docs/model.md §7).
 //! Twin of `shaders/integrate.wgsl`.
 //!
 //! Orders (32) from v_cmd with the speed band and pitch limit, a first-order autopilot
@@ -13,7 +13,7 @@ pub fn clamp<R: Real>(x: R, lo: R, hi: R) -> R {
     x.max(lo).min(hi)
 }
 
-/// Orders (32) with the atan2 reading of MODEL.md section 1: speed, pitch, heading of v_cmd,
+/// Orders (32) with the atan2 reading of docs/model.md §1: speed, pitch, heading of v_cmd,
 /// clamped to the band and the pitch limit, and the velocity they describe.
 #[inline(always)]
 pub fn orders<R: Real>(p: &Params<R>, vcmd: [R; 3]) -> [R; 3] {

@@ -1,4 +1,4 @@
-//! Stage 5: metrics accumulated on the fly over the samples t = 0, dt, 2dt, … (MODEL.md section 9).
+//! Stage 5: metrics accumulated on the fly over the samples t = 0, dt, 2dt, … (docs/model.md §9).
 //! Twin of `shaders/metrics.wgsl`. Nothing here needs a stored trajectory. The WGSL twin folds
 //! the same terms UAV by UAV (`observe_uav`, so that the per-UAV GPU kernel can split a sample
 //! between invocations) where this loops quantity by quantity; in the per-rollout kernel the

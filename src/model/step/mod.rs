@@ -1,6 +1,6 @@
 //! One synchronous step of every UAV of one rollout, as named stages over flat `#[repr(C)]`
 //! layouts. This is the CPU twin of `shaders/`: each stage file here has a WGSL file of the same
-//! name and shape there (MODEL.md sections 2-7 and 9; `docs/model.md` explains each line).
+//! name and shape there (docs/model.md §2-7 and §9; `docs/model.md` explains each line).
 //!
 //! Stages, in order, all reading the state of the previous step:
 //! 1. [`pair_terms`]: inter-UAV IAPF (9), NSB Jacobian rows (28), consensus (22);
@@ -176,7 +176,7 @@ pod_layouts!(UavState, EdgeParams, Obstacle, Terms);
 pod_layouts!(UavAcc);
 use metrics::UavAcc;
 
-/// Scalar parameters of the step, in the run's precision (MODEL.md sections 2-7).
+/// Scalar parameters of the step, in the run's precision (docs/model.md §2-7).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Params<R> {
@@ -232,7 +232,7 @@ unsafe impl bytemuck::Zeroable for Params<f32> {}
 #[allow(unsafe_code)]
 unsafe impl bytemuck::Pod for Params<f32> {}
 
-/// The behaviour switches of MODEL.md (the readings a sweep compares).
+/// The behaviour switches of docs/model.md (the readings a sweep compares).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Switches {
     /// Inter-UAV IAPF (9) on.

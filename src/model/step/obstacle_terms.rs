@@ -22,7 +22,7 @@ pub fn obstacle_geometry<R: Real>(me: &UavState<R>, center: [R; 3]) -> ([R; 3], 
     (u, r)
 }
 
-/// Closing speed V_io = −(v_i − w_o)·u_o (positive when the gap shrinks), MODEL.md section 3.
+/// Closing speed V_io = −(v_i − w_o)·u_o (positive when the gap shrinks), docs/model.md §3.
 #[inline(always)]
 pub fn closing_speed<R: Real>(me: &UavState<R>, o: &Obstacle<R>, u: [R; 3]) -> R {
     -dot(sub(me.vel, o.vel), u)

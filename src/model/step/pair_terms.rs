@@ -22,7 +22,7 @@ pub fn unit_from<R: Real>(rel: [R; 3], d: R, i: usize, j: usize) -> [R; 3] {
     }
 }
 
-/// Whether neighbour j at distance d belongs to the NSB active set A_i (MODEL.md section 6).
+/// Whether neighbour j at distance d belongs to the NSB active set A_i (docs/model.md §6).
 #[inline(always)]
 pub fn in_active_set<R: Real>(d: R, p: &Params<R>, set: ActiveSet) -> bool {
     match set {

@@ -1,4 +1,4 @@
-//! The scalar potential functions of eqs (9)-(15), in the overflow-free form of MODEL.md.
+//! The scalar potential functions of eqs (9)-(15), in the overflow-free form of docs/model.md §2.
 
 use super::{Params, Real};
 
@@ -20,7 +20,7 @@ pub fn g_naive(d: f64, d_min: f64, c: f64) -> f64 {
 }
 
 /// Signed magnitude of V_ij along u_ij = (p_i − p_j)/d, eq (9), with the domain D, its
-/// deadband, and the push at v_sat inside d_min (MODEL.md section 2). Positive pushes apart.
+/// deadband, and the push at v_sat inside d_min (docs/model.md §2). Positive pushes apart.
 #[inline(always)]
 pub fn iapf_magnitude<R: Real>(d: R, p: &Params<R>, k: R, weight: R) -> R {
     if d <= p.d_min {
@@ -43,7 +43,7 @@ pub fn aux_factor<R: Real>(v_close: R) -> R {
 }
 
 /// Magnitude of V_io along u_o, eq (15) on the surface distance d_o, with domain E and the
-/// push at v_sat inside d_min,o (MODEL.md section 3).
+/// push at v_sat inside d_min,o (docs/model.md §3).
 #[inline(always)]
 pub fn obstacle_magnitude<R: Real>(d_o: R, v_close: R, p: &Params<R>, aux: bool) -> R {
     if d_o <= p.od_min {
@@ -134,7 +134,7 @@ mod tests {
                 "{residual}"
             );
         }
-        // The paper's k = 0.0061 is eq (11) for ‖ρ^d‖ = 4 m with b = c = 1 (MODEL.md section 2).
+        // The paper's k = 0.0061 is eq (11) for ‖ρ^d‖ = 4 m with b = c = 1 (docs/model.md §2).
         assert!((k_auto(4.0, 1.0, 1.0, 2.0) - 0.0061).abs() < 5e-5);
     }
 

@@ -13,12 +13,11 @@ use super::wide::{L, Mask, W, dot3, norm3, sub3};
 use crate::model::step::metrics::{self, PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs};
 use crate::model::step::{Graph, Params, Real, UavState};
 
-/// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid.
-/// Measured (`fmc bench --cpu-kernel lanes --uavs N --rollouts 32 --steps 200`, 2026-12-15, one
-/// session, ns per agent-step lane-wise vs grid, with a temporary override of this constant):
-/// 400 UAVs 121 vs 147, 500: 156 vs 147, 600: 198 vs 153.
+/// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid:
+/// the measured crossover of lane-wise and grid (docs/performance.md, "The table": the lane
+/// kernel's all-pairs metrics).
 pub const GRID_ABOVE_UAVS_F32: usize = 450;
-/// The same for f64 (`--precision f64`): 200 UAVs 149 vs 170, 250: 174 vs 172, 300: 199 vs 180.
+/// The same for f64.
 pub const GRID_ABOVE_UAVS_F64: usize = 250;
 
 /// How the lane path finds the all-pairs metrics of n UAVs in precision R.

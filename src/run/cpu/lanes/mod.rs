@@ -34,11 +34,10 @@ use crate::run::record::{finish, sample};
 /// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
 /// metrics of large formations through the same uniform grid (the lane path per lane, above
 /// [`metrics::GRID_ABOVE_UAVS_F32`]); the lane path's lead shrinks with n as the grid's share of
-/// a step grows. Measured (`fmc bench --cpu-kernel all --uavs N --rollouts 32 --steps 100`,
-/// 2026-12-15, one session, f32): lanes/plain 1.48× at 1000, 1.16× at 2000, 1.05× at 3000.
+/// a step grows. Set from the measured crossover (docs/performance.md, "The table": the lane
+/// kernel's all-pairs metrics).
 pub const MAX_UAVS_F32: usize = 2048;
-/// The same for f64: lanes/plain 1.27× at 1000, 1.12× at 1500, 1.04× at 2000 (same command,
-/// `--precision f64`).
+/// The same for f64.
 pub const MAX_UAVS_F64: usize = 2048;
 
 /// The largest formation the lane path runs by default at `precision`.
