@@ -235,17 +235,19 @@ pub fn read_metadata(path: &Path) -> Option<Vec<(String, String)>> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let f = std::fs::File::open(path).ok()?;
     let r = SerializedFileReader::new(f).ok()?;
-    Some(
-        r.metadata()
-            .file_metadata()
-            .key_value_metadata()
-            .map(|kv| {
-                kv.iter()
-                    .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
-                    .collect()
-            })
-            .unwrap_or_default(),
-    )
+    Some(key_values(r.metadata().file_metadata()))
+}
+
+/// The key-value metadata of a file's footer as (key, value) pairs (a key without a value maps
+/// to "").
+pub fn key_values(meta: &parquet::file::metadata::FileMetaData) -> Vec<(String, String)> {
+    meta.key_value_metadata()
+        .map(|kv| {
+            kv.iter()
+                .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
+                .collect()
+        })
+        .unwrap_or_default()
 }
 
 /// The number of rows of a Parquet file, from its footer (None if it cannot be read).

@@ -98,16 +98,7 @@ impl DatasetReader {
         };
         let builder = ParquetRecordBatchReaderBuilder::try_new(File::open(path).map_err(|e| corrupt(&e))?)
             .map_err(|e| corrupt(&e))?;
-        let metadata: Metadata = builder
-            .metadata()
-            .file_metadata()
-            .key_value_metadata()
-            .map(|kv| {
-                kv.iter()
-                    .map(|e| (e.key.clone(), e.value.clone().unwrap_or_default()))
-                    .collect()
-            })
-            .unwrap_or_default();
+        let metadata = crate::data::parquet::key_values(builder.metadata().file_metadata());
         for b in builder.build().map_err(|e| corrupt(&e))? {
             visit(&b.map_err(|e| corrupt(&e))?)?;
         }

@@ -21,10 +21,11 @@ use std::time::Instant;
 
 use crate::data::dataset::{self, Dataset, Existing, Unit};
 use crate::data::manifest::{Execution, Manifest, PointEntry, RunStatus, Tables, utc_stamp};
+use crate::data::records::Backend;
 use crate::error::{Error, Result};
 use crate::model::Precision;
 use crate::model::sweep::Study;
-use crate::run::executor::{CpuExecutor, Executor, Fallback, GpuExecutor, Ran, UnitOutput};
+use crate::run::executor::{CpuExecutor, Executor, Fallback, GpuExecutor, UnitOutput};
 use crate::run::plan::{BackendChoice, CHUNK_ROLLOUTS, Joined, OutputMode, shard_units, units};
 use crate::run::progress::Progress;
 use crate::run::summary::Tally;
@@ -40,7 +41,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let joined = joined_dataset(&plan, &existing)?;
     let opened = open_executor(&plan, joined.precision.as_ref().map(|p| p.0))?;
     let dataset = open_dataset(&plan, &existing)?;
-    let work = Work::survey(&plan, &dataset, &joined, opened.precision);
+    let work = Work::survey(&plan, &dataset, &joined, opened.planned.precision);
     let mut manifest = start_manifest(&plan, &work, &opened, joined.own);
     dataset.write_manifest(&plan.manifest_name(), &manifest)?;
     if !plan.quiet {
@@ -75,14 +76,11 @@ fn joined_dataset(plan: &RunPlan, existing: &Existing) -> Result<Joined> {
 /// The executor of a run, with what it plans to run.
 struct Opened {
     executor: Box<dyn Executor>,
-    /// The precision of every row.
-    precision: Precision,
     /// `backend: …`, printed at the start and in the summary.
     line: String,
-    /// What it will run (before anything ran).
-    planned: Ran,
-    /// The kernels of the planned backend over the study's points.
-    kernels: String,
+    /// What it will run: the backend, the precision of every row, the adapter, and the kernels
+    /// the study's points take (nothing counted yet).
+    planned: Execution,
 }
 
 /// The CPU, or the GPU with the CPU to fall back on. The rows' precision is the one asked for,
@@ -116,15 +114,13 @@ fn open_executor(plan: &RunPlan, dataset_precision: Option<Precision>) -> Result
                 Ok(gpu) => {
                     let cpu = CpuExecutor::new(plan.threads, Precision::F32, plan.cpu_kernel)?;
                     return Ok(Opened {
-                        precision: Precision::F32,
                         line: format!("backend: {}", gpu.describe(study)),
-                        planned: Ran {
-                            backend: crate::data::records::Backend::Gpu,
-                            precision: Precision::F32,
-                            kernel: "",
-                            adapter: Some(gpu.adapter()),
-                        },
-                        kernels: gpu.kernels(study),
+                        planned: planned(
+                            Backend::Gpu,
+                            Precision::F32,
+                            gpu.kernels(study),
+                            Some(gpu.adapter()),
+                        ),
                         executor: Box::new(Fallback { gpu: Some(gpu), cpu }),
                     });
                 }
@@ -140,19 +136,12 @@ fn open_executor(plan: &RunPlan, dataset_precision: Option<Precision>) -> Result
     let precision = wanted.unwrap_or(Precision::F64);
     let cpu = CpuExecutor::new(plan.threads, precision, plan.cpu_kernel)?;
     Ok(Opened {
-        precision,
         line: format!(
             "backend: cpu ({precision}, {} kernel, {} threads{note})",
             cpu.kernels(study),
             cpu.threads
         ),
-        planned: Ran {
-            backend: crate::data::records::Backend::Cpu,
-            precision,
-            kernel: "",
-            adapter: None,
-        },
-        kernels: cpu.kernels(study),
+        planned: planned(Backend::Cpu, precision, cpu.kernels(study), None),
         executor: Box::new(cpu),
     })
 }
@@ -227,8 +216,8 @@ fn start_manifest(plan: &RunPlan, work: &Work, opened: &Opened, own: Option<Mani
         .as_ref()
         .map(|m| m.executions.iter().filter(|e| e.units > 0).cloned().collect())
         .unwrap_or_default();
-    executions.push(execution(&opened.planned, &opened.kernels));
-    let backend = opened.planned.backend;
+    executions.push(opened.planned.clone());
+    let (backend, kernels) = (opened.planned.backend, &opened.planned.kernel);
     let mut m = Manifest {
         fmc_version: env!("CARGO_PKG_VERSION").into(),
         name: first.config.name.clone(),
@@ -238,9 +227,9 @@ fn start_manifest(plan: &RunPlan, work: &Work, opened: &Opened, own: Option<Mani
         backend: backend.as_str().into(),
         adapter: opened.planned.adapter.clone(),
         backend_detail: opened.line.clone(),
-        precision: opened.precision,
-        cpu_kernel: (backend == crate::data::records::Backend::Cpu).then(|| opened.kernels.clone()),
-        gpu_kernel: (backend == crate::data::records::Backend::Gpu).then(|| opened.kernels.clone()),
+        precision: opened.planned.precision,
+        cpu_kernel: (backend == Backend::Cpu).then(|| kernels.clone()),
+        gpu_kernel: (backend == Backend::Gpu).then(|| kernels.clone()),
         created_utc: own.map_or_else(utc_stamp, |m| m.created_utc),
         status: RunStatus::Running,
         shard: plan.shard,
@@ -279,12 +268,13 @@ fn point_entries(study: &Study) -> Vec<PointEntry> {
         .collect()
 }
 
-fn execution(ran: &Ran, kernel: &str) -> Execution {
+/// An execution that has run nothing yet.
+fn planned(backend: Backend, precision: Precision, kernel: String, adapter: Option<String>) -> Execution {
     Execution {
-        backend: ran.backend,
-        precision: ran.precision,
-        kernel: kernel.to_string(),
-        adapter: ran.adapter.clone(),
+        backend,
+        precision,
+        kernel,
+        adapter,
         started_utc: utc_stamp(),
         units: 0,
         rollouts: 0,
@@ -354,7 +344,12 @@ fn count_unit(executions: &mut Vec<Execution>, out: &UnitOutput) -> bool {
             }
             false
         } else {
-            executions.push(execution(ran, ""));
+            executions.push(planned(
+                ran.backend,
+                ran.precision,
+                String::new(),
+                ran.adapter.clone(),
+            ));
             true
         };
     let e = executions.last_mut().expect("one at least");
