@@ -41,14 +41,14 @@ impl DatasetReader {
     /// Opens `dir`: it must be a folder; a manifest there that cannot be read is an error.
     pub fn open(dir: &Path) -> Result<Self> {
         let manifests = match dataset::inspect(dir)? {
-            Existing::Dataset(m) => m,
+            Existing::Dataset { manifests, .. } => manifests,
             Existing::Missing | Existing::NotAFolder => {
                 return Err(data_err(
                     dir,
                     "no such folder; give the folder `fmc run --out` wrote",
                 ));
             }
-            Existing::Empty | Existing::Foreign => Vec::new(),
+            Existing::Fresh | Existing::Foreign(_) => Vec::new(),
         };
         Ok(Self {
             dir: dir.to_path_buf(),

@@ -86,8 +86,17 @@ pub fn collect(executor: &mut dyn Executor, study: &Study, units: &[Unit]) -> Re
     Ok(out)
 }
 
-/// A rayon pool of `threads` workers (default: all cores) and its size.
+/// The CPUs this process may use: its CPU affinity and cgroup quota (what
+/// `std::thread::available_parallelism` reads).
+pub fn available_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A rayon pool of `threads` workers and its size. The default is the CPUs this process may use,
+/// or fewer when Slurm allotted fewer (`SLURM_CPUS_PER_TASK`); more than the CPUs it may use is
+/// refused, naming the bound.
 pub fn thread_pool(threads: Option<usize>) -> Result<(rayon::ThreadPool, usize)> {
+    let cpus = available_cpus();
     let threads = match threads {
         Some(0) => {
             return Err(Error::Flag {
@@ -95,8 +104,20 @@ pub fn thread_pool(threads: Option<usize>) -> Result<(rayon::ThreadPool, usize)>
                 message: "must be ≥ 1".into(),
             });
         }
+        Some(t) if t > cpus => {
+            return Err(Error::Flag {
+                flag: "--threads",
+                message: format!(
+                    "{t} is more than the {cpus} CPUs this process may use (its CPU affinity and cgroup); pass at most {cpus}"
+                ),
+            });
+        }
         Some(t) => t,
-        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        None => std::env::var("SLURM_CPUS_PER_TASK")
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .filter(|&n| n >= 1)
+            .map_or(cpus, |n| n.min(cpus)),
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)

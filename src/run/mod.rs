@@ -19,14 +19,14 @@ pub mod writer;
 
 use std::time::Instant;
 
-use crate::data::dataset::{self, Dataset, Existing, Unit};
+use crate::data::dataset::{self, Dataset, Existing, Identity, OpenMode, Opening, Unit};
 use crate::data::manifest::{Execution, Manifest, PointEntry, RunStatus, Tables, utc_stamp};
 use crate::data::records::Backend;
 use crate::error::{Error, Result};
 use crate::model::Precision;
 use crate::model::sweep::Study;
 use crate::run::executor::{CpuExecutor, Executor, Fallback, GpuExecutor, UnitOutput};
-use crate::run::plan::{BackendChoice, CHUNK_ROLLOUTS, Joined, OutputMode, shard_units, units};
+use crate::run::plan::{BackendChoice, CHUNK_ROLLOUTS, Joined, shard_units, units};
 use crate::run::progress::Progress;
 use crate::run::summary::Tally;
 use crate::run::writer::{ChunkWriter, unit_finished};
@@ -37,10 +37,17 @@ pub use summary::RunSummary;
 /// Runs a run file (every sweep point, or one shard of them) and writes the dataset.
 pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let plan = RunPlan::from_options(opts)?;
+    // What the folder holds and what a dataset there fixes, before anything is written.
     let existing = dataset::inspect(&plan.dir)?;
-    let joined = joined_dataset(&plan, &existing)?;
-    let opened = open_executor(&plan, joined.precision.as_ref().map(|p| p.0))?;
-    let dataset = open_dataset(&plan, &existing)?;
+    let joined = plan.check_joinable(&existing)?;
+    let mut opened = open_executor(&plan, joined.precision())?;
+    let (dataset, joined) = open_dataset(&plan, &existing, opened.planned.precision)?;
+    if let Some(p) = joined.precision()
+        && p != opened.planned.precision
+    {
+        // A shard that started at the same moment made the dataset first, in another precision.
+        opened = open_executor(&plan, Some(p))?;
+    }
     let work = Work::survey(&plan, &dataset, &joined, opened.planned.precision);
     let mut manifest = start_manifest(&plan, &work, &opened, joined.own);
     dataset.write_manifest(&plan.manifest_name(), &manifest)?;
@@ -63,14 +70,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
         manifest_name: plan.manifest_name(),
         study: plan.study,
     })
-}
-
-/// What an existing dataset fixes when this run joins it (nothing for a new one).
-fn joined_dataset(plan: &RunPlan, existing: &Existing) -> Result<Joined> {
-    match (plan.output, existing) {
-        (OutputMode::Join, Existing::Dataset(manifests)) => plan.check_joinable(manifests),
-        _ => Ok(Joined::default()),
-    }
 }
 
 /// The executor of a run, with what it plans to run.
@@ -146,12 +145,26 @@ fn open_executor(plan: &RunPlan, dataset_precision: Option<Precision>) -> Result
     })
 }
 
-/// Creates the output folder, or joins the dataset there.
-fn open_dataset(plan: &RunPlan, existing: &Existing) -> Result<Dataset> {
-    match plan.output {
-        OutputMode::Create { force } => Dataset::create(&plan.dir, force, existing),
-        OutputMode::Join => Dataset::join(&plan.dir, existing),
-    }
+/// Creates the output folder or joins the dataset there, under its open lock: what the folder
+/// holds is checked again there (another process may have made it a dataset since the first
+/// look), then the dataset is claimed with this run's identity (written if it is the first) and
+/// this run's lock on its manifest taken. Returns what the dataset fixes.
+fn open_dataset(plan: &RunPlan, existing: &Existing, precision: Precision) -> Result<(Dataset, Joined)> {
+    let opening = Opening::begin(&plan.dir, plan.output, existing)?;
+    let joined = plan.check_joinable(&opening.inspect()?)?;
+    let identity = Identity {
+        name: plan.study.points[0].plan.config.name.clone(),
+        config_hash: plan.study.hash.clone(),
+        precision: joined.precision().unwrap_or(precision),
+        fmc_version: env!("CARGO_PKG_VERSION").into(),
+        chunk_rollouts: joined
+            .chunk_rollouts
+            .or(plan.chunk_rollouts)
+            .unwrap_or(CHUNK_ROLLOUTS),
+        created_utc: utc_stamp(),
+    };
+    let dataset = opening.claim(&identity, &plan.manifest_name())?;
+    Ok((dataset, joined))
 }
 
 /// The units this invocation is responsible for, and which of them are still to run.
@@ -179,7 +192,7 @@ impl Work {
             .or(plan.chunk_rollouts)
             .unwrap_or(CHUNK_ROLLOUTS);
         let mine = shard_units(&units(&plan.study, chunk), plan.shard);
-        let joining = plan.output == OutputMode::Join;
+        let joining = plan.output == OpenMode::Join;
         let mut todo = Vec::with_capacity(mine.len());
         let mut skipped = 0;
         for u in &mine {

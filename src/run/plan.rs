@@ -3,9 +3,9 @@
 //! precision asked for. Every check that needs no disk and no GPU happens here, before anything
 //! is written. [`units`] cuts the study into work units.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use crate::data::dataset::Unit;
+use crate::data::dataset::{self, Existing, IDENTITY, OpenMode, Unit};
 use crate::data::manifest::{Manifest, Shard};
 use crate::error::{Error, Result};
 use crate::model::Precision;
@@ -62,18 +62,6 @@ pub struct RunOptions {
     pub chunk_rollouts: Option<u32>,
 }
 
-/// How the output folder is opened.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum OutputMode {
-    /// A new dataset; `force` replaces an existing one.
-    Create {
-        /// Replace an existing dataset folder.
-        force: bool,
-    },
-    /// Continue the dataset there (`--resume`, or a shard joining the others).
-    Join,
-}
-
 /// A validated `fmc run`.
 #[derive(Debug)]
 pub struct RunPlan {
@@ -84,7 +72,7 @@ pub struct RunPlan {
     /// The output folder.
     pub dir: PathBuf,
     /// Create or join it.
-    pub output: OutputMode,
+    pub output: OpenMode,
     /// This invocation's shard (flag or environment).
     pub shard: Option<Shard>,
     /// Rollouts per part file asked for (a joined dataset keeps its own).
@@ -133,9 +121,9 @@ impl RunPlan {
             study,
             dir,
             output: if o.resume || shard.is_some() {
-                OutputMode::Join
+                OpenMode::Join
             } else {
-                OutputMode::Create { force: o.force }
+                OpenMode::Create { force: o.force }
             },
             shard,
             chunk_rollouts: o.chunk_rollouts,
@@ -154,77 +142,145 @@ impl RunPlan {
     }
 
     /// What a dataset being joined fixes for this run: it must be this study's (same
-    /// configuration hash, same fmc version), and its precision is the run's (a `--precision`
-    /// that differs is refused, naming both). Returns the precision and the chunk size found.
-    pub fn check_joinable(&self, manifests: &[(PathBuf, Manifest)]) -> Result<Joined> {
+    /// configuration hash, same fmc version) and, for a shard, split into as many shards; its
+    /// precision is the run's (a `--precision` that differs is refused, naming both), and so is
+    /// its chunking. Nothing to check for a new dataset.
+    pub fn check_joinable(&self, existing: &Existing) -> Result<Joined> {
+        let (identity, manifests) = match (self.output, existing) {
+            (OpenMode::Join, Existing::Dataset { identity, manifests }) => (identity.as_ref(), manifests),
+            _ => return Ok(Joined::default()),
+        };
+        let mut joined = Joined::default();
+        let records = identity
+            .map(|i| {
+                (
+                    self.dir.join(IDENTITY),
+                    i.config_hash.as_str(),
+                    i.fmc_version.as_str(),
+                    i.precision,
+                    i.chunk_rollouts,
+                )
+            })
+            .into_iter()
+            .chain(manifests.iter().map(|(p, m)| {
+                (
+                    p.clone(),
+                    m.config_hash.as_str(),
+                    m.fmc_version.as_str(),
+                    m.precision,
+                    m.chunk_rollouts,
+                )
+            }));
+        for (path, hash, version, precision, chunk) in records {
+            self.check_record(&path, hash, version, precision)?;
+            if let Some((q, first)) = &joined.precision
+                && *q != precision
+            {
+                return Err(Error::Output {
+                    path: self.dir.clone(),
+                    message: format!(
+                        "holds rows of two precisions ({} says {q}, {} says {precision}); it cannot be continued",
+                        first.display(),
+                        path.display()
+                    ),
+                });
+            }
+            if joined.precision.is_none() {
+                joined.precision = Some((precision, path.clone()));
+                joined.chunk_rollouts = Some(chunk);
+            }
+        }
+        joined.own = manifests
+            .iter()
+            .find(|(p, _)| p.file_name().and_then(|n| n.to_str()) == Some(self.manifest_name().as_str()))
+            .map(|(_, m)| m.clone());
+        self.check_shard_count()?;
+        Ok(joined)
+    }
+
+    /// One record of a dataset (its identity or a manifest) against this run.
+    fn check_record(&self, path: &Path, hash: &str, version: &str, precision: Precision) -> Result<()> {
         let out_err = |message: String| Error::Output {
             path: self.dir.clone(),
             message,
         };
-        let mut joined = Joined::default();
-        for (path, m) in manifests {
-            if m.config_hash != self.study.hash {
-                return Err(out_err(format!(
-                    "was made by a different configuration ({} has config hash {}, this run file gives {}); \
-                     use a new --out, or --force without --resume to start over",
-                    path.display(),
-                    m.config_hash,
-                    self.study.hash
-                )));
-            }
-            if m.fmc_version != env!("CARGO_PKG_VERSION") {
-                return Err(out_err(format!(
-                    "was made by fmc {} ({}) and this is fmc {}: the model may differ between versions, so their rows \
-                     do not belong in one dataset; use a new --out, or the version that made it",
-                    m.fmc_version,
-                    path.display(),
-                    env!("CARGO_PKG_VERSION")
-                )));
-            }
-            if let Some(p) = self.precision
-                && p != m.precision
-            {
-                return Err(Error::Flag {
-                    flag: "--precision",
-                    message: format!(
-                        "{p}: the dataset in {} is {} ({}), and one dataset holds one precision; \
-                         continue it with --precision {} (or without --precision), or write a new --out",
-                        self.dir.display(),
-                        m.precision,
-                        path.display(),
-                        m.precision
-                    ),
-                });
-            }
-            if let Some((q, first)) = &joined.precision
-                && *q != m.precision
-            {
-                return Err(out_err(format!(
-                    "holds manifests of two precisions ({} is {q}, {} is {}); it cannot be continued",
-                    first.display(),
-                    path.display(),
-                    m.precision
-                )));
-            }
-            joined.precision = Some((m.precision, path.clone()));
-            joined.chunk_rollouts = Some(m.chunk_rollouts);
-            if path.file_name().and_then(|n| n.to_str()) == Some(self.manifest_name().as_str()) {
-                joined.own = Some(m.clone());
-            }
+        if hash != self.study.hash {
+            return Err(out_err(format!(
+                "was made by a different configuration ({} has config hash {hash}, this run file gives {}); \
+                 use a new --out, or --force without --resume to start over",
+                path.display(),
+                self.study.hash
+            )));
         }
-        Ok(joined)
+        if version != env!("CARGO_PKG_VERSION") {
+            return Err(out_err(format!(
+                "was made by fmc {version} ({}) and this is fmc {}: the model may differ between versions, so their rows \
+                 do not belong in one dataset; use a new --out, or the version that made it",
+                path.display(),
+                env!("CARGO_PKG_VERSION")
+            )));
+        }
+        if let Some(p) = self.precision
+            && p != precision
+        {
+            return Err(Error::Flag {
+                flag: "--precision",
+                message: format!(
+                    "{p}: the dataset in {} is {precision} ({}), and one dataset holds one precision; \
+                     continue it with --precision {precision} (or without --precision), or write a new --out",
+                    self.dir.display(),
+                    path.display()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// A shard joins only a folder whose other shards split the work the same way (a shard of
+    /// another count would run units that overlap theirs).
+    fn check_shard_count(&self) -> Result<()> {
+        let Some(s) = self.shard else { return Ok(()) };
+        match dataset::shard_counts(&self.dir)
+            .into_iter()
+            .find(|&c| c != s.count)
+        {
+            Some(c) => Err(Error::Flag {
+                flag: "--shard",
+                message: format!(
+                    "{}/{}: {} holds shards of {c}; every shard of a dataset must split it the same way{}",
+                    s.index,
+                    s.count,
+                    self.dir.display(),
+                    if std::env::var_os("SLURM_ARRAY_TASK_ID").is_some() {
+                        format!(
+                            " (a resubmitted Slurm task? set FMC_SHARD_COUNT={c}: the task id is then the shard)"
+                        )
+                    } else {
+                        String::new()
+                    }
+                ),
+            }),
+            None => Ok(()),
+        }
     }
 }
 
 /// What an existing dataset fixes for a run that joins it.
 #[derive(Debug, Default)]
 pub struct Joined {
-    /// Its precision, and the manifest that says so.
+    /// Its precision, and the file that says so.
     pub precision: Option<(Precision, PathBuf)>,
     /// Its rollouts per part file (file names depend on it).
     pub chunk_rollouts: Option<u32>,
     /// This invocation's own manifest from an earlier run (its history is kept and added to).
     pub own: Option<Manifest>,
+}
+
+impl Joined {
+    /// The dataset's precision, if it has one.
+    pub fn precision(&self) -> Option<Precision> {
+        self.precision.as_ref().map(|p| p.0)
+    }
 }
 
 fn check_flags(o: &RunOptions) -> Result<()> {
@@ -285,27 +341,68 @@ pub fn parse_shard(text: &str, flag: &'static str) -> Result<Shard> {
     Ok(Shard { index: k, count: n })
 }
 
-/// The shard from the environment when `--shard` is not given: Slurm job arrays
-/// (`SLURM_ARRAY_TASK_ID` − `SLURM_ARRAY_TASK_MIN` of `SLURM_ARRAY_TASK_COUNT`) or a
-/// Kubernetes Indexed Job (`JOB_COMPLETION_INDEX` of `FMC_SHARD_COUNT`).
+/// The shard from the environment when `--shard` is not given (docs/scale-out.md):
+/// - a Slurm job array: with `FMC_SHARD_COUNT` = N, the task id is the shard index (arrays
+///   `--array=0-(N-1)`, and any resubmission of some of their tasks, `--array=7`); without it,
+///   only an array submitted whole as `--array=0-(N-1)` (`SLURM_ARRAY_TASK_MIN` = 0, step 1,
+///   `SLURM_ARRAY_TASK_COUNT` = `SLURM_ARRAY_TASK_MAX` + 1) tells its size, and anything else (a
+///   resubmission, a list, a step) is an error asking for `FMC_SHARD_COUNT`;
+/// - a Kubernetes Indexed Job: `JOB_COMPLETION_INDEX` of `FMC_SHARD_COUNT`.
 pub fn shard_from_env(get: impl Fn(&str) -> Option<String>) -> Result<Option<Shard>> {
     let num = |name: &'static str| -> Result<Option<u32>> {
         get(name)
             .map(|v| {
                 v.trim().parse::<u32>().map_err(|_| Error::Flag {
                     flag: name,
-                    message: format!("{v:?} is not a whole number"),
+                    message: format!("{v:?} is not a whole number from 0 to {}", u32::MAX),
                 })
             })
             .transpose()
     };
-    if let (Some(id), Some(count)) = (num("SLURM_ARRAY_TASK_ID")?, num("SLURM_ARRAY_TASK_COUNT")?) {
-        let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
-        let k = id.checked_sub(min).unwrap_or(u32::MAX);
-        return parse_shard(&format!("{k}/{count}"), "SLURM_ARRAY_TASK_ID").map(Some);
+    let count = num("FMC_SHARD_COUNT")?;
+    if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
+        if let Some(n) = count {
+            return parse_shard(&format!("{id}/{n}"), "SLURM_ARRAY_TASK_ID")
+                .map(Some)
+                .map_err(|_| Error::Flag {
+                    flag: "SLURM_ARRAY_TASK_ID",
+                    message: format!(
+                        "{id} is not a shard of FMC_SHARD_COUNT={n}: with FMC_SHARD_COUNT the array task ids are the shard indices 0..{}; submit --array=0-{}",
+                        n.saturating_sub(1),
+                        n.saturating_sub(1)
+                    ),
+                });
+        }
+        let (min, max, tasks, step) = (
+            num("SLURM_ARRAY_TASK_MIN")?,
+            num("SLURM_ARRAY_TASK_MAX")?,
+            num("SLURM_ARRAY_TASK_COUNT")?,
+            num("SLURM_ARRAY_TASK_STEP")?.unwrap_or(1),
+        );
+        return match (min, max, tasks) {
+            (Some(0), Some(max), Some(tasks)) if step == 1 && u64::from(tasks) == u64::from(max) + 1 => {
+                parse_shard(&format!("{id}/{tasks}"), "SLURM_ARRAY_TASK_ID").map(Some)
+            }
+            _ => Err(Error::Flag {
+                flag: "SLURM_ARRAY_TASK_ID",
+                message: format!(
+                    "task {id} of a Slurm array {}-{}{} with {} tasks: fmc cannot tell from this how many shards the work \
+                     has (a resubmission of some tasks, a list or a step). Set FMC_SHARD_COUNT to the size of the array \
+                     as first submitted (--array=0-(N-1)); each task id is then its shard",
+                    min.map_or("?".into(), |v| v.to_string()),
+                    max.map_or("?".into(), |v| v.to_string()),
+                    if step == 1 {
+                        String::new()
+                    } else {
+                        format!(":{step}")
+                    },
+                    tasks.map_or("?".into(), |v| v.to_string()),
+                ),
+            }),
+        };
     }
     if let Some(id) = num("JOB_COMPLETION_INDEX")? {
-        let Some(count) = num("FMC_SHARD_COUNT")? else {
+        let Some(count) = count else {
             return Err(Error::Flag {
                 flag: "JOB_COMPLETION_INDEX",
                 message: "is set but FMC_SHARD_COUNT is not: set it to the Job's completions".into(),
@@ -359,14 +456,54 @@ mod tests {
         let env = |pairs: &'static [(&'static str, &'static str)]| {
             move |k: &str| pairs.iter().find(|(a, _)| *a == k).map(|(_, v)| v.to_string())
         };
+        // An array submitted whole, as `sbatch --array=0-2` sets it.
+        let whole: &[(&str, &str)] = &[
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "2"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_STEP", "1"),
+        ];
         assert_eq!(
-            shard_from_env(env(&[
-                ("SLURM_ARRAY_TASK_ID", "5"),
-                ("SLURM_ARRAY_TASK_MIN", "4"),
-                ("SLURM_ARRAY_TASK_COUNT", "3")
-            ]))
-            .unwrap(),
+            shard_from_env(env(whole)).unwrap(),
             Some(Shard { index: 1, count: 3 })
+        );
+        // `sbatch --array=7` (a resubmission of one task of 16): its size is not in Slurm's
+        // variables; an error asks for FMC_SHARD_COUNT, with which the task id is the shard.
+        let again: &[(&str, &str)] = &[
+            ("SLURM_ARRAY_TASK_ID", "7"),
+            ("SLURM_ARRAY_TASK_MIN", "7"),
+            ("SLURM_ARRAY_TASK_MAX", "7"),
+            ("SLURM_ARRAY_TASK_COUNT", "1"),
+            ("SLURM_ARRAY_TASK_STEP", "1"),
+        ];
+        let e = shard_from_env(env(again)).unwrap_err().to_string();
+        assert!(e.contains("FMC_SHARD_COUNT") && e.contains("task 7"), "{e}");
+        let with_count: &[(&str, &str)] = &[
+            ("SLURM_ARRAY_TASK_ID", "7"),
+            ("SLURM_ARRAY_TASK_MIN", "7"),
+            ("SLURM_ARRAY_TASK_COUNT", "1"),
+            ("FMC_SHARD_COUNT", "16"),
+        ];
+        assert_eq!(
+            shard_from_env(env(with_count)).unwrap(),
+            Some(Shard { index: 7, count: 16 })
+        );
+        // A list (`--array=0,4,6`) or a step is not a size either.
+        let list: &[(&str, &str)] = &[
+            ("SLURM_ARRAY_TASK_ID", "4"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "6"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_STEP", "1"),
+        ];
+        assert!(shard_from_env(env(list)).is_err());
+        let high: &[(&str, &str)] = &[("SLURM_ARRAY_TASK_ID", "16"), ("FMC_SHARD_COUNT", "16")];
+        assert!(
+            shard_from_env(env(high))
+                .unwrap_err()
+                .to_string()
+                .contains("0..15")
         );
         assert_eq!(
             shard_from_env(env(&[("JOB_COMPLETION_INDEX", "2"), ("FMC_SHARD_COUNT", "4")])).unwrap(),

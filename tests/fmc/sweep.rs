@@ -14,6 +14,9 @@ pub(crate) fn fmc_env(args: &[&str], env: &[(&str, &str)]) -> Output {
         "SLURM_ARRAY_TASK_ID",
         "SLURM_ARRAY_TASK_COUNT",
         "SLURM_ARRAY_TASK_MIN",
+        "SLURM_ARRAY_TASK_MAX",
+        "SLURM_ARRAY_TASK_STEP",
+        "SLURM_CPUS_PER_TASK",
         "JOB_COMPLETION_INDEX",
         "FMC_SHARD_COUNT",
     ] {
@@ -100,7 +103,7 @@ fn a_sweep_run_whole_equals_the_same_sweep_run_as_three_shards() {
     ));
     let split = tmp.path().join("split");
     let s = split.to_str().unwrap();
-    // Shard 0 by flag, shard 1 as a Slurm array task (ids 1..3), shard 2 as a Kubernetes index.
+    // Shard 0 by flag, shard 1 as a Slurm array task (ids 0..2), shard 2 as a Kubernetes index.
     ok(&fmc_env(
         &[
             "run",
@@ -118,9 +121,11 @@ fn a_sweep_run_whole_equals_the_same_sweep_run_as_three_shards() {
     ok(&fmc_env(
         &["run", f, "--out", s, "--chunk-rollouts", "5", "-q"],
         &[
-            ("SLURM_ARRAY_TASK_ID", "2"),
-            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_MIN", "0"),
+            ("SLURM_ARRAY_TASK_MAX", "2"),
             ("SLURM_ARRAY_TASK_COUNT", "3"),
+            ("SLURM_ARRAY_TASK_STEP", "1"),
         ],
     ));
     ok(&fmc_env(
