@@ -7,6 +7,7 @@ mod cli;
 mod gpu;
 mod model;
 mod pipeline;
+mod scaleout;
 mod sweep;
 
 use fmc::model::config::parse;
