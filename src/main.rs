@@ -324,6 +324,18 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// What a dataset holds and lacks: configuration, points, units and shards finished,
+    /// running or missing, rows per table, what ran, and a verdict.
+    #[command(
+        after_help = "Exit status: 0 complete, 1 incomplete (units missing or still running), 2 inconsistent\n(files of two configurations, precisions or chunkings) or not a readable dataset.\n\nExample:\n  fmc status results/sweep"
+    )]
+    Status {
+        /// The dataset folder.
+        dir: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: FormatArg,
+    },
     /// Validate a run file and explain its plan and communication topology.
     #[command(after_help = "Example:\n  fmc check sweeps/paper.toml")]
     Check {
@@ -379,6 +391,22 @@ fn main() -> ExitCode {
             };
             fmc::run::run(&opts).map(|r| r.render())
         })(),
+        Command::Status { dir, format } => {
+            if format == FormatArg::Csv {
+                Err(fmc::Error::Flag {
+                    flag: "--format",
+                    message: "csv is for fmc stats; fmc status writes table or json".into(),
+                })
+            } else {
+                match fmc::analysis::status::status(&dir, format == FormatArg::Json) {
+                    Ok((text, code)) => {
+                        print(&text);
+                        return ExitCode::from(code);
+                    }
+                    Err(e) => Err(e),
+                }
+            }
+        }
         Command::Check { file } => fmc::analysis::check::check(&file),
         Command::Report { dir, out } => {
             fmc::analysis::report::report(&dir, out.as_deref()).map(|p| format!("wrote {}\n", p.display()))

@@ -1,5 +1,5 @@
 //! What the results mean: `fmc stats` ([`stats`]), figures ([`plot`]) and the HTML report
-//! ([`report`]) read datasets back; `fmc check` ([`check`]) explains a run file before it runs;
+//! ([`report`]) read datasets back, `fmc status` ([`status`]) says what one holds and lacks; `fmc check` ([`check`]) explains a run file before it runs;
 //! [`claims`], [`verify`] and [`bench`] run the executors to measure the paper's claims, compare
 //! backends and time them.
 
@@ -9,4 +9,5 @@ pub mod claims;
 pub mod plot;
 pub mod report;
 pub mod stats;
+pub mod status;
 pub mod verify;

@@ -18,8 +18,8 @@ fn esc(s: &str) -> String {
 
 /// Writes the report of `dir` to `out` (default `DIR/report.html`) and returns its path.
 pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
-    let stats = Stats::compute(dir, &[])?;
     let reader = DatasetReader::open(dir)?;
+    let stats = Stats::of(&reader, &[])?;
     let manifest = reader.manifest();
     let name = manifest.map_or("dataset", |m| m.name.as_str());
     let mut h = String::new();
@@ -108,7 +108,7 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         if kind != Kind::Effort && !has_traces {
             continue;
         }
-        let svg = plot::render_svg(kind, dir, 0, 0, &plot::Axes::default())?;
+        let svg = plot::render_svg(kind, &reader, 0, 0, &plot::Axes::default())?;
         let _ = writeln!(
             h,
             "<figure class=\"plot\" id=\"plot-{label}\">{svg}<figcaption>{label}</figcaption></figure>"

@@ -365,12 +365,17 @@ fn key_at(col: &dyn Array, i: usize, path: &Path, name: &str) -> Result<Key> {
 impl Stats {
     /// The statistics of the dataset in `dir`, grouped by the columns `by` (default `point`).
     pub fn compute(dir: &Path, by: &[String]) -> Result<Stats> {
+        Self::of(&DatasetReader::open(dir)?, by)
+    }
+
+    /// The statistics of an opened dataset.
+    pub fn of(reader: &DatasetReader, by: &[String]) -> Result<Stats> {
+        let dir = reader.dir.as_path();
         let by: Vec<String> = if by.is_empty() {
             vec!["point".into()]
         } else {
             by.to_vec()
         };
-        let reader = DatasetReader::open(dir)?;
         let files = reader.parts("rollouts")?;
         let mut groups: BTreeMap<Vec<Key>, Acc> = BTreeMap::new();
         let mut identity: Option<(String, String, PathBuf)> = None;

@@ -6,7 +6,7 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::data::manifest::Manifest;
+use crate::data::manifest::{Manifest, Shard};
 use crate::error::{Error, Result};
 use crate::model::Precision;
 
@@ -57,6 +57,27 @@ impl Unit {
     pub fn rollouts(&self) -> u32 {
         self.end - self.start
     }
+}
+
+/// The units of points with these (index, rollouts), in order: points, then chunks of `chunk`
+/// rollouts. Unit i of the list belongs to shard i mod N ([`in_shard`]).
+pub fn cut_units(points: impl IntoIterator<Item = (u32, u32)>, chunk: u32) -> Vec<Unit> {
+    let chunk = chunk.max(1);
+    let mut u = Vec::new();
+    for (point, rollouts) in points {
+        let mut start = 0;
+        while start < rollouts {
+            let end = start.saturating_add(chunk).min(rollouts);
+            u.push(Unit { point, start, end });
+            start = end;
+        }
+    }
+    u
+}
+
+/// Whether unit `index` (in the order of [`cut_units`]) belongs to shard `s`.
+pub fn in_shard(index: usize, s: Shard) -> bool {
+    index as u64 % u64::from(s.count) == u64::from(s.index)
 }
 
 /// `DIR/dataset.json`: what every run writing into a dataset agrees on, written once, atomically,

@@ -11,6 +11,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use crate::data::dataset::{self, Existing};
 use crate::data::manifest::Manifest;
 use crate::data::records::Trace;
+use crate::data::status::Verdict;
 use crate::error::{Error, Result};
 
 fn data_err(path: &Path, message: impl Into<String>) -> Error {
@@ -38,8 +39,36 @@ pub fn meta<'a>(meta: &'a Metadata, key: &str) -> Option<&'a str> {
 }
 
 impl DatasetReader {
-    /// Opens `dir`: it must be a folder; a manifest there that cannot be read is an error.
+    /// Opens `dir` for reading: an inconsistent dataset (files of two configurations,
+    /// precisions or chunkings; a damaged manifest) is refused, naming what differs; an
+    /// incomplete one is read with a warning on stderr that says what is missing.
     pub fn open(dir: &Path) -> Result<Self> {
+        let status = crate::data::status::survey(dir)?;
+        match status.verdict {
+            Verdict::Inconsistent => {
+                return Err(data_err(
+                    dir,
+                    format!(
+                        "is not one dataset: {} (fmc status {} says more)",
+                        status.problems.join("; "),
+                        dir.display()
+                    ),
+                ));
+            }
+            Verdict::Incomplete => eprintln!(
+                "warning: {} is incomplete: {} of {} rollouts written ({}); what follows covers the rollouts written",
+                dir.display(),
+                status.rollouts_done,
+                status.rollouts_total,
+                status.problems.join("; ")
+            ),
+            Verdict::Complete => {}
+        }
+        Self::open_unchecked(dir)
+    }
+
+    /// Opens `dir` without checking what it holds.
+    fn open_unchecked(dir: &Path) -> Result<Self> {
         let manifests = match dataset::inspect(dir)? {
             Existing::Dataset { manifests, .. } => manifests,
             Existing::Missing | Existing::NotAFolder => {

@@ -415,27 +415,14 @@ pub fn shard_from_env(get: impl Fn(&str) -> Option<String>) -> Result<Option<Sha
 
 /// The work units of a study in order: points, then chunks of `chunk` rollouts.
 pub fn units(study: &Study, chunk: u32) -> Vec<Unit> {
-    let mut u = Vec::new();
-    for p in &study.points {
-        let mut start = 0;
-        while start < p.plan.rollouts() {
-            let end = start.saturating_add(chunk).min(p.plan.rollouts());
-            u.push(Unit {
-                point: p.index,
-                start,
-                end,
-            });
-            start = end;
-        }
-    }
-    u
+    dataset::cut_units(study.points.iter().map(|p| (p.index, p.plan.rollouts())), chunk)
 }
 
 /// The units of `all` that shard `shard` runs (all of them without a shard).
 pub fn shard_units(all: &[Unit], shard: Option<Shard>) -> Vec<Unit> {
     all.iter()
         .enumerate()
-        .filter(|(i, _)| shard.is_none_or(|s| *i as u64 % u64::from(s.count) == u64::from(s.index)))
+        .filter(|(i, _)| shard.is_none_or(|s| dataset::in_shard(*i, s)))
         .map(|(_, u)| *u)
         .collect()
 }

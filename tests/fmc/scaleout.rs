@@ -245,3 +245,179 @@ fn a_run_killed_in_its_first_milliseconds_can_be_resumed_or_restarted_with_force
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--force") && err.contains("--resume"), "{err}");
 }
+
+fn status(dir: &Path) -> (Option<i32>, serde_json::Value, String) {
+    let o = fmc_env(&["status", dir.to_str().unwrap(), "--format", "json"], &[]);
+    let table = fmc_env(&["status", dir.to_str().unwrap()], &[]);
+    assert_eq!(o.status.code(), table.status.code());
+    let doc = serde_json::from_slice(&o.stdout).unwrap_or(serde_json::Value::Null);
+    (
+        o.status.code(),
+        doc,
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&table.stdout),
+            String::from_utf8_lossy(&table.stderr)
+        ),
+    )
+}
+
+#[test]
+fn fmc_status_says_what_a_dataset_holds_and_lacks_and_readers_agree() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "s.toml", SMALL);
+    let f = file.to_str().unwrap();
+    let out = tmp.path().join("d");
+    let o = out.to_str().unwrap();
+    let shard = |k: &str| {
+        ok(&fmc_env(
+            &[
+                "run",
+                f,
+                "--out",
+                o,
+                "--chunk-rollouts",
+                "2",
+                "--shard",
+                k,
+                "--backend",
+                "cpu",
+                "-q",
+            ],
+            &[],
+        ))
+    };
+    // Two of three shards: incomplete, exit 1, the third named as not started.
+    shard("0/3");
+    shard("2/3");
+    let (code, doc, text) = status(&out);
+    assert_eq!(code, Some(1), "{text}");
+    assert_eq!(doc["verdict"], "incomplete");
+    assert_eq!(doc["units"]["total"], 8);
+    assert_eq!(
+        doc["units"]["finished"], 5,
+        "shards 0 and 2 hold units 0, 2, 3, 5, 6"
+    );
+    assert_eq!(doc["units"]["missing"], 3);
+    assert_eq!(doc["rollouts_done"], 10);
+    assert_eq!(doc["rollouts_total"], 16);
+    assert_eq!(doc["shards"][1]["state"], "missing");
+    assert_eq!(doc["shards"][0]["state"], "complete");
+    assert_eq!(doc["rows"]["rollouts"], 10);
+    assert_eq!(doc["rows"]["uavs"], 50);
+    assert_eq!(doc["ran"][0]["backend"], "cpu");
+    assert_eq!(doc["precision"], "f64");
+    assert!(
+        text.contains("shard 1/3: has not started") && text.contains("verdict: incomplete"),
+        "{text}"
+    );
+    // stats, plot and report read it, each warning that it is incomplete.
+    let png = tmp.path().join("e.png");
+    for args in [
+        vec!["stats", o, "--format", "json"],
+        vec!["plot", o, "--kind", "effort", "--out", png.to_str().unwrap()],
+        vec!["report", o],
+    ] {
+        let r = fmc_env(&args, &[]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(r.status.success(), "{args:?}: {err}");
+        assert!(
+            err.contains("is incomplete: 10 of 16 rollouts written") && err.contains("shard 1/3"),
+            "{args:?}: {err}"
+        );
+    }
+    // The last shard makes it complete: exit 0, no warnings.
+    shard("1/3");
+    let (code, doc, text) = status(&out);
+    assert_eq!(code, Some(0), "{text}");
+    assert_eq!(doc["verdict"], "complete");
+    assert_eq!(doc["units"]["finished"], 8);
+    let r = fmc_env(&["stats", o, "--format", "json"], &[]);
+    assert!(r.status.success() && !String::from_utf8_lossy(&r.stderr).contains("warning"));
+    // A shard running now: its units are in flight.
+    let slow = write(
+        tmp.path(),
+        "slow.toml",
+        "name = \"k\"\n[run]\nduration_s = 300.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n",
+    );
+    let running = tmp.path().join("running");
+    let child = spawn(
+        &[
+            "run",
+            slow.to_str().unwrap(),
+            "--out",
+            running.to_str().unwrap(),
+            "--chunk-rollouts",
+            "1",
+            "--threads",
+            "1",
+            "--backend",
+            "cpu",
+            "--shard",
+            "0/2",
+            "-q",
+        ],
+        &[],
+    );
+    let t0 = std::time::Instant::now();
+    while !running.join("manifest-shard-0-of-2.json").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (code, doc, text) = status(&running);
+    let (run_code, run_text) = finished(child);
+    assert_eq!(run_code, Some(0), "{run_text}");
+    assert_eq!(code, Some(1), "{text}");
+    assert_eq!(doc["shards"][0]["state"], "running", "{text}");
+    assert_eq!(doc["shards"][1]["state"], "missing");
+    assert_eq!(doc["units"]["missing"], 20, "shard 1's units");
+    assert!(doc["units"]["in_flight"].as_u64().unwrap() > 0, "{text}");
+    // Files of another configuration: inconsistent, exit 2, and every reader refuses alike.
+    let other = tmp.path().join("other");
+    ok(&fmc_env(
+        &[
+            "run",
+            slow.to_str().unwrap(),
+            "--out",
+            other.to_str().unwrap(),
+            "--rollouts",
+            "1",
+            "--backend",
+            "cpu",
+            "-q",
+        ],
+        &[],
+    ));
+    std::fs::copy(
+        other.join("rollouts/part-p00000-r0000000000.parquet"),
+        out.join("rollouts/part-p00000-r0000000000.parquet"),
+    )
+    .unwrap();
+    let (code, doc, text) = status(&out);
+    assert_eq!(code, Some(2), "{text}");
+    assert_eq!(doc["verdict"], "inconsistent");
+    for args in [
+        vec!["stats", o],
+        vec!["plot", o, "--kind", "effort", "--out", png.to_str().unwrap()],
+        vec!["report", o],
+    ] {
+        let r = fmc_env(&args, &[]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("mixes files of two configurations"),
+            "{args:?}: {err}"
+        );
+    }
+    // A damaged manifest: unreadable, exit 2, named, by every reader.
+    std::fs::write(out.join("manifest-shard-1-of-3.json"), "{\"name\": ").unwrap();
+    for args in [vec!["status", o], vec!["stats", o], vec!["report", o]] {
+        let r = fmc_env(&args, &[]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("manifest-shard-1-of-3.json") && err.contains("not an fmc manifest"),
+            "{args:?}: {err}"
+        );
+    }
+}

@@ -218,7 +218,7 @@ fn series(area: &Area, tr: &Tracks, col: usize, title: &str, y: &str) -> Result<
     uav_lines(&mut c, tr, T, col)
 }
 
-fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
+fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> Result<()> {
     let flag = |f: &'static str, m: &str| Error::Flag {
         flag: f,
         message: m.to_string(),
@@ -237,7 +237,7 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
                 .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
         );
     }
-    let groups = Stats::compute(dir, &by)?.groups;
+    let groups = Stats::of(reader, &by)?.groups;
     let val = |g: &GroupStats| {
         g.metric(&axes.metric).ok_or_else(|| {
             flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))
@@ -371,13 +371,20 @@ fn sweep_chart(kind: Kind, dir: &Path, axes: &Axes, root: &Area) -> Result<()> {
     Ok(())
 }
 
-fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Area) -> Result<()> {
+fn draw(
+    kind: Kind,
+    reader: &DatasetReader,
+    point: u32,
+    rollout: u32,
+    axes: &Axes,
+    root: &Area,
+) -> Result<()> {
     root.fill(&WHITE).map_err(plot_err)?;
-    let reader = DatasetReader::open(dir)?;
+    let dir = reader.dir.as_path();
     match kind {
-        Kind::Heatmap | Kind::Line => sweep_chart(kind, dir, axes, root),
+        Kind::Heatmap | Kind::Line => sweep_chart(kind, reader, axes, root),
         Kind::Trajectories => {
-            let tr = Tracks::read(&reader, point, rollout)?;
+            let tr = Tracks::read(reader, point, rollout)?;
             let (top, alt) = root.split_horizontally(SIZE.0 / 2);
             let xs = range(tr.values(X));
             let ys = range(tr.values(Y));
@@ -400,7 +407,7 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
             series(&alt, &tr, Z, "altitude", "z, m")
         }
         Kind::FormationError => {
-            let tr = Tracks::read(&reader, point, rollout)?;
+            let tr = Tracks::read(reader, point, rollout)?;
             series(
                 root,
                 &tr,
@@ -410,14 +417,14 @@ fn draw(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes, root: &Ar
             )
         }
         Kind::Speed => {
-            let tr = Tracks::read(&reader, point, rollout)?;
+            let tr = Tracks::read(reader, point, rollout)?;
             let panels = root.split_evenly((3, 1));
             series(&panels[0], &tr, SPEED, "speed", "m/s")?;
             series(&panels[1], &tr, PITCH, "pitch", "deg")?;
             series(&panels[2], &tr, HEADING, "heading", "deg")
         }
         Kind::Separations => {
-            let tr = Tracks::read(&reader, point, rollout)?;
+            let tr = Tracks::read(reader, point, rollout)?;
             let cfg =
                 crate::model::config::parse(&tr.config, "fmc.config").map_err(|e| err(dir, e.to_string()))?;
             let edges = cfg.formation.edges.clone().unwrap_or_default();
@@ -543,10 +550,7 @@ pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, axes: &Axes, out: 
             message: format!("{}: name a .svg or .png file", out.display()),
         });
     }
-    if !dir.is_dir() {
-        return Err(err(dir, "no such folder; give the folder `fmc run --out` wrote"));
-    }
-    let svg = render_svg(kind, dir, point, rollout, axes)?;
+    let svg = render_svg(kind, &DatasetReader::open(dir)?, point, rollout, axes)?;
     let bytes = if ext.as_deref() == Some("png") {
         svg_to_png(&svg)?
     } else {
@@ -561,12 +565,18 @@ pub fn plot(dir: &Path, kind: Kind, point: u32, rollout: u32, axes: &Axes, out: 
     })
 }
 
-/// The chart as SVG text.
-pub fn render_svg(kind: Kind, dir: &Path, point: u32, rollout: u32, axes: &Axes) -> Result<String> {
+/// The chart of an opened dataset as SVG text.
+pub fn render_svg(
+    kind: Kind,
+    reader: &DatasetReader,
+    point: u32,
+    rollout: u32,
+    axes: &Axes,
+) -> Result<String> {
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, SIZE).into_drawing_area();
-        draw(kind, dir, point, rollout, axes, &root)?;
+        draw(kind, reader, point, rollout, axes, &root)?;
         root.present().map_err(plot_err)?;
     }
     Ok(svg)
