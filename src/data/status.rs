@@ -177,6 +177,7 @@ pub fn survey(dir: &Path) -> Result<DatasetStatus> {
     let units = cut_units(reference.points.iter().map(|p| (p.point, p.rollouts)), chunk);
     let (finished, ran) = finished_units(dir, &units, &s, &mut inconsistent)?;
     s.ran = ran;
+    check_twins(dir, &s, &mut inconsistent)?;
     s.shards = shards(dir, &manifests, &units, &finished, &mut inconsistent);
     s.units.total = units.len() as u64;
     s.units.finished = finished.len() as u64;
@@ -403,6 +404,41 @@ fn finished_units(
         })
         .collect();
     Ok((finished, ran))
+}
+
+/// The `uavs/` and `traces/` part files are this configuration's too (a folder that mixed
+/// traces of two runs would draw both).
+fn check_twins(dir: &Path, s: &DatasetStatus, inconsistent: &mut Vec<String>) -> Result<()> {
+    for table in ["uavs", "traces"] {
+        let mut names: Vec<String> = std::fs::read_dir(dir.join(table))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".parquet"))
+            .collect();
+        names.sort();
+        for name in names {
+            let path = dir.join(table).join(&name);
+            let meta = read_metadata(&path).ok_or_else(|| {
+                unreadable(
+                    &path,
+                    "is not a readable Parquet file; remove it, then --resume rewrites that chunk",
+                )
+            })?;
+            let hash = meta
+                .iter()
+                .find(|(k, _)| k == "fmc.config_hash")
+                .map(|(_, v)| v.clone());
+            if hash != s.config_hash {
+                inconsistent.push(format!(
+                    "mixes files of two configurations: {table}/{name} is not of this dataset's configuration"
+                ));
+                break;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Every shard's state: from the manifests (one layout: unsharded, or shards of one count) and

@@ -14,6 +14,8 @@ use crate::error::{Error, Result};
 pub const MAX_STEPS: u64 = 100_000_000;
 /// Most UAVs a formation may have.
 pub const MAX_UAVS: usize = 4096;
+/// Longest run name, bytes (it names the default output folder).
+pub const MAX_NAME_BYTES: usize = 100;
 
 /// A whole run file, every section present after parsing (defaults are the paper's values).
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -689,11 +691,21 @@ pub fn load(path: &Path) -> Result<RunConfig> {
 
 /// Parses, resolves and validates run-file text; `file` names it in messages.
 pub fn parse(text: &str, file: &str) -> std::result::Result<RunConfig, ConfigError> {
-    let doc = toml::de::DeTable::parse(text).map_err(|e| ConfigError {
-        file: file.to_string(),
-        location: e.span().map(|s| line_col(text, s.start)),
-        key: None,
-        message: format!("TOML syntax: {}", e.message().trim()),
+    let doc = toml::de::DeTable::parse(text).map_err(|e| {
+        let mut message = format!("TOML syntax: {}", e.message().trim());
+        // Name the key a duplicate-key error points at (TOML says only "duplicate key").
+        if message.ends_with("duplicate key")
+            && let Some(span) = e.span()
+            && let Some(key) = text.get(span.clone()).map(str::trim).filter(|k| !k.is_empty())
+        {
+            message = format!("TOML syntax: duplicate key `{key}`: it is given twice in its table; keep one");
+        }
+        ConfigError {
+            file: file.to_string(),
+            location: e.span().map(|s| line_col(text, s.start)),
+            key: None,
+            message,
+        }
     })?;
     let cfg: RunConfig = toml::from_str(text).map_err(|e| {
         let start = e.span().map(|s| s.start);
@@ -793,6 +805,18 @@ pub fn paper_obstacles() -> Vec<ObstacleSpec> {
 // ---------------------------------------------------------------------------------------------
 // Resolution and validation
 
+/// A number for a message: plain when it reads well, else in exponent form (1e-300, 8e302).
+fn short(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e9).contains(&x.abs()) {
+        let s = format!("{x:.3e}");
+        let (mantissa, exponent) = s.split_once('e').expect("exponent form");
+        let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+        format!("{mantissa}e{exponent}")
+    } else {
+        format!("{x}")
+    }
+}
+
 fn finite(key: &str, v: f64) -> std::result::Result<(), Invalid> {
     if v.is_finite() {
         Ok(())
@@ -831,10 +855,13 @@ impl RunConfig {
                     "cannot be given together with formation.preset or formation.offsets_m; keep one",
                 ));
             }
-            if s.count == 0 || s.count > 100_000 {
+            if s.count == 0 || s.count > MAX_UAVS {
                 return Err(invalid(
                     "formation.shape.count",
-                    format!("must be in 1 ..= 100000, got {}", s.count),
+                    format!(
+                        "must be in 1 ..= {MAX_UAVS} (the most UAVs a formation may have), got {}",
+                        s.count
+                    ),
                 ));
             }
             if !(s.spacing_m.is_finite() && s.spacing_m > 0.0) {
@@ -919,6 +946,7 @@ impl RunConfig {
 
     /// Checks every value; the first problem found is returned with its key.
     pub fn validate(&self) -> std::result::Result<(), Invalid> {
+        self.validate_name()?;
         self.validate_run()?;
         self.validate_formation()?;
         self.validate_iapf()?;
@@ -928,12 +956,64 @@ impl RunConfig {
         self.validate_output()
     }
 
+    /// The name: one folder name (the default output folder is `results/<name>-<time>/`).
+    fn validate_name(&self) -> std::result::Result<(), Invalid> {
+        let n = &self.name;
+        let why = if n.is_empty() {
+            "is empty"
+        } else if n.len() > MAX_NAME_BYTES {
+            "is too long"
+        } else if n.contains(['/', '\\']) {
+            "contains a path separator"
+        } else if n.contains("..") {
+            "contains \"..\""
+        } else if n.chars().any(char::is_control) {
+            "contains a control character (a newline, a tab, NUL…)"
+        } else if n.trim() != n {
+            "starts or ends with white space"
+        } else {
+            return Ok(());
+        };
+        Err(invalid(
+            "name",
+            format!(
+                "{n:?} {why}: the name becomes one folder name (results/<name>-<time>/), so it is 1 to {MAX_NAME_BYTES} bytes \
+                 without / or \\, \"..\", control characters or white space at its ends"
+            ),
+        ))
+    }
+
     /// The horizon: positive times, a whole number of steps within [`MAX_STEPS`], rollouts.
     fn validate_run(&self) -> std::result::Result<(), Invalid> {
         let r = &self.run;
         positive("run.duration_s", r.duration_s)?;
         positive("run.dt_s", r.dt_s)?;
         let steps = r.duration_s / r.dt_s;
+        if steps.round() > MAX_STEPS as f64 {
+            // Blame the step when the same horizon at the default step would be within the limit.
+            let default_dt = RunSection::default().dt_s;
+            let (key, fix) = if r.duration_s / default_dt <= MAX_STEPS as f64 {
+                (
+                    "run.dt_s",
+                    format!("make dt_s at least {} s", short(r.duration_s / MAX_STEPS as f64)),
+                )
+            } else {
+                (
+                    "run.duration_s",
+                    format!("make duration_s at most {} s", short(r.dt_s * MAX_STEPS as f64)),
+                )
+            };
+            return Err(invalid(
+                key,
+                format!(
+                    "duration_s / dt_s = {} s / {} s = {} steps, more than the limit of {}: {fix}",
+                    short(r.duration_s),
+                    short(r.dt_s),
+                    short(steps),
+                    short(MAX_STEPS as f64)
+                ),
+            ));
+        }
         if (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
             return Err(invalid(
                 "run.duration_s",
@@ -941,12 +1021,6 @@ impl RunConfig {
                     "{} s is not a whole number of steps of {} s; make duration_s a multiple of dt_s",
                     r.duration_s, r.dt_s
                 ),
-            ));
-        }
-        if steps.round() > MAX_STEPS as f64 {
-            return Err(invalid(
-                "run.duration_s",
-                format!("{steps:.0} steps is more than the limit of {MAX_STEPS}"),
             ));
         }
         if r.rollouts == 0 {
@@ -994,14 +1068,19 @@ impl RunConfig {
                 ),
             ));
         }
-        for (i, p) in positions.iter().enumerate() {
-            for v in p {
-                finite(&format!("formation.positions_m[{i}]"), *v)?;
-            }
-        }
+        // Offsets and the reference first: "from-offsets" positions are made of them, and a
+        // non-finite value should be reported where it was written.
         for (i, o) in offsets.iter().enumerate() {
             for v in o {
                 finite(&format!("formation.offsets_m[{i}]"), *v)?;
+            }
+        }
+        for v in f.reference_m {
+            finite("formation.reference_m", v)?;
+        }
+        for (i, p) in positions.iter().enumerate() {
+            for v in p {
+                finite(&format!("formation.positions_m[{i}]"), *v)?;
             }
         }
         for i in 0..n {
@@ -1067,9 +1146,6 @@ impl RunConfig {
                 "formation.initial_pitch_deg",
                 "must be strictly between -90 and 90 degrees",
             ));
-        }
-        for v in f.reference_m {
-            finite("formation.reference_m", v)?;
         }
         Ok(())
     }

@@ -16,6 +16,10 @@ use crate::model::config::{self, ConfigError, RunConfig};
 use crate::model::plan::Plan;
 use crate::model::rng::{Stream, stream_key, sweep_word, threefry2x32_20, uniform};
 
+/// The most points a sweep may expand to (each is a full configuration, a part of the manifest
+/// and of every summary).
+pub const MAX_POINTS: u64 = 100_000;
+
 /// Keys of `[sweep]` that are not dotted paths.
 pub const RESERVED: [&str; 2] = ["sample", "samples"];
 
@@ -241,9 +245,30 @@ impl SweepSpec {
                     Some("lhs") => sampling = Some(Sampling::Lhs),
                     _ => return Err(src.err(key, "must be \"random\" or \"lhs\"".into())),
                 },
-                "samples" => match v.as_integer() {
-                    Some(n) if n >= 1 && n <= i64::from(u32::MAX) => samples = Some(n as u32),
-                    _ => return Err(src.err(key, "must be a whole number ≥ 1".into())),
+                "samples" => match v {
+                    toml::Value::Integer(n) if (1..=MAX_POINTS as i64).contains(n) => {
+                        samples = Some(*n as u32)
+                    }
+                    toml::Value::Integer(n) if *n >= 1 => {
+                        return Err(src.err(
+                            key,
+                            format!("{n} samples is more than the limit of {MAX_POINTS} sweep points"),
+                        ));
+                    }
+                    toml::Value::Float(x) if x.fract() == 0.0 && *x >= 1.0 => {
+                        return Err(src.err(
+                            key,
+                            format!(
+                                "{x:e} is written as a float; write a whole number without a decimal point or exponent (at most {MAX_POINTS})"
+                            ),
+                        ));
+                    }
+                    _ => {
+                        return Err(src.err(
+                            key,
+                            format!("must be a whole number ≥ 1 and at most {MAX_POINTS}, got {v}"),
+                        ));
+                    }
                 },
                 _ => axes.push((key.clone(), axis(key, v, paths, src)?)),
             }
@@ -274,11 +299,50 @@ impl SweepSpec {
         if axes.is_empty() {
             return Err(src.err("sweep", "[sweep] names no key to sweep".into()));
         }
-        Ok(Self {
+        let spec = Self {
             axes,
             sampling,
             samples,
-        })
+        };
+        spec.check_size(src)?;
+        Ok(spec)
+    }
+
+    /// The point count within [`MAX_POINTS`], checked before anything is sampled or expanded.
+    fn check_size(&self, src: &Source) -> std::result::Result<(), ConfigError> {
+        let total = self.points();
+        if total > MAX_POINTS {
+            return Err(src.err(
+                &self.axes[0].0,
+                format!(
+                    "{total} sweep points ({}) is more than the limit of {MAX_POINTS}; sweep fewer values, or split the study into several run files",
+                    self.axes
+                        .iter()
+                        .map(|(k, a)| format!(
+                            "{k}: {}",
+                            match a {
+                                Axis::List(l) => format!("{} values", l.len()),
+                                Axis::Range { .. } => format!("{} samples", self.samples),
+                            }
+                        ))
+                        .collect::<Vec<_>>()
+                        .join(" × ")
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// How many points the sweep expands to (samples × the product of the list lengths),
+    /// counted before anything is expanded.
+    fn points(&self) -> u64 {
+        self.axes
+            .iter()
+            .filter_map(|(_, a)| match a {
+                Axis::List(l) => Some(l.len() as u64),
+                Axis::Range { .. } => None,
+            })
+            .fold(u64::from(self.samples), u64::saturating_mul)
     }
 
     /// The ranges' values, `[sample][range dimension]`, from Threefry stream `Sweep`.
@@ -341,11 +405,7 @@ impl SweepSpec {
             })
             .collect();
         let grid: usize = lists.iter().map(|(_, l)| l.len()).product();
-        let total = u64::from(self.samples) * grid as u64;
-        if total > u64::from(u32::MAX) {
-            return Err(src.err(&self.axes[0].0, format!("{total} points: more than 2^32")));
-        }
-        let mut points = Vec::with_capacity(total as usize);
+        let mut points = Vec::with_capacity(self.points() as usize);
         for sample in sampled {
             for g in 0..grid {
                 let mut values: Vec<Option<toml::Value>> = vec![None; self.axes.len()];
@@ -416,7 +476,12 @@ fn axis(key: &str, v: &toml::Value, paths: &Paths, src: &Source) -> std::result:
                 ));
             }
             let (min, max) = (num("min")?, num("max")?);
-            if !(min.is_finite() && max.is_finite()) || min > max {
+            for (name, x) in [("min", min), ("max", max)] {
+                if !x.is_finite() {
+                    return Err(src.err(key, format!("range {name} must be a finite number, got {x}")));
+                }
+            }
+            if min > max {
                 return Err(src.err(key, format!("range min {min} > max {max}: swap them")));
             }
             let current = paths.value(key);

@@ -325,14 +325,20 @@ pub fn parse_shard(text: &str, flag: &'static str) -> Result<Shard> {
             "{text:?}: write K/N, for example 0/4 (shards are numbered from 0)"
         ))
     })?;
-    let k: u32 = k
-        .trim()
-        .parse()
-        .map_err(|_| bad(format!("{text:?}: K is not a whole number")))?;
-    let n: u32 = n
-        .trim()
-        .parse()
-        .map_err(|_| bad(format!("{text:?}: N is not a whole number")))?;
+    let whole = |part: &str, what: &str| -> Result<u32> {
+        let part = part.trim();
+        part.parse::<u32>().map_err(|_| {
+            bad(if !part.is_empty() && part.bytes().all(|b| b.is_ascii_digit()) {
+                format!(
+                    "{text:?}: {what} = {part} is more than the largest shard number, {}",
+                    u32::MAX
+                )
+            } else {
+                format!("{text:?}: {what} is not a whole number")
+            })
+        })
+    };
+    let (k, n) = (whole(k, "K")?, whole(n, "N")?);
     if n == 0 || k >= n {
         return Err(bad(format!(
             "{text:?}: need 0 ≤ K < N (shards are numbered 0 … N−1)"

@@ -258,6 +258,49 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
         "no directed spanning tree",
     );
     rejects(&format!("{paper}[formation]\n"), "bad.toml");
+    // Names are one folder name: no path, "..", control characters, not empty, not too long.
+    for name in [
+        "../../x",
+        "/tmp/abs",
+        "a/b",
+        "a\\\\b",
+        "",
+        "a\\nb",
+        " padded",
+        &"n".repeat(101),
+    ] {
+        rejects(
+            &format!("name = \"{name}\"\n[formation]\npreset = \"paper\"\n"),
+            "the name becomes one folder name",
+        );
+    }
+    // Messages that name what is wrong where it is written.
+    rejects(
+        &format!("{paper}[run]\ndt_s = 1e-300\n"),
+        "bad.toml:5:1: run.dt_s: duration_s / dt_s = 800 s / 1e-300 s = 8e302 steps",
+    );
+    rejects(
+        &format!("{paper}[run]\nduration_s = 1e7\n"),
+        "run.duration_s: duration_s / dt_s = 10000000 s / 0.02 s",
+    );
+    rejects(
+        &format!(
+            "{HEAD}[formation]\nshape = {{ kind = \"line\", count = 100000 }}\ntopology = {{ kind = \"ring\" }}\n"
+        ),
+        "bad.toml:3:26: formation.shape.count: must be in 1 ..= 4096",
+    );
+    rejects(
+        &explicit(
+            "[[0.0, 0.0, 0.0], [nan, 1.0, 0.0]]",
+            "\"from-offsets\"",
+            "[{ from = 1, to = 2, weight = 1.0 }]",
+        ),
+        "formation.offsets_m[1]: must be a finite number",
+    );
+    rejects(
+        &format!("{paper}[run]\nduration_s = 1.0\nduration_s = 2.0\n"),
+        "bad.toml:6:1: TOML syntax: duplicate key `duration_s`",
+    );
     rejects(
         &format!("{HEAD}[formation]\npreset = \"paper\"\nedges = []\n"),
         "cannot be given together with formation.preset",
@@ -341,6 +384,23 @@ fn bad_files_and_folders_are_refused() {
     // A bad flag value is clap's exit 2 too.
     let o = fmc(&["run", file.to_str().unwrap(), "--rollouts", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    // Flags beyond what can run are refused, saying the bound, with nothing written.
+    let out = tmp.path().join("bounded");
+    for (args, needle) in [
+        (vec!["--threads", "100000"], "CPUs this process may use"),
+        (
+            vec!["--shard", "0/99999999999"],
+            "N = 99999999999 is more than the largest shard number",
+        ),
+    ] {
+        let mut a = vec!["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        a.extend_from_slice(&args);
+        let o = fmc(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!out.exists());
+    }
 }
 
 #[test]

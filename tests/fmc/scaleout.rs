@@ -421,3 +421,53 @@ fn fmc_status_says_what_a_dataset_holds_and_lacks_and_readers_agree() {
         );
     }
 }
+
+#[test]
+fn plot_refuses_a_folder_holding_traces_of_two_configurations() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = write(tmp.path(), "a.toml", SMALL);
+    let b = write(
+        tmp.path(),
+        "b.toml",
+        &SMALL.replace("duration_s = 2.0", "duration_s = 1.0"),
+    );
+    let (da, db) = (tmp.path().join("a"), tmp.path().join("b"));
+    for (f, d) in [(&a, &da), (&b, &db)] {
+        ok(&fmc_env(
+            &[
+                "run",
+                f.to_str().unwrap(),
+                "--out",
+                d.to_str().unwrap(),
+                "--backend",
+                "cpu",
+                "-q",
+            ],
+            &[],
+        ));
+    }
+    std::fs::copy(
+        db.join("traces/part-p00000-r0000000000.parquet"),
+        da.join("traces/part-p00001-r0000000000.parquet"),
+    )
+    .unwrap();
+    let png = tmp.path().join("t.png");
+    let o = fmc_env(
+        &[
+            "plot",
+            da.to_str().unwrap(),
+            "--kind",
+            "trajectories",
+            "--out",
+            png.to_str().unwrap(),
+        ],
+        &[],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("mixes files of two configurations: traces/"),
+        "{err}"
+    );
+    assert!(!png.exists());
+}

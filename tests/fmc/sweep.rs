@@ -423,6 +423,46 @@ fn bad_sweep_input_is_named_at_its_line_with_exit_2() {
     );
     rejects(&format!("{base}\"iapf\" = [1.0]\n"), &[], &["names a section"]);
     rejects(
+        &format!(
+            "{base}sample = \"random\"\nsamples = 1e15\n\"obstacle_field.c\" = {{ min = 1.0, max = 10.0 }}\n"
+        ),
+        &[],
+        &["bad.toml:8", "1e15 is written as a float"],
+    );
+    rejects(
+        &format!(
+            "{base}sample = \"random\"\nsamples = 1000000\n\"obstacle_field.c\" = {{ min = 1.0, max = 10.0 }}\n"
+        ),
+        &[],
+        &["more than the limit of 100000"],
+    );
+    rejects(
+        &format!("{base}sample = \"lhs\"\nsamples = 4\n\"obstacle_field.c\" = {{ min = nan, max = 10.0 }}\n"),
+        &[],
+        &["bad.toml:9", "range min must be a finite number, got NaN"],
+    );
+    // A 1000 × 1000 grid is counted, and refused, before anything is expanded.
+    let thousand: Vec<String> = (0..1000).map(|i| format!("{}.0", i + 1)).collect();
+    let grid = format!(
+        "{base}\"obstacle_field.c\" = [{}]\n\"obstacle_field.b\" = [{}]\n",
+        thousand.join(", "),
+        thousand.join(", ")
+    );
+    let t0 = std::time::Instant::now();
+    rejects(
+        &grid,
+        &[],
+        &[
+            "1000000 sweep points",
+            "obstacle_field.c: 1000 values × obstacle_field.b: 1000 values",
+            "limit of 100000",
+        ],
+    );
+    assert!(
+        t0.elapsed() < std::time::Duration::from_secs(30),
+        "the count came after an expansion"
+    );
+    rejects(
         &format!("{base}\"consensus.gamma\" = [2.0]\n"),
         &["--shard", "3/3"],
         &["--shard", "0 ≤ K < N"],
