@@ -471,3 +471,297 @@ fn plot_refuses_a_folder_holding_traces_of_two_configurations() {
     );
     assert!(!png.exists());
 }
+
+/// A one-node Slurm on 127.0.0.1 for one test: munged (as the munge user), slurmctld and
+/// slurmd started as background daemons without systemd, everything — configuration, state,
+/// spool, logs, the munge socket — under a temporary folder that `SLURM_CONF` points at. Dropped,
+/// it cancels what is left and stops the daemons by their pid files.
+struct Slurm {
+    dir: tempfile::TempDir,
+}
+
+impl Slurm {
+    fn conf(&self) -> String {
+        self.dir.path().join("slurm.conf").display().to_string()
+    }
+
+    fn path(&self, p: &str) -> std::path::PathBuf {
+        self.dir.path().join(p)
+    }
+
+    /// A Slurm command with this cluster's configuration.
+    fn cmd(&self, program: &str, args: &[&str]) -> std::process::Output {
+        Command::new(program)
+            .args(args)
+            .env("SLURM_CONF", self.conf())
+            .output()
+            .unwrap_or_else(|e| panic!("{program}: {e}"))
+    }
+
+    fn start() -> Slurm {
+        let why = "the Slurm test needs Debian's slurm-wlm and munge (scripts/install-test-deps installs them) and \
+                   root to run slurmd; run the tests without --include-ignored to leave it out";
+        for program in ["munged", "slurmctld", "slurmd", "sbatch", "runuser"] {
+            let found = Command::new("sh")
+                .args(["-c", &format!("command -v {program}")])
+                .output()
+                .is_ok_and(|o| o.status.success());
+            assert!(found, "{program} is not installed: {why}");
+        }
+        let uid = String::from_utf8(Command::new("id").arg("-u").output().unwrap().stdout).unwrap();
+        assert_eq!(uid.trim(), "0", "not root: {why}");
+        let dir = tempfile::tempdir().unwrap();
+        let t = dir.path();
+        // munged, running as munge, must be able to reach its socket folder.
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(t, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let munge = t.join("munge");
+        for d in ["munge", "state", "spool", "logs"] {
+            std::fs::create_dir(t.join(d)).unwrap();
+        }
+        let id = |flag: &str| {
+            let o = Command::new("id").args([flag, "munge"]).output().unwrap();
+            assert!(o.status.success(), "no munge user: {why}");
+            String::from_utf8(o.stdout)
+                .unwrap()
+                .trim()
+                .parse::<u32>()
+                .unwrap()
+        };
+        let (muid, mgid) = (id("-u"), id("-g"));
+        std::os::unix::fs::chown(&munge, Some(muid), Some(mgid)).unwrap();
+        let key = std::path::Path::new("/etc/munge/munge.key");
+        let key = if key.exists() {
+            key.to_path_buf()
+        } else {
+            let k = munge.join("munge.key");
+            let bytes: Vec<u8> = (0..1024u32)
+                .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+                .collect();
+            std::fs::write(&k, bytes).unwrap();
+            std::fs::set_permissions(&k, std::fs::Permissions::from_mode(0o400)).unwrap();
+            std::os::unix::fs::chown(&k, Some(muid), Some(mgid)).unwrap();
+            k
+        };
+        let socket = munge.join("munge.socket.2");
+        let s = |p: &std::path::Path| p.display().to_string();
+        let o = Command::new("runuser")
+            .args(["-u", "munge", "--", "munged"])
+            .arg(format!("--socket={}", s(&socket)))
+            .arg(format!("--pid-file={}", s(&munge.join("munged.pid"))))
+            .arg(format!("--log-file={}", s(&munge.join("munged.log"))))
+            .arg(format!("--seed-file={}", s(&munge.join("munged.seed"))))
+            .arg(format!("--key-file={}", s(&key)))
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "munged did not start: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let port = || {
+            std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port()
+        };
+        let (ctld_port, d_port) = (port(), port());
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let conf = format!(
+            "ClusterName=fmctest\nSlurmctldHost=localhost(127.0.0.1)\nSlurmUser=root\nSlurmdUser=root\n\
+             AuthType=auth/munge\nAuthInfo=socket={socket}\nSlurmctldPort={ctld_port}\nSlurmdPort={d_port}\n\
+             StateSaveLocation={state}\nSlurmdSpoolDir={spool}\nSlurmctldPidFile={t}/slurmctld.pid\n\
+             SlurmdPidFile={t}/slurmd.pid\nSlurmctldLogFile={t}/logs/slurmctld.log\nSlurmdLogFile={t}/logs/slurmd.log\n\
+             ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nSelectType=select/cons_tres\n\
+             SelectTypeParameters=CR_Core\nSchedulerType=sched/builtin\nReturnToService=2\nMpiDefault=none\n\
+             JobAcctGatherType=jobacct_gather/none\nAccountingStorageType=accounting_storage/none\n\
+             JobCompType=jobcomp/none\nSwitchType=switch/none\n\
+             NodeName=fmcnode NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
+             PartitionName=test Nodes=fmcnode Default=YES MaxTime=INFINITE State=UP\n",
+            socket = s(&socket),
+            state = s(&t.join("state")),
+            spool = s(&t.join("spool")),
+            t = s(t),
+        );
+        std::fs::write(t.join("slurm.conf"), conf).unwrap();
+        let cluster = Slurm { dir };
+        for (program, args) in [("slurmctld", vec!["-i"]), ("slurmd", vec!["-N", "fmcnode"])] {
+            let o = cluster.cmd(program, &args);
+            assert!(
+                o.status.success(),
+                "{program} did not start: {}{}",
+                String::from_utf8_lossy(&o.stderr),
+                std::fs::read_to_string(cluster.path(&format!("logs/{program}.log"))).unwrap_or_default()
+            );
+        }
+        let t0 = std::time::Instant::now();
+        loop {
+            let o = cluster.cmd("sinfo", &["-h", "-o", "%t"]);
+            if String::from_utf8_lossy(&o.stdout).trim() == "idle" {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "the Slurm node did not come up: {}{}",
+                String::from_utf8_lossy(&o.stdout),
+                std::fs::read_to_string(cluster.path("logs/slurmctld.log")).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        cluster
+    }
+
+    /// Submits a batch job; its id.
+    fn sbatch(&self, args: &[&str]) -> String {
+        let mut a = vec!["--parsable"];
+        a.extend_from_slice(args);
+        let o = self.cmd("sbatch", &a);
+        assert!(
+            o.status.success(),
+            "sbatch {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8(o.stdout).unwrap().trim().to_string()
+    }
+
+    /// The job steps still queued or running, `JOBID_TASK STATE` each.
+    fn queue(&self) -> Vec<String> {
+        let o = self.cmd("squeue", &["-h", "-r", "-o", "%i %T"]);
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(str::to_string)
+            .collect()
+    }
+
+    fn wait_idle(&self, limit: Duration) {
+        let t0 = std::time::Instant::now();
+        while !self.queue().is_empty() {
+            assert!(t0.elapsed() < limit, "jobs still queued: {:?}", self.queue());
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Slurm {
+    fn drop(&mut self) {
+        let _ = self.cmd("scancel", &["--user=root"]);
+        for pid in ["slurmd.pid", "slurmctld.pid", "munge/munged.pid"] {
+            if let Ok(p) = std::fs::read_to_string(self.path(pid)) {
+                let _ = Command::new("kill").arg(p.trim()).status();
+            }
+        }
+        // Let them go before the folder does.
+        std::thread::sleep(Duration::from_millis(500));
+    }
+}
+
+#[test]
+#[ignore = "needs Slurm (slurm-wlm, munge) and root: run with --include-ignored (scripts/install-test-deps)"]
+fn a_slurm_job_array_with_a_task_cancelled_and_resubmitted_merges_to_the_unsharded_rows() {
+    let slurm = Slurm::start();
+    // 2 points × 480 rollouts of 300 s in chunks of 4: 240 units, 80 per shard, a few seconds
+    // each on one CPU, so a cancel lands part-way.
+    let text = "name = \"slurm\"\n[run]\nduration_s = 300.0\nrollouts = 480\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\n[sweep]\n\"consensus.gamma\" = [1.5, 3.0]\n";
+    let file = write(slurm.dir.path(), "s.toml", text);
+    let whole = slurm.path("whole");
+    ok(&fmc_env(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            whole.to_str().unwrap(),
+            "--chunk-rollouts",
+            "4",
+            "--backend",
+            "cpu",
+            "-q",
+        ],
+        &[],
+    ));
+    // The job script of docs/scale-out.md: no --shard, no retry wrapper; FMC_SHARD_COUNT makes
+    // any resubmitted task its own shard.
+    let out = slurm.path("out");
+    let script = slurm.path("job.sh");
+    std::fs::write(
+        &script,
+        format!(
+            "#!/bin/bash\nexport FMC_SHARD_COUNT=3\nexec {} run {} --out {} --chunk-rollouts 4 --backend cpu --quiet\n",
+            env!("CARGO_BIN_EXE_fmc"),
+            file.display(),
+            out.display()
+        ),
+    )
+    .unwrap();
+    let logs = slurm.path("logs").join("%A_%a.out");
+    let logs = logs.to_str().unwrap();
+    let job = slurm.sbatch(&[
+        "--array=0-2",
+        "--cpus-per-task=1",
+        "--output",
+        logs,
+        script.to_str().unwrap(),
+    ]);
+    // Cancel task 1 once it has written a few of its units.
+    let parts_of_1 = || {
+        (0..240)
+            .filter(|u| u % 3 == 1)
+            .filter(|u| {
+                out.join("rollouts")
+                    .join(format!("part-p{:05}-r{:010}.parquet", u / 120, u % 120 * 4))
+                    .exists()
+            })
+            .count()
+    };
+    let t0 = std::time::Instant::now();
+    while parts_of_1() < 5 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "task 1 wrote nothing in 2 minutes: {:?}",
+            slurm.queue()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let o = slurm.cmd("scancel", &[&format!("{job}_1")]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    slurm.wait_idle(Duration::from_secs(300));
+    let cancelled = parts_of_1();
+    assert!(
+        cancelled < 80,
+        "task 1 finished before the cancel ({cancelled} units): make it longer"
+    );
+    let (code, doc, text) = status(&out);
+    assert_eq!(code, Some(1), "{text}");
+    assert_eq!(doc["shards"][1]["state"], "incomplete", "{text}");
+    // Resubmitted as is, the one task runs shard 1 of 3 and keeps what it had written.
+    let again = slurm.sbatch(&[
+        "--array=1",
+        "--cpus-per-task=1",
+        "--output",
+        logs,
+        script.to_str().unwrap(),
+    ]);
+    slurm.wait_idle(Duration::from_secs(300));
+    let log = std::fs::read_to_string(slurm.path(&format!("logs/{again}_1.out"))).unwrap();
+    let want = format!(
+        ", shard 1/3: {} rollouts run, {} already finished",
+        (80 - cancelled) * 4,
+        cancelled * 4
+    );
+    assert!(
+        log.contains(&want),
+        "{cancelled} units were written before the cancel, so {want:?}: {log}"
+    );
+    assert!(
+        log.contains("1 threads"),
+        "SLURM_CPUS_PER_TASK=1 is the default thread count: {log}"
+    );
+    let (code, doc, text) = status(&out);
+    assert_eq!(code, Some(0), "{text}");
+    assert_eq!(doc["verdict"], "complete");
+    assert_eq!(
+        dataset(&out),
+        dataset(&whole),
+        "the array's rows are the unsharded run's"
+    );
+}
