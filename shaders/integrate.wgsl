@@ -1,6 +1,11 @@
 // Stage 4, twin of src/model/step/integrate.rs: orders (32), autopilot lag and limits, Euler step.
 
+// A v_cmd outside the finite range has no orders: NaN, so the state goes non-finite (the CPU
+// twin's rule; is_finite tests the bits, as compilers may assume no NaN in comparisons).
 fn orders(vcmd: vec3<f32>) -> vec3<f32> {
+    if (!is_finite(vcmd.x) || !is_finite(vcmd.y) || !is_finite(vcmd.z)) {
+        return vec3<f32>(bitcast<f32>(0x7fc00000u));
+    }
     let speed = clamp(length(vcmd), params.v_min, params.v_max);
     let psi = atan2(vcmd.y, vcmd.x);
     let theta = clamp(atan2(vcmd.z, sqrt(vcmd.x * vcmd.x + vcmd.y * vcmd.y)), -params.theta_max, params.theta_max);

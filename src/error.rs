@@ -76,6 +76,12 @@ pub enum Error {
         /// What failed and what to do.
         message: String,
     },
+    /// A rollout's start cannot meet the run file's conditions on it.
+    #[error("{message}")]
+    Infeasible {
+        /// Which setting, for which rollout, and what to do.
+        message: String,
+    },
     /// Reading a dataset failed.
     #[error("{path}: {message}")]
     Dataset {
@@ -95,7 +101,8 @@ impl Error {
             | Error::Flag { .. }
             | Error::Output { .. }
             | Error::Dataset { .. }
-            | Error::Gpu { .. } => 2,
+            | Error::Gpu { .. }
+            | Error::Infeasible { .. } => 2,
             Error::Write { .. } => 1,
         }
     }

@@ -119,6 +119,14 @@ enum BenchBackendArg {
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum NonfiniteArg {
+    /// Counted as rollouts with every event.
+    Fail,
+    /// Left out of every rate.
+    Exclude,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum FormatArg {
     Table,
     Csv,
@@ -225,6 +233,10 @@ enum Command {
         /// Output format [default: table on a terminal, json otherwise].
         #[arg(long, value_enum)]
         format: Option<FormatArg>,
+        /// How the rates count rollouts that went non-finite: as rollouts with every event
+        /// (fail, the conservative default) or not at all (exclude).
+        #[arg(long, value_enum, default_value = "fail")]
+        nonfinite: NonfiniteArg,
     },
     /// Measure agent-steps per second of the step on the CPU and/or GPU (not a test).
     #[command(
@@ -491,22 +503,38 @@ fn main() -> ExitCode {
             threads: threads.map(|t| t as usize),
             json: format == FormatArg::Json,
         }),
-        Command::Stats { dir, by, format } => fmc::analysis::stats::Stats::compute(&dir, &by).map(|s| {
-            s.render(
-                match format.unwrap_or_else(|| {
-                    use std::io::IsTerminal;
-                    if std::io::stdout().is_terminal() {
-                        FormatArg::Table
-                    } else {
-                        FormatArg::Json
-                    }
-                }) {
-                    FormatArg::Table => fmc::analysis::stats::Format::Table,
-                    FormatArg::Csv => fmc::analysis::stats::Format::Csv,
-                    FormatArg::Json => fmc::analysis::stats::Format::Json,
-                },
-            )
-        }),
+        Command::Stats {
+            dir,
+            by,
+            format,
+            nonfinite,
+        } => fmc::data::reader::DatasetReader::open(&dir)
+            .and_then(|r| {
+                fmc::analysis::stats::Stats::of(
+                    &r,
+                    &by,
+                    match nonfinite {
+                        NonfiniteArg::Fail => fmc::analysis::stats::Nonfinite::Fail,
+                        NonfiniteArg::Exclude => fmc::analysis::stats::Nonfinite::Exclude,
+                    },
+                )
+            })
+            .map(|s| {
+                s.render(
+                    match format.unwrap_or_else(|| {
+                        use std::io::IsTerminal;
+                        if std::io::stdout().is_terminal() {
+                            FormatArg::Table
+                        } else {
+                            FormatArg::Json
+                        }
+                    }) {
+                        FormatArg::Table => fmc::analysis::stats::Format::Table,
+                        FormatArg::Csv => fmc::analysis::stats::Format::Csv,
+                        FormatArg::Json => fmc::analysis::stats::Format::Json,
+                    },
+                )
+            }),
         Command::Verify {
             file,
             rollouts,

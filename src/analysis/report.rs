@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::analysis::plot::{self, Kind};
-use crate::analysis::stats::{Metric, Rate, Stats};
+use crate::analysis::stats::{Metric, Nonfinite, Rate, Stats};
 use crate::data::reader::DatasetReader;
 use crate::error::{Error, Result};
 
@@ -19,7 +19,7 @@ fn esc(s: &str) -> String {
 /// Writes the report of `dir` to `out` (default `DIR/report.html`) and returns its path.
 pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     let reader = DatasetReader::open(dir)?;
-    let stats = Stats::of(&reader, &[])?;
+    let stats = Stats::of(&reader, &[], Nonfinite::Fail)?;
     let manifest = reader.manifest();
     let name = manifest.map_or("dataset", |m| m.name.as_str());
     let mut h = String::new();
@@ -44,7 +44,7 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     // The statistics table.
     let _ = writeln!(
         h,
-        "<h2>Statistics</h2><p>Rates are rollouts with at least one event, with 95% Wilson intervals; quantiles are type 7.</p>\n<table><tr><th>point</th><th>rollouts</th><th>P(collision)</th><th>P(safety violation)</th><th>P(obstacle hit)</th>"
+        "<h2>Statistics</h2><p>Rates are rollouts with at least one event after the start (t &gt; 0), non-finite rollouts counted as rollouts with every event, with 95% Wilson intervals; the start's own events (t = 0) beside them; quantiles are type 7, over the finite rollouts.</p>\n<table><tr><th>point</th><th>rollouts</th><th>non-finite</th><th>P(collision)</th><th>P(safety violation)</th><th>P(obstacle hit)</th><th>at the start: collision / violation / hit</th>"
     );
     for m in Metric::ALL {
         let _ = write!(h, "<th>{} p5 / p50 / p95</th>", esc(m.column()));
@@ -62,12 +62,17 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     for g in &stats.groups {
         let _ = write!(
             h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td>",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{} / {} / {}</td>",
             g.group.get("point").map_or(String::new(), |k| k.cell()),
             g.rollouts,
+            g.nonfinite.count,
             rate(Some(g.p_collision)),
             rate(Some(g.p_safety_violation)),
-            rate(g.p_obstacle_hit)
+            rate(g.p_obstacle_hit),
+            g.p_collision_at_start.count,
+            g.p_safety_violation_at_start.count,
+            g.p_obstacle_hit_at_start
+                .map_or("–".into(), |r| r.count.to_string())
         );
         for m in Metric::ALL {
             let v = g.quantiles.of(m);

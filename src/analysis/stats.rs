@@ -14,7 +14,7 @@ use arrow_schema::DataType;
 use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
-use crate::data::reader::{DatasetReader, column, f64s, meta, u32s};
+use crate::data::reader::{DatasetReader, column, f64s, meta, strs, u32s};
 use crate::error::{Error, Result};
 use crate::statistics::{quantile_sorted, sorted, wilson};
 
@@ -266,6 +266,26 @@ impl Group {
     }
 }
 
+/// How the rates count rollouts that went non-finite (their metrics are null).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Nonfinite {
+    /// As rollouts with every event: the conservative reading (the default).
+    #[default]
+    Fail,
+    /// Left out of the rates' numerators and denominators.
+    Exclude,
+}
+
+impl Nonfinite {
+    /// What the JSON and the table say of it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Nonfinite::Fail => "counted as rollouts with every event (conservative)",
+            Nonfinite::Exclude => "left out of every rate",
+        }
+    }
+}
+
 /// The statistics of one group of rollouts.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct GroupStats {
@@ -273,12 +293,21 @@ pub struct GroupStats {
     pub group: Group,
     /// Rollouts in it.
     pub rollouts: u64,
-    /// Rollouts with at least one collision.
+    /// Rollouts that went non-finite (their metrics are null).
+    pub nonfinite: Rate,
+    /// Rollouts with at least one collision after the start.
     pub p_collision: Rate,
-    /// Rollouts with at least one safety violation.
+    /// Rollouts with at least one safety violation after the start.
     pub p_safety_violation: Rate,
-    /// Rollouts with at least one obstacle hit, over the rollouts with obstacles (None without).
+    /// Rollouts with at least one obstacle hit after the start, over the rollouts with
+    /// obstacles (None without).
     pub p_obstacle_hit: Option<Rate>,
+    /// Rollouts that start with a pair below the collision distance (over the finite ones).
+    pub p_collision_at_start: Rate,
+    /// Rollouts that start with a pair below d_min (over the finite ones).
+    pub p_safety_violation_at_start: Rate,
+    /// Rollouts that start inside an obstacle (over the finite ones with obstacles).
+    pub p_obstacle_hit_at_start: Option<Rate>,
     /// Quantiles of the continuous metrics.
     pub quantiles: Quantiles,
     /// Mean over rollouts of the control effort per UAV (None when the `uavs/` twins are
@@ -297,6 +326,10 @@ impl GroupStats {
             "p_collision" => return rate(&self.p_collision),
             "p_safety_violation" => return rate(&self.p_safety_violation),
             "p_obstacle_hit" => return self.p_obstacle_hit.as_ref().and_then(rate),
+            "p_nonfinite" => return rate(&self.nonfinite),
+            "p_collision_at_start" => return rate(&self.p_collision_at_start),
+            "p_safety_violation_at_start" => return rate(&self.p_safety_violation_at_start),
+            "p_obstacle_hit_at_start" => return self.p_obstacle_hit_at_start.as_ref().and_then(rate),
             _ => {}
         }
         let (m, level) = name.split_once('.')?;
@@ -321,6 +354,8 @@ pub struct Stats {
     pub quantile_definition: &'static str,
     /// How rates' intervals are defined.
     pub interval: &'static str,
+    /// What the rates count: events after the start, and how non-finite rollouts count.
+    pub rates_count: String,
     /// One entry per group, in key order.
     pub groups: Vec<GroupStats>,
 }
@@ -329,10 +364,15 @@ pub struct Stats {
 #[derive(Debug, Default)]
 struct Acc {
     n: u64,
+    nonfinite: u64,
     collided: u64,
     violated: u64,
     hit: u64,
+    /// Finite rollouts with obstacles.
     with_obstacles: u64,
+    collided_at_start: u64,
+    violated_at_start: u64,
+    hit_at_start: u64,
     values: [Vec<f64>; 4],
     effort_per_uav_sum: f64,
     effort_rows: u64,
@@ -363,13 +403,14 @@ fn key_at(col: &dyn Array, i: usize, path: &Path, name: &str) -> Result<Key> {
 }
 
 impl Stats {
-    /// The statistics of the dataset in `dir`, grouped by the columns `by` (default `point`).
+    /// The statistics of the dataset in `dir`, grouped by the columns `by` (default `point`),
+    /// non-finite rollouts counted as failures.
     pub fn compute(dir: &Path, by: &[String]) -> Result<Stats> {
-        Self::of(&DatasetReader::open(dir)?, by)
+        Self::of(&DatasetReader::open(dir)?, by, Nonfinite::Fail)
     }
 
     /// The statistics of an opened dataset.
-    pub fn of(reader: &DatasetReader, by: &[String]) -> Result<Stats> {
+    pub fn of(reader: &DatasetReader, by: &[String], nonfinite: Nonfinite) -> Result<Stats> {
         let dir = reader.dir.as_path();
         let by: Vec<String> = if by.is_empty() {
             vec!["point".into()]
@@ -403,10 +444,20 @@ impl Stats {
                         })
                     })
                     .collect::<Result<_>>()?;
+                let status = strs(b, "status", path)?;
                 let coll = u32s(b, "collisions", path)?;
                 let viol = u32s(b, "safety_violations", path)?;
                 let hits = u32s(b, "obstacle_hits", path)?;
                 let effort = f64s(b, "control_effort", path)?;
+                let at_start = |name: &str| {
+                    b.column_by_name(name)
+                        .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
+                };
+                let (coll0, viol0, hits0) = (
+                    at_start("collisions_at_start"),
+                    at_start("safety_violations_at_start"),
+                    at_start("obstacle_hits_at_start"),
+                );
                 let metrics: Vec<&Float64Array> = Metric::ALL
                     .iter()
                     .map(|m| column::<Float64Array>(b, m.column(), path))
@@ -419,8 +470,17 @@ impl Stats {
                         .collect::<Result<_>>()?;
                     let g = groups.entry(key).or_default();
                     g.n += 1;
+                    if status.value(i) == "nonfinite" {
+                        // Its metrics are null: the rates count it by the policy, the
+                        // quantiles leave it out.
+                        g.nonfinite += 1;
+                        continue;
+                    }
+                    let some = |c: Option<&UInt32Array>| c.is_some_and(|c| c.is_valid(i) && c.value(i) > 0);
                     g.collided += u64::from(coll.value(i) > 0);
                     g.violated += u64::from(viol.value(i) > 0);
+                    g.collided_at_start += u64::from(some(coll0));
+                    g.violated_at_start += u64::from(some(viol0));
                     for (k, m) in metrics.iter().enumerate() {
                         if m.is_valid(i) {
                             g.values[k].push(m.value(i));
@@ -429,8 +489,11 @@ impl Stats {
                     if metrics[1].is_valid(i) {
                         g.with_obstacles += 1;
                         g.hit += u64::from(hits.value(i) > 0);
+                        g.hit_at_start += u64::from(some(hits0));
                     }
-                    if let Some(n) = n_uavs {
+                    if let Some(n) = n_uavs
+                        && effort.is_valid(i)
+                    {
                         g.effort_per_uav_sum += effort.value(i) / n;
                         g.effort_rows += 1;
                     }
@@ -446,22 +509,39 @@ impl Stats {
             files: files.len(),
             quantile_definition: "type 7 (linear interpolation; DuckDB quantile_cont, numpy default)",
             interval: "95% Wilson score",
+            rates_count: format!(
+                "rollouts with at least one event after the start (t > 0); the start's own events apart (*_at_start); non-finite rollouts {}",
+                nonfinite.describe()
+            ),
             groups: groups
                 .into_iter()
-                .map(|(key, g)| GroupStats {
-                    group: Group(by.iter().cloned().zip(key).collect()),
-                    rollouts: g.n,
-                    p_collision: Rate::of(g.collided, g.n),
-                    p_safety_violation: Rate::of(g.violated, g.n),
-                    p_obstacle_hit: (g.with_obstacles > 0).then(|| Rate::of(g.hit, g.with_obstacles)),
-                    quantiles: Quantiles {
-                        min_separation_m: Levels::of(&g.values[0]),
-                        min_obstacle_clearance_m: Levels::of(&g.values[1]),
-                        recovery_time_s: Levels::of(&g.values[2]),
-                        formation_error_final_m: Levels::of(&g.values[3]),
-                    },
-                    control_effort_per_uav_mean: (g.effort_rows > 0)
-                        .then(|| g.effort_per_uav_sum / g.effort_rows as f64),
+                .map(|(key, g)| {
+                    let finite = g.n - g.nonfinite;
+                    // Fail: a non-finite rollout has every event; Exclude: it is not counted.
+                    let rate = |k: u64, of: u64| match nonfinite {
+                        Nonfinite::Fail => Rate::of(k + g.nonfinite, of + g.nonfinite),
+                        Nonfinite::Exclude => Rate::of(k, of),
+                    };
+                    GroupStats {
+                        group: Group(by.iter().cloned().zip(key).collect()),
+                        rollouts: g.n,
+                        nonfinite: Rate::of(g.nonfinite, g.n),
+                        p_collision: rate(g.collided, finite),
+                        p_safety_violation: rate(g.violated, finite),
+                        p_obstacle_hit: (g.with_obstacles > 0).then(|| rate(g.hit, g.with_obstacles)),
+                        p_collision_at_start: Rate::of(g.collided_at_start, finite),
+                        p_safety_violation_at_start: Rate::of(g.violated_at_start, finite),
+                        p_obstacle_hit_at_start: (g.with_obstacles > 0)
+                            .then(|| Rate::of(g.hit_at_start, g.with_obstacles)),
+                        quantiles: Quantiles {
+                            min_separation_m: Levels::of(&g.values[0]),
+                            min_obstacle_clearance_m: Levels::of(&g.values[1]),
+                            recovery_time_s: Levels::of(&g.values[2]),
+                            formation_error_final_m: Levels::of(&g.values[3]),
+                        },
+                        control_effort_per_uav_mean: (g.effort_rows > 0)
+                            .then(|| g.effort_per_uav_sum / g.effort_rows as f64),
+                    }
                 })
                 .collect(),
             by,
@@ -488,6 +568,17 @@ impl Stats {
             }
         }
         head.push("control_effort_per_uav_mean".into());
+        head.push("nonfinite_count".into());
+        for r in [
+            "p_nonfinite",
+            "p_collision_at_start",
+            "p_safety_violation_at_start",
+            "p_obstacle_hit_at_start",
+        ] {
+            for f in ["p", "lo", "hi"] {
+                head.push(format!("{r}_{f}"));
+            }
+        }
         let quote = |s: String| {
             if s.contains([',', '"', '\n']) {
                 format!("\"{}\"", s.replace('"', "\"\""))
@@ -526,6 +617,18 @@ impl Stats {
                 }
             }
             row.push(g.control_effort_per_uav_mean.map_or(String::new(), num));
+            row.push(g.nonfinite.count.to_string());
+            for r in [
+                Some(g.nonfinite),
+                Some(g.p_collision_at_start),
+                Some(g.p_safety_violation_at_start),
+                g.p_obstacle_hit_at_start,
+            ] {
+                match r {
+                    Some(r) => row.extend([num(r.p), num(r.lo), num(r.hi)]),
+                    None => row.extend([String::new(), String::new(), String::new()]),
+                }
+            }
             o += &(row.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n");
         }
         o
@@ -536,10 +639,11 @@ impl Stats {
         let mut o = String::new();
         let _ = writeln!(
             o,
-            "{}: {} files, config {}…; rates with 95% Wilson intervals, quantiles type 7",
+            "{}: {} files, config {}…; rates with 95% Wilson intervals, quantiles type 7\nrates: {}",
             self.dataset,
             self.files,
-            &self.config_hash[..12.min(self.config_hash.len())]
+            &self.config_hash[..12.min(self.config_hash.len())],
+            self.rates_count
         );
         let rate = |r: Option<Rate>| match r {
             None => "-".to_string(),
@@ -559,9 +663,11 @@ impl Stats {
         head.extend(
             [
                 "rollouts",
+                "nonfinite",
                 "P(collision)",
                 "P(safety viol.)",
                 "P(obstacle hit)",
+                "at start coll/viol/hit",
                 "min sep p1/p5/p50 m",
                 "clearance p5/p50 m",
                 "recovery p50/p95 s",
@@ -575,9 +681,17 @@ impl Stats {
             let q = &g.quantiles;
             let mut row: Vec<String> = g.group.0.iter().map(|(_, v)| v.cell()).collect();
             row.push(g.rollouts.to_string());
+            row.push(g.nonfinite.count.to_string());
             row.push(rate(Some(g.p_collision)));
             row.push(rate(Some(g.p_safety_violation)));
             row.push(rate(g.p_obstacle_hit));
+            row.push(format!(
+                "{}/{}/{}",
+                g.p_collision_at_start.count,
+                g.p_safety_violation_at_start.count,
+                g.p_obstacle_hit_at_start
+                    .map_or("-".into(), |r| r.count.to_string())
+            ));
             row.push(levels(q.of(Metric::MinSeparation), &["p1", "p5", "p50"]));
             row.push(levels(q.of(Metric::MinObstacleClearance), &["p5", "p50"]));
             row.push(levels(q.of(Metric::RecoveryTime), &["p50", "p95"]));
@@ -687,9 +801,13 @@ mod tests {
         let g = GroupStats {
             group: Group(vec![("point".into(), Key::Int(0))]),
             rollouts: 10,
+            nonfinite: Rate::of(0, 10),
             p_collision: Rate::of(1, 10),
             p_safety_violation: Rate::of(0, 10),
             p_obstacle_hit: None,
+            p_collision_at_start: Rate::of(0, 10),
+            p_safety_violation_at_start: Rate::of(2, 10),
+            p_obstacle_hit_at_start: None,
             quantiles: Quantiles {
                 min_separation_m: Some(l),
                 min_obstacle_clearance_m: None,

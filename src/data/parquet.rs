@@ -12,7 +12,7 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
 use super::dataset::write_atomic;
-use crate::data::records::{RolloutRecord, Trace, UavRecord};
+use crate::data::records::{RolloutRecord, Status, Trace, UavRecord};
 use crate::error::{Error, Result};
 
 fn u32_col(v: impl IntoIterator<Item = u32>) -> ArrayRef {
@@ -32,9 +32,11 @@ fn field(name: &str, t: DataType) -> Field {
     Field::new(name, t, false)
 }
 
-/// Schema of `rollouts/`.
+/// Schema of `rollouts/`. The metric columns are null for a rollout that went non-finite
+/// (docs/dataset.md).
 pub fn rollouts_schema() -> Schema {
     use DataType::*;
+    let metric = |name: &str, t: DataType| Field::new(name, t, true);
     Schema::new(vec![
         field("point", UInt32),
         field("rollout", UInt32),
@@ -43,30 +45,36 @@ pub fn rollouts_schema() -> Schema {
         field("precision", Utf8),
         field("status", Utf8),
         field("steps_completed", UInt64),
-        field("min_separation_m", Float64),
-        field("collisions", UInt32),
-        field("safety_violations", UInt32),
-        Field::new("min_obstacle_clearance_m", Float64, true),
-        field("obstacle_hits", UInt32),
-        field("obstacle_violations", UInt32),
-        field("recovery_time_s", Float64),
-        field("formation_error_final_m", Float64),
-        field("formation_error_rms_m", Float64),
-        field("formation_error_max_m", Float64),
-        field("control_effort", Float64),
+        metric("min_separation_m", Float64),
+        metric("collisions", UInt32),
+        metric("safety_violations", UInt32),
+        metric("min_obstacle_clearance_m", Float64),
+        metric("obstacle_hits", UInt32),
+        metric("obstacle_violations", UInt32),
+        metric("recovery_time_s", Float64),
+        metric("formation_error_final_m", Float64),
+        metric("formation_error_rms_m", Float64),
+        metric("formation_error_max_m", Float64),
+        metric("control_effort", Float64),
+        metric("collisions_at_start", UInt32),
+        metric("safety_violations_at_start", UInt32),
+        metric("obstacle_hits_at_start", UInt32),
+        metric("obstacle_violations_at_start", UInt32),
+        field("initial_redraws", UInt32),
+        field("obstacle_redraws", UInt32),
     ])
 }
 
-/// Schema of `uavs/`.
+/// Schema of `uavs/` (metrics null for a rollout that went non-finite).
 pub fn uavs_schema() -> Schema {
     use DataType::*;
     Schema::new(vec![
         field("point", UInt32),
         field("rollout", UInt32),
         field("uav", UInt32),
-        field("min_separation_m", Float64),
-        field("control_effort", Float64),
-        field("max_speed_deviation_mps", Float64),
+        Field::new("min_separation_m", Float64, true),
+        Field::new("control_effort", Float64, true),
+        Field::new("max_speed_deviation_mps", Float64, true),
     ])
 }
 
@@ -97,8 +105,23 @@ pub fn traces_schema() -> Schema {
     Schema::new(f)
 }
 
-/// The `rollouts/` rows as a batch.
+/// The `rollouts/` rows as a batch: a non-finite rollout's metrics null.
 pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
+    let ok = |r: &RolloutRecord| r.status == Status::Ok;
+    let f = |get: fn(&RolloutRecord) -> f64| -> ArrayRef {
+        Arc::new(
+            rows.iter()
+                .map(|r| ok(r).then(|| get(r)))
+                .collect::<Float64Array>(),
+        )
+    };
+    let u = |get: fn(&RolloutRecord) -> u32| -> ArrayRef {
+        Arc::new(
+            rows.iter()
+                .map(|r| ok(r).then(|| get(r)))
+                .collect::<UInt32Array>(),
+        )
+    };
     let cols: Vec<ArrayRef> = vec![
         u32_col(rows.iter().map(|r| r.point)),
         u32_col(rows.iter().map(|r| r.rollout)),
@@ -107,34 +130,47 @@ pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
         str_col(rows.iter().map(|r| r.precision.as_str())),
         str_col(rows.iter().map(|r| r.status.as_str())),
         u64_col(rows.iter().map(|r| r.steps_completed)),
-        f64_col(rows.iter().map(|r| r.min_separation_m)),
-        u32_col(rows.iter().map(|r| r.collisions)),
-        u32_col(rows.iter().map(|r| r.safety_violations)),
+        f(|r| r.min_separation_m),
+        u(|r| r.collisions),
+        u(|r| r.safety_violations),
         Arc::new(
             rows.iter()
-                .map(|r| r.min_obstacle_clearance_m)
+                .map(|r| r.min_obstacle_clearance_m.filter(|_| ok(r)))
                 .collect::<Float64Array>(),
         ),
-        u32_col(rows.iter().map(|r| r.obstacle_hits)),
-        u32_col(rows.iter().map(|r| r.obstacle_violations)),
-        f64_col(rows.iter().map(|r| r.recovery_time_s)),
-        f64_col(rows.iter().map(|r| r.formation_error_final_m)),
-        f64_col(rows.iter().map(|r| r.formation_error_rms_m)),
-        f64_col(rows.iter().map(|r| r.formation_error_max_m)),
-        f64_col(rows.iter().map(|r| r.control_effort)),
+        u(|r| r.obstacle_hits),
+        u(|r| r.obstacle_violations),
+        f(|r| r.recovery_time_s),
+        f(|r| r.formation_error_final_m),
+        f(|r| r.formation_error_rms_m),
+        f(|r| r.formation_error_max_m),
+        f(|r| r.control_effort),
+        u(|r| r.at_start.collisions),
+        u(|r| r.at_start.safety_violations),
+        u(|r| r.at_start.obstacle_hits),
+        u(|r| r.at_start.obstacle_violations),
+        u32_col(rows.iter().map(|r| r.initial_redraws)),
+        u32_col(rows.iter().map(|r| r.obstacle_redraws)),
     ];
     RecordBatch::try_new(Arc::new(rollouts_schema()), cols).expect("columns match the schema")
 }
 
-/// The `uavs/` rows as a batch.
+/// The `uavs/` rows as a batch (metrics null for a rollout that went non-finite).
 pub fn uavs_batch(rows: &[UavRecord]) -> RecordBatch {
+    let f = |get: fn(&UavRecord) -> f64| -> ArrayRef {
+        Arc::new(
+            rows.iter()
+                .map(|r| r.finite.then(|| get(r)))
+                .collect::<Float64Array>(),
+        )
+    };
     let cols: Vec<ArrayRef> = vec![
         u32_col(rows.iter().map(|r| r.point)),
         u32_col(rows.iter().map(|r| r.rollout)),
         u32_col(rows.iter().map(|r| r.uav)),
-        f64_col(rows.iter().map(|r| r.min_separation_m)),
-        f64_col(rows.iter().map(|r| r.control_effort)),
-        f64_col(rows.iter().map(|r| r.max_speed_deviation_mps)),
+        f(|r| r.min_separation_m),
+        f(|r| r.control_effort),
+        f(|r| r.max_speed_deviation_mps),
     ];
     RecordBatch::try_new(Arc::new(uavs_schema()), cols).expect("columns match the schema")
 }

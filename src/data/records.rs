@@ -2,6 +2,7 @@
 //! plus sampled traces. The writer cannot tell the backends apart except by `backend`.
 
 use crate::model::Precision;
+use crate::model::step::metrics::EventCounts;
 
 /// Which backend ran a rollout: the `backend` column.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
@@ -28,8 +29,12 @@ impl Backend {
 pub enum Status {
     /// Ran the whole horizon.
     Ok,
-    /// A state went non-finite; the rollout stopped there and its metrics cover what ran.
+    /// A state left the finite range (docs/model.md §9); the rollout stopped there, and its
+    /// metrics are null in the dataset.
     Nonfinite,
+    /// No draw of its start met `randomize.min_initial_*` (never written: the run stops with an
+    /// error naming the setting).
+    Infeasible,
 }
 
 impl Status {
@@ -38,6 +43,7 @@ impl Status {
         match self {
             Status::Ok => "ok",
             Status::Nonfinite => "nonfinite",
+            Status::Infeasible => "infeasible",
         }
     }
 }
@@ -61,16 +67,22 @@ pub struct RolloutRecord {
     pub steps_completed: u64,
     /// docs/model.md §9, in SI units.
     pub min_separation_m: f64,
-    /// Pair events below the collision distance.
+    /// Pair events below the collision distance after the start (t > 0).
     pub collisions: u32,
-    /// Pair events below d_min.
+    /// Pair events below d_min after the start.
     pub safety_violations: u32,
     /// Smallest obstacle surface distance; None without obstacles.
     pub min_obstacle_clearance_m: Option<f64>,
-    /// Events inside an obstacle.
+    /// Events inside an obstacle after the start.
     pub obstacle_hits: u32,
-    /// Events within d_min,o of an obstacle.
+    /// Events within d_min,o of an obstacle after the start.
     pub obstacle_violations: u32,
+    /// The events of the start itself (t = 0, before the controller acts).
+    pub at_start: EventCounts,
+    /// How often the UAVs' initial jitter was drawn again (`randomize.min_initial_separation_m`).
+    pub initial_redraws: u32,
+    /// How often the obstacles were drawn again (`randomize.min_initial_obstacle_clearance_m`).
+    pub obstacle_redraws: u32,
     /// First time after which every neighbour distance stays above r1; 0 if never at or below,
     /// +∞ if still at or below at the end.
     pub recovery_time_s: f64,
@@ -99,6 +111,9 @@ pub struct UavRecord {
     pub control_effort: f64,
     /// Largest deviation of its speed from the formation's mean speed, m/s.
     pub max_speed_deviation_mps: f64,
+    /// False for a UAV of a rollout that went non-finite (its metrics are then null in the
+    /// dataset; not a column).
+    pub finite: bool,
 }
 
 /// Sampled trajectory rows of `traces/`, column by column.

@@ -394,6 +394,14 @@ pub struct RandomizeSection {
     pub obstacle_velocity_sigma_mps: f64,
     /// Random spheres in a corridor around the nominal path, drawn per rollout.
     pub random_obstacles: RandomObstacles,
+    /// The jitter of a rollout is drawn again until every pair of UAVs starts at least this far
+    /// apart, m (the jitter is then a Gaussian truncated to such starts; docs/model.md §10).
+    /// Absent: `metrics.collision_distance_m`, so no rollout starts in contact; 0: no condition.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub min_initial_separation_m: Option<f64>,
+    /// A rollout's obstacles are drawn again until every UAV starts at least this far from
+    /// every obstacle's surface, m; 0 (the default): no UAV starts inside one.
+    pub min_initial_obstacle_clearance_m: f64,
 }
 
 /// `[randomize.random_obstacles]`: `count` spheres per rollout, centres uniform in a cylinder
@@ -1298,6 +1306,14 @@ impl RunConfig {
             "randomize.obstacle_velocity_sigma_mps",
             r.obstacle_velocity_sigma_mps,
         )?;
+        if let Some(d) = r.min_initial_separation_m {
+            non_negative("randomize.min_initial_separation_m", d)?;
+        }
+        self.validate_start_conditions()?;
+        finite(
+            "randomize.min_initial_obstacle_clearance_m",
+            r.min_initial_obstacle_clearance_m,
+        )?;
         let ro = &r.random_obstacles;
         non_negative("randomize.random_obstacles.radius_min_m", ro.radius_min_m)?;
         non_negative("randomize.random_obstacles.along_min_m", ro.along_min_m)?;
@@ -1328,12 +1344,70 @@ impl RunConfig {
         Ok(())
     }
 
+    /// Conditions on a rollout's start that no draw can meet, found before anything runs: the
+    /// formation's own positions closer than the minimum separation with no position jitter to
+    /// draw again, or a UAV within the minimum clearance of a listed obstacle that nothing moves.
+    fn validate_start_conditions(&self) -> std::result::Result<(), Invalid> {
+        let r = &self.randomize;
+        let Some(Positions::List(p)) = &self.formation.positions_m else {
+            return Ok(());
+        };
+        let d = self.min_initial_separation_m();
+        if r.initial_position_sigma_m == 0.0 && d > 0.0 {
+            for i in 0..p.len() {
+                for j in i + 1..p.len() {
+                    let dist = norm3(sub3(p[i], p[j]));
+                    if dist < d {
+                        return Err(invalid(
+                            "randomize.min_initial_separation_m",
+                            format!(
+                                "UAVs {} and {} start {dist:.3} m apart, closer than {d} m, and there is no position jitter \
+                                 to draw again; set randomize.min_initial_separation_m below {dist:.3} (absent it is \
+                                 metrics.collision_distance_m; 0 turns it off), or space the formation",
+                                i + 1,
+                                j + 1
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        let moved = r.obstacle_center_sigma_m > 0.0;
+        let c = r.min_initial_obstacle_clearance_m;
+        if !moved && r.initial_position_sigma_m == 0.0 {
+            for (k, o) in self.obstacles.iter().enumerate() {
+                for (i, q) in p.iter().enumerate() {
+                    let clear = norm3(sub3(*q, o.center_m)) - o.radius_m;
+                    if clear < c {
+                        return Err(invalid(
+                            format!("obstacles[{k}]"),
+                            format!(
+                                "UAV {} starts {clear:.3} m from this obstacle's surface, less than \
+                                 randomize.min_initial_obstacle_clearance_m = {c} m, and nothing is drawn again that could \
+                                 move either; move the obstacle, or lower the clearance",
+                                i + 1
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Traces.
     fn validate_output(&self) -> std::result::Result<(), Invalid> {
         if self.output.trace_every_steps == 0 {
             return Err(invalid("output.trace_every_steps", "must be ≥ 1"));
         }
         Ok(())
+    }
+
+    /// The separation every pair of UAVs starts at least at, m (0: no condition).
+    pub fn min_initial_separation_m(&self) -> f64 {
+        self.randomize
+            .min_initial_separation_m
+            .unwrap_or(self.metrics.collision_distance_m)
     }
 
     /// Number of steps of one rollout.

@@ -6,8 +6,8 @@ use sha2::{Digest, Sha256};
 
 use crate::model::config::{KSpec, Positions, RunConfig, rotate_offset};
 use crate::model::rng::{
-    Stream, initial_position_normals, initial_speed_heading_normals, normal_pair, rollout_key, stream_key,
-    threefry2x32_20, uniform,
+    RedrawOf, Stream, initial_position_normals, initial_speed_heading_normals, normal_pair, redraw_key,
+    rollout_key, stream_key, threefry2x32_20, uniform,
 };
 use crate::model::step::link::{Link, loss_threshold};
 use crate::model::step::metrics::Windows;
@@ -132,11 +132,72 @@ impl Plan {
         self.n as f64 * self.steps as f64 * f64::from(self.rollouts())
     }
 
-    /// Initial states of one rollout, drawn from (seed, point, rollout) only (docs/model.md §10):
-    /// position jitter (draws 0-1), then speed and heading jitter (draw 2) of each UAV.
+    /// A rollout's start (docs/model.md §10): its UAVs' jitter drawn, and drawn again until
+    /// every pair is at least `randomize.min_initial_separation_m` apart; then its obstacles
+    /// drawn, and drawn again until every UAV is at least
+    /// `randomize.min_initial_obstacle_clearance_m` from every surface. Draw k ≥ 1 uses keys of
+    /// its own (stream `Redraw`), so draw 0 is the rollout's draw without the conditions, and
+    /// everything depends on (seed, point, rollout) alone. After [`MAX_REDRAWS`] draws the
+    /// start is infeasible (an error when it is run).
+    pub fn start(&self, point: u32, rollout: u32) -> Start {
+        let c = &self.config;
+        let seed = c.run.seed;
+        let min_sep = c.min_initial_separation_m();
+        let mut initial_redraws = 0;
+        let states = loop {
+            let key = match initial_redraws {
+                0 => stream_key(seed, point, Stream::Initial),
+                k => redraw_key(seed, point, RedrawOf::Initial, k),
+            };
+            let s = self.jittered(key, rollout);
+            if separated(&s, min_sep) {
+                break Some(s);
+            }
+            if initial_redraws == MAX_REDRAWS {
+                break None;
+            }
+            initial_redraws += 1;
+        };
+        let Some(states) = states else {
+            return Start {
+                states: self.jittered(stream_key(seed, point, Stream::Initial), rollout),
+                obstacles: self.drawn_obstacles(stream_key(seed, point, Stream::Obstacles), rollout),
+                initial_redraws,
+                obstacle_redraws: 0,
+                feasible: false,
+            };
+        };
+        let clearance = c.randomize.min_initial_obstacle_clearance_m;
+        let mut obstacle_redraws = 0;
+        loop {
+            let key = match obstacle_redraws {
+                0 => stream_key(seed, point, Stream::Obstacles),
+                k => redraw_key(seed, point, RedrawOf::Obstacles, k),
+            };
+            let obstacles = self.drawn_obstacles(key, rollout);
+            let clear = clear_of(&states, &obstacles, clearance);
+            if clear || obstacle_redraws == MAX_REDRAWS {
+                return Start {
+                    states,
+                    obstacles,
+                    initial_redraws,
+                    obstacle_redraws,
+                    feasible: clear,
+                };
+            }
+            obstacle_redraws += 1;
+        }
+    }
+
+    /// Initial states of one rollout ([`Plan::start`]).
     pub fn initial_states(&self, point: u32, rollout: u32) -> Vec<UavState<f64>> {
+        self.start(point, rollout).states
+    }
+
+    /// Initial states from the jitter of `key`: position jitter (draws 0-1), then speed and
+    /// heading jitter (draw 2) of each UAV.
+    fn jittered(&self, key: [u32; 2], rollout: u32) -> Vec<UavState<f64>> {
         let r = &self.config.randomize;
-        let key = stream_key(self.config.run.seed, point, Stream::Initial);
         let f = &self.config.formation;
         (0..self.n)
             .map(|i| {
@@ -165,13 +226,17 @@ impl Plan {
             .collect()
     }
 
-    /// What varies per rollout besides its initial states: its obstacles (listed ones jittered,
-    /// random ones drawn, velocities jittered; Threefry stream `Obstacles`, counter
-    /// `[rollout, obstacle << 4 | draw]`) and its link model (stream `Link`).
+    /// What varies per rollout besides its initial states: its obstacles ([`Plan::start`]) and
+    /// its link model (stream `Link`).
     pub fn rollout_env<R: Real>(&self, point: u32, rollout: u32) -> RolloutEnv<R> {
+        self.env_of(point, rollout, &self.start(point, rollout).obstacles)
+    }
+
+    /// A rollout's obstacles drawn from `key` (listed ones jittered, random ones drawn,
+    /// velocities jittered; counter `[rollout, obstacle << 4 | draw]`).
+    fn drawn_obstacles(&self, key: [u32; 2], rollout: u32) -> Vec<Obstacle<f64>> {
         let c = &self.config;
         let r = &c.randomize;
-        let key = stream_key(c.run.seed, point, Stream::Obstacles);
         let draw = |k: usize, d: u32| threefry2x32_20([rollout, ((k as u32) << 4) | d], key);
         let mut obstacles: Vec<Obstacle<f64>> = c
             .obstacles
@@ -245,6 +310,13 @@ impl Plan {
                 }
             }
         }
+        obstacles
+    }
+
+    /// The rollout environment in precision R of a rollout with these obstacles.
+    pub fn env_of<R: Real>(&self, point: u32, rollout: u32, obstacles: &[Obstacle<f64>]) -> RolloutEnv<R> {
+        let c = &self.config;
+        let r = &c.randomize;
         let active = r.neighbour_position_sigma_m > 0.0
             || r.neighbour_velocity_sigma_mps > 0.0
             || r.link_loss_probability > 0.0;
@@ -347,6 +419,51 @@ impl Plan {
             obstacles,
         }
     }
+}
+
+/// Draws of a rollout's start before it is infeasible ([`Plan::start`]).
+pub const MAX_REDRAWS: u32 = 1000;
+
+/// A rollout's start ([`Plan::start`]), in f64.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Start {
+    /// The UAVs' initial states.
+    pub states: Vec<UavState<f64>>,
+    /// The obstacles at t = 0.
+    pub obstacles: Vec<Obstacle<f64>>,
+    /// How often the UAVs' jitter was drawn again.
+    pub initial_redraws: u32,
+    /// How often the obstacles were drawn again.
+    pub obstacle_redraws: u32,
+    /// False when no draw met the conditions within [`MAX_REDRAWS`].
+    pub feasible: bool,
+}
+
+/// Every pair of `s` at least `d` apart (true for `d` ≤ 0).
+fn separated(s: &[UavState<f64>], d: f64) -> bool {
+    if d <= 0.0 {
+        return true;
+    }
+    let d2 = d * d;
+    (0..s.len()).all(|i| {
+        (i + 1..s.len()).all(|j| {
+            let q: f64 = (0..3).map(|k| (s[i].pos[k] - s[j].pos[k]).powi(2)).sum();
+            q >= d2
+        })
+    })
+}
+
+/// Every UAV of `s` at least `d` from every surface of `obstacles` (at t = 0).
+fn clear_of(s: &[UavState<f64>], obstacles: &[Obstacle<f64>], d: f64) -> bool {
+    s.iter().all(|u| {
+        obstacles.iter().all(|o| {
+            let r: f64 = (0..3)
+                .map(|k| (u.pos[k] - o.center[k]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            r - o.radius >= d
+        })
+    })
 }
 
 /// One rollout's obstacles and link model ([`Plan::rollout_env`]).

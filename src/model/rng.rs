@@ -46,6 +46,25 @@ pub enum Stream {
     /// Random topologies (`random-spanning`): key of point 0 under the topology's own seed,
     /// counter `[uav, 0]`.
     Topology = 4,
+    /// Draws of a rollout's start after the first ([`redraw_key`]).
+    Redraw = 5,
+}
+
+/// What a redraw draws again.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u32)]
+pub enum RedrawOf {
+    /// The UAVs' initial jitter (stands in for the key of stream `Initial`).
+    Initial = 0,
+    /// The rollout's obstacles (stands in for the key of stream `Obstacles`).
+    Obstacles = 1,
+}
+
+/// The key of redraw `k` ≥ 1 of what `of` names: Threefry of `[k, of]` under the point's key
+/// of stream `Redraw`. It replaces that stream's key and keeps its counter layout, so a redraw
+/// draws the same quantities, independently.
+pub fn redraw_key(seed: u64, point: u32, of: RedrawOf, k: u32) -> [u32; 2] {
+    threefry2x32_20([k, of as u32], stream_key(seed, point, Stream::Redraw))
 }
 
 /// Counter word 1 marker used only to derive keys, never as a drawing counter of a stream.

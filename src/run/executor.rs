@@ -5,9 +5,10 @@
 //! not delivered). `fmc run`, `fmc bench`, `fmc verify` and `fmc claims` all run through these.
 
 use crate::data::dataset::Unit;
-use crate::data::records::{Backend, RolloutResult};
+use crate::data::records::{Backend, RolloutResult, Status};
 use crate::error::{Error, Result};
 use crate::model::Precision;
+use crate::model::plan::MAX_REDRAWS;
 use crate::model::sweep::Study;
 use crate::run::cpu::{self, CpuKernel};
 use crate::run::gpu::KernelLayout;
@@ -74,6 +75,40 @@ pub trait Executor {
 
     /// One line for the user: what runs and where.
     fn describe(&self, study: &Study) -> String;
+}
+
+/// The error for a unit holding a rollout whose start no draw made feasible ([`Status::Infeasible`]).
+fn refuse_infeasible(
+    study: &Study,
+    unit: &Unit,
+    results: &[RolloutResult],
+) -> std::result::Result<(), ExecError> {
+    let Some(r) = results.iter().find(|r| r.rollout.status == Status::Infeasible) else {
+        return Ok(());
+    };
+    let config = &study.points[unit.point as usize].plan.config;
+    let rec = &r.rollout;
+    let message = if rec.initial_redraws >= MAX_REDRAWS {
+        format!(
+            "randomize.min_initial_separation_m = {} m: rollout {} of point {} found no start with every pair of UAVs at \
+             least that far apart in {} draws of its jitter; lower it (absent, it is metrics.collision_distance_m; 0 turns \
+             it off), or the position jitter",
+            config.min_initial_separation_m(),
+            rec.rollout,
+            rec.point,
+            MAX_REDRAWS + 1
+        )
+    } else {
+        format!(
+            "randomize.min_initial_obstacle_clearance_m = {} m: rollout {} of point {} found no draw of its obstacles \
+             leaving every UAV that far from every surface in {} draws; lower it, or move the obstacles away from the start",
+            config.randomize.min_initial_obstacle_clearance_m,
+            rec.rollout,
+            rec.point,
+            MAX_REDRAWS + 1
+        )
+    };
+    Err(ExecError::Sink(Error::Infeasible { message }))
 }
 
 /// Runs every unit and collects the results in unit order (for the commands that keep them all).
@@ -185,6 +220,7 @@ impl Executor for CpuExecutor {
             let results = self
                 .pool
                 .install(|| cpu::run_batch_with(plan, precision, kernel, u.point, u.start..u.end));
+            refuse_infeasible(study, u, &results)?;
             let ran = Ran {
                 backend: Backend::Cpu,
                 precision,
@@ -303,6 +339,7 @@ impl Executor for GpuExecutor {
             while i < units.len() && units[i].point == first.point && units[i].end <= end {
                 let u = units[i];
                 let part: Vec<RolloutResult> = results.by_ref().take(u.rollouts() as usize).collect();
+                refuse_infeasible(study, &u, &part)?;
                 sink(UnitOutput {
                     unit: u,
                     ran: ran.clone(),

@@ -102,6 +102,7 @@ impl RunPlan {
                 seed: o.seed,
             },
         )?;
+        check_starts(&study, &o.file)?;
         let shard = match o.shard {
             Some(s) => Some(s),
             None => shard_from_env(|k| std::env::var(k).ok())?,
@@ -281,6 +282,41 @@ impl Joined {
     pub fn precision(&self) -> Option<Precision> {
         self.precision.as_ref().map(|p| p.0)
     }
+}
+
+/// The first rollout of (the first 64) points has a start: a condition no draw can meet (a
+/// minimum separation larger than the jitter can make) is refused before anything is written;
+/// one that only some rollouts miss stops the run when it meets them.
+fn check_starts(study: &Study, file: &Path) -> Result<()> {
+    for p in study.points.iter().take(64) {
+        let start = p.plan.start(p.index, 0);
+        if !start.feasible {
+            let c = &p.plan.config;
+            let (key, value, what) = if start.initial_redraws >= crate::model::plan::MAX_REDRAWS {
+                (
+                    "randomize.min_initial_separation_m",
+                    c.min_initial_separation_m(),
+                    "every pair of UAVs at least that far apart",
+                )
+            } else {
+                (
+                    "randomize.min_initial_obstacle_clearance_m",
+                    c.randomize.min_initial_obstacle_clearance_m,
+                    "every UAV at least that far from every obstacle",
+                )
+            };
+            return Err(Error::Infeasible {
+                message: format!(
+                    "{}: {key} = {value} m: rollout 0 of point {} found no start with {what} in {} draws; lower it, \
+                     or change the jitter",
+                    file.display(),
+                    p.index,
+                    crate::model::plan::MAX_REDRAWS + 1
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn check_flags(o: &RunOptions) -> Result<()> {

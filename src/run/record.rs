@@ -7,17 +7,50 @@ use crate::model::plan::Plan;
 use crate::model::step::metrics::RolloutAcc;
 use crate::model::step::{Real, UavState, norm};
 
-/// Turns a rollout's accumulators into its records.
+/// How a rollout ended, besides its accumulators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Outcome {
+    /// How it ended.
+    pub status: Status,
+    /// Steps that ran.
+    pub completed: u64,
+    /// How often its UAVs' jitter was drawn again, and its obstacles ([`Plan::start`]).
+    pub redraws: (u32, u32),
+}
+
+impl Outcome {
+    /// The outcome of a rollout whose start was `start`: `Infeasible` when the start is,
+    /// else `status`.
+    pub fn of(start: &crate::model::plan::Start, status: Status, completed: u64) -> Self {
+        Self {
+            status: if start.feasible {
+                status
+            } else {
+                Status::Infeasible
+            },
+            completed,
+            redraws: (start.initial_redraws, start.obstacle_redraws),
+        }
+    }
+}
+
+/// Turns a rollout's accumulators into its records: its event columns count the events after
+/// the start, those at t = 0 apart.
 pub fn finish<R: Real>(
     plan: &Plan,
     point: u32,
     rollout: u32,
     backend: Backend,
-    status: Status,
-    completed: u64,
+    outcome: Outcome,
     acc: &RolloutAcc<R>,
     trace: Option<Trace>,
 ) -> RolloutResult {
+    let Outcome {
+        status,
+        completed,
+        redraws,
+    } = outcome;
+    let after = acc.events().since(acc.at_start);
     let dt = plan.config.run.dt_s;
     let recovery = match acc.last_close_step {
         None => 0.0,
@@ -38,11 +71,14 @@ pub fn finish<R: Real>(
         status,
         steps_completed: completed,
         min_separation_m: acc.min_separation.f64(),
-        collisions: acc.collisions,
-        safety_violations: acc.safety_violations,
-        min_obstacle_clearance_m: (!plan.config.obstacles.is_empty()).then(|| acc.min_clearance.f64()),
-        obstacle_hits: acc.obstacle_hits,
-        obstacle_violations: acc.obstacle_violations,
+        collisions: after.collisions,
+        safety_violations: after.safety_violations,
+        min_obstacle_clearance_m: (plan.obstacles_per_rollout() > 0).then(|| acc.min_clearance.f64()),
+        obstacle_hits: after.obstacle_hits,
+        obstacle_violations: after.obstacle_violations,
+        at_start: acc.at_start,
+        initial_redraws: redraws.0,
+        obstacle_redraws: redraws.1,
         recovery_time_s: recovery,
         formation_error_final_m: final_fe,
         formation_error_rms_m: (acc.fe_sq_sum.f64() / acc.fe_samples.max(1) as f64).sqrt(),
@@ -65,6 +101,7 @@ pub fn finish<R: Real>(
             min_separation_m: u.min_separation.f64(),
             control_effort: u.effort.f64(),
             max_speed_deviation_mps: u.max_speed_deviation.f64(),
+            finite: status == Status::Ok,
         })
         .collect();
     RolloutResult {

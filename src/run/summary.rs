@@ -9,7 +9,7 @@ use crate::data::manifest::{Execution, Shard};
 use crate::data::records::{RolloutRecord, Status};
 use crate::model::sweep::Study;
 use crate::run::executor::UnitOutput;
-use crate::statistics::quantile;
+use crate::statistics::{quantile, wilson};
 
 /// Rollouts of a study kept for the summary's quantiles (split over its points).
 const KEEP_ROWS: usize = 200_000;
@@ -22,6 +22,8 @@ pub struct PointTally {
     pub rows: Vec<RolloutRecord>,
     /// Rollouts run.
     pub ran: u64,
+    /// Of them, finite (the effort sums cover these).
+    pub finite: u64,
     /// Σ over rollouts of each UAV's control effort.
     pub effort_sum: Vec<f64>,
 }
@@ -51,7 +53,8 @@ impl Tally {
         let plan = &study.points[out.unit.point as usize].plan;
         let t = &mut self.points[out.unit.point as usize];
         t.effort_sum.resize(plan.n, 0.0);
-        for r in &out.results {
+        for r in out.results.iter().filter(|r| r.rollout.status == Status::Ok) {
+            t.finite += 1;
             for x in &r.uavs {
                 t.effort_sum[x.uav as usize - 1] += x.control_effort;
             }
@@ -164,7 +167,7 @@ fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
             if (t.rows.len() as u64) < t.ran {
                 let _ = writeln!(o, "(summary of the first {} of {} rollouts)", t.rows.len(), t.ran);
             }
-            let effort: Vec<f64> = t.effort_sum.iter().map(|e| e / t.ran as f64).collect();
+            let effort: Vec<f64> = t.effort_sum.iter().map(|e| e / t.finite.max(1) as f64).collect();
             o.push_str(&summarize(&t.rows, &effort, !plan.config.obstacles.is_empty()));
         }
     } else {
@@ -175,9 +178,14 @@ fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
         );
         for &i in ran.iter().take(60) {
             let t = &tallies[i];
-            let coll = t.rows.iter().filter(|r| r.collisions > 0).count();
-            let ms: Vec<f64> = t.rows.iter().map(|r| r.min_separation_m).collect();
-            let fe: Vec<f64> = t.rows.iter().map(|r| r.formation_error_final_m).collect();
+            let coll = t
+                .rows
+                .iter()
+                .filter(|r| r.status != Status::Ok || r.collisions > 0)
+                .count();
+            let ok = t.rows.iter().filter(|r| r.status == Status::Ok);
+            let ms: Vec<f64> = ok.clone().map(|r| r.min_separation_m).collect();
+            let fe: Vec<f64> = ok.map(|r| r.formation_error_final_m).collect();
             let _ = writeln!(
                 o,
                 "{:>6} {:>9} {:>13.3} {:>16.3} {:>13.3}  {}",
@@ -222,39 +230,63 @@ fn spread(label: &str, unit: &str, v: &[f64], d: usize) -> String {
     )
 }
 
-/// The summary of one point's rollouts; `uav_effort` is each UAV's mean control effort.
+/// The summary of one point's rollouts; `uav_effort` is each UAV's mean control effort over its
+/// finite rollouts. Rates count rollouts with an event after the start (the start's own events
+/// beside them), non-finite rollouts as rollouts with every event, with 95% Wilson intervals;
+/// spreads are over the finite rollouts.
 pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool) -> String {
     let n_uavs = uav_effort.len().max(1);
     let mut out = String::new();
     let n = rows.len();
-    let ok = rows.iter().filter(|r| r.status == Status::Ok).count();
-    let _ = writeln!(out, "{:<22}{n} ({ok} ok, {} nonfinite)", "rollouts", n - ok);
+    let finite: Vec<&RolloutRecord> = rows.iter().filter(|r| r.status == Status::Ok).collect();
+    let bad = n - finite.len();
+    let _ = writeln!(
+        out,
+        "{:<22}{n} ({} ok, {bad} nonfinite)",
+        "rollouts",
+        finite.len()
+    );
+    let rate = |k: usize| {
+        let (lo, hi) = wilson((k + bad) as u64, n as u64);
+        format!("{} of {n} [{lo:.3}, {hi:.3}]", k + bad)
+    };
     let count = |f: &dyn Fn(&RolloutRecord) -> u32| {
         (
-            rows.iter().filter(|r| f(r) > 0).count(),
-            rows.iter().map(|r| u64::from(f(r))).sum::<u64>(),
+            finite.iter().filter(|r| f(r) > 0).count(),
+            finite.iter().map(|r| u64::from(f(r))).sum::<u64>(),
         )
     };
+    let with_bad = if bad > 0 {
+        format!(", the {bad} nonfinite counted in")
+    } else {
+        String::new()
+    };
     let (c_roll, c_ev) = count(&|r| r.collisions);
+    let (c0, _) = count(&|r| r.at_start.collisions);
     let _ = writeln!(
         out,
-        "{:<22}{c_roll} of {n} rollouts ({c_ev} events below the collision distance)",
-        "collisions"
+        "{:<22}{} rollouts after the start{with_bad} ({c_ev} events below the collision distance); {c0} start in one",
+        "collisions",
+        rate(c_roll)
     );
     let (s_roll, s_ev) = count(&|r| r.safety_violations);
+    let (s0, _) = count(&|r| r.at_start.safety_violations);
     let _ = writeln!(
         out,
-        "{:<22}{s_roll} of {n} rollouts ({s_ev} events below d_min)",
-        "safety violations"
+        "{:<22}{} rollouts after the start{with_bad} ({s_ev} events below d_min); {s0} start in one",
+        "safety violations",
+        rate(s_roll)
     );
-    let col = |f: &dyn Fn(&RolloutRecord) -> f64| rows.iter().map(f).collect::<Vec<f64>>();
+    let col = |f: &dyn Fn(&RolloutRecord) -> f64| finite.iter().map(|r| f(r)).collect::<Vec<f64>>();
     out.push_str(&spread("min separation", "m", &col(&|r| r.min_separation_m), 3));
     if has_obstacles {
         let (h_roll, h_ev) = count(&|r| r.obstacle_hits);
+        let (h0, _) = count(&|r| r.at_start.obstacle_hits);
         let _ = writeln!(
             out,
-            "{:<22}{h_roll} of {n} rollouts ({h_ev} events)",
-            "obstacle hits"
+            "{:<22}{} rollouts after the start{with_bad} ({h_ev} events); {h0} start inside one",
+            "obstacle hits",
+            rate(h_roll)
         );
         out.push_str(&spread(
             "obstacle clearance",
@@ -295,6 +327,14 @@ pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool
             .map(|(i, e)| format!("U{} {}", i + 1, num(*e, 1)))
             .collect();
         let _ = writeln!(out, "{:<22}{}", "  by UAV (mean)", each.join(" · "));
+    }
+    if bad > 0 {
+        let _ = writeln!(
+            out,
+            "{:<22}the spreads above are over the {} finite rollouts; the nonfinite ones' metrics are null in the dataset",
+            "",
+            finite.len()
+        );
     }
     out
 }

@@ -96,7 +96,10 @@ fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
         .stdout,
     )
     .unwrap();
-    assert!(t.contains("P(collision)") && t.lines().count() == 5, "{t}");
+    assert!(
+        t.contains("P(collision)") && t.contains("nonfinite") && t.lines().count() == 6,
+        "{t}"
+    );
     let c = String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "csv"]).stdout).unwrap();
     assert_eq!(c.lines().count(), 4, "{c}");
     assert!(c.starts_with("point,rollouts,p_collision_p"));

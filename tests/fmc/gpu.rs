@@ -548,7 +548,8 @@ fn one_gpu_step_matches_the_cpu_step_on_hand_made_edge_cases() {
         let c: Vec<f64> = (0..3).map(|k| me[k] + (r + d_o) * w[k]).collect();
         let v: Vec<f64> = (0..3).map(|k| -speed * w[k]).collect();
         let p = plan(&format!(
-            "{paper}[obstacle_field]\nb = 1000.0\nc = 100.0\n[[obstacles]]\ncenter_m = [{}, {}, {}]\nradius_m = {r}\nvelocity_mps = [{}, {}, {}]\n",
+            // States inside and on the sphere on purpose: the start condition is lifted.
+            "{paper}[randomize]\nmin_initial_obstacle_clearance_m = -1000.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n[[obstacles]]\ncenter_m = [{}, {}, {}]\nradius_m = {r}\nvelocity_mps = [{}, {}, {}]\n",
             c[0], c[1], c[2], v[0], v[1], v[2]
         ));
         let s: Vec<UavState<f32>> = p

@@ -8,6 +8,7 @@ mod gpu;
 mod model;
 mod pipeline;
 mod scaleout;
+mod starts;
 mod sweep;
 
 use fmc::model::config::parse;

@@ -40,8 +40,9 @@ q = ", ".join(
     f"quantile_cont({m}, {lv}) AS \"{m}_{name}\"" for m in METRICS for name, lv in LEVELS.items()
 )
 rows = con.execute(
-    f"""SELECT "{key}" AS k, count(*) AS n, sum((collisions > 0)::INT) AS c,
-               sum((safety_violations > 0)::INT) AS v, {q}
+    f"""SELECT "{key}" AS k, count(*) AS n,
+               sum((status = 'nonfinite' OR collisions > 0)::INT) AS c,
+               sum((status = 'nonfinite' OR safety_violations > 0)::INT) AS v, {q}
         FROM read_parquet('{root}/rollouts/**/*.parquet', hive_partitioning = true)
         GROUP BY ALL ORDER BY k"""
 ).fetchall()
@@ -68,7 +69,8 @@ table = ds.dataset(f"{root}/rollouts", format="parquet").to_table()
 for k, g in want.items():
     sub = table.filter(pc.field(key) == k)
     close(sub.num_rows, g["rollouts"], f"pyarrow {k} rollouts")
-    close(pc.sum(pc.greater(sub["collisions"], 0).cast("int64")).as_py(), g["p_collision"]["count"], f"pyarrow {k} collisions")
+    failed = pc.or_kleene(pc.equal(sub["status"], "nonfinite"), pc.greater(sub["collisions"], 0))
+    close(pc.sum(pc.fill_null(failed, False).cast("int64")).as_py(), g["p_collision"]["count"], f"pyarrow {k} collisions")
     for m in METRICS:
         for name, lv in LEVELS.items():
             v = pc.quantile(sub[m], q=lv, interpolation="linear")[0].as_py()
@@ -79,7 +81,8 @@ df = pl.scan_parquet(f"{root}/rollouts/*.parquet").collect()
 for k, g in want.items():
     sub = df.filter(pl.col(key) == k)
     close(sub.height, g["rollouts"], f"polars {k} rollouts")
-    close(int((sub["collisions"] > 0).sum()), g["p_collision"]["count"], f"polars {k} collisions")
+    failed = (sub["status"] == "nonfinite") | (sub["collisions"] > 0).fill_null(False)
+    close(int(failed.sum()), g["p_collision"]["count"], f"polars {k} collisions")
     for m in METRICS:
         for name, lv in LEVELS.items():
             close(sub[m].quantile(lv, interpolation="linear"), g["quantiles"][m][name], f"polars {k} {m} {name}")

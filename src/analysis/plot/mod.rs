@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::analysis::stats::{GroupStats, Key, Stats};
+use crate::analysis::stats::{GroupStats, Key, Nonfinite, Stats};
 use crate::data::reader::{DatasetReader, f64s, u32s};
 use crate::data::records::Trace;
 use crate::error::{Error, Result};
@@ -237,7 +237,7 @@ fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> 
                 .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
         );
     }
-    let groups = Stats::of(reader, &by)?.groups;
+    let groups = Stats::of(reader, &by, Nonfinite::Fail)?.groups;
     let val = |g: &GroupStats| {
         g.metric(&axes.metric).ok_or_else(|| {
             flag("--metric", &format!("{:?} is not a metric of this dataset: use p_collision, p_safety_violation, p_obstacle_hit or <metric>.<p1|p5|p50|p95> such as min_separation_m.p5", axes.metric))

@@ -5,7 +5,7 @@
 //! a = (v_order − v)/τ split into tangential and normal parts and limited, then
 //! semi-implicit Euler with the speed clamped to the band.
 
-use super::{Params, Real, UavState, add, dot, norm, scale, sub};
+use super::{Params, Real, UavState, add, dot, in_range3, norm, scale, sub};
 
 /// `x` limited to [lo, hi].
 #[inline(always)]
@@ -14,9 +14,15 @@ pub fn clamp<R: Real>(x: R, lo: R, hi: R) -> R {
 }
 
 /// Orders (32) with the atan2 reading of docs/model.md §1: speed, pitch, heading of v_cmd,
-/// clamped to the band and the pitch limit, and the velocity they describe.
+/// clamped to the band and the pitch limit, and the velocity they describe. A v_cmd outside the
+/// finite range (a component beyond ±f32::MAX, or NaN) has no orders: they are NaN, so the state
+/// goes non-finite and the rollout stops (docs/model.md §9) rather than the limits clamping
+/// garbage into a finite state.
 #[inline(always)]
 pub fn orders<R: Real>(p: &Params<R>, vcmd: [R; 3]) -> [R; 3] {
+    if !in_range3(vcmd) {
+        return [R::nan(); 3];
+    }
     let speed = clamp(norm(vcmd), p.v_min, p.v_max);
     let psi = vcmd[1].atan2(vcmd[0]);
     let theta = clamp(vcmd[2].atan2(vcmd[0].hypot(vcmd[1])), -p.theta_max, p.theta_max);

@@ -49,6 +49,31 @@ impl<R: Real> Default for UavAcc<R> {
     }
 }
 
+/// The four event counts of a rollout.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EventCounts {
+    /// Pair events below the collision distance.
+    pub collisions: u32,
+    /// Pair events below d_min.
+    pub safety_violations: u32,
+    /// Events d_o ≤ 0.
+    pub obstacle_hits: u32,
+    /// Events d_o ≤ d_min,o.
+    pub obstacle_violations: u32,
+}
+
+impl EventCounts {
+    /// `self` − `earlier`: the events after those (counts only grow).
+    pub fn since(self, earlier: EventCounts) -> EventCounts {
+        EventCounts {
+            collisions: self.collisions - earlier.collisions,
+            safety_violations: self.safety_violations - earlier.safety_violations,
+            obstacle_hits: self.obstacle_hits - earlier.obstacle_hits,
+            obstacle_violations: self.obstacle_violations - earlier.obstacle_violations,
+        }
+    }
+}
+
 /// Per-rollout accumulators.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RolloutAcc<R> {
@@ -64,6 +89,8 @@ pub struct RolloutAcc<R> {
     pub obstacle_hits: u32,
     /// Events d_o ≤ d_min,o.
     pub obstacle_violations: u32,
+    /// The event counts at the first sample (t = 0, the start, before the controller acts).
+    pub at_start: EventCounts,
     /// Last sampled step with a neighbour distance ≤ r1 (None: never).
     pub last_close_step: Option<u64>,
     /// Last sampled step.
@@ -125,6 +152,7 @@ impl<R: Real> RolloutAcc<R> {
             min_clearance: R::infinity(),
             obstacle_hits: 0,
             obstacle_violations: 0,
+            at_start: EventCounts::default(),
             last_close_step: None,
             last_step: 0,
             fe_sq_sum: R::zero(),
@@ -145,6 +173,16 @@ impl<R: Real> RolloutAcc<R> {
             flagged_spare: Vec::new(),
             order: Vec::new(),
             cells: Vec::new(),
+        }
+    }
+
+    /// The event counts so far.
+    pub fn events(&self) -> EventCounts {
+        EventCounts {
+            collisions: self.collisions,
+            safety_violations: self.safety_violations,
+            obstacle_hits: self.obstacle_hits,
+            obstacle_violations: self.obstacle_violations,
         }
     }
 
@@ -396,6 +434,9 @@ pub fn observe<R: Real>(
         let u = &mut acc.uav[i];
         u.max_speed_deviation = u.max_speed_deviation.max((norm(s[i].vel) - mean).abs());
         u.effort = u.effort + effort[i] * p.dt;
+    }
+    if step == 0 {
+        acc.at_start = acc.events();
     }
 }
 

@@ -279,6 +279,24 @@ pub fn is_finite3<R: Real>(a: [R; 3]) -> bool {
     a[0].is_finite() && a[1].is_finite() && a[2].is_finite()
 }
 
+/// The model's finite range (docs/model.md §9): a rollout whose positions or velocities leave
+/// ±`f32::MAX` (or become NaN) is non-finite, in f64 as in f32, so both precisions stop the same
+/// rollouts.
+pub const FINITE_LIMIT: f64 = f32::MAX as f64;
+
+/// True when every component is within the model's finite range ([`FINITE_LIMIT`]; false for
+/// NaN).
+#[inline(always)]
+pub fn in_range3<R: Real>(a: [R; 3]) -> bool {
+    let lim = R::of(FINITE_LIMIT);
+    a[0].abs() <= lim && a[1].abs() <= lim && a[2].abs() <= lim
+}
+
+/// True when every UAV of `s` is within the finite range.
+pub fn states_in_range<R: Real>(s: &[UavState<R>]) -> bool {
+    s.iter().all(|u| in_range3(u.pos) && in_range3(u.vel))
+}
+
 /// The communication graph in CSR form by receiver: row i lists the edges j → i.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Graph<R> {

@@ -15,8 +15,8 @@ use crate::model::step::integrate::integrate;
 use crate::model::step::metrics::{RolloutAcc, observe};
 use crate::model::step::obstacle_terms::obstacle_terms;
 use crate::model::step::pair_terms::pair_terms;
-use crate::model::step::{Real, Terms, UavState, is_finite3, to_precision};
-use crate::run::record::{finish, sample};
+use crate::model::step::{Real, Terms, UavState, states_in_range, to_precision};
+use crate::run::record::{Outcome, finish, sample};
 
 /// Which CPU step runs the rollouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -110,8 +110,9 @@ pub fn step<R: Real>(
 pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32) -> RolloutResult {
     let n = plan.n;
     let dt = plan.config.run.dt_s;
-    let mut s = to_precision::<R>(&plan.initial_states(point, rollout));
-    let env = plan.rollout_env::<R>(point, rollout);
+    let start = plan.start(point, rollout);
+    let mut s = to_precision::<R>(&start.states);
+    let env = plan.env_of::<R>(point, rollout, &start.obstacles);
     let mut terms = vec![Terms::default(); n];
     let mut effort = vec![R::zero(); n];
     let mut acc = RolloutAcc::new(n, env.obstacles.len());
@@ -134,11 +135,21 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
     if let Some(tr) = trace.as_mut() {
         sample(tr, plan, point, rollout, 0.0, &s, acc.fe_last.f64());
     }
-    let mut status = Status::Ok;
+    // A start outside the finite range, or one no draw made feasible, does not step.
+    let mut status = if states_in_range(&s) {
+        Status::Ok
+    } else {
+        Status::Nonfinite
+    };
+    let steps = if status == Status::Ok && start.feasible {
+        plan.steps
+    } else {
+        0
+    };
     let mut completed = 0;
-    for k in 1..=plan.steps {
+    for k in 1..=steps {
         step(model, &env, k, dt, &mut s, &mut terms, &mut effort);
-        if !s.iter().all(|u| is_finite3(u.pos) && is_finite3(u.vel)) {
+        if !states_in_range(&s) {
             status = Status::Nonfinite;
             break;
         }
@@ -161,5 +172,13 @@ pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32
             sample(tr, plan, point, rollout, t, &s, acc.fe_last.f64());
         }
     }
-    finish(plan, point, rollout, Backend::Cpu, status, completed, &acc, trace)
+    finish(
+        plan,
+        point,
+        rollout,
+        Backend::Cpu,
+        Outcome::of(&start, status, completed),
+        &acc,
+        trace,
+    )
 }

@@ -16,10 +16,10 @@ use super::layout::{
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
 use crate::model::plan::{Model, Plan};
-use crate::model::step::metrics::{RolloutAcc as CpuAcc, UavAcc, observe};
+use crate::model::step::metrics::{EventCounts, RolloutAcc as CpuAcc, UavAcc, observe};
 use crate::model::step::to_precision;
-use crate::model::step::{Obstacle, Terms, UavState};
-use crate::run::record::{finish, sample};
+use crate::model::step::{Obstacle, Terms, UavState, in_range3};
+use crate::run::record::{Outcome, finish, sample};
 
 /// Agent-steps of a batch's first dispatch (about 0.1-1 s on lavapipe, milliseconds on a
 /// discrete GPU).
@@ -587,21 +587,19 @@ impl GpuContext {
             let mut acc = CpuAcc::<f32>::new(n, m);
             g.to_cpu(&mut acc);
             acc.uav.copy_from_slice(&uacc[idx * n..(idx + 1) * n]);
+            acc.at_start = host.at_start[idx];
             let status = if g.status == STATUS_NONFINITE {
                 Status::Nonfinite
             } else {
                 Status::Ok
             };
-            out.push(finish(
-                plan,
-                point,
-                r,
-                Backend::Gpu,
-                status,
-                u64::from(g.completed),
-                &acc,
-                tr,
-            ));
+            let (initial_redraws, obstacle_redraws, feasible) = host.starts[idx];
+            let outcome = Outcome {
+                status: if feasible { status } else { Status::Infeasible },
+                completed: u64::from(g.completed),
+                redraws: (initial_redraws, obstacle_redraws),
+            };
+            out.push(finish(plan, point, r, Backend::Gpu, outcome, &acc, tr));
         }
         Ok((out, finals))
     }
@@ -619,6 +617,10 @@ struct HostBatch {
     traces: Vec<Option<Trace>>,
     /// Rollouts 0..traced of the batch are traced.
     traced: usize,
+    /// Each rollout's event counts at t = 0 (the GPU keeps only the running counts).
+    at_start: Vec<EventCounts>,
+    /// Each rollout's start ([`Plan::start`]): redraws and feasibility.
+    starts: Vec<(u32, u32, bool)>,
 }
 
 impl HostBatch {
@@ -642,15 +644,18 @@ impl HostBatch {
             obstacles: Vec::with_capacity(count * m),
             traces: Vec::with_capacity(count),
             traced: 0,
+            at_start: Vec::with_capacity(count),
+            starts: Vec::with_capacity(count),
             rollouts,
         };
         let zero = vec![0.0f32; n];
         for (idx, &r) in b.rollouts.iter().enumerate() {
+            let start = plan.start(point, r);
             let s = match init {
                 Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
-                None => to_precision::<f32>(&plan.initial_states(point, r)),
+                None => to_precision::<f32>(&start.states),
             };
-            let env = plan.rollout_env::<f32>(point, r);
+            let env = plan.env_of::<f32>(point, r, &start.obstacles);
             let mut acc = CpuAcc::<f32>::new(n, m);
             observe(
                 &mut acc,
@@ -669,7 +674,16 @@ impl HostBatch {
             }
             b.traces.push(tr);
             b.obstacles.extend_from_slice(&env.obstacles);
-            b.racc.push(RolloutAcc::from_cpu(&acc));
+            let mut gpu_acc = RolloutAcc::from_cpu(&acc);
+            // A start outside the finite range (or one never run) does not step: the kernels skip a
+            // rollout already non-finite.
+            if !start.feasible || !s.iter().all(|u| in_range3(u.pos) && in_range3(u.vel)) {
+                gpu_acc.status = STATUS_NONFINITE;
+            }
+            b.racc.push(gpu_acc);
+            b.at_start.push(acc.at_start);
+            b.starts
+                .push((start.initial_redraws, start.obstacle_redraws, start.feasible));
             b.uacc.extend_from_slice(&acc.uav);
             b.scratch.extend(
                 acc.pair_flags

@@ -10,7 +10,9 @@
 
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
-use crate::model::step::metrics::{self, PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs};
+use crate::model::step::metrics::{
+    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs,
+};
 use crate::model::step::{Graph, Params, Real, UavState};
 
 /// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid:
@@ -124,6 +126,8 @@ pub struct LaneAcc<R> {
     min_clearance: W<R>,
     obstacle_hits: [u32; L],
     obstacle_violations: [u32; L],
+    /// Each lane's event counts at the first sample (the start).
+    at_start: [EventCounts; L],
     /// Last close step + 1 (0: never).
     last_close: [u64; L],
     last_step: u64,
@@ -172,6 +176,7 @@ impl<R: Real> LaneAcc<R> {
             min_clearance: inf,
             obstacle_hits: [0; L],
             obstacle_violations: [0; L],
+            at_start: [EventCounts::default(); L],
             last_close: [0; L],
             last_step: 0,
             fe_sq_sum: W::zero(),
@@ -206,16 +211,29 @@ impl<R: Real> LaneAcc<R> {
         }
     }
 
+    /// Lane `l`'s event counts so far.
+    fn events(&self, l: usize) -> EventCounts {
+        let grid = self.by_grid.get(l);
+        EventCounts {
+            collisions: grid.map_or(self.collisions[l], |g| g.collisions),
+            safety_violations: grid.map_or(self.safety_violations[l], |g| g.safety_violations),
+            obstacle_hits: self.obstacle_hits[l],
+            obstacle_violations: self.obstacle_violations[l],
+        }
+    }
+
     /// The accumulators of lane `l`, as the plain path keeps them.
     pub fn lane(&self, l: usize) -> RolloutAcc<R> {
         let grid = self.by_grid.get(l);
+        let events = self.events(l);
         RolloutAcc {
             min_separation: grid.map_or(self.min_separation_sq.0[l].sqrt(), |g| g.min_separation),
-            collisions: grid.map_or(self.collisions[l], |g| g.collisions),
-            safety_violations: grid.map_or(self.safety_violations[l], |g| g.safety_violations),
+            collisions: events.collisions,
+            safety_violations: events.safety_violations,
             min_clearance: self.min_clearance.0[l],
-            obstacle_hits: self.obstacle_hits[l],
-            obstacle_violations: self.obstacle_violations[l],
+            obstacle_hits: events.obstacle_hits,
+            obstacle_violations: events.obstacle_violations,
+            at_start: self.at_start[l],
             last_close_step: self.last_close[l].checked_sub(1),
             last_step: self.last_step,
             fe_sq_sum: self.fe_sq_sum.0[l],
@@ -375,6 +393,9 @@ pub fn observe<R: Real>(
         let u = &mut acc.uav[i];
         u.max_speed_deviation = u.max_speed_deviation.max((norm3(s.vel[i]) - mean).abs());
         u.effort += effort[i] * p.dt;
+    }
+    if step == 0 {
+        acc.at_start = std::array::from_fn(|l| acc.events(l));
     }
 }
 

@@ -26,10 +26,10 @@ use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, Scratch};
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
-use crate::model::plan::{Model, Plan, RolloutEnv};
+use crate::model::plan::{Model, Plan, RolloutEnv, Start};
 use crate::model::step::metrics::{PairMethod, RolloutAcc};
-use crate::model::step::{Real, UavState, to_precision};
-use crate::run::record::{finish, sample};
+use crate::model::step::{Real, UavState, states_in_range, to_precision};
+use crate::run::record::{Outcome, finish, sample};
 
 /// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
 /// metrics of large formations through the same uniform grid (the lane path per lane, above
@@ -113,10 +113,10 @@ pub fn run_group<R: Fast>(
     let rollouts: [u32; L] = std::array::from_fn(|l| r.start + l.min(count - 1) as u32);
     let n = plan.n;
     let dt = plan.config.run.dt_s;
-    let states: [Vec<_>; L] =
-        std::array::from_fn(|l| to_precision::<R>(&plan.initial_states(point, rollouts[l])));
+    let starts: [Start; L] = std::array::from_fn(|l| plan.start(point, rollouts[l]));
+    let states: [Vec<_>; L] = std::array::from_fn(|l| to_precision::<R>(&starts[l].states));
     let mut s = LaneState::pack(&states);
-    let envs: [_; L] = std::array::from_fn(|l| plan.rollout_env::<R>(point, rollouts[l]));
+    let envs: [_; L] = std::array::from_fn(|l| plan.env_of::<R>(point, rollouts[l], &starts[l].obstacles));
     let mut env = lane_env(&envs);
     let dv = Derived::new(&m.params);
     let mut scratch = Scratch::new(m);
@@ -167,7 +167,16 @@ pub fn run_group<R: Fast>(
         sample_all(&mut traces, &ended, &acc, &s, 0.0);
     }
     let mut live = count;
-    for k in 1..=plan.steps {
+    // A start outside the finite range, or one no draw made feasible, does not step.
+    for l in 0..count {
+        if !(starts[l].feasible && states_in_range(&states[l])) {
+            ended[l] = Some((acc.lane(l), 0));
+            acc.active[l] = false;
+            live -= 1;
+        }
+    }
+    let steps = if live == 0 { 0 } else { plan.steps };
+    for k in 1..=steps {
         step::step(m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
         let ok = s.finite_after_step();
         if (0..count).any(|l| !ok.get(l)) {
@@ -210,8 +219,7 @@ pub fn run_group<R: Fast>(
             point,
             rollouts[l],
             Backend::Cpu,
-            status,
-            completed,
+            Outcome::of(&starts[l], status, completed),
             &lane_acc,
             trace,
         ));
@@ -365,7 +373,7 @@ mod tests {
         // (whose spare lanes the grid skips), in both precisions.
         let p = Plan::new(
             crate::model::config::parse(
-                "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 20\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 40, spacing_m = 2.0 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 1.0\n",
+                "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 20\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 40, spacing_m = 2.0 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 1.0\nmin_initial_separation_m = 0.0\n",
                 "t.toml",
             )
             .unwrap_or_else(|e| panic!("{e}")),
@@ -378,7 +386,10 @@ mod tests {
             assert_eq!(text(&direct), text(&grid), "f32, rollouts {r:?}");
             events += direct
                 .iter()
-                .map(|x| x.rollout.collisions + x.rollout.safety_violations)
+                .map(|x| {
+                    let r = &x.rollout;
+                    r.collisions + r.safety_violations + r.at_start.collisions + r.at_start.safety_violations
+                })
                 .sum::<u32>();
             let m = p.model::<f64>();
             let direct = run_group_dispatch(&p, &m, 0, r.clone(), PairMethod::Direct);
@@ -438,8 +449,9 @@ mod tests {
 
     #[test]
     fn a_lane_that_goes_non_finite_stops_there_and_leaves_the_others_alone() {
-        // Positions of order 1e38 m overflow f32 distances: some rollouts turn NaN in step 1.
-        let p = plan_sigma(1.5e38, "");
+        // Positions of order 5e37 m overflow f32 sums of position errors in some rollouts: their
+        // commands leave the finite range and they turn NaN in step 1; the others fly on.
+        let p = plan_sigma(5e37, "");
         let m = p.model::<f32>();
         let all = run_typed::<f32>(&p, 0, 0..L as u32);
         let bad: Vec<usize> = (0..L)

@@ -485,23 +485,21 @@ fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R
 /// (|v_z| > tan θ_max · ‖v_h‖) it is (cos θ_max v_x/‖v_h‖, cos θ_max v_y/‖v_h‖, ± sin θ_max).
 /// v_cmd = 0 gives ψ = θ = 0 as atan2(0, 0) does. The lengths are taken of v_cmd divided by its
 /// largest component, so that they cannot overflow where atan2 and hypot would not (a v_cmd of
-/// 1e19 m/s has a direction too); infinite components point the way atan2 takes them (±1 for
-/// each infinite component, 0 for the finite ones).
+/// 1e19 m/s has a direction too). A v_cmd outside the finite range (a component beyond
+/// ±f32::MAX, or NaN) gives NaN orders, as the plain step's.
 #[inline(always)]
 fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
     let one = splat(R::one());
-    let inf = splat(R::infinity());
     let mx = vcmd[0].abs().max(vcmd[1].abs()).max(vcmd[2].abs());
     let scaled = scale3(vcmd, one / mx);
-    let w: V3<R> = if mx.lt(inf).all() {
-        scaled
-    } else {
-        std::array::from_fn(|c| {
-            let unit = select(vcmd[c].lt(W::zero()), -one, one);
-            let at_inf = select(vcmd[c].abs().cmp(inf, |a, b| a == b), unit, W::zero());
-            select(mx.cmp(inf, |a, b| a == b), at_inf, scaled[c])
-        })
-    };
+    // `max` passes NaN over; the components themselves are checked.
+    let lim = splat(R::of(crate::model::step::FINITE_LIMIT));
+    let in_range = vcmd[0]
+        .abs()
+        .le(lim)
+        .and(vcmd[1].abs().le(lim))
+        .and(vcmd[2].abs().le(lim));
+    let w = scaled;
     let h = (w[0] * w[0] + w[1] * w[1]).sqrt();
     let nw = norm3(w);
     let has_v = mx.gt(W::zero());
@@ -517,7 +515,12 @@ fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
     let ct = select(clamped, splat(dv.cos_theta), select(has_v, h * inv_nw, one));
     let st_lim = select(w[2].lt(W::zero()), splat(-dv.sin_theta), splat(dv.sin_theta));
     let st = select(clamped, st_lim, select(has_v, w[2] * inv_nw, W::zero()));
-    [speed * ct * cp, speed * ct * sp, speed * st]
+    let order = [speed * ct * cp, speed * ct * sp, speed * st];
+    if in_range.all() {
+        order
+    } else {
+        select3(in_range, order, [splat(R::nan()); 3])
+    }
 }
 
 /// Stage 4, [`crate::model::step::integrate::integrate`]: advances UAV i, returns ‖a‖.
