@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -62,6 +62,11 @@ pub fn rollouts_schema() -> Schema {
         metric("obstacle_violations_at_start", UInt32),
         field("initial_redraws", UInt32),
         field("obstacle_redraws", UInt32),
+        field("stage", UInt32),
+        field("replicate", UInt32),
+        field("weight", Float64),
+        field("log_weight", Float64),
+        field("counted", Boolean),
     ])
 }
 
@@ -151,6 +156,15 @@ pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
         u(|r| r.at_start.obstacle_violations),
         u32_col(rows.iter().map(|r| r.initial_redraws)),
         u32_col(rows.iter().map(|r| r.obstacle_redraws)),
+        u32_col(rows.iter().map(|r| r.weighting.stage)),
+        u32_col(rows.iter().map(|r| r.weighting.replicate)),
+        f64_col(rows.iter().map(|r| r.weighting.log_weight.exp())),
+        f64_col(rows.iter().map(|r| r.weighting.log_weight)),
+        Arc::new(
+            rows.iter()
+                .map(|r| Some(r.weighting.counted))
+                .collect::<BooleanArray>(),
+        ),
     ];
     RecordBatch::try_new(Arc::new(rollouts_schema()), cols).expect("columns match the schema")
 }

@@ -94,6 +94,41 @@ pub struct RolloutRecord {
     pub formation_error_max_m: f64,
     /// Σ over UAVs of ∫‖a‖ dt.
     pub control_effort: f64,
+    /// Its place in an estimate (`fmc estimate`, docs/estimate.md); a plain run's rows are
+    /// [`Weighting::plain`].
+    pub weighting: Weighting,
+}
+
+/// What a row weighs in an estimate (docs/estimate.md): P(event) =
+/// Σ over counted rows of weight · 1{event} / the point's normalizer in `estimate.json`
+/// (a plain run: every row counted with weight 1, the normalizer its rollouts).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Weighting {
+    /// The estimator's stage: a Monte Carlo batch, a cross-entropy stage or the final sample
+    /// of importance sampling, the splitting iteration that created the rollout (0 in a plain
+    /// run).
+    pub stage: u32,
+    /// The independent unit of the estimate the row belongs to: rows of one replicate are
+    /// dependent (a splitting run's particles), rows of different ones independent. A plain
+    /// run's row is its own replicate (its rollout index).
+    pub replicate: u32,
+    /// ln of the row's weight: the likelihood ratio of its start (importance sampling) or the
+    /// splitting weight of the level it ended at; 0 in a plain run.
+    pub log_weight: f64,
+    /// Whether the row enters the estimate (cross-entropy stages only learn the proposal).
+    pub counted: bool,
+}
+
+impl Weighting {
+    /// A plain run's row: counted, weight 1, its own replicate.
+    pub fn plain(rollout: u32) -> Self {
+        Self {
+            stage: 0,
+            replicate: rollout,
+            log_weight: 0.0,
+            counted: true,
+        }
+    }
 }
 
 /// One row of `uavs/`.

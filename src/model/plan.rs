@@ -52,7 +52,14 @@ pub struct Plan {
     pub initial_velocity: [f64; 3],
     /// Metric windows.
     pub windows: Windows,
+    /// A shift of the mean of the standard normals behind each UAV's initial jitter, for
+    /// importance sampling (docs/estimate.md): [`JITTER_DIMS`] per UAV (position x, y, z,
+    /// speed, heading), shifts of jitter that is off ignored. None: the run file's law.
+    pub tilt: Option<Vec<f64>>,
 }
+
+/// Standard normals behind one UAV's initial jitter: position x, y, z, speed, heading.
+pub const JITTER_DIMS: usize = 5;
 
 impl Plan {
     /// Builds the plan of a validated configuration.
@@ -119,7 +126,21 @@ impl Plan {
             positions,
             initial_velocity,
             windows,
+            tilt: None,
         }
+    }
+
+    /// Which of the [`JITTER_DIMS`] normals of each UAV move its start (their σ is not 0).
+    pub fn jitter_active(&self) -> [bool; JITTER_DIMS] {
+        let r = &self.config.randomize;
+        let pos = r.initial_position_sigma_m > 0.0;
+        [
+            pos,
+            pos,
+            pos,
+            r.initial_speed_sigma_mps > 0.0,
+            r.initial_heading_sigma_deg > 0.0,
+        ]
     }
 
     /// Rollouts per point.
@@ -145,12 +166,9 @@ impl Plan {
         let min_sep = c.min_initial_separation_m();
         let mut initial_redraws = 0;
         let states = loop {
-            let key = match initial_redraws {
-                0 => stream_key(seed, point, Stream::Initial),
-                k => redraw_key(seed, point, RedrawOf::Initial, k),
-            };
+            let key = self.initial_key(point, initial_redraws);
             let s = self.jittered(key, rollout);
-            if separated(&s, min_sep) {
+            if separated(&s.0, min_sep) {
                 break Some(s);
             }
             if initial_redraws == MAX_REDRAWS {
@@ -158,13 +176,14 @@ impl Plan {
             }
             initial_redraws += 1;
         };
-        let Some(states) = states else {
+        let Some((states, log_weight)) = states else {
             return Start {
-                states: self.jittered(stream_key(seed, point, Stream::Initial), rollout),
+                states: self.jittered(self.initial_key(point, 0), rollout).0,
                 obstacles: self.drawn_obstacles(stream_key(seed, point, Stream::Obstacles), rollout),
                 initial_redraws,
                 obstacle_redraws: 0,
                 feasible: false,
+                log_weight: 0.0,
             };
         };
         let clearance = c.randomize.min_initial_obstacle_clearance_m;
@@ -183,6 +202,7 @@ impl Plan {
                     initial_redraws,
                     obstacle_redraws,
                     feasible: clear,
+                    log_weight,
                 };
             }
             obstacle_redraws += 1;
@@ -194,24 +214,78 @@ impl Plan {
         self.start(point, rollout).states
     }
 
-    /// Initial states from the jitter of `key`: position jitter (draws 0-1), then speed and
-    /// heading jitter (draw 2) of each UAV.
-    fn jittered(&self, key: [u32; 2], rollout: u32) -> Vec<UavState<f64>> {
+    /// The key of draw `k` of the UAVs' jitter (0: the rollout's own, then stream `Redraw`).
+    fn initial_key(&self, point: u32, k: u32) -> [u32; 2] {
+        let seed = self.config.run.seed;
+        match k {
+            0 => stream_key(seed, point, Stream::Initial),
+            k => redraw_key(seed, point, RedrawOf::Initial, k),
+        }
+    }
+
+    /// The standard normals behind the jitter of `key`, [`JITTER_DIMS`] per UAV: position
+    /// (draws 0-1), then speed and heading (draw 2); zero where the jitter is off.
+    fn jitter_normals(&self, key: [u32; 2], rollout: u32) -> Vec<f64> {
+        let on = self.jitter_active();
+        let mut z = vec![0.0; self.n * JITTER_DIMS];
+        for i in 0..self.n {
+            let zi = &mut z[i * JITTER_DIMS..(i + 1) * JITTER_DIMS];
+            if on[0] {
+                zi[..3].copy_from_slice(&initial_position_normals(key, rollout, i as u32));
+            }
+            if on[3] || on[4] {
+                let w = initial_speed_heading_normals(key, rollout, i as u32);
+                zi[3] = if on[3] { w[0] } else { 0.0 };
+                zi[4] = if on[4] { w[1] } else { 0.0 };
+            }
+        }
+        z
+    }
+
+    /// The normals a rollout's start was made of, shifted by the tilt (what importance
+    /// sampling's cross-entropy step learns from): those of its accepted draw.
+    pub fn start_normals(&self, point: u32, rollout: u32, initial_redraws: u32) -> Vec<f64> {
+        let mut z = self.jitter_normals(self.initial_key(point, initial_redraws), rollout);
+        if let Some(mu) = &self.tilt {
+            let on = self.jitter_active();
+            for (d, (x, m)) in z.iter_mut().zip(mu).enumerate() {
+                if on[d % JITTER_DIMS] {
+                    *x += m;
+                }
+            }
+        }
+        z
+    }
+
+    /// Initial states from the jitter of `key`, and the log likelihood ratio of the run file's
+    /// law to the tilted one at this draw (0 without a tilt): with x = z + μ the normals used,
+    /// ln p(x)/q(x) = −μ·z − |μ|²/2 over the dimensions whose jitter is on.
+    fn jittered(&self, key: [u32; 2], rollout: u32) -> (Vec<UavState<f64>>, f64) {
         let r = &self.config.randomize;
         let f = &self.config.formation;
-        (0..self.n)
+        let mut z = self.jitter_normals(key, rollout);
+        let mut log_weight = 0.0;
+        if let Some(mu) = &self.tilt {
+            let on = self.jitter_active();
+            for (d, (x, &m)) in z.iter_mut().zip(mu).enumerate() {
+                if on[d % JITTER_DIMS] {
+                    log_weight -= m * *x + 0.5 * m * m;
+                    *x += m;
+                }
+            }
+        }
+        let states = (0..self.n)
             .map(|i| {
+                let zi = &z[i * JITTER_DIMS..(i + 1) * JITTER_DIMS];
                 let mut pos = self.positions[i];
                 if r.initial_position_sigma_m > 0.0 {
-                    let z = initial_position_normals(key, rollout, i as u32);
                     for k in 0..3 {
-                        pos[k] += r.initial_position_sigma_m * z[k];
+                        pos[k] += r.initial_position_sigma_m * zi[k];
                     }
                 }
                 let vel = if r.initial_speed_sigma_mps > 0.0 || r.initial_heading_sigma_deg > 0.0 {
-                    let z = initial_speed_heading_normals(key, rollout, i as u32);
-                    let v = f.initial_speed_mps + r.initial_speed_sigma_mps * z[0];
-                    let psi = (f.initial_heading_deg + r.initial_heading_sigma_deg * z[1]).to_radians();
+                    let v = f.initial_speed_mps + r.initial_speed_sigma_mps * zi[3];
+                    let psi = (f.initial_heading_deg + r.initial_heading_sigma_deg * zi[4]).to_radians();
                     let theta = f.initial_pitch_deg.to_radians();
                     [
                         v * theta.cos() * psi.cos(),
@@ -223,7 +297,8 @@ impl Plan {
                 };
                 UavState { pos, vel }
             })
-            .collect()
+            .collect();
+        (states, log_weight)
     }
 
     /// What varies per rollout besides its initial states: its obstacles ([`Plan::start`]) and
@@ -437,6 +512,9 @@ pub struct Start {
     pub obstacle_redraws: u32,
     /// False when no draw met the conditions within [`MAX_REDRAWS`].
     pub feasible: bool,
+    /// ln of the likelihood ratio of the run file's law to the tilted one ([`Plan::tilt`]) at
+    /// the accepted draw; 0 without a tilt.
+    pub log_weight: f64,
 }
 
 /// Every pair of `s` at least `d` apart (true for `d` ≤ 0).

@@ -2,13 +2,13 @@
 //! records of `data::records`, and its trace samples. The CPU, lane and GPU paths share this, so
 //! a record cannot depend on the path that produced it except through its `backend` column.
 
-use crate::data::records::{Backend, RolloutRecord, RolloutResult, Status, Trace, UavRecord};
+use crate::data::records::{Backend, RolloutRecord, RolloutResult, Status, Trace, UavRecord, Weighting};
 use crate::model::plan::Plan;
 use crate::model::step::metrics::RolloutAcc;
 use crate::model::step::{Real, UavState, norm};
 
 /// How a rollout ended, besides its accumulators.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Outcome {
     /// How it ended.
     pub status: Status,
@@ -16,6 +16,8 @@ pub struct Outcome {
     pub completed: u64,
     /// How often its UAVs' jitter was drawn again, and its obstacles ([`Plan::start`]).
     pub redraws: (u32, u32),
+    /// ln of its start's likelihood ratio ([`crate::model::plan::Start::log_weight`]).
+    pub log_weight: f64,
 }
 
 impl Outcome {
@@ -30,6 +32,7 @@ impl Outcome {
             },
             completed,
             redraws: (start.initial_redraws, start.obstacle_redraws),
+            log_weight: start.log_weight,
         }
     }
 }
@@ -49,6 +52,7 @@ pub fn finish<R: Real>(
         status,
         completed,
         redraws,
+        log_weight,
     } = outcome;
     let after = acc.events().since(acc.at_start);
     let dt = plan.config.run.dt_s;
@@ -89,6 +93,10 @@ pub fn finish<R: Real>(
             f64::NAN
         },
         control_effort: acc.uav.iter().map(|u| u.effort.f64()).sum(),
+        weighting: Weighting {
+            log_weight,
+            ..Weighting::plain(rollout)
+        },
     };
     let uavs = acc
         .uav

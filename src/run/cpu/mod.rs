@@ -5,18 +5,19 @@
 use rayon::prelude::*;
 use std::ops::Range;
 
+pub mod flight;
 pub mod lanes;
 
-use crate::data::records::{Backend, RolloutResult, Status, Trace};
+pub use flight::Flight;
+
+use crate::data::records::RolloutResult;
 use crate::model::plan::{Model, Plan, RolloutEnv};
 use crate::model::step::Precision;
 use crate::model::step::fuse::fuse;
 use crate::model::step::integrate::integrate;
-use crate::model::step::metrics::{RolloutAcc, observe};
 use crate::model::step::obstacle_terms::obstacle_terms;
 use crate::model::step::pair_terms::pair_terms;
-use crate::model::step::{Real, Terms, UavState, states_in_range, to_precision};
-use crate::run::record::{Outcome, finish, sample};
+use crate::model::step::{Real, Terms, UavState};
 
 /// Which CPU step runs the rollouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -108,77 +109,7 @@ pub fn step<R: Real>(
 
 /// Runs one rollout to the horizon (or until it goes non-finite).
 pub fn simulate<R: Real>(plan: &Plan, model: &Model<R>, point: u32, rollout: u32) -> RolloutResult {
-    let n = plan.n;
-    let dt = plan.config.run.dt_s;
-    let start = plan.start(point, rollout);
-    let mut s = to_precision::<R>(&start.states);
-    let env = plan.env_of::<R>(point, rollout, &start.obstacles);
-    let mut terms = vec![Terms::default(); n];
-    let mut effort = vec![R::zero(); n];
-    let mut acc = RolloutAcc::new(n, env.obstacles.len());
-    let out = &plan.config.output;
-    let mut trace = (rollout < out.trace_rollouts).then(Trace::default);
-    let every = u64::from(out.trace_every_steps);
-    let p = &model.params;
-
-    observe(
-        &mut acc,
-        p,
-        &model.graph,
-        &env.obstacles,
-        &plan.windows,
-        0,
-        R::zero(),
-        &s,
-        &effort,
-    );
-    if let Some(tr) = trace.as_mut() {
-        sample(tr, plan, point, rollout, 0.0, &s, acc.fe_last.f64());
-    }
-    // A start outside the finite range, or one no draw made feasible, does not step.
-    let mut status = if states_in_range(&s) {
-        Status::Ok
-    } else {
-        Status::Nonfinite
-    };
-    let steps = if status == Status::Ok && start.feasible {
-        plan.steps
-    } else {
-        0
-    };
-    let mut completed = 0;
-    for k in 1..=steps {
-        step(model, &env, k, dt, &mut s, &mut terms, &mut effort);
-        if !states_in_range(&s) {
-            status = Status::Nonfinite;
-            break;
-        }
-        completed = k;
-        let t = k as f64 * dt;
-        observe(
-            &mut acc,
-            p,
-            &model.graph,
-            &env.obstacles,
-            &plan.windows,
-            k,
-            R::of(t),
-            &s,
-            &effort,
-        );
-        if let Some(tr) = trace.as_mut()
-            && k % every == 0
-        {
-            sample(tr, plan, point, rollout, t, &s, acc.fe_last.f64());
-        }
-    }
-    finish(
-        plan,
-        point,
-        rollout,
-        Backend::Cpu,
-        Outcome::of(&start, status, completed),
-        &acc,
-        trace,
-    )
+    let mut f = Flight::new(plan, model, point, rollout);
+    while f.advance() {}
+    f.finish()
 }

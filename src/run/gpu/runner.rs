@@ -593,11 +593,12 @@ impl GpuContext {
             } else {
                 Status::Ok
             };
-            let (initial_redraws, obstacle_redraws, feasible) = host.starts[idx];
+            let (initial_redraws, obstacle_redraws, feasible, log_weight) = host.starts[idx];
             let outcome = Outcome {
                 status: if feasible { status } else { Status::Infeasible },
                 completed: u64::from(g.completed),
                 redraws: (initial_redraws, obstacle_redraws),
+                log_weight,
             };
             out.push(finish(plan, point, r, Backend::Gpu, outcome, &acc, tr));
         }
@@ -619,8 +620,8 @@ struct HostBatch {
     traced: usize,
     /// Each rollout's event counts at t = 0 (the GPU keeps only the running counts).
     at_start: Vec<EventCounts>,
-    /// Each rollout's start ([`Plan::start`]): redraws and feasibility.
-    starts: Vec<(u32, u32, bool)>,
+    /// Each rollout's start ([`Plan::start`]): redraws, feasibility and log likelihood ratio.
+    starts: Vec<(u32, u32, bool, f64)>,
 }
 
 impl HostBatch {
@@ -682,8 +683,12 @@ impl HostBatch {
             }
             b.racc.push(gpu_acc);
             b.at_start.push(acc.at_start);
-            b.starts
-                .push((start.initial_redraws, start.obstacle_redraws, start.feasible));
+            b.starts.push((
+                start.initial_redraws,
+                start.obstacle_redraws,
+                start.feasible,
+                start.log_weight,
+            ));
             b.uacc.extend_from_slice(&acc.uav);
             b.scratch.extend(
                 acc.pair_flags
