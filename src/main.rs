@@ -119,6 +119,14 @@ enum BenchBackendArg {
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum MethodArg {
+    Auto,
+    Mc,
+    Is,
+    Ams,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum NonfiniteArg {
     /// Counted as rollouts with every event.
     Fail,
@@ -195,6 +203,70 @@ enum Command {
         /// Rollouts per part file [default: 1024]; a resumed dataset keeps its own.
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         chunk_rollouts: Option<u32>,
+    },
+    /// Estimate P(event) at each point with an interval, stopping when it is tight enough or a
+    /// budget is spent (docs/estimate.md).
+    #[command(
+        after_help = "Every rollout it runs is written to the dataset with its stage and weight; estimate.json holds\nthe estimates, the stages and the SQL that recomputes each p from the rows. Budgets are per point;\nwithout any, at most 1,000,000 rollouts a point.\n\nExamples:\n  fmc estimate sweeps/paper.toml --event \"collisions > 0\" --rel-ci 0.3 --max-seconds 600\n  fmc estimate run.toml --event \"min_separation_m < 1.5 or obstacle_hits > 0\" --method ams --format json"
+    )]
+    Estimate {
+        /// The run file.
+        file: PathBuf,
+        /// The event: comparisons of rollout metrics with numbers (<, <=, >, >=, ==, !=),
+        /// joined by `and`, `or` and parentheses, e.g. "min_separation_m < 1.5 and collisions > 0".
+        #[arg(long)]
+        event: String,
+        /// mc (plain Monte Carlo), is (importance sampling of the initial jitter, cross-entropy
+        /// proposal), ams (adaptive multilevel splitting, for per-step randomness), or auto
+        /// (ams, else is, else mc, by the run file's randomness and the event; it says why).
+        #[arg(long, value_enum, default_value = "auto")]
+        method: MethodArg,
+        /// Confidence level of the interval.
+        #[arg(long, default_value_t = 0.95)]
+        confidence: f64,
+        /// Stop when the interval's half-width is at most this fraction of p.
+        #[arg(long, default_value_t = 0.2)]
+        rel_ci: f64,
+        /// Rollouts per point at most (splitting: every branch counts) [default: 1,000,000
+        /// when no budget is given].
+        #[arg(long)]
+        max_rollouts: Option<u64>,
+        /// UAV-steps per point at most.
+        #[arg(long)]
+        max_agent_steps: Option<f64>,
+        /// Seconds per point at most.
+        #[arg(long)]
+        max_seconds: Option<f64>,
+        /// Run seed (overrides run.seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Only this sweep point [default: every point].
+        #[arg(long)]
+        point: Option<u32>,
+        /// The dataset folder [default: results/<name>-estimate-<timestamp>/].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing dataset folder.
+        #[arg(long)]
+        force: bool,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: FormatArg,
+        /// Backend of mc and is (ams runs on the CPU).
+        #[arg(long, value_enum, default_value = "auto")]
+        backend: BackendArg,
+        /// Float precision of the rows [default: f32 on a GPU, f64 on the CPU].
+        #[arg(long, value_enum)]
+        precision: Option<PrecisionArg>,
+        /// Worker threads [default: all cores].
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+        /// Particles per splitting replicate.
+        #[arg(long, default_value_t = 100)]
+        particles: u32,
+        /// No progress on stderr.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Run a scenario on the GPU and the CPU and compare: one step, a short horizon, statistics.
     #[command(
@@ -361,7 +433,36 @@ fn print(text: &str) {
     let _ = std::io::stdout().write_all(text.as_bytes());
 }
 
+/// The Vulkan loader's window-system layers print "error: XDG_RUNTIME_DIR is invalid or not set
+/// in the environment." to the terminal when the variable is missing (a CI job, ssh, a
+/// container) while fmc only looks for a compute adapter. A missing or invalid one is pointed at
+/// a private folder of fmc's under the temporary directory, made owner-only; a valid one is left
+/// alone.
+#[cfg(unix)]
+fn quiet_vulkan_loader() {
+    use std::os::unix::fs::DirBuilderExt;
+    let valid = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if valid {
+        return;
+    }
+    let user = std::env::var("USER").unwrap_or_else(|_| "user".into());
+    let dir = std::env::temp_dir().join(format!("fmc-runtime-{user}"));
+    let made = std::fs::DirBuilder::new().mode(0o700).create(&dir);
+    if made.is_ok() || dir.is_dir() {
+        // SAFETY: called first thing in main, before any thread exists that could read the
+        // environment concurrently.
+        #[allow(unsafe_code)]
+        unsafe {
+            std::env::set_var("XDG_RUNTIME_DIR", &dir);
+        }
+    }
+}
+
+#[cfg(not(unix))]
+fn quiet_vulkan_loader() {}
+
 fn main() -> ExitCode {
+    quiet_vulkan_loader();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run {
@@ -402,6 +503,70 @@ fn main() -> ExitCode {
                 chunk_rollouts,
             };
             fmc::run::run(&opts).map(|r| r.render())
+        })(),
+        Command::Estimate {
+            file,
+            event,
+            method,
+            confidence,
+            rel_ci,
+            max_rollouts,
+            max_agent_steps,
+            max_seconds,
+            seed,
+            point,
+            out,
+            force,
+            format,
+            backend,
+            precision,
+            threads,
+            particles,
+            quiet,
+        } => (|| {
+            use fmc::run::estimate::{EstimateOptions, Method, estimate, render_table};
+            if format == FormatArg::Csv {
+                return Err(fmc::Error::Flag {
+                    flag: "--format",
+                    message: "fmc estimate writes table or json".into(),
+                });
+            }
+            let opts = EstimateOptions {
+                file,
+                event,
+                method: match method {
+                    MethodArg::Auto => Method::Auto,
+                    MethodArg::Mc => Method::Mc,
+                    MethodArg::Is => Method::Is,
+                    MethodArg::Ams => Method::Ams,
+                },
+                confidence,
+                rel_ci,
+                budget: fmc::data::estimate::Budget {
+                    max_rollouts,
+                    max_agent_steps,
+                    max_seconds,
+                },
+                seed,
+                point,
+                out,
+                force,
+                backend: match backend {
+                    BackendArg::Auto => BackendChoice::Auto,
+                    BackendArg::Gpu => BackendChoice::Gpu,
+                    BackendArg::Cpu => BackendChoice::Cpu,
+                },
+                precision: precision.map(Into::into),
+                threads: threads.map(|t| t as usize),
+                particles,
+                quiet,
+            };
+            let s = estimate(&opts)?;
+            Ok(if format == FormatArg::Json {
+                serde_json::to_string_pretty(&s.file).expect("serializable") + "\n"
+            } else {
+                render_table(&s)
+            })
         })(),
         Command::Status { dir, format } => {
             if format == FormatArg::Csv {

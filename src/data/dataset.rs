@@ -158,6 +158,7 @@ fn is_own_entry(dir: &Path, name: &str) -> bool {
     }
     is_manifest_name(name)
         || name == IDENTITY
+        || name == crate::data::estimate::ESTIMATE
         || name == "report.html"
         || name.starts_with(".fmc-")
         || (name.starts_with('.') && name.ends_with(".tmp"))

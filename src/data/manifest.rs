@@ -164,6 +164,10 @@ pub struct Manifest {
     /// Rollouts the last invocation found finished and skipped.
     #[serde(default)]
     pub rollouts_skipped_as_finished: Option<u64>,
+    /// The event of an `fmc estimate` dataset (its rows are weighted: `estimate.json`); absent
+    /// for `fmc run`'s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimate: Option<String>,
 }
 
 impl Manifest {
@@ -323,6 +327,7 @@ mod tests {
             elapsed_s: None,
             files_written: None,
             rollouts_skipped_as_finished: None,
+            estimate: None,
         };
         m.summarize_executions();
         assert_eq!(m.backend, "gpu+cpu");

@@ -3,6 +3,7 @@
 //! ([`reader`]) and what it holds and lacks ([`status`]).
 
 pub mod dataset;
+pub mod estimate;
 pub mod manifest;
 pub mod parquet;
 pub mod reader;

@@ -209,6 +209,14 @@ impl Plan {
         }
     }
 
+    /// Whether the first draw of a rollout's jitter (under the tilt, if any) meets
+    /// `randomize.min_initial_separation_m`: what the share of starts that need no redraw
+    /// is estimated from (importance sampling's truncation ratio).
+    pub fn first_draw_separated(&self, point: u32, rollout: u32) -> bool {
+        let (s, _) = self.jittered(self.initial_key(point, 0), rollout);
+        separated(&s, self.config.min_initial_separation_m())
+    }
+
     /// Initial states of one rollout ([`Plan::start`]).
     pub fn initial_states(&self, point: u32, rollout: u32) -> Vec<UavState<f64>> {
         self.start(point, rollout).states

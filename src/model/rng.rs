@@ -48,6 +48,10 @@ pub enum Stream {
     Topology = 4,
     /// Draws of a rollout's start after the first ([`redraw_key`]).
     Redraw = 5,
+    /// Splitting (`fmc estimate --method ams`): branch b of replicate r draws the survivor it
+    /// branches from with counter `[r, 2b + 1]` and the key of its fresh link stream with
+    /// counter `[r, 2b]`.
+    Splitting = 6,
 }
 
 /// What a redraw draws again.

@@ -9,6 +9,7 @@
 //! a rollout's accumulators into its records for all of them.
 
 pub mod cpu;
+pub mod estimate;
 pub mod executor;
 pub mod gpu;
 pub mod plan;
@@ -40,13 +41,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     // What the folder holds and what a dataset there fixes, before anything is written.
     let existing = dataset::inspect(&plan.dir)?;
     let joined = plan.check_joinable(&existing)?;
-    let mut opened = open_executor(&plan, joined.precision())?;
+    let mut opened = open_executor(&plan.ask(), joined.precision())?;
     let (dataset, joined) = open_dataset(&plan, &existing, opened.planned.precision)?;
     if let Some(p) = joined.precision()
         && p != opened.planned.precision
     {
         // A shard that started at the same moment made the dataset first, in another precision.
-        opened = open_executor(&plan, Some(p))?;
+        opened = open_executor(&plan.ask(), Some(p))?;
     }
     let work = Work::survey(&plan, &dataset, &joined, opened.planned.precision);
     let mut manifest = start_manifest(&plan, &work, &opened, joined.own);
@@ -73,21 +74,49 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
 }
 
 /// The executor of a run, with what it plans to run.
-struct Opened {
-    executor: Box<dyn Executor>,
+pub struct Opened {
+    /// The executor.
+    pub executor: Box<dyn Executor>,
     /// `backend: …`, printed at the start and in the summary.
-    line: String,
+    pub line: String,
     /// What it will run: the backend, the precision of every row, the adapter, and the kernels
     /// the study's points take (nothing counted yet).
-    planned: Execution,
+    pub planned: Execution,
+}
+
+impl std::fmt::Debug for Opened {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Opened")
+            .field("line", &self.line)
+            .finish_non_exhaustive()
+    }
+}
+
+/// What a command asks of the backend ([`open_executor`]).
+#[derive(Clone, Copy, Debug)]
+pub struct BackendAsk<'a> {
+    /// The backend asked for.
+    pub backend: BackendChoice,
+    /// The precision asked for.
+    pub precision: Option<Precision>,
+    /// Worker threads asked for.
+    pub threads: Option<usize>,
+    /// The CPU step asked for.
+    pub cpu_kernel: cpu::CpuKernel,
+    /// The GPU layout asked for.
+    pub gpu_kernel: Option<gpu::KernelLayout>,
+    /// The study it runs.
+    pub study: &'a Study,
+    /// The output folder (named in messages).
+    pub dir: &'a std::path::Path,
 }
 
 /// The CPU, or the GPU with the CPU to fall back on. The rows' precision is the one asked for,
 /// else the joined dataset's, else the backend's own (f32 on a GPU, f64 on the CPU); a run that
 /// must be f64 does not use the GPU.
-fn open_executor(plan: &RunPlan, dataset_precision: Option<Precision>) -> Result<Opened> {
+pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>) -> Result<Opened> {
     let wanted = plan.precision.or(dataset_precision);
-    let study = &plan.study;
+    let study = plan.study;
     let mut note = String::new();
     if plan.backend != BackendChoice::Cpu {
         if wanted == Some(Precision::F64) {
@@ -260,6 +289,7 @@ fn start_manifest(plan: &RunPlan, work: &Work, opened: &Opened, own: Option<Mani
         elapsed_s: None,
         files_written: None,
         rollouts_skipped_as_finished: None,
+        estimate: None,
     };
     if m.executions.len() > 1 {
         // A resumed dataset: the summary fields cover what ran before as well.
@@ -346,7 +376,7 @@ fn execute(
 /// Counts a finished unit in the last execution if that one ran it (the planned one, before
 /// its first unit), else in a new one (the CPU taking over from a failed GPU). True when an
 /// execution was added.
-fn count_unit(executions: &mut Vec<Execution>, out: &UnitOutput) -> bool {
+pub(crate) fn count_unit(executions: &mut Vec<Execution>, out: &UnitOutput) -> bool {
     let ran = &out.ran;
     let last = executions.last_mut().expect("the planned execution");
     let added =

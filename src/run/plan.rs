@@ -92,6 +92,19 @@ pub struct RunPlan {
 }
 
 impl RunPlan {
+    /// What it asks of the backend.
+    pub fn ask(&self) -> crate::run::BackendAsk<'_> {
+        crate::run::BackendAsk {
+            backend: self.backend,
+            precision: self.precision,
+            threads: self.threads,
+            cpu_kernel: self.cpu_kernel,
+            gpu_kernel: self.gpu_kernel,
+            study: &self.study,
+            dir: &self.dir,
+        }
+    }
+
     /// Checks the options and loads the run file.
     pub fn from_options(o: &RunOptions) -> Result<Self> {
         check_flags(o)?;
@@ -151,6 +164,16 @@ impl RunPlan {
             (OpenMode::Join, Existing::Dataset { identity, manifests }) => (identity.as_ref(), manifests),
             _ => return Ok(Joined::default()),
         };
+        if let Some((path, m)) = manifests.iter().find(|(_, m)| m.estimate.is_some()) {
+            return Err(Error::Output {
+                path: self.dir.clone(),
+                message: format!(
+                    "was written by fmc estimate (--event {:?}, in {}): its rows carry weights a plain run would mix up; use a new --out for fmc run",
+                    m.estimate.as_deref().unwrap_or_default(),
+                    path.display()
+                ),
+            });
+        }
         let mut joined = Joined::default();
         let records = identity
             .map(|i| {
@@ -287,7 +310,9 @@ impl Joined {
 /// The first rollout of (the first 64) points has a start: a condition no draw can meet (a
 /// minimum separation larger than the jitter can make) is refused before anything is written;
 /// one that only some rollouts miss stops the run when it meets them.
-fn check_starts(study: &Study, file: &Path) -> Result<()> {
+/// The first rollout of each of the first 64 points has a feasible start (else the error
+/// naming the setting that no draw met).
+pub fn check_starts(study: &Study, file: &Path) -> Result<()> {
     for p in study.points.iter().take(64) {
         let start = p.plan.start(p.index, 0);
         if !start.feasible {

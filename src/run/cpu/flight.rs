@@ -129,7 +129,7 @@ impl<'a, R: Real> Flight<'a, R> {
         );
         let every = u64::from(self.plan.config.output.trace_every_steps);
         if let Some(tr) = self.trace.as_mut()
-            && k % every == 0
+            && k.is_multiple_of(every)
         {
             sample(
                 tr,
