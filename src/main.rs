@@ -109,6 +109,8 @@ enum PlotKindArg {
     Heatmap,
     /// A metric over one swept key (--x) with its 95% band.
     Line,
+    /// P(column ≤ x) against x on a log axis with its 95% band (--column, --above).
+    Exceedance,
 }
 
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
@@ -398,6 +400,14 @@ enum Command {
         /// <metric>.<p1|p5|p50|p95> such as min_separation_m.p5.
         #[arg(long, default_value = "p_collision")]
         metric: String,
+        /// Column of an exceedance curve (min_separation_m, min_obstacle_clearance_m,
+        /// recovery_time_s, formation_error_final_m, formation_error_rms_m,
+        /// formation_error_max_m, control_effort).
+        #[arg(long, default_value = "min_separation_m")]
+        column: String,
+        /// Exceedance: draw P(column ≥ x) instead of P(column ≤ x).
+        #[arg(long)]
+        above: bool,
     },
     /// Write one self-contained HTML report (configuration, statistics, plots) of a dataset.
     #[command(after_help = "Example:\n  fmc report results/paper   # writes results/paper/report.html")]
@@ -597,6 +607,8 @@ fn main() -> ExitCode {
             x,
             y,
             metric,
+            column,
+            above,
         } => {
             use fmc::analysis::plot::Kind;
             let kind = match kind {
@@ -607,8 +619,15 @@ fn main() -> ExitCode {
                 PlotKindArg::Effort => Kind::Effort,
                 PlotKindArg::Heatmap => Kind::Heatmap,
                 PlotKindArg::Line => Kind::Line,
+                PlotKindArg::Exceedance => Kind::Exceedance,
             };
-            let axes = fmc::analysis::plot::Axes { x, y, metric };
+            let axes = fmc::analysis::plot::Axes {
+                x,
+                y,
+                metric,
+                column: Some(column),
+                above,
+            };
             fmc::analysis::plot::plot(&dir, kind, point, rollout, &axes, &out)
                 .map(|()| format!("wrote {}\n", out.display()))
         }

@@ -44,15 +44,32 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
     // The statistics table.
     let _ = writeln!(
         h,
-        "<h2>Statistics</h2><p>Rates are rollouts with at least one event after the start (t &gt; 0), non-finite rollouts counted as rollouts with every event, with 95% Wilson intervals; the start's own events (t = 0) beside them; quantiles are type 7, over the finite rollouts.</p>\n<table><tr><th>point</th><th>rollouts</th><th>non-finite</th><th>P(collision)</th><th>P(safety violation)</th><th>P(obstacle hit)</th><th>at the start: collision / violation / hit</th>"
+        "<h2>Statistics</h2><p>Rates: {}. Intervals: {}. Quantiles: {}, over the finite rollouts.{}</p>\n<table><tr><th>point</th><th>rollouts</th><th>non-finite</th><th>P(collision)</th><th>P(safety violation)</th><th>P(obstacle hit)</th><th>at the start: collision / violation / hit</th>",
+        esc(&stats.rates_count),
+        esc(&stats.interval),
+        esc(stats.quantile_definition),
+        stats
+            .weighting
+            .as_ref()
+            .map_or(String::new(), |w| format!(" Weights: {}.", esc(w)))
     );
     for m in Metric::ALL {
         let _ = write!(h, "<th>{} p5 / p50 / p95</th>", esc(m.column()));
     }
     let _ = writeln!(h, "<th>effort per UAV</th></tr>");
+    // Rare rates keep their digits; an interval with no upper end shows "–" there.
+    let figure = |x: f64| {
+        if x.is_nan() {
+            "–".to_string()
+        } else if x > 0.0 && x < 1e-3 {
+            format!("{x:.2e}")
+        } else {
+            format!("{x:.3}")
+        }
+    };
     let rate = |r: Option<Rate>| match r {
         None => "–".to_string(),
-        Some(r) => format!("{:.3} [{:.3}, {:.3}]", r.p, r.lo, r.hi),
+        Some(r) => format!("{} [{}, {}]", figure(r.p), figure(r.lo), figure(r.hi)),
     };
     let q = |x: Option<f64>| match x {
         None => "–".to_string(),
@@ -105,6 +122,41 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
             );
         }
         let _ = writeln!(h, "</table>");
+    }
+    // Exceedance curves of point 0: the minimum separation, and the clearance with obstacles.
+    let _ = writeln!(
+        h,
+        "<h2>Exceedance (point 0)</h2><p>The probability that a rollout's metric is at or below x, on a log scale, with a pointwise 95% band; non-finite rollouts count at every x.</p>"
+    );
+    let with_obstacles = stats
+        .groups
+        .iter()
+        .any(|g| g.quantiles.min_obstacle_clearance_m.is_some());
+    for column in ["min_separation_m", "min_obstacle_clearance_m"] {
+        if column == "min_obstacle_clearance_m" && !with_obstacles {
+            continue;
+        }
+        let axes = plot::Axes {
+            column: Some(column.into()),
+            ..plot::Axes::default()
+        };
+        match plot::render_svg(Kind::Exceedance, &reader, 0, 0, &axes) {
+            Ok(svg) => {
+                let _ = writeln!(
+                    h,
+                    "<figure class=\"plot\" id=\"plot-exceedance-{column}\">{svg}<figcaption>exceedance of {column}</figcaption></figure>"
+                );
+            }
+            // No finite value to draw (every rollout non-finite): say so in its place.
+            Err(Error::Dataset { message, .. }) => {
+                let _ = writeln!(
+                    h,
+                    "<p>No exceedance curve of {column}: the dataset {}.</p>",
+                    esc(&message)
+                );
+            }
+            Err(e) => return Err(e),
+        }
     }
     // Plots of point 0 (traces only when the run traced a rollout).
     let _ = writeln!(h, "<h2>Plots (point 0, rollout 0)</h2>");

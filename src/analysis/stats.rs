@@ -353,7 +353,10 @@ pub struct Stats {
     /// How quantiles are defined.
     pub quantile_definition: &'static str,
     /// How rates' intervals are defined.
-    pub interval: &'static str,
+    pub interval: String,
+    /// For rows of `fmc estimate` with likelihood-ratio weights: how the rates and quantiles
+    /// weigh them (None for a plain run's or a Monte Carlo estimate's rows, all of weight 1).
+    pub weighting: Option<String>,
     /// What the rates count: events after the start, and how non-finite rollouts count.
     pub rates_count: String,
     /// One entry per group, in key order.
@@ -376,6 +379,157 @@ struct Acc {
     values: [Vec<f64>; 4],
     effort_per_uav_sum: f64,
     effort_rows: u64,
+    /// Weighted rows only.
+    w: Option<Box<Weighted>>,
+}
+
+/// The rates weighted rows estimate, in this order: non-finite, collision, safety violation,
+/// obstacle hit, and the three at the start.
+const RATES: usize = 7;
+
+/// Σ over replicates of a, a², b, b², ab: a = Σ weight · 1{event}, b = Σ weight · 1{in the
+/// rate's denominator} over a replicate's rows.
+#[derive(Clone, Copy, Debug, Default)]
+struct Moments {
+    a: f64,
+    aa: f64,
+    b: f64,
+    bb: f64,
+    ab: f64,
+}
+
+impl Moments {
+    fn add(&mut self, a: f64, b: f64) {
+        self.a += a;
+        self.aa += a * a;
+        self.b += b;
+        self.bb += b * b;
+        self.ab += a * b;
+    }
+}
+
+/// A group of weighted rows (docs/estimate.md, "Reading the rows"): per replicate the weighted
+/// event and denominator sums, which give each rate and its normal interval over replicates.
+#[derive(Debug, Default)]
+struct Weighted {
+    /// Splitting: replicates hold many rows, summed here by `replicate` until the end.
+    by_replicate: Option<std::collections::HashMap<u32, [(f64, f64); RATES]>>,
+    /// Every other method: a row is its own replicate.
+    moments: [Moments; RATES],
+    replicates: u64,
+    /// (value, weight) of the finite rows, per metric.
+    values: [Vec<(f64, f64)>; 4],
+    effort: (f64, f64),
+    /// p = Σ weight · 1{event} / normalizer, from estimate.json.
+    normalizer: f64,
+}
+
+impl Weighted {
+    fn row(&mut self, replicate: u32, a: [(f64, f64); RATES]) {
+        match self.by_replicate.as_mut() {
+            Some(m) => {
+                let e = m.entry(replicate).or_insert([(0.0, 0.0); RATES]);
+                for (s, x) in e.iter_mut().zip(a) {
+                    s.0 += x.0;
+                    s.1 += x.1;
+                }
+            }
+            None => {
+                self.replicates += 1;
+                for (m, (x, y)) in self.moments.iter_mut().zip(a) {
+                    m.add(x, y);
+                }
+            }
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some(m) = self.by_replicate.take() {
+            self.replicates = m.len() as u64;
+            for sums in m.values() {
+                for (mm, (x, y)) in self.moments.iter_mut().zip(sums) {
+                    mm.add(*x, *y);
+                }
+            }
+        }
+    }
+
+    /// Rate `i`, `count` rows with the event; `all_rows` when its denominator is every row (p =
+    /// Σa / normalizer), else the ratio Σa / Σb with its delta-method variance.
+    fn rate(&self, i: usize, count: u64, all_rows: bool) -> Rate {
+        let m = self.moments[i];
+        let r = self.replicates as f64;
+        if r == 0.0 || (!all_rows && m.b <= 0.0) {
+            return Rate {
+                count,
+                p: f64::NAN,
+                lo: f64::NAN,
+                hi: f64::NAN,
+            };
+        }
+        let (p, sd) = if all_rows {
+            // A_r = a_r / G with G = normalizer / R.
+            let g = self.normalizer / r;
+            let p = m.a / self.normalizer;
+            let var = if r > 1.0 {
+                ((m.aa / (g * g) - r * p * p) / (r - 1.0)).max(0.0)
+            } else {
+                f64::INFINITY
+            };
+            (p, (var / r).sqrt())
+        } else {
+            let p = m.a / m.b;
+            let bbar = m.b / r;
+            let var = if r > 1.0 {
+                ((m.aa - 2.0 * p * m.ab + p * p * m.bb) / (r - 1.0)).max(0.0)
+            } else {
+                f64::INFINITY
+            };
+            (p, (var / r).sqrt() / bbar)
+        };
+        let half = crate::statistics::Z95 * sd;
+        if count == 0 {
+            // No event seen: the weights say nothing of its size.
+            return Rate {
+                count,
+                p: 0.0,
+                lo: 0.0,
+                hi: f64::NAN,
+            };
+        }
+        Rate {
+            count,
+            p,
+            lo: (p - half).max(0.0),
+            hi: (p + half).min(1.0),
+        }
+    }
+}
+
+/// Levels of weighted values: the inverse of the weighted empirical distribution function
+/// (self-normalized), the smallest value whose cumulative weight reaches q of the total.
+fn weighted_levels(values: &mut [(f64, f64)]) -> Option<Levels> {
+    values.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let total: f64 = values.iter().map(|v| v.1).sum();
+    if values.is_empty() || total <= 0.0 {
+        return None;
+    }
+    let q = |l: f64| {
+        let mut cum = 0.0;
+        for (v, w) in values.iter() {
+            cum += w;
+            if cum >= l * total {
+                return Num(*v);
+            }
+        }
+        Num(values[values.len() - 1].0)
+    };
+    Some(Levels {
+        p1: q(0.01),
+        p5: q(0.05),
+        p50: q(0.5),
+        p95: q(0.95),
+    })
 }
 
 fn key_at(col: &dyn Array, i: usize, path: &Path, name: &str) -> Result<Key> {
@@ -418,6 +572,28 @@ impl Stats {
             by.to_vec()
         };
         let files = reader.parts("rollouts")?;
+        // Points whose rows carry likelihood-ratio weights: (method, normalizer).
+        let estimate = crate::data::estimate::EstimateFile::read(dir)?;
+        let weighted: BTreeMap<u32, (String, f64, f64)> = estimate
+            .iter()
+            .flat_map(|e| e.points.iter())
+            .filter(|p| p.method != "mc")
+            .map(|p| (p.point, (p.method.clone(), p.normalizer, p.ess)))
+            .collect();
+        if !weighted.is_empty() && by != ["point"] {
+            return Err(Error::Flag {
+                flag: "--by",
+                message: format!(
+                    "{} holds weighted rows of fmc estimate ({}): their rates are estimated per sweep point, so group by point only (the default)",
+                    dir.display(),
+                    weighted
+                        .iter()
+                        .map(|(p, (m, _, _))| format!("point {p}: {m}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            });
+        }
         let mut groups: BTreeMap<Vec<Key>, Acc> = BTreeMap::new();
         let mut identity: Option<(String, String, PathBuf)> = None;
         for path in &files {
@@ -462,7 +638,24 @@ impl Stats {
                     .iter()
                     .map(|m| column::<Float64Array>(b, m.column(), path))
                     .collect::<Result<_>>()?;
+                // Rows an estimate did not count (cross-entropy stages, replicates cut short)
+                // estimate nothing here either.
+                let counted = b
+                    .column_by_name("counted")
+                    .and_then(|c| c.as_any().downcast_ref::<BooleanArray>());
+                let weights = if weighted.is_empty() {
+                    None
+                } else {
+                    Some((
+                        u32s(b, "point", path)?,
+                        f64s(b, "log_weight", path)?,
+                        u32s(b, "replicate", path)?,
+                    ))
+                };
                 for i in 0..b.num_rows() {
+                    if counted.is_some_and(|c| !c.value(i)) {
+                        continue;
+                    }
                     let key: Vec<Key> = keys
                         .iter()
                         .zip(&by)
@@ -470,6 +663,50 @@ impl Stats {
                         .collect::<Result<_>>()?;
                     let g = groups.entry(key).or_default();
                     g.n += 1;
+                    if let Some((points, log_w, replicate)) = weights
+                        && let Some((method, normalizer, _)) = weighted.get(&points.value(i))
+                    {
+                        let w = log_w.value(i).exp();
+                        let wg = g.w.get_or_insert_with(|| {
+                            Box::new(Weighted {
+                                by_replicate: (method == "ams").then(Default::default),
+                                normalizer: *normalizer,
+                                ..Weighted::default()
+                            })
+                        });
+                        let one = |x: bool| if x { w } else { 0.0 };
+                        let some =
+                            |c: Option<&UInt32Array>| c.is_some_and(|c| c.is_valid(i) && c.value(i) > 0);
+                        let fail = nonfinite == Nonfinite::Fail;
+                        let row = if status.value(i) == "nonfinite" {
+                            let every = (one(fail), one(fail));
+                            let none = (0.0, 0.0);
+                            [(w, w), every, every, every, none, none, none]
+                        } else {
+                            let obst = metrics[1].is_valid(i);
+                            for (k, m) in metrics.iter().enumerate() {
+                                if m.is_valid(i) {
+                                    wg.values[k].push((m.value(i), w));
+                                }
+                            }
+                            if let Some(n) = n_uavs
+                                && effort.is_valid(i)
+                            {
+                                wg.effort.0 += w * effort.value(i) / n;
+                                wg.effort.1 += w;
+                            }
+                            [
+                                (0.0, w),
+                                (one(coll.value(i) > 0), w),
+                                (one(viol.value(i) > 0), w),
+                                (one(obst && hits.value(i) > 0), one(obst)),
+                                (one(some(coll0)), w),
+                                (one(some(viol0)), w),
+                                (one(obst && some(hits0)), one(obst)),
+                            ]
+                        };
+                        wg.row(replicate.value(i), row);
+                    }
                     if status.value(i) == "nonfinite" {
                         // Its metrics are null: the rates count it by the policy, the
                         // quantiles leave it out.
@@ -507,16 +744,65 @@ impl Stats {
             dataset: dir.display().to_string(),
             config_hash,
             files: files.len(),
-            quantile_definition: "type 7 (linear interpolation; DuckDB quantile_cont, numpy default)",
-            interval: "95% Wilson score",
+            quantile_definition: if weighted.is_empty() {
+                "type 7 (linear interpolation; DuckDB quantile_cont, numpy default)"
+            } else {
+                "type 7 for unweighted rows; weighted rows: the smallest value whose share of the weight reaches the level (inverse of the weighted empirical distribution)"
+            },
+            interval: if weighted.is_empty() {
+                "95% Wilson score".into()
+            } else {
+                "95% Wilson score for unweighted rows; weighted rows: 95% normal over the estimate's independent replicates \
+                 (each row its own replicate for importance sampling, a splitting replicate's rows together), \
+                 fixed-sample (estimate.json holds the interval that allows for the estimate's looks); no upper bound without an event"
+                    .into()
+            },
+            weighting: (!weighted.is_empty()).then(|| {
+                format!(
+                    "rows of fmc estimate weighted by their likelihood ratio (weight = exp(log_weight)); a rate is Σ weight·1{{event}} / normalizer \
+                     (estimate.json), or a ratio of such sums where it is over finite rollouts or those with obstacles; rows with counted = false are left out; {}",
+                    weighted
+                        .iter()
+                        .map(|(p, (m, n, ess))| {
+                            format!("point {p}: {m}, normalizer {n:.6e}, effective sample size {ess:.0}")
+                        })
+                        .collect::<Vec<_>>()
+                        .join("; ")
+                )
+            }),
             rates_count: format!(
                 "rollouts with at least one event after the start (t > 0); the start's own events apart (*_at_start); non-finite rollouts {}",
                 nonfinite.describe()
             ),
             groups: groups
                 .into_iter()
-                .map(|(key, g)| {
+                .map(|(key, mut g)| {
                     let finite = g.n - g.nonfinite;
+                    if let Some(mut w) = g.w.take() {
+                        w.finish();
+                        let fail = nonfinite == Nonfinite::Fail;
+                        let nf = if fail { g.nonfinite } else { 0 };
+                        let obstacles = g.with_obstacles > 0 || w.moments[3].b > 0.0;
+                        let [mut v0, mut v1, mut v2, mut v3] = std::mem::take(&mut w.values);
+                        return GroupStats {
+                            group: Group(by.iter().cloned().zip(key).collect()),
+                            rollouts: g.n,
+                            nonfinite: w.rate(0, g.nonfinite, true),
+                            p_collision: w.rate(1, g.collided + nf, fail),
+                            p_safety_violation: w.rate(2, g.violated + nf, fail),
+                            p_obstacle_hit: obstacles.then(|| w.rate(3, g.hit + nf, false)),
+                            p_collision_at_start: w.rate(4, g.collided_at_start, false),
+                            p_safety_violation_at_start: w.rate(5, g.violated_at_start, false),
+                            p_obstacle_hit_at_start: obstacles.then(|| w.rate(6, g.hit_at_start, false)),
+                            quantiles: Quantiles {
+                                min_separation_m: weighted_levels(&mut v0),
+                                min_obstacle_clearance_m: weighted_levels(&mut v1),
+                                recovery_time_s: weighted_levels(&mut v2),
+                                formation_error_final_m: weighted_levels(&mut v3),
+                            },
+                            control_effort_per_uav_mean: (w.effort.1 > 0.0).then(|| w.effort.0 / w.effort.1),
+                        };
+                    }
                     // Fail: a non-finite rollout has every event; Exclude: it is not counted.
                     let rate = |k: u64, of: u64| match nonfinite {
                         Nonfinite::Fail => Rate::of(k + g.nonfinite, of + g.nonfinite),
@@ -639,15 +925,30 @@ impl Stats {
         let mut o = String::new();
         let _ = writeln!(
             o,
-            "{}: {} files, config {}…; rates with 95% Wilson intervals, quantiles type 7\nrates: {}",
+            "{}: {} files, config {}…\nintervals: {}\nquantiles: {}\nrates: {}",
             self.dataset,
             self.files,
             &self.config_hash[..12.min(self.config_hash.len())],
+            self.interval,
+            self.quantile_definition,
             self.rates_count
         );
+        if let Some(w) = &self.weighting {
+            let _ = writeln!(o, "weights: {w}");
+        }
+        // Rare rates keep their digits; an interval with no upper end shows "-" there.
+        let figure = |x: f64| {
+            if x.is_nan() {
+                "-".to_string()
+            } else if x > 0.0 && x < 1e-3 {
+                format!("{x:.2e}")
+            } else {
+                format!("{x:.3}")
+            }
+        };
         let rate = |r: Option<Rate>| match r {
             None => "-".to_string(),
-            Some(r) => format!("{:.3} [{:.3},{:.3}]", r.p, r.lo, r.hi),
+            Some(r) => format!("{} [{},{}]", figure(r.p), figure(r.lo), figure(r.hi)),
         };
         let num = |x: Option<f64>| match x {
             None => "-".to_string(),

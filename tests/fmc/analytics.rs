@@ -97,7 +97,7 @@ fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
     )
     .unwrap();
     assert!(
-        t.contains("P(collision)") && t.contains("nonfinite") && t.lines().count() == 6,
+        t.contains("P(collision)") && t.contains("nonfinite") && t.lines().count() == 8,
         "{t}"
     );
     let c = String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "csv"]).stdout).unwrap();

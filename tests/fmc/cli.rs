@@ -660,7 +660,11 @@ fn the_report_is_self_contained() {
     let tmp = tempfile::tempdir().unwrap();
     let html = std::fs::read_to_string(reported(tmp.path())).unwrap();
     assert!(html.contains("<title>fmc report: paper</title>"));
-    assert_eq!(html.matches("<figure class=\"plot\"").count(), 5);
+    // Five plots of a traced rollout, and the exceedance curve of the minimum separation (the
+    // paper's scenario has no obstacles: no clearance curve).
+    assert_eq!(html.matches("<figure class=\"plot\"").count(), 6);
+    assert!(html.contains("plot-exceedance-min_separation_m"));
+    assert!(!html.contains("plot-exceedance-min_obstacle_clearance_m"));
     // Self-contained: nothing fetched from anywhere.
     for bad in ["src=\"http", "href=\"http", "<link ", "@import", "url("] {
         assert!(!html.contains(bad), "external reference {bad:?} in the report");

@@ -34,6 +34,9 @@ pub enum Kind {
     Heatmap,
     /// A metric over one swept key (`--x`) with its 95% band.
     Line,
+    /// P(column ≤ x) (or ≥ x, `above`) against x on a log axis, with a pointwise 95% band, at
+    /// one point; weighted rows of `fmc estimate` by their weights.
+    Exceedance,
 }
 
 /// Which keys and metric the sweep kinds draw.
@@ -46,6 +49,10 @@ pub struct Axes {
     /// `p_collision`, `p_safety_violation`, `p_obstacle_hit`, or `<metric>.<p1|p5|p50|p95>`
     /// such as `min_separation_m.p5`.
     pub metric: String,
+    /// The column of an exceedance curve (`min_separation_m` by default).
+    pub column: Option<String>,
+    /// An exceedance curve of P(column ≥ x) instead of P(column ≤ x).
+    pub above: bool,
 }
 
 impl Kind {
@@ -371,6 +378,80 @@ fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> 
     Ok(())
 }
 
+/// An exceedance curve on a log probability axis: the estimate as a line, its band shaded.
+fn exceedance_chart(c: &crate::analysis::exceedance::Curve, root: &Area) -> Result<()> {
+    let xs = range(c.points.iter().map(|p| p.x));
+    // The axis runs from a decade under the smallest positive value to 1.
+    let smallest = c
+        .points
+        .iter()
+        .flat_map(|p| [p.p, p.lo])
+        .filter(|v| *v > 0.0)
+        .fold(1.0f64, f64::min);
+    let floor = 10f64.powf((smallest.log10() - 0.3).floor());
+    let clamp = |v: f64| if v.is_nan() { 1.0 } else { v.clamp(floor, 1.0) };
+    let caption = format!(
+        "{} at point {}: {} rows{}{}; band: {}",
+        c.label(),
+        c.point,
+        c.rows,
+        c.weighted
+            .as_ref()
+            .map_or(String::new(), |m| format!(" weighted ({m})")),
+        if c.nonfinite > 0 {
+            format!(", {} non-finite counted at every x", c.nonfinite)
+        } else {
+            String::new()
+        },
+        c.band()
+    );
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(xs, (floor..1.0f64).log_scale())
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(c.column.as_str())
+        .y_desc(format!("{} (log scale)", c.label()))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .draw()
+        .map_err(plot_err)?;
+    let band: Vec<(f64, f64)> = c
+        .points
+        .iter()
+        .map(|p| (p.x, clamp(p.hi)))
+        .chain(c.points.iter().rev().map(|p| (p.x, clamp(p.lo))))
+        .collect();
+    chart
+        .draw_series([Polygon::new(band, BLUE.mix(0.2).filled())])
+        .map_err(plot_err)?
+        .label(c.band())
+        .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], BLUE.mix(0.2).filled()));
+    chart
+        .draw_series(LineSeries::new(
+            c.points.iter().filter(|p| p.p > 0.0).map(|p| (p.x, clamp(p.p))),
+            BLUE.stroke_width(2),
+        ))
+        .map_err(plot_err)?
+        .label("estimate")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 15, y)], BLUE.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(if c.above {
+            SeriesLabelPosition::UpperRight
+        } else {
+            SeriesLabelPosition::UpperLeft
+        })
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    Ok(())
+}
+
 fn draw(
     kind: Kind,
     reader: &DatasetReader,
@@ -383,6 +464,11 @@ fn draw(
     let dir = reader.dir.as_path();
     match kind {
         Kind::Heatmap | Kind::Line => sweep_chart(kind, reader, axes, root),
+        Kind::Exceedance => {
+            let column = axes.column.as_deref().unwrap_or("min_separation_m");
+            let c = crate::analysis::exceedance::curve(reader, point, column, axes.above)?;
+            exceedance_chart(&c, root)
+        }
         Kind::Trajectories => {
             let tr = Tracks::read(reader, point, rollout)?;
             let (top, alt) = root.split_horizontally(SIZE.0 / 2);
