@@ -36,7 +36,7 @@ fn sweep_dataset(dir: &Path) -> std::path::PathBuf {
 }
 
 /// Fails the test, saying what to do, when python3 lacks the readers it compares with.
-fn require_python_readers() {
+pub(crate) fn require_python_readers() {
     let ok = Command::new("python3")
         .args(["-c", "import duckdb, pyarrow, polars"])
         .status()

@@ -4,6 +4,7 @@
 mod analytics;
 mod architecture;
 mod cli;
+mod estimate;
 mod gpu;
 mod model;
 mod pipeline;
