@@ -75,8 +75,21 @@ impl Curve {
     }
 }
 
-/// The exceedance curve of `column` at `point`.
+/// The exceedance curve of `column` at `point`, at ranks that keep the tail's detail.
 pub fn curve(reader: &DatasetReader, point: u32, column_name: &str, above: bool) -> Result<Curve> {
+    curve_at(reader, point, column_name, above, None)
+}
+
+/// The exceedance curve at the thresholds `at` (ascending; None: at ranks of the rows, the
+/// curve `fmc plot` draws). At a threshold x it is exactly Σ weight · 1{value ≤ x} (or ≥ x) /
+/// normalizer over the counted rows, non-finite ones included.
+pub fn curve_at(
+    reader: &DatasetReader,
+    point: u32,
+    column_name: &str,
+    above: bool,
+    at: Option<&[f64]>,
+) -> Result<Curve> {
     if !COLUMNS.contains(&column_name) {
         return Err(Error::Flag {
             flag: "--column",
@@ -140,20 +153,37 @@ pub fn curve(reader: &DatasetReader, point: u32, column_name: &str, above: bool)
         });
     }
     rows.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let ranks = ranks(rows.len());
-    let mut points = Vec::with_capacity(ranks.len());
-    match est {
-        None => {
-            // Weight 1: k of n at each rank (ties: every row of the value).
-            for &t in &ranks {
+    // (x, rows at or beyond it in the dangerous direction), x in danger order.
+    let cuts: Vec<(f64, usize)> = match at {
+        None => ranks(rows.len())
+            .into_iter()
+            .map(|t| {
+                // Ties: every row of the value.
                 let mut t = t;
                 while t + 1 < rows.len() && rows[t + 1].0 == rows[t].0 {
                     t += 1;
                 }
-                let k = (t + 1) as u64 + nonfinite;
+                (sign * rows[t].0, t + 1)
+            })
+            .collect(),
+        Some(xs) => {
+            let mut c: Vec<(f64, usize)> = xs
+                .iter()
+                .map(|&x| (x, rows.partition_point(|r| r.0 <= sign * x)))
+                .collect();
+            c.sort_by_key(|&(_, k)| k);
+            c
+        }
+    };
+    let mut points = Vec::with_capacity(cuts.len());
+    match est {
+        None => {
+            // Weight 1: k of n.
+            for &(x, c) in &cuts {
+                let k = c as u64 + nonfinite;
                 let (lo, hi) = wilson(k, n);
                 points.push(CurvePoint {
-                    x: sign * rows[t].0,
+                    x,
                     p: k as f64 / n as f64,
                     lo,
                     hi,
@@ -182,12 +212,8 @@ pub fn curve(reader: &DatasetReader, point: u32, column_name: &str, above: bool)
                 add(w, r, &mut sum, &mut sum_sq);
             }
             let mut next = 0usize;
-            for &t in &ranks {
-                let mut t = t;
-                while t + 1 < rows.len() && rows[t + 1].0 == rows[t].0 {
-                    t += 1;
-                }
-                while next <= t {
+            for &(x, c) in &cuts {
+                while next < c {
                     add(rows[next].1, rows[next].2, &mut sum, &mut sum_sq);
                     next += 1;
                 }
@@ -199,7 +225,7 @@ pub fn curve(reader: &DatasetReader, point: u32, column_name: &str, above: bool)
                 };
                 let half = Z95 * var.sqrt();
                 points.push(CurvePoint {
-                    x: sign * rows[t].0,
+                    x,
                     p,
                     lo: (p - half).max(0.0),
                     hi: (p + half).min(1.0),
@@ -207,7 +233,9 @@ pub fn curve(reader: &DatasetReader, point: u32, column_name: &str, above: bool)
             }
         }
     }
-    points.dedup_by(|b, a| a.x == b.x);
+    if at.is_none() {
+        points.dedup_by(|b, a| a.x == b.x);
+    }
     if above {
         points.reverse();
     }

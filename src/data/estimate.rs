@@ -75,7 +75,8 @@ pub struct PointEstimate {
     pub agent_steps: f64,
     /// Wall time, s.
     pub seconds: f64,
-    /// Effective sample size of the counted rows, (Σw)² / Σw².
+    /// The effective number of events: (Σ w·1{event})² / Σ (w·1{event})² over the counted
+    /// rows (plain Monte Carlo: the events).
     pub ess: f64,
     /// Why it stopped: `rel-ci`, `max-rollouts`, `max-agent-steps`, `max-seconds`, `extinct`.
     pub stopping: String,

@@ -359,3 +359,77 @@ fn mc_and_importance_sampling_run_on_the_gpu_with_the_cpus_draws() {
         );
     }
 }
+
+/// The exceedance curve of the weighted rows is the estimator of every level at once: at the
+/// largest value below the threshold it is the estimate itself, for each method; and for a
+/// plain run it is k/n with k counted here from the rows.
+#[test]
+fn the_exceedance_curve_at_the_threshold_is_the_estimate() {
+    use fmc::analysis::exceedance::{curve, curve_at};
+    use fmc::data::reader::DatasetReader;
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, text, c, method) in [
+        ("mc", JITTER, 7.0, Method::Mc),
+        ("is", JITTER, 7.0, Method::Is),
+        ("ams", NOISE, 5.71, Method::Ams),
+    ] {
+        let file = write(tmp.path(), &format!("{name}.toml"), text);
+        let out = tmp.path().join(name);
+        let event = format!("min_separation_m < {c}");
+        let f = estimate(&options(&file, &out, &event, method, 3)).unwrap().file;
+        let reader = DatasetReader::open(&out).unwrap();
+        let cv = curve(&reader, 0, "min_separation_m", false).unwrap();
+        assert_eq!(cv.weighted.is_some(), method != Method::Mc, "{name}");
+        assert!(
+            cv.points.windows(2).all(|w| w[0].x < w[1].x && w[0].p <= w[1].p),
+            "{name}: not monotone"
+        );
+        // At the threshold itself (no row sits exactly on it: ≤ and < agree).
+        let at = curve_at(&reader, 0, "min_separation_m", false, Some(&[c]))
+            .unwrap()
+            .points[0];
+        let want = f.points[0].p;
+        assert!(
+            (at.p - want).abs() <= 1e-12 * want,
+            "{name}: curve {} vs estimate {want}",
+            at.p
+        );
+        assert!(at.lo <= at.p && at.p <= at.hi, "{name}: {at:?}");
+    }
+    // A plain run: k/n exactly, the Wilson band.
+    let file = write(
+        tmp.path(),
+        "plain.toml",
+        &JITTER.replace("[run]\n", "[run]\nrollouts = 300\n"),
+    );
+    let out = tmp.path().join("plain");
+    ok(&fmc_env(
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--backend",
+            "cpu",
+            "-q",
+        ],
+        &[],
+    ));
+    let values: Vec<f64> = crate::sweep::rows(&out, "rollouts")
+        .iter()
+        .map(|r| {
+            let cell = r.split('|').find(|c| c.starts_with("min_separation_m=")).unwrap();
+            let inner = cell.split('[').nth(1).unwrap().split(']').next().unwrap();
+            inner.trim().trim_end_matches(',').trim().parse().unwrap()
+        })
+        .collect();
+    let reader = DatasetReader::open(&out).unwrap();
+    let cv = curve(&reader, 0, "min_separation_m", false).unwrap();
+    assert_eq!(cv.rows, 300);
+    for p in &cv.points {
+        let k = values.iter().filter(|v| **v <= p.x).count();
+        assert_eq!(p.p, k as f64 / 300.0, "at {}", p.x);
+        let (lo, hi) = fmc::statistics::wilson(k as u64, 300);
+        assert_eq!((p.lo, p.hi), (lo, hi));
+    }
+}

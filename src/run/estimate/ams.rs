@@ -237,9 +237,9 @@ impl<'a, R: Real> Setup<'a, R> {
             if self.event.holds(&row.rollout) {
                 out.estimate += w / nf;
                 out.events += 1;
+                out.sum_w += w;
+                out.sum_ww += w * w;
             }
-            out.sum_w += w;
-            out.sum_ww += w * w;
             row.rollout.weighting.stage = stage;
             row.rollout.weighting.replicate = r;
             row.rollout.weighting.log_weight = log_w;

@@ -128,7 +128,7 @@ pub fn estimate(ctx: &Ctx<'_>, runner: &mut Runner<'_, '_>, work: &mut Study) ->
     };
     // The final sample, in looks.
     let (mut n, mut k) = (0u64, 0u64);
-    let (mut sy, mut syy, mut sw, mut sww) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut sy, mut syy) = (0.0f64, 0.0f64);
     let mut est = (0.0, 0.0, None::<f64>);
     let mut half = f64::INFINITY;
     let mut stopping = String::new();
@@ -144,8 +144,6 @@ pub fn estimate(ctx: &Ctx<'_>, runner: &mut Runner<'_, '_>, work: &mut Study) ->
             let y = if hit { w } else { 0.0 };
             sy += y;
             syy += y * y;
-            sw += w;
-            sww += w * w;
             k += u64::from(hit);
         })?;
         n += count;
@@ -203,7 +201,7 @@ pub fn estimate(ctx: &Ctx<'_>, runner: &mut Runner<'_, '_>, work: &mut Study) ->
             "no event under the proposal: importance sampling gives no bound; use --method mc for one".into()
         },
         events: k,
-        ess: kish(sw, sww),
+        ess: kish(sy, syy),
         stopping,
         normalizer: n as f64 / ratio,
         stages,

@@ -66,7 +66,7 @@ pub fn estimate(ctx: &Ctx<'_>, runner: &mut Runner<'_, '_>) -> Result<Found> {
             1.0 - ctx.alpha
         ),
         events: k,
-        ess: n as f64,
+        ess: k as f64,
         stopping,
         normalizer: n as f64,
         stages,

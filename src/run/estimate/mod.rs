@@ -408,6 +408,14 @@ fn check(o: &EstimateOptions) -> Result<Checked> {
         }
         methods.push(choose(o.method, plan, &event).map_err(|m| flag("--method", m))?);
     }
+    if o.backend == BackendChoice::Gpu && methods.iter().all(|(m, _)| *m == Method::Ams) {
+        return Err(flag(
+            "--backend",
+            "gpu: splitting (ams) restarts flights one by one on the CPU, and every point here uses it; \
+             leave --backend out, or ask for --method is or mc to run on the GPU"
+                .to_string(),
+        ));
+    }
     let dir = o.out.clone().unwrap_or_else(|| {
         let name = &study.points[0].plan.config.name;
         PathBuf::from("results").join(format!("{name}-estimate-{}", utc_stamp()))
@@ -753,10 +761,17 @@ pub fn push_rows(runner: &mut Runner<'_, '_>, ran: &Ran, rows: Vec<(RolloutResul
 
 /// "12.3× fewer" or "2.0× more".
 fn ratio_words(r: f64) -> String {
+    let show = |x: f64| {
+        if x < 1000.0 {
+            format!("{x:.1}")
+        } else {
+            format!("{x:.2e}")
+        }
+    };
     if r >= 1.0 {
-        format!("{r:.1}× fewer")
+        format!("{}× fewer", show(r))
     } else {
-        format!("{:.1}× more", 1.0 / r)
+        format!("{}× more", show(1.0 / r))
     }
 }
 
@@ -802,7 +817,7 @@ pub fn render_table(s: &EstimateSummary) -> String {
         if let Some(plain) = p.plain_mc_agent_steps {
             let _ = writeln!(
                 out,
-                "point {}: plain Monte Carlo needs about {plain:.2e} agent-steps for ±{:.0}% at this p (z²(1 − p)/(ε²p) rollouts); this used {:.2e}: {}",
+                "point {}: plain Monte Carlo needs about {plain:.2e} agent-steps for ±{}% at this p (z²(1 − p)/(ε²p) rollouts); this used {:.2e}: {}",
                 p.point,
                 f.rel_ci * 100.0,
                 p.agent_steps,
