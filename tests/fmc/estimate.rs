@@ -433,3 +433,40 @@ fn the_exceedance_curve_at_the_threshold_is_the_estimate() {
         assert_eq!((p.lo, p.hi), (lo, hi));
     }
 }
+
+/// With no event, plain Monte Carlo reports the bound of its last look: the Clopper-Pearson
+/// upper end 1 − (α_j/2)^(1/n) at α_j = 6α/(π² j²), here j = 2 and n = 2048; importance sampling
+/// says it has none.
+#[test]
+fn no_event_gives_the_upper_bound_of_the_last_look() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = write(tmp.path(), "jitter.toml", JITTER);
+    let mut o = options(
+        &file,
+        &tmp.path().join("mc"),
+        "min_separation_m < 0.1",
+        Method::Mc,
+        1,
+    );
+    o.budget.max_rollouts = Some(2048);
+    let p = estimate(&o).unwrap().file.points.remove(0);
+    assert_eq!(
+        (p.p, p.events, p.rollouts, p.stopping.as_str()),
+        (0.0, 0, 2048, "max-rollouts")
+    );
+    let alpha = 6.0 * 0.05 / (std::f64::consts::PI.powi(2) * 4.0);
+    let want = 1.0 - (alpha / 2.0).powf(1.0 / 2048.0);
+    let hi = p.ci_high.unwrap();
+    assert!((hi - want).abs() <= 1e-9 * want, "{hi} vs {want}");
+    let mut o = options(
+        &file,
+        &tmp.path().join("is"),
+        "min_separation_m < 0.1",
+        Method::Is,
+        1,
+    );
+    o.budget.max_rollouts = Some(3000);
+    let p = estimate(&o).unwrap().file.points.remove(0);
+    assert_eq!((p.p, p.ci_high), (0.0, None));
+    assert!(p.interval.contains("no bound"), "{}", p.interval);
+}

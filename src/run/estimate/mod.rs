@@ -814,6 +814,19 @@ pub fn render_table(s: &EstimateSummary) -> String {
         );
     }
     for p in &f.points {
+        if p.events == 0 {
+            let _ = match p.ci_high {
+                Some(hi) => writeln!(
+                    out,
+                    "point {}: no event in {} rollouts: p < {hi:.3e} with {:.0}% confidence ({})",
+                    p.point,
+                    p.rollouts,
+                    f.confidence * 100.0,
+                    p.interval
+                ),
+                None => writeln!(out, "point {}: no event: {}", p.point, p.interval),
+            };
+        }
         if let Some(plain) = p.plain_mc_agent_steps {
             let _ = writeln!(
                 out,
