@@ -534,13 +534,7 @@ fn main() -> ExitCode {
             particles,
             quiet,
         } => (|| {
-            use fmc::run::estimate::{EstimateOptions, Method, estimate, render_table};
-            if format == FormatArg::Csv {
-                return Err(fmc::Error::Flag {
-                    flag: "--format",
-                    message: "fmc estimate writes table or json".into(),
-                });
-            }
+            use fmc::run::estimate::{EstimateOptions, Method, estimate, render_csv, render_table};
             let opts = EstimateOptions {
                 file,
                 event,
@@ -572,10 +566,10 @@ fn main() -> ExitCode {
                 quiet,
             };
             let s = estimate(&opts)?;
-            Ok(if format == FormatArg::Json {
-                serde_json::to_string_pretty(&s.file).expect("serializable") + "\n"
-            } else {
-                render_table(&s)
+            Ok(match format {
+                FormatArg::Json => serde_json::to_string_pretty(&s.file).expect("serializable") + "\n",
+                FormatArg::Csv => render_csv(&s),
+                FormatArg::Table => render_table(&s),
             })
         })(),
         Command::Status { dir, format } => {

@@ -57,19 +57,14 @@ pub fn report(dir: &Path, out: Option<&Path>) -> Result<PathBuf> {
         let _ = write!(h, "<th>{} p5 / p50 / p95</th>", esc(m.column()));
     }
     let _ = writeln!(h, "<th>effort per UAV</th></tr>");
-    // Rare rates keep their digits; an interval with no upper end shows "–" there.
-    let figure = |x: f64| {
-        if x.is_nan() {
-            "–".to_string()
-        } else if x > 0.0 && x < 1e-3 {
-            format!("{x:.2e}")
-        } else {
-            format!("{x:.3}")
-        }
-    };
     let rate = |r: Option<Rate>| match r {
         None => "–".to_string(),
-        Some(r) => format!("{} [{}, {}]", figure(r.p), figure(r.lo), figure(r.hi)),
+        Some(r) => format!(
+            "{} [{}, {}]",
+            Rate::figure(r.p, "–"),
+            Rate::figure(r.lo, "–"),
+            Rate::figure(r.hi, "–")
+        ),
     };
     let q = |x: Option<f64>| match x {
         None => "–".to_string(),

@@ -167,6 +167,18 @@ pub struct Rate {
 }
 
 impl Rate {
+    /// One of its numbers for a table: three decimals, rare ones (below 1e-3) in scientific
+    /// notation so they keep their digits, `none` for NaN (an interval with no upper end).
+    pub fn figure(x: f64, none: &str) -> String {
+        if x.is_nan() {
+            none.to_string()
+        } else if x > 0.0 && x < 1e-3 {
+            format!("{x:.2e}")
+        } else {
+            format!("{x:.3}")
+        }
+    }
+
     /// `k` of `n`.
     pub fn of(k: u64, n: u64) -> Self {
         let (lo, hi) = wilson(k, n);
@@ -936,19 +948,14 @@ impl Stats {
         if let Some(w) = &self.weighting {
             let _ = writeln!(o, "weights: {w}");
         }
-        // Rare rates keep their digits; an interval with no upper end shows "-" there.
-        let figure = |x: f64| {
-            if x.is_nan() {
-                "-".to_string()
-            } else if x > 0.0 && x < 1e-3 {
-                format!("{x:.2e}")
-            } else {
-                format!("{x:.3}")
-            }
-        };
         let rate = |r: Option<Rate>| match r {
             None => "-".to_string(),
-            Some(r) => format!("{} [{},{}]", figure(r.p), figure(r.lo), figure(r.hi)),
+            Some(r) => format!(
+                "{} [{},{}]",
+                Rate::figure(r.p, "-"),
+                Rate::figure(r.lo, "-"),
+                Rate::figure(r.hi, "-")
+            ),
         };
         let num = |x: Option<f64>| match x {
             None => "-".to_string(),

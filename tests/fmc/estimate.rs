@@ -153,6 +153,35 @@ fn the_json_holds_the_fields_scripts_read_and_auto_says_why() {
         let f = EstimateFile::read(&out).unwrap().unwrap();
         assert_eq!(f.p, Some(est));
         assert_eq!(f.status, "complete");
+        // And the CSV, one row per point, by the same names.
+        let csv = ok(&fmc_env(
+            &[
+                "estimate",
+                file.to_str().unwrap(),
+                "--event",
+                event,
+                "--out",
+                out.to_str().unwrap(),
+                "--force",
+                "--format",
+                "csv",
+                "-q",
+            ],
+            &[],
+        ));
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 2, "{csv}");
+        let col = |name: &str| {
+            lines[0]
+                .split(',')
+                .position(|c| c == name)
+                .unwrap_or_else(|| panic!("{name} in {csv}"))
+        };
+        let cells: Vec<&str> = lines[1].split(',').collect();
+        assert_eq!(cells[col("method")], method);
+        // The same seed gives the same estimate, to the bit (serde_json reads floats exactly:
+        // its float_roundtrip feature).
+        assert_eq!(cells[col("p")].parse::<f64>().unwrap(), est);
         // fmc stats reads the weighted rows.
         let s: serde_json::Value = serde_json::from_str(&ok(&fmc_env(
             &["stats", out.to_str().unwrap(), "--format", "json"],

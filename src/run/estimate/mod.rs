@@ -775,6 +775,68 @@ fn ratio_words(r: f64) -> String {
     }
 }
 
+/// One CSV row per point: its swept values, then the estimate (the names of `estimate.json`).
+pub fn render_csv(s: &EstimateSummary) -> String {
+    let f = &s.file;
+    let keys: Vec<String> = f
+        .points
+        .first()
+        .map(|p| p.values.keys().cloned().collect())
+        .unwrap_or_default();
+    let quote = |t: String| {
+        if t.contains([',', '"', '\n']) {
+            format!("\"{}\"", t.replace('"', "\"\""))
+        } else {
+            t
+        }
+    };
+    let num = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
+    let mut head = vec!["point".to_string()];
+    head.extend(keys.iter().cloned());
+    head.extend(
+        [
+            "method",
+            "p",
+            "ci_low",
+            "ci_high",
+            "rel_half_width",
+            "events",
+            "rollouts",
+            "agent_steps",
+            "seconds",
+            "ess",
+            "stopping",
+        ]
+        .map(String::from),
+    );
+    let mut out = head.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n";
+    for p in &f.points {
+        let mut row = vec![p.point.to_string()];
+        for k in &keys {
+            row.push(match p.values.get(k) {
+                Some(serde_json::Value::String(t)) => t.clone(),
+                Some(v) => v.to_string(),
+                None => String::new(),
+            });
+        }
+        row.extend([
+            p.method.clone(),
+            num(Some(p.p)),
+            num(Some(p.ci_low)),
+            num(p.ci_high),
+            num(p.rel_half_width),
+            p.events.to_string(),
+            p.rollouts.to_string(),
+            num(Some(p.agent_steps)),
+            num(Some(p.seconds)),
+            num(Some(p.ess)),
+            p.stopping.clone(),
+        ]);
+        out += &(row.into_iter().map(quote).collect::<Vec<_>>().join(",") + "\n");
+    }
+    out
+}
+
 /// Renders the summary as a table.
 pub fn render_table(s: &EstimateSummary) -> String {
     use std::fmt::Write as _;
