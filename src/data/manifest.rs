@@ -348,10 +348,12 @@ mod tests {
 
     #[test]
     fn a_damaged_manifest_is_an_error_naming_the_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("manifest.json");
+        let dir = std::env::temp_dir().join(format!("fmc-manifest-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("manifest.json");
         std::fs::write(&p, "{\"name\": 3").unwrap();
         let e = Manifest::read(&p).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
         assert!(
             e.contains("manifest.json") && e.contains("not an fmc manifest"),
             "{e}"

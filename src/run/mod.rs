@@ -52,15 +52,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary> {
     let work = Work::survey(&plan, &dataset, &joined, opened.planned.precision);
     let mut manifest = start_manifest(&plan, &work, &opened, joined.own);
     dataset.write_manifest(&plan.manifest_name(), &manifest)?;
-    if !plan.quiet {
-        eprintln!("{}", opened.line);
-    }
+    let shown = show_backend_line(&opened.line, plan.quiet);
     let history = manifest.executions.len() - 1;
     let done = execute(&plan, &work, opened.executor, &dataset, &mut manifest)?;
     finish_manifest(&mut manifest, &work, &done);
     dataset.write_manifest(&plan.manifest_name(), &manifest)?;
     Ok(RunSummary {
-        backend_line: opened.line,
+        backend_line: if shown { String::new() } else { opened.line },
         shard: plan.shard,
         ran: work.rollouts - work.skipped,
         skipped: work.skipped,
@@ -376,6 +374,18 @@ fn execute(
 /// Counts a finished unit in the last execution if that one ran it (the planned one, before
 /// its first unit), else in a new one (the CPU taking over from a failed GPU). True when an
 /// execution was added.
+/// Prints the backend line on stderr (unless quiet) as the work starts, and says whether the
+/// reader has seen it there: when stdout is the same terminal, the text printed after the run
+/// leaves it out, so each line shows once; piped or redirected, stdout keeps it.
+pub(crate) fn show_backend_line(line: &str, quiet: bool) -> bool {
+    use std::io::IsTerminal as _;
+    if quiet {
+        return false;
+    }
+    eprintln!("{line}");
+    std::io::stderr().is_terminal() && std::io::stdout().is_terminal()
+}
+
 pub(crate) fn count_unit(executions: &mut Vec<Execution>, out: &UnitOutput) -> bool {
     let ran = &out.ran;
     let last = executions.last_mut().expect("the planned execution");

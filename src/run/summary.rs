@@ -70,7 +70,7 @@ impl Tally {
 /// What `fmc run` did, for the user.
 #[derive(Debug)]
 pub struct RunSummary {
-    /// The backend line printed at the start.
+    /// The backend line printed at the start; empty when the terminal already shows it.
     pub backend_line: String,
     /// The study.
     pub study: Study,
@@ -97,7 +97,9 @@ impl RunSummary {
     pub fn render(&self) -> String {
         let mut text = String::new();
         let first = &self.study.points[0].plan;
-        let _ = writeln!(text, "{}", self.backend_line);
+        if !self.backend_line.is_empty() {
+            let _ = writeln!(text, "{}", self.backend_line);
+        }
         if self.executions.len() > 1 {
             let each: Vec<String> = self
                 .executions

@@ -50,7 +50,7 @@ pub(crate) fn require_python_readers() {
 
 #[test]
 fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let out = sweep_dataset(tmp.path());
     let o = fmc(&[
         "stats",
@@ -109,7 +109,7 @@ fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
 #[ignore = "needs python3 with duckdb, pyarrow, polars: run with --include-ignored (scripts/install-test-deps)"]
 fn duckdb_pyarrow_and_polars_compute_what_fmc_stats_says() {
     require_python_readers();
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let out = sweep_dataset(tmp.path());
     let o = fmc(&[
         "stats",
@@ -151,7 +151,7 @@ fn refuses(dir: &Path, needle: &str) {
 
 #[test]
 fn bad_datasets_are_refused_with_exit_2() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     refuses(&tmp.path().join("missing"), "no such folder");
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(empty.join("rollouts")).unwrap();

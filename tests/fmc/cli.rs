@@ -60,7 +60,7 @@ fn rows(b: &[RecordBatch]) -> usize {
 
 #[test]
 fn end_to_end_paper_run_reads_back() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = short_paper(tmp.path(), 20.0, 8);
     let out = tmp.path().join("ds");
     let o = fmc(&["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
@@ -159,7 +159,7 @@ fn end_to_end_paper_run_reads_back() {
 
 #[test]
 fn same_seed_gives_identical_parquet_rows_with_one_and_two_threads() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = short_paper(tmp.path(), 10.0, 12);
     let mut tables = Vec::new();
     for threads in ["1", "2"] {
@@ -182,7 +182,7 @@ fn same_seed_gives_identical_parquet_rows_with_one_and_two_threads() {
 
 /// Runs `fmc run` on `text`, expects exit 2 with `needle` in stderr and no output folder.
 fn rejects(text: &str, needle: &str) {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = tmp.path().join("bad.toml");
     std::fs::write(&file, text).unwrap();
     let out = tmp.path().join("out");
@@ -307,7 +307,7 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
     );
 
     // The same graph is accepted when the user says so.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = tmp.path().join("ok.toml");
     std::fs::write(
         &file,
@@ -321,7 +321,7 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
 
 #[test]
 fn bad_files_and_folders_are_refused() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let missing = tmp.path().join("nope.toml");
     let o = fmc(&[
         "run",
@@ -473,7 +473,7 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
 fn fmc_claims_measures_every_claim_under_every_reading() {
     // Two rollouts keep it short; the outcome is whatever the model gives (docs/validation.md
     // holds the 100-rollout table), so only the structure is checked here.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let out = tmp.path().join("v.md");
     let o = fmc(&["claims", "--rollouts", "2", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -503,7 +503,7 @@ fn fmc_claims_measures_every_claim_under_every_reading() {
 #[test]
 fn generated_formations_run_and_their_size_can_be_swept() {
     // sweeps/formation-size.toml, shortened: 4 wedge sizes with a ring, 2 rollouts of 2 s.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let text = std::fs::read_to_string(repo("sweeps/formation-size.toml"))
         .unwrap()
         .replace("duration_s = 60.0", "duration_s = 2.0")
@@ -542,7 +542,7 @@ fn generated_formations_run_and_their_size_can_be_swept() {
 
 #[test]
 fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = short_paper(tmp.path(), 4.0, 3);
     let out = tmp.path().join("d");
     assert!(
@@ -657,7 +657,7 @@ fn reported(dir: &Path) -> PathBuf {
 
 #[test]
 fn the_report_is_self_contained() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let html = std::fs::read_to_string(reported(tmp.path())).unwrap();
     assert!(html.contains("<title>fmc report: paper</title>"));
     // Five plots of a traced rollout, and the exceedance curve of the minimum separation (the
@@ -675,7 +675,7 @@ fn the_report_is_self_contained() {
 #[ignore = "needs chromium: run with --include-ignored (scripts/install-test-deps)"]
 fn the_report_renders_in_a_real_browser() {
     let chrome = chromium();
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let html_path = reported(tmp.path());
     let url = format!("file://{}", html_path.display());
     let flags = [
@@ -729,7 +729,7 @@ fn the_report_renders_in_a_real_browser() {
 
 #[test]
 fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = tmp.path().join("g.toml");
     std::fs::write(
         &file,

@@ -89,7 +89,7 @@ fn covers(file: &Path, dir: &Path, event: &str, method: Method, rel_ci: f64, (p_
 
 #[test]
 fn mc_and_importance_sampling_cover_plain_monte_carlo_with_jitter_at_t0() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "jitter.toml", JITTER);
     let r = reference(&file, tmp.path(), JITTER_EVENT);
     assert!((0.005..0.02).contains(&r.0), "the scenario's p moved: {}", r.0);
@@ -99,7 +99,7 @@ fn mc_and_importance_sampling_cover_plain_monte_carlo_with_jitter_at_t0() {
 
 #[test]
 fn splitting_covers_plain_monte_carlo_with_noise_every_step() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "noise.toml", NOISE);
     let r = reference(&file, tmp.path(), NOISE_EVENT);
     assert!((0.005..0.02).contains(&r.0), "the scenario's p moved: {}", r.0);
@@ -113,7 +113,7 @@ fn json_of(out: &std::process::Output) -> serde_json::Value {
 
 #[test]
 fn the_json_holds_the_fields_scripts_read_and_auto_says_why() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     for (name, text, event, method) in [
         ("jitter", JITTER, JITTER_EVENT, "is"),
         ("noise", NOISE, NOISE_EVENT, "ams"),
@@ -212,7 +212,7 @@ fn the_json_holds_the_fields_scripts_read_and_auto_says_why() {
 #[ignore = "needs python3 with duckdb, pyarrow, polars: run with --include-ignored (scripts/install-test-deps)"]
 fn duckdb_recomputes_p_from_the_weighted_rows() {
     crate::analytics::require_python_readers();
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     for (name, text, event, method) in [
         ("mc", JITTER, JITTER_EVENT, "mc"),
         ("is", JITTER, JITTER_EVENT, "is"),
@@ -257,7 +257,7 @@ fn duckdb_recomputes_p_from_the_weighted_rows() {
 
 #[test]
 fn bad_input_is_refused_with_exit_2_and_nothing_written() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let jitter = write(tmp.path(), "jitter.toml", JITTER);
     let noise = write(tmp.path(), "noise.toml", NOISE);
     let out = tmp.path().join("out");
@@ -344,7 +344,7 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn mc_and_importance_sampling_run_on_the_gpu_with_the_cpus_draws() {
     crate::gpu::require_gpu("estimate on the GPU");
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "jitter.toml", JITTER);
     for method in ["mc", "is"] {
         let mut p = Vec::new();
@@ -396,7 +396,7 @@ fn mc_and_importance_sampling_run_on_the_gpu_with_the_cpus_draws() {
 fn the_exceedance_curve_at_the_threshold_is_the_estimate() {
     use fmc::analysis::exceedance::{curve, curve_at};
     use fmc::data::reader::DatasetReader;
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     for (name, text, c, method) in [
         ("mc", JITTER, 7.0, Method::Mc),
         ("is", JITTER, 7.0, Method::Is),
@@ -468,7 +468,7 @@ fn the_exceedance_curve_at_the_threshold_is_the_estimate() {
 /// says it has none.
 #[test]
 fn no_event_gives_the_upper_bound_of_the_last_look() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "jitter.toml", JITTER);
     let mut o = options(
         &file,

@@ -623,7 +623,7 @@ fn short_horizon_metrics_match_the_cpu_f32_path() {
 
 #[test]
 fn a_failing_gpu_falls_back_to_the_cpu_with_a_warning() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = tmp.path().join("p.toml");
     std::fs::write(
         &file,
@@ -705,8 +705,11 @@ fn gpu_traces_match_the_cpu_traces_across_dispatches() {
 
 /// Writes `toml` to a temporary run file and runs `fmc verify` on it with `args`: the file (in
 /// its folder, kept alive) and the output.
-fn verify_run(toml: &str, args: &[&str]) -> (tempfile::TempDir, std::path::PathBuf, std::process::Output) {
-    let tmp = tempfile::tempdir().unwrap();
+fn verify_run(
+    toml: &str,
+    args: &[&str],
+) -> (crate::tempdir::TempDir, std::path::PathBuf, std::process::Output) {
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = tmp.path().join("v.toml");
     std::fs::write(&file, toml).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_fmc"))

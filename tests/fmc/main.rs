@@ -11,6 +11,7 @@ mod pipeline;
 mod scaleout;
 mod starts;
 mod sweep;
+mod tempdir;
 
 use fmc::model::config::parse;
 use fmc::model::plan::Plan;

@@ -79,7 +79,7 @@ fn manifest(dir: &Path) -> serde_json::Value {
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn a_gpu_run_of_many_chunks_on_a_software_adapter_writes_the_rows_the_cpu_would() {
     crate::gpu::require_gpu("gpu_many_chunks");
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(
         tmp.path(),
         "p.toml",
@@ -135,7 +135,7 @@ fn a_gpu_that_fails_mid_run_hands_the_rest_to_the_cpu_and_each_row_says_what_ran
     crate::gpu::require_gpu("gpu_fails_mid_run");
     // 4 points × 12 rollouts in chunks of 3: 16 units. The CPU's own f32 rows are the reference
     // for every unit the CPU takes over (the CPU path is deterministic).
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "g.toml", GRID);
     let f = file.to_str().unwrap();
     let reference = tmp.path().join("cpu");
@@ -253,7 +253,7 @@ fn a_gpu_that_fails_mid_run_hands_the_rest_to_the_cpu_and_each_row_says_what_ran
 
 #[test]
 fn a_dataset_holds_one_precision_and_a_resume_that_differs_is_refused_naming_it() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(
         tmp.path(),
         "p.toml",

@@ -46,7 +46,7 @@ fn finished(c: Child) -> (Option<i32>, String) {
 
 #[test]
 fn three_shards_started_in_the_same_instant_all_succeed_and_merge_to_the_whole() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "s.toml", SMALL);
     let f = file.to_str().unwrap();
     let whole = tmp.path().join("whole");
@@ -113,7 +113,7 @@ fn three_shards_started_in_the_same_instant_all_succeed_and_merge_to_the_whole()
 
 #[test]
 fn the_same_shard_started_twice_is_refused_while_it_runs_and_never_doubles_a_row() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     // Long enough (40 units of 300 s rollouts on one thread) that the second start meets the first.
     let text = "name = \"k\"\n[run]\nduration_s = 300.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\n";
     let file = write(tmp.path(), "k.toml", text);
@@ -189,7 +189,7 @@ fn only_fmc_files(dir: &Path) {
 
 #[test]
 fn a_run_killed_in_its_first_milliseconds_can_be_resumed_or_restarted_with_force() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "s.toml", SMALL);
     let f = file.to_str().unwrap();
     let whole = tmp.path().join("whole");
@@ -264,7 +264,7 @@ fn status(dir: &Path) -> (Option<i32>, serde_json::Value, String) {
 
 #[test]
 fn fmc_status_says_what_a_dataset_holds_and_lacks_and_readers_agree() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "s.toml", SMALL);
     let f = file.to_str().unwrap();
     let out = tmp.path().join("d");
@@ -424,7 +424,7 @@ fn fmc_status_says_what_a_dataset_holds_and_lacks_and_readers_agree() {
 
 #[test]
 fn plot_refuses_a_folder_holding_traces_of_two_configurations() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let a = write(tmp.path(), "a.toml", SMALL);
     let b = write(
         tmp.path(),
@@ -477,7 +477,7 @@ fn plot_refuses_a_folder_holding_traces_of_two_configurations() {
 /// spool, logs, the munge socket — under a temporary folder that `SLURM_CONF` points at. Dropped,
 /// it cancels what is left and stops the daemons by their pid files.
 struct Slurm {
-    dir: tempfile::TempDir,
+    dir: crate::tempdir::TempDir,
 }
 
 impl Slurm {
@@ -510,7 +510,7 @@ impl Slurm {
         }
         let uid = String::from_utf8(Command::new("id").arg("-u").output().unwrap().stdout).unwrap();
         assert_eq!(uid.trim(), "0", "not root: {why}");
-        let dir = tempfile::tempdir().unwrap();
+        let dir = crate::tempdir::tempdir().unwrap();
         let t = dir.path();
         // munged, running as munge, must be able to reach its socket folder.
         use std::os::unix::fs::PermissionsExt;

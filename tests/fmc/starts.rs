@@ -59,7 +59,7 @@ fn pair(gap: f64, extra: &str) -> String {
 
 #[test]
 fn two_uavs_starting_half_a_metre_apart_are_a_start_event_not_a_collision_of_the_flight() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     // The default condition (no start in contact) refuses it before anything runs: there is no
     // jitter to draw again.
     let refused = write(tmp.path(), "r.toml", &pair(0.5, ""));
@@ -181,7 +181,7 @@ fn the_start_is_drawn_again_until_every_pair_is_far_enough_apart() {
         "exactly the starts that broke the condition were drawn again"
     );
     // The redraws reach the dataset, on the CPU and in both precisions alike.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(
         tmp.path(),
         "t.toml",
@@ -278,7 +278,7 @@ fn outcomes(dir: &Path, text: &str, args: &[&str]) -> Vec<(String, u64, bool)> {
 
 #[test]
 fn rollouts_that_leave_the_finite_range_are_counted_with_null_metrics_in_both_precisions() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let paper = "name = \"n\"\n[run]\nduration_s = 1.0\nrollouts = 20\n[formation]\npreset = \"paper\"\n[randomize]\n";
     // Non-finite at step 0: a start beyond f32's range (1e300 m of jitter), in both precisions.
     // Non-finite at step 1: neighbour noise of 1e308 m makes every command leave the range.
@@ -360,7 +360,7 @@ fn rollouts_that_leave_the_finite_range_are_counted_with_null_metrics_in_both_pr
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn the_gpu_flags_the_same_rollouts_as_the_cpu() {
     crate::gpu::require_gpu("gpu_nonfinite");
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let paper = "name = \"n\"\n[run]\nduration_s = 1.0\nrollouts = 20\n[formation]\npreset = \"paper\"\n[randomize]\n";
     for extra in [
         "initial_position_sigma_m = 1e300\n",

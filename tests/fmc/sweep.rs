@@ -85,7 +85,7 @@ pub(crate) fn dataset(dir: &Path) -> Vec<Vec<String>> {
 
 #[test]
 fn a_sweep_run_whole_equals_the_same_sweep_run_as_three_shards() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "g.toml", GRID);
     let f = file.to_str().unwrap();
     let whole = tmp.path().join("whole");
@@ -165,7 +165,7 @@ fn a_sweep_run_whole_equals_the_same_sweep_run_as_three_shards() {
 
 #[test]
 fn rows_do_not_depend_on_threads_or_chunk_size() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "g.toml", GRID);
     let f = file.to_str().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
@@ -199,7 +199,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
     // GPU call runs a point's 4 chunks at once (run::executor::GPU_GROUP_AGENTS) and the run writes them one
     // by one: the same rows as ungrouped chunks of 12, 16 part files, each saying which kernel
     // wrote it. Both layouts.
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "g.toml", GRID);
     let f = file.to_str().unwrap();
     for kernel in ["rollout", "workgroup"] {
@@ -271,7 +271,7 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
 
 #[test]
 fn a_run_killed_part_way_resumes_to_the_same_dataset() {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     // 40 chunks of 2 rollouts × 300 s on one thread: about a second, so the kill lands mid-run.
     let text = "name = \"k\"\n[run]\nduration_s = 300.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.2\n[sweep]\n\"consensus.gamma\" = [1.5, 3.0]\n";
     let file = write(tmp.path(), "k.toml", text);
@@ -365,7 +365,7 @@ fn a_run_killed_part_way_resumes_to_the_same_dataset() {
 
 /// `fmc run` on `text` exits 2 with `needles` in stderr and writes nothing.
 fn rejects(text: &str, extra: &[&str], needles: &[&str]) {
-    let tmp = tempfile::tempdir().unwrap();
+    let tmp = crate::tempdir::tempdir().unwrap();
     let file = write(tmp.path(), "bad.toml", text);
     let out = tmp.path().join("out");
     let mut args = vec!["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()];

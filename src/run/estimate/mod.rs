@@ -494,7 +494,7 @@ pub struct EstimateSummary {
     pub file: EstimateFile,
     /// The dataset folder.
     pub dir: PathBuf,
-    /// The backend line.
+    /// The backend line; empty when the terminal already showed it on stderr.
     pub backend_line: String,
 }
 
@@ -547,9 +547,7 @@ pub fn estimate(o: &EstimateOptions) -> Result<EstimateSummary> {
     let dataset = opening.claim(&identity, &manifest_name)?;
     let manifest = start_manifest(o, study, &c, &opened, precision);
     dataset.write_manifest(&manifest_name, &manifest)?;
-    if !o.quiet {
-        eprintln!("{}", opened.line);
-    }
+    let shown = crate::run::show_backend_line(&opened.line, o.quiet);
     let mut sink = EstimateSink::new(&dataset, study, CHUNK, manifest, manifest_name);
     let mut file = EstimateFile {
         fmc_version: env!("CARGO_PKG_VERSION").into(),
@@ -661,7 +659,7 @@ pub fn estimate(o: &EstimateOptions) -> Result<EstimateSummary> {
     Ok(EstimateSummary {
         file,
         dir: c.dir.clone(),
-        backend_line: opened.line,
+        backend_line: if shown { String::new() } else { opened.line },
     })
 }
 
@@ -842,7 +840,9 @@ pub fn render_table(s: &EstimateSummary) -> String {
     use std::fmt::Write as _;
     let f = &s.file;
     let mut out = String::new();
-    let _ = writeln!(out, "{}", s.backend_line);
+    if !s.backend_line.is_empty() {
+        let _ = writeln!(out, "{}", s.backend_line);
+    }
     let _ = writeln!(out, "event: {}  (a non-finite rollout has it)", f.event);
     let _ = writeln!(
         out,
