@@ -13,7 +13,8 @@ use fmc::run::plan::{BackendChoice, RunOptions, parse_shard};
 #[command(
     name = "fmc",
     version,
-    about = "Monte Carlo safety evaluation of multi-UAV formation controllers (IAPF + consensus + NSB)"
+    about = "Monte Carlo safety evaluation of multi-UAV formation controllers (IAPF + consensus + NSB)",
+    after_help = "Examples:\n  fmc check sweeps/paper.toml                      explain a run file before it runs\n  fmc run sweeps/paper.toml                        fly it; rows in results/paper-<UTC time>/\n  fmc stats results/paper-<UTC time>               rates with intervals, quantiles\n  fmc estimate sweeps/rare-jitter.toml --event \"min_separation_m < 4.3\"\n                                                   a rare probability to ±20%\n  fmc report results/paper-<UTC time>              one HTML page with the figures\n\nDocumentation (in the repository): README.md; docs/config.md (run files), docs/dataset.md\n(columns), docs/analytics.md (stats, plots, report), docs/estimate.md (rare events),\ndocs/sweeps.md and docs/scale-out.md, docs/model.md (the model, equation by equation)."
 )]
 struct Cli {
     #[command(subcommand)]

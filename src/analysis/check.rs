@@ -173,10 +173,12 @@ fn topology_section(o: &mut String, plan: &Plan) {
         .eigenvalues
         .iter()
         .map(|m| {
+            // A part that rounds to zero prints as 0.0000, never -0.0000.
+            let part = |x: f64| if x.abs() < 5e-5 { 0.0 } else { x };
             if m.im.abs() < 1e-9 {
-                format!("{:.4}", m.re)
+                format!("{:.4}", part(m.re))
             } else {
-                format!("{:.4}{:+.4}i", m.re, m.im)
+                format!("{:.4}{:+.4}i", part(m.re), part(m.im))
             }
         })
         .collect();

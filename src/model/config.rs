@@ -1168,10 +1168,19 @@ impl RunConfig {
                 .filter(|e| e.weight > 0.0)
                 .map(|e| (e.from - 1, e.to - 1))
                 .collect();
-            if !crate::model::topology::has_spanning_tree(n, &weighted) {
+            if let Some((root, missed)) = crate::model::topology::least_reached(n, &weighted) {
+                let names: Vec<String> = missed.iter().map(|u| format!("U{}", u + 1)).collect();
                 return Err(invalid(
                     "formation.edges",
-                    "the communication graph has no directed spanning tree, so consensus cannot hold the formation; add edges, or set formation.allow_disconnected = true to run it anyway",
+                    format!(
+                        "the communication graph has no directed spanning tree, so consensus cannot hold the formation: \
+                         what U{} knows (no UAV's information reaches more) never gets to {}, directly or through others \
+                         (edges of weight 0 do not count), and no other UAV reaches every one; add edges into {}, \
+                         or set formation.allow_disconnected = true to run it anyway",
+                        root + 1,
+                        names.join(", "),
+                        if missed.len() == 1 { "it" } else { "them" }
+                    ),
                 ));
             }
         }

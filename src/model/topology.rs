@@ -34,6 +34,34 @@ pub fn spanning_tree_roots(n: usize, edges: &[(usize, usize)]) -> impl Iterator<
     })
 }
 
+/// Where there is no spanning tree: the UAV (0-based) whose information reaches the most
+/// others, and the UAVs it does not reach (first root by number on a tie). None with a tree.
+pub fn least_reached(n: usize, edges: &[(usize, usize)]) -> Option<(usize, Vec<usize>)> {
+    let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for &(from, to) in edges {
+        out[from].push(to);
+    }
+    let reach = |root: usize| {
+        let mut seen = vec![false; n];
+        let mut stack = vec![root];
+        seen[root] = true;
+        while let Some(u) = stack.pop() {
+            for &v in &out[u] {
+                if !seen[v] {
+                    seen[v] = true;
+                    stack.push(v);
+                }
+            }
+        }
+        seen
+    };
+    let (root, seen) = (0..n)
+        .map(|r| (r, reach(r)))
+        .max_by_key(|(r, seen)| (seen.iter().filter(|s| **s).count(), std::cmp::Reverse(*r)))?;
+    let missed: Vec<usize> = (0..n).filter(|&v| !seen[v]).collect();
+    (!missed.is_empty()).then_some((root, missed))
+}
+
 /// L = D − A for weighted edges (from, to, a_to,from).
 pub fn laplacian(n: usize, edges: &[(usize, usize, f64)]) -> DMatrix<f64> {
     let mut l = DMatrix::zeros(n, n);
@@ -139,6 +167,14 @@ mod tests {
     fn spanning_tree_detection() {
         assert!(has_spanning_tree(3, &[(0, 1), (1, 2)]));
         assert!(!has_spanning_tree(3, &[(0, 1), (2, 1)]));
+        assert_eq!(least_reached(3, &[(0, 1), (1, 2)]), None);
+        // 0 → 1 and 2 → 1: from 0 (the first that reaches two), 2 is not reached.
+        assert_eq!(least_reached(3, &[(0, 1), (2, 1)]), Some((0, vec![2])));
+        // Two pairs apart: from 0, neither 2 nor 3.
+        assert_eq!(
+            least_reached(4, &[(0, 1), (1, 0), (2, 3), (3, 2)]),
+            Some((0, vec![2, 3]))
+        );
         assert!(has_spanning_tree(1, &[]));
         let p: Vec<_> = paper().iter().map(|e| (e.0, e.1)).collect();
         assert_eq!(

@@ -146,3 +146,106 @@ fn the_import_scanner_sees_crate_paths_and_super_chains_to_the_root() {
     assert!(named_roots(&m(&["data", "parquet"]), "use super::dataset::x;").is_empty());
     assert!(named_roots(&m(&["data"]), "let x = my_crate::run::y;").is_empty());
 }
+
+/// The cells of a Markdown table row (GitHub's rules: `\|` is a pipe inside a cell).
+fn cells(line: &str) -> usize {
+    let s = line.trim();
+    let s = s.strip_prefix('|').unwrap_or(s);
+    let s = if s.ends_with('|') && !s.ends_with("\\|") {
+        &s[..s.len() - 1]
+    } else {
+        s
+    };
+    let mut n = 1;
+    let mut prev = ' ';
+    for c in s.chars() {
+        if c == '|' && prev != '\\' {
+            n += 1;
+        }
+        prev = c;
+    }
+    n
+}
+
+/// Every Markdown file users read: README.md and docs/*.md.
+fn user_docs(root: &Path) -> Vec<PathBuf> {
+    let mut docs: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "md"))
+        .collect();
+    docs.push(root.join("README.md"));
+    docs.sort();
+    docs
+}
+
+/// Every table of the docs renders as one: a blank line (or a heading) before it, and every row
+/// with as many cells as its header; and every path the docs name in backticks or links (docs/,
+/// src/, sweeps/, scripts/, tests/, shaders/) is in the repository, none outside it (users never
+/// see the files the project was specified from).
+#[test]
+fn docs_tables_render_and_their_paths_point_into_the_repository() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut bad = Vec::new();
+    for f in user_docs(root) {
+        let text = std::fs::read_to_string(&f).unwrap();
+        let name = f.strip_prefix(root).unwrap().display().to_string();
+        let lines: Vec<&str> = text.lines().collect();
+        let mut fence = false;
+        let mut i = 0;
+        while i < lines.len() {
+            let l = lines[i];
+            if l.starts_with("```") {
+                fence = !fence;
+            }
+            let separator = |s: &str| {
+                let t = s.trim();
+                t.starts_with('|')
+                    && t.contains("---")
+                    && t.chars().all(|c| matches!(c, '|' | '-' | ':' | ' '))
+            };
+            if !fence && l.trim_start().starts_with('|') && lines.get(i + 1).is_some_and(|n| separator(n)) {
+                if i > 0 && !lines[i - 1].trim().is_empty() && !lines[i - 1].starts_with('#') {
+                    bad.push(format!(
+                        "{name}:{}: a table right after text (no blank line)",
+                        i + 1
+                    ));
+                }
+                let n = cells(l);
+                let mut j = i + 1;
+                while j < lines.len() && lines[j].trim_start().starts_with('|') {
+                    if cells(lines[j]) != n {
+                        bad.push(format!(
+                            "{name}:{}: {} cells under a header of {n}",
+                            j + 1,
+                            cells(lines[j])
+                        ));
+                    }
+                    j += 1;
+                }
+                i = j;
+                continue;
+            }
+            i += 1;
+        }
+        if text.contains("MODEL.md") || text.contains("../shared") {
+            bad.push(format!(
+                "{name}: cites a file outside the repository (MODEL.md, ../shared)"
+            ));
+        }
+        // Paths in backticks or links: `docs/x.md`, (docs/x.md), `src/a/b.rs`, …
+        for (k, _) in text.match_indices(['`', '(']) {
+            let rest = &text[k + 1..];
+            let end = rest.find(['`', ')', ' ', ',', ':', '#']).unwrap_or(rest.len());
+            let path = &rest[..end];
+            let tracked = ["docs/", "src/", "sweeps/", "scripts/", "tests/", "shaders/"];
+            if !tracked.iter().any(|t| path.starts_with(t)) || path.contains(['*', '<', '{']) {
+                continue;
+            }
+            if !root.join(path).exists() {
+                bad.push(format!("{name}: names {path}, which is not in the repository"));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}

@@ -257,6 +257,9 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
         &explicit(off, "\"from-offsets\"", tree),
         "no directed spanning tree",
     );
+    // It names the UAVs the information does not reach: 1 → 2 and 3 → 2, so from U1 not U3.
+    rejects(&explicit(off, "\"from-offsets\"", tree), "what U1 knows");
+    rejects(&explicit(off, "\"from-offsets\"", tree), "never gets to U3,");
     rejects(&format!("{paper}[formation]\n"), "bad.toml");
     // Names are one folder name: no path, "..", control characters, not empty, not too long.
     for name in [
