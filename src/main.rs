@@ -312,6 +312,10 @@ enum Command {
         /// (fail, the conservative default) or not at all (exclude).
         #[arg(long, value_enum, default_value = "fail")]
         nonfinite: NonfiniteArg,
+        /// The table with every column (the start's events, all quantiles, clearance, formation
+        /// error, effort); by default it fits 100 columns.
+        #[arg(long)]
+        wide: bool,
     },
     /// Measure agent-steps per second of the step on the CPU and/or GPU (not a test).
     #[command(
@@ -687,6 +691,7 @@ fn main() -> ExitCode {
             by,
             format,
             nonfinite,
+            wide,
         } => fmc::data::reader::DatasetReader::open(&dir)
             .and_then(|r| {
                 fmc::analysis::stats::Stats::of(
@@ -708,6 +713,7 @@ fn main() -> ExitCode {
                             FormatArg::Json
                         }
                     }) {
+                        FormatArg::Table if wide => fmc::analysis::stats::Format::Wide,
                         FormatArg::Table => fmc::analysis::stats::Format::Table,
                         FormatArg::Csv => fmc::analysis::stats::Format::Csv,
                         FormatArg::Json => fmc::analysis::stats::Format::Json,

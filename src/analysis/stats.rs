@@ -21,8 +21,11 @@ use crate::statistics::{quantile_sorted, sorted, wilson};
 /// Output format of `fmc stats`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Format {
-    /// An aligned table for a terminal.
+    /// An aligned table for a terminal, within 100 columns where it can: the rates, the
+    /// 5% minimum separation and the 95% recovery time.
     Table,
+    /// The table with every column.
+    Wide,
     /// One CSV row per group.
     Csv,
     /// A JSON document.
@@ -373,6 +376,9 @@ pub struct Stats {
     pub rates_count: String,
     /// One entry per group, in key order.
     pub groups: Vec<GroupStats>,
+    /// Grouped by point: each point's swept values (key, value as text), for the table.
+    #[serde(skip)]
+    pub swept: BTreeMap<u32, Vec<(String, String)>>,
 }
 
 /// A group while the files are read.
@@ -786,6 +792,27 @@ impl Stats {
                 "rollouts with at least one event after the start (t > 0); the start's own events apart (*_at_start); non-finite rollouts {}",
                 nonfinite.describe()
             ),
+            swept: if by == ["point"] {
+                reader
+                    .manifest()
+                    .map(|m| {
+                        m.points
+                            .iter()
+                            .filter(|p| !p.values.is_empty())
+                            .map(|p| {
+                                let v = p
+                                    .values
+                                    .iter()
+                                    .map(|(k, v)| (k.clone(), crate::model::sweep::show(v)))
+                                    .collect();
+                                (p.point, v)
+                            })
+                            .collect()
+                    })
+                    .unwrap_or_default()
+            } else {
+                BTreeMap::new()
+            },
             groups: groups
                 .into_iter()
                 .map(|(key, mut g)| {
@@ -933,20 +960,25 @@ impl Stats {
     }
 
     /// An aligned table for a terminal.
-    pub fn to_table(&self) -> String {
+    pub fn to_table(&self, wide: bool) -> String {
         let mut o = String::new();
         let _ = writeln!(
             o,
-            "{}: {} files, config {}…\nintervals: {}\nquantiles: {}\nrates: {}",
+            "{}: {} files, config {}…",
             self.dataset,
             self.files,
-            &self.config_hash[..12.min(self.config_hash.len())],
-            self.interval,
-            self.quantile_definition,
-            self.rates_count
+            &self.config_hash[..12.min(self.config_hash.len())]
         );
+        let mut notes = vec![
+            ("rates", self.rates_count.as_str()),
+            ("intervals", self.interval.as_str()),
+            ("quantiles", self.quantile_definition),
+        ];
         if let Some(w) = &self.weighting {
-            let _ = writeln!(o, "weights: {w}");
+            notes.push(("weights", w.as_str()));
+        }
+        for (name, text) in notes {
+            o += &wrap(&format!("{name}: {text}"), 100);
         }
         let rate = |r: Option<Rate>| match r {
             None => "-".to_string(),
@@ -966,10 +998,27 @@ impl Stats {
             None => "-".to_string(),
             Some(q) => names.iter().map(|l| num(q.get(l))).collect::<Vec<_>>().join("/"),
         };
+        let obstacles = self.groups.iter().any(|g| g.p_obstacle_hit.is_some());
+        let keys: Vec<String> = self
+            .swept
+            .values()
+            .next()
+            .map_or(Vec::new(), |v| v.iter().map(|(k, _)| k.clone()).collect());
         let mut rows: Vec<Vec<String>> = Vec::new();
         let mut head: Vec<String> = self.by.clone();
-        head.extend(
-            [
+        // A swept key by its last dotted part where that is unambiguous (iapf.b → b).
+        let short = |k: &String| {
+            let last = k.rsplit('.').next().unwrap_or(k);
+            let unique = keys.iter().filter(|o| o.rsplit('.').next() == Some(last)).count() == 1;
+            if unique && !self.by.iter().any(|b| b == last) {
+                last.to_string()
+            } else {
+                k.clone()
+            }
+        };
+        head.extend(keys.iter().map(short));
+        let names: &[&str] = if wide {
+            &[
                 "rollouts",
                 "nonfinite",
                 "P(collision)",
@@ -982,16 +1031,63 @@ impl Stats {
                 "final e p50/p95 m",
                 "effort/UAV",
             ]
-            .map(String::from),
+        } else if obstacles {
+            &[
+                "rollouts",
+                "nonfinite",
+                "P(collision)",
+                "P(safety viol.)",
+                "P(obstacle hit)",
+                "min sep p5 m",
+            ]
+        } else {
+            &[
+                "rollouts",
+                "nonfinite",
+                "P(collision)",
+                "P(safety viol.)",
+                "min sep p5 m",
+                "recovery p95 s",
+            ]
+        };
+        // The narrow table leaves out a non-finite count that is 0 everywhere (a line says so).
+        let finite = !wide && self.groups.iter().all(|g| g.nonfinite.count == 0);
+        head.extend(
+            names
+                .iter()
+                .filter(|n| !(finite && **n == "nonfinite"))
+                .map(|n| n.to_string()),
         );
         rows.push(head);
         for g in &self.groups {
             let q = &g.quantiles;
             let mut row: Vec<String> = g.group.0.iter().map(|(_, v)| v.cell()).collect();
+            let point = g.group.get("point").and_then(Key::as_f64).map(|p| p as u32);
+            let values = point.and_then(|p| self.swept.get(&p));
+            for k in &keys {
+                row.push(
+                    values
+                        .and_then(|v| v.iter().find(|(n, _)| n == k))
+                        .map_or("-".into(), |(_, v)| v.clone()),
+                );
+            }
             row.push(g.rollouts.to_string());
-            row.push(g.nonfinite.count.to_string());
+            if !finite {
+                row.push(g.nonfinite.count.to_string());
+            }
             row.push(rate(Some(g.p_collision)));
             row.push(rate(Some(g.p_safety_violation)));
+            if !wide {
+                if obstacles {
+                    row.push(rate(g.p_obstacle_hit));
+                    row.push(levels(q.of(Metric::MinSeparation), &["p5"]));
+                } else {
+                    row.push(levels(q.of(Metric::MinSeparation), &["p5"]));
+                    row.push(levels(q.of(Metric::RecoveryTime), &["p95"]));
+                }
+                rows.push(row);
+                continue;
+            }
             row.push(rate(g.p_obstacle_hit));
             row.push(format!(
                 "{}/{}/{}",
@@ -1014,6 +1110,15 @@ impl Stats {
             let cells: Vec<String> = r.iter().zip(&widths).map(|(s, w)| format!("{s:>w$}")).collect();
             let _ = writeln!(o, "{}", cells.join("  "));
         }
+        if finite {
+            let _ = writeln!(o, "no rollout went non-finite (nonfinite = 0 in every group)");
+        }
+        if !wide {
+            let _ = writeln!(
+                o,
+                "(--wide: the start's events, every quantile, the clearance, the formation error and the effort)"
+            );
+        }
         o
     }
 
@@ -1022,9 +1127,29 @@ impl Stats {
         match format {
             Format::Json => self.to_json(),
             Format::Csv => self.to_csv(),
-            Format::Table => self.to_table(),
+            Format::Table => self.to_table(false),
+            Format::Wide => self.to_table(true),
         }
     }
+}
+
+/// `text` wrapped at `width` columns (words never split), later lines indented by two.
+fn wrap(text: &str, width: usize) -> String {
+    let mut out = String::new();
+    let mut line = String::new();
+    for word in text.split(' ') {
+        if !line.is_empty() && line.chars().count() + 1 + word.chars().count() > width {
+            out += &line;
+            out.push('\n');
+            line = "  ".into();
+        } else if !line.is_empty() && line != "  " {
+            line.push(' ');
+        }
+        line += word;
+    }
+    out += &line;
+    out.push('\n');
+    out
 }
 
 /// Every part file of one dataset has the same configuration hash and precision; the first

@@ -96,10 +96,36 @@ fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
         .stdout,
     )
     .unwrap();
+    // Three groups under one header row, within 100 columns; --wide adds the other columns.
+    assert!(t.contains("P(collision)") && t.contains("nonfinite"), "{t}");
+    let header = t
+        .lines()
+        .position(|l| l.trim_start().starts_with("consensus.gamma"))
+        .expect("a header row");
+    let rows = t.lines().skip(header + 1).take_while(|l| l.starts_with(' '));
+    assert_eq!(rows.count(), 3, "{t}");
+    assert!(t.lines().all(|l| l.chars().count() <= 100), "{t}");
+    let w = String::from_utf8(
+        fmc(&[
+            "stats",
+            out.to_str().unwrap(),
+            "--by",
+            "consensus.gamma",
+            "--format",
+            "table",
+            "--wide",
+        ])
+        .stdout,
+    )
+    .unwrap();
     assert!(
-        t.contains("P(collision)") && t.contains("nonfinite") && t.lines().count() == 8,
-        "{t}"
+        w.contains("at start coll/viol/hit") && w.contains("effort/UAV"),
+        "{w}"
     );
+    // Grouped by point, the table names each point's swept values.
+    let by_point =
+        String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "table"]).stdout).unwrap();
+    assert!(by_point.contains("gamma"), "{by_point}");
     let c = String::from_utf8(fmc(&["stats", out.to_str().unwrap(), "--format", "csv"]).stdout).unwrap();
     assert_eq!(c.lines().count(), 4, "{c}");
     assert!(c.starts_with("point,rollouts,p_collision_p"));
