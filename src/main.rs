@@ -395,10 +395,11 @@ enum Command {
         /// Rollout (a traced one) for the time-series kinds.
         #[arg(long, default_value_t = 0)]
         rollout: u32,
-        /// Swept key along x (heatmap, line).
+        /// Swept key along x (heatmap, line) [default: the swept key(s), when one (line) or two
+        /// (heatmap)].
         #[arg(long)]
         x: Option<String>,
-        /// Swept key along y (heatmap).
+        /// Swept key along y (heatmap) [default: the other swept key of two].
         #[arg(long)]
         y: Option<String>,
         /// Metric of heatmap and line: p_collision, p_safety_violation, p_obstacle_hit, or

@@ -769,6 +769,8 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
             "hm",
         ),
         (vec!["--kind", "line", "--x", "consensus.gamma"], "line"),
+        // Two swept keys: the heat map takes them without --x and --y.
+        (vec!["--kind", "heatmap"], "hm-auto"),
     ] {
         for ext in ["png", "svg"] {
             let f = tmp.path().join(format!("{name}.{ext}"));
@@ -797,10 +799,19 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
             }
         }
     }
-    // A string key on a line chart, a missing --y, an unknown metric: exit 2.
+    // The line pools over the other swept key and its title says so.
+    let line = std::fs::read_to_string(tmp.path().join("line.svg")).unwrap();
+    assert!(
+        line.contains("pooled over nsb.active_set"),
+        "no pooling in the title"
+    );
+    // A string key on a line chart, a line without --x over two keys, an unknown metric: exit 2.
     for (args, needle) in [
         (vec!["--kind", "line", "--x", "nsb.active_set"], "numeric key"),
-        (vec!["--kind", "heatmap", "--x", "consensus.gamma"], "--y"),
+        (
+            vec!["--kind", "line"],
+            "its swept keys: consensus.gamma, nsb.active_set",
+        ),
         (
             vec!["--kind", "line", "--x", "consensus.gamma", "--metric", "speed"],
             "not a metric",

@@ -230,20 +230,49 @@ fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> 
         flag: f,
         message: m.to_string(),
     };
-    let x = axes.x.clone().ok_or_else(|| {
-        flag(
-            "--x",
-            "the sweep kinds need --x KEY (a swept column, e.g. consensus.gamma)",
-        )
-    })?;
+    // Without --x (and --y), the swept keys decide: one for a line, two for a heat map.
+    let keys: Vec<String> = reader.manifest().map_or(Vec::new(), |m| m.sweep_keys.clone());
+    let listed = if keys.is_empty() {
+        "this dataset has no swept key".to_string()
+    } else {
+        format!("its swept keys: {}", keys.join(", "))
+    };
+    let wanted = if kind == Kind::Heatmap { 2 } else { 1 };
+    let x = match &axes.x {
+        Some(x) => x.clone(),
+        None if keys.len() == wanted => keys[0].clone(),
+        None => {
+            return Err(flag(
+                "--x",
+                &format!("name the swept key along x with --x KEY ({listed})"),
+            ));
+        }
+    };
     let mut by = vec![x.clone()];
     if kind == Kind::Heatmap {
-        by.push(
-            axes.y
-                .clone()
-                .ok_or_else(|| flag("--y", "a heat map needs --y KEY as well"))?,
-        );
+        let others: Vec<&String> = keys.iter().filter(|k| **k != x).collect();
+        let y = match &axes.y {
+            Some(y) => y.clone(),
+            None if others.len() == 1 => others[0].clone(),
+            None => {
+                return Err(flag(
+                    "--y",
+                    &format!("a heat map needs --y KEY as well ({listed})"),
+                ));
+            }
+        };
+        by.push(y);
     }
+    // Swept keys not drawn: the values pool over them, and the title says so.
+    let pooled: Vec<&String> = keys.iter().filter(|k| !by.contains(k)).collect();
+    let pooled = if pooled.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; pooled over {}",
+            pooled.iter().map(|k| k.as_str()).collect::<Vec<_>>().join(", ")
+        )
+    };
     let groups = Stats::of(reader, &by, Nonfinite::Fail)?.groups;
     let val = |g: &GroupStats| {
         g.metric(&axes.metric).ok_or_else(|| {
@@ -266,7 +295,7 @@ fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> 
         let mut c = ChartBuilder::on(root)
             .caption(
                 format!(
-                    "{} (band: {})",
+                    "{} (band: {}{pooled})",
                     axes.metric,
                     if axes.metric.starts_with("p_") {
                         "95% Wilson"
@@ -329,7 +358,7 @@ fn sweep_chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> 
         });
     let mut c = ChartBuilder::on(root)
         .caption(
-            format!("{}: blue {lo:.3} … red {hi:.3}", axes.metric),
+            format!("{}: blue {lo:.3} … red {hi:.3}{pooled}", axes.metric),
             ("sans-serif", 18),
         )
         .margin(10)
