@@ -95,18 +95,25 @@ impl GpuKernelArg {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum ScaleArg {
+    Auto,
+    Zero,
+    Log,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum PlotKindArg {
-    /// Top view and altitude of a traced rollout (Figs. 12-13).
+    /// A traced rollout from above: formation frame, ground frame, altitude (Figs. 12-13).
     Trajectories,
-    /// Neighbour distances with d_min, r1, r2 (Fig. 10).
+    /// Neighbour distances with d_min, r1, r2; planar and altitudinal (Fig. 10).
     Separations,
-    /// Formation error over time.
+    /// Formation error and each UAV's reference-point deviation over time.
     FormationError,
-    /// Speed, pitch, heading over time (Figs. 9, 11).
+    /// Speed, pitch, heading per UAV over time (Figs. 9, 11).
     Speed,
-    /// Mean control effort per UAV.
+    /// Mean control effort per UAV with 95% intervals.
     Effort,
-    /// A metric over two swept keys (--x, --y).
+    /// A metric over two swept keys (--x, --y), the others faceted.
     Heatmap,
     /// A metric over one swept key (--x) with its 95% band.
     Line,
@@ -378,7 +385,7 @@ enum Command {
     },
     /// Draw a chart of a dataset into a PNG or SVG file.
     #[command(
-        after_help = "Examples:\n  fmc plot results/paper --kind trajectories --out paper-top.png\n  fmc plot results/paper --kind separations --out fig10.svg"
+        after_help = "Examples:\n  fmc plot results/paper --kind trajectories --out paper-top.png\n  fmc plot results/paper --kind separations --out fig10.svg            the first 5 s\n  fmc plot results/paper --kind speed --window all --out fig11.png\n  fmc plot results/gains --kind heatmap --metric min_separation_m.p5 --out gains.png\n\nDocumentation: docs/analytics.md."
     )]
     Plot {
         /// The dataset folder.
@@ -414,6 +421,18 @@ enum Command {
         /// Exceedance: draw P(column ≥ x) instead of P(column ≤ x).
         #[arg(long)]
         above: bool,
+        /// Time window of the time-series kinds, START:END in seconds or `all` [default: 0:5 for
+        /// separations, formation-error and speed; all for trajectories].
+        #[arg(long, value_parser = fmc::analysis::plot::Window::parse)]
+        window: Option<fmc::analysis::plot::Window>,
+        /// Value scale of heatmap and line: auto (the data's range), zero (from 0), log
+        /// [default: zero for probabilities, auto otherwise].
+        #[arg(long, value_enum)]
+        scale: Option<ScaleArg>,
+        /// Width of a PNG in pixels, the height in proportion [default: the chart's own size,
+        /// 1000 px wide].
+        #[arg(long, value_parser = clap::value_parser!(u32).range(100..=8000))]
+        width: Option<u32>,
     },
     /// Write one self-contained HTML report (configuration, statistics, plots) of a dataset.
     #[command(after_help = "Example:\n  fmc report results/paper   # writes results/paper/report.html")]
@@ -609,6 +628,9 @@ fn main() -> ExitCode {
             metric,
             column,
             above,
+            window,
+            scale,
+            width,
         } => {
             use fmc::analysis::plot::Kind;
             let kind = match kind {
@@ -627,8 +649,15 @@ fn main() -> ExitCode {
                 metric,
                 column: Some(column),
                 above,
+                window: window.unwrap_or_default(),
+                scale: match scale {
+                    None => fmc::analysis::plot::Scale::Default,
+                    Some(ScaleArg::Auto) => fmc::analysis::plot::Scale::Auto,
+                    Some(ScaleArg::Zero) => fmc::analysis::plot::Scale::Zero,
+                    Some(ScaleArg::Log) => fmc::analysis::plot::Scale::Log,
+                },
             };
-            fmc::analysis::plot::plot(&dir, kind, point, rollout, &axes, &out)
+            fmc::analysis::plot::plot_width(&dir, kind, point, rollout, &axes, &out, width)
                 .map(|()| format!("wrote {}\n", out.display()))
         }
         Command::Claims {

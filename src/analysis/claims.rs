@@ -94,7 +94,11 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
     );
     for p in &readings.points {
         let res = run_point(&mut cpu, &readings, p)?;
-        let rec = sorted(&res.iter().map(|r| r.rollout.recovery_time_s).collect::<Vec<_>>());
+        let rec = sorted(
+            &res.iter()
+                .map(|r| r.rollout.recovery_time_s.unwrap_or(f64::NAN))
+                .collect::<Vec<_>>(),
+        );
         let never = rec.iter().filter(|x| x.is_infinite()).count();
         let p95 = quantile_sorted(&rec, 0.95);
         let n = p.plan.n;

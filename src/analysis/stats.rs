@@ -205,6 +205,11 @@ pub struct Levels {
     pub p50: Num,
     /// 95%.
     pub p95: Num,
+    /// The distribution-free 95% confidence interval of each level (p1, p5, p50, p95), from the
+    /// order statistics ([`crate::statistics::quantile_ci`]); NaN where not known (weighted rows).
+    /// Charts draw it; the JSON of `fmc stats` keeps its fields as they were.
+    #[serde(skip)]
+    pub ci: [(f64, f64); 4],
 }
 
 impl Levels {
@@ -219,7 +224,13 @@ impl Levels {
             p5: q(0.05),
             p50: q(0.5),
             p95: q(0.95),
+            ci: LEVELS.map(|(l, _)| crate::statistics::quantile_ci(&s, l)),
         })
+    }
+
+    /// The 95% confidence interval of the level named `p1`, `p5`, `p50` or `p95`.
+    pub fn ci_of(&self, name: &str) -> Option<(f64, f64)> {
+        LEVELS.iter().position(|(_, n)| *n == name).map(|k| self.ci[k])
     }
 
     /// The level named `p1`, `p5`, `p50` or `p95`.
@@ -328,13 +339,20 @@ pub struct GroupStats {
     /// Mean over rollouts of the control effort per UAV (None when the `uavs/` twins are
     /// missing).
     pub control_effort_per_uav_mean: Option<f64>,
+    /// Finite rollouts in which no neighbour distance was ever at or below r1: they have no
+    /// recovery time (null), and the recovery quantiles leave them out. Rows, unweighted.
+    pub recovery_never_within_r1: u64,
+    /// Finite rollouts with a neighbour still within r1 at the end (recovery time +∞; the
+    /// quantiles count them). Rows, unweighted.
+    pub recovery_not_recovered: u64,
 }
 
 impl GroupStats {
     /// (value, low, high) of a metric named on the command line: a rate (`p_collision`,
     /// `p_safety_violation`, `p_obstacle_hit`) with its Wilson interval, or a quantile
-    /// `<metric>.<p1|p5|p50|p95>` (such as `min_separation_m.p5`) with the p5..p95 range of its
-    /// metric as the band. None for a name that is neither.
+    /// `<metric>.<p1|p5|p50|p95>` (such as `min_separation_m.p5`) with the 95% confidence
+    /// interval of that quantile (order statistics; NaN for weighted rows). None for a name that
+    /// is neither.
     pub fn metric(&self, name: &str) -> Option<(f64, f64, f64)> {
         let rate = |r: &Rate| Some((r.p, r.lo, r.hi));
         match name {
@@ -350,7 +368,8 @@ impl GroupStats {
         let (m, level) = name.split_once('.')?;
         let metric = Metric::ALL.into_iter().find(|x| x.column() == m)?;
         let l = self.quantiles.of(metric)?;
-        Some((l.get(level)?, l.p5.0, l.p95.0))
+        let (lo, hi) = l.ci_of(level)?;
+        Some((l.get(level)?, lo, hi))
     }
 }
 
@@ -391,6 +410,9 @@ struct Acc {
     hit: u64,
     /// Finite rollouts with obstacles.
     with_obstacles: u64,
+    /// Finite rollouts never within r1, and those still within at the end.
+    never_within: u64,
+    not_recovered: u64,
     collided_at_start: u64,
     violated_at_start: u64,
     hit_at_start: u64,
@@ -547,6 +569,7 @@ fn weighted_levels(values: &mut [(f64, f64)]) -> Option<Levels> {
         p5: q(0.05),
         p50: q(0.5),
         p95: q(0.95),
+        ci: [(f64::NAN, f64::NAN); 4],
     })
 }
 
@@ -741,6 +764,12 @@ impl Stats {
                             g.values[k].push(m.value(i));
                         }
                     }
+                    let rec = metrics[2];
+                    if !rec.is_valid(i) {
+                        g.never_within += 1;
+                    } else if rec.value(i).is_infinite() {
+                        g.not_recovered += 1;
+                    }
                     if metrics[1].is_valid(i) {
                         g.with_obstacles += 1;
                         g.hit += u64::from(hits.value(i) > 0);
@@ -840,6 +869,8 @@ impl Stats {
                                 formation_error_final_m: weighted_levels(&mut v3),
                             },
                             control_effort_per_uav_mean: (w.effort.1 > 0.0).then(|| w.effort.0 / w.effort.1),
+                            recovery_never_within_r1: g.never_within,
+                            recovery_not_recovered: g.not_recovered,
                         };
                     }
                     // Fail: a non-finite rollout has every event; Exclude: it is not counted.
@@ -866,6 +897,8 @@ impl Stats {
                         },
                         control_effort_per_uav_mean: (g.effort_rows > 0)
                             .then(|| g.effort_per_uav_sum / g.effort_rows as f64),
+                        recovery_never_within_r1: g.never_within,
+                        recovery_not_recovered: g.not_recovered,
                     }
                 })
                 .collect(),
@@ -998,6 +1031,20 @@ impl Stats {
             None => "-".to_string(),
             Some(q) => names.iter().map(|l| num(q.get(l))).collect::<Vec<_>>().join("/"),
         };
+        // Recovery: +∞ reads "never" (still within r1 at the end); no value at all, "not in r1"
+        // (no neighbour distance was ever at or below r1).
+        let recovery = |g: &GroupStats, names: &[&str]| match g.quantiles.of(Metric::RecoveryTime) {
+            None if g.recovery_never_within_r1 > 0 => "not in r1".to_string(),
+            None => "-".to_string(),
+            Some(q) => names
+                .iter()
+                .map(|l| match q.get(l) {
+                    Some(x) if x == f64::INFINITY => "never".to_string(),
+                    x => num(x),
+                })
+                .collect::<Vec<_>>()
+                .join("/"),
+        };
         let obstacles = self.groups.iter().any(|g| g.p_obstacle_hit.is_some());
         let keys: Vec<String> = self
             .swept
@@ -1083,7 +1130,7 @@ impl Stats {
                     row.push(levels(q.of(Metric::MinSeparation), &["p5"]));
                 } else {
                     row.push(levels(q.of(Metric::MinSeparation), &["p5"]));
-                    row.push(levels(q.of(Metric::RecoveryTime), &["p95"]));
+                    row.push(recovery(g, &["p95"]));
                 }
                 rows.push(row);
                 continue;
@@ -1098,7 +1145,7 @@ impl Stats {
             ));
             row.push(levels(q.of(Metric::MinSeparation), &["p1", "p5", "p50"]));
             row.push(levels(q.of(Metric::MinObstacleClearance), &["p5", "p50"]));
-            row.push(levels(q.of(Metric::RecoveryTime), &["p50", "p95"]));
+            row.push(recovery(g, &["p50", "p95"]));
             row.push(levels(q.of(Metric::FormationErrorFinal), &["p50", "p95"]));
             row.push(num(g.control_effort_per_uav_mean));
             rows.push(row);
@@ -1112,6 +1159,16 @@ impl Stats {
         }
         if finite {
             let _ = writeln!(o, "no rollout went non-finite (nonfinite = 0 in every group)");
+        }
+        let clear: u64 = self.groups.iter().map(|g| g.recovery_never_within_r1).sum();
+        if clear > 0 || self.groups.iter().any(|g| g.recovery_not_recovered > 0) {
+            o += &wrap(
+                &format!(
+                    "recovery: over the rollouts that came within r1 ({clear} never did: no recovery time, null in the dataset); \
+                     never = still within r1 at the end"
+                ),
+                100,
+            );
         }
         if !wide {
             let _ = writeln!(
@@ -1228,6 +1285,7 @@ mod tests {
             p5: Num(1.0),
             p50: Num(2.0),
             p95: Num(f64::INFINITY),
+            ci: [(0.4, 0.6), (0.8, 1.5), (1.5, 3.0), (4.0, f64::INFINITY)],
         };
         let j = serde_json::to_string(&l).unwrap();
         assert_eq!(j, r#"{"p1":0.5,"p5":1.0,"p50":2.0,"p95":"inf"}"#);
@@ -1248,9 +1306,11 @@ mod tests {
                 formation_error_final_m: None,
             },
             control_effort_per_uav_mean: None,
+            recovery_never_within_r1: 0,
+            recovery_not_recovered: 0,
         };
         assert_eq!(g.metric("p_collision").map(|m| m.0), Some(0.1));
-        assert_eq!(g.metric("min_separation_m.p50"), Some((2.0, 1.0, f64::INFINITY)));
+        assert_eq!(g.metric("min_separation_m.p50"), Some((2.0, 1.5, 3.0)));
         assert_eq!(g.metric("p_obstacle_hit"), None);
         assert_eq!(g.metric("min_obstacle_clearance_m.p5"), None);
         assert_eq!(g.metric("speed"), None);

@@ -364,7 +364,9 @@ pub fn compare_statistics(g: &[RolloutRecord], c: &[RolloutRecord], obstacles: b
     rows.extend(quantile_rows("formation error final m", m, g, c, |r| {
         r.formation_error_final_m
     }));
-    rows.extend(quantile_rows("recovery time s", s, g, c, |r| r.recovery_time_s));
+    rows.extend(quantile_rows("recovery time s", s, g, c, |r| {
+        r.recovery_time_s.unwrap_or(f64::NAN)
+    }));
     rows.extend(quantile_rows("control effort", RESOLUTION_EFFORT, g, c, |r| {
         r.control_effort
     }));

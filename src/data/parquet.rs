@@ -145,7 +145,11 @@ pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
         ),
         u(|r| r.obstacle_hits),
         u(|r| r.obstacle_violations),
-        f(|r| r.recovery_time_s),
+        Arc::new(
+            rows.iter()
+                .map(|r| r.recovery_time_s.filter(|_| ok(r)))
+                .collect::<Float64Array>(),
+        ),
         f(|r| r.formation_error_final_m),
         f(|r| r.formation_error_rms_m),
         f(|r| r.formation_error_max_m),

@@ -134,6 +134,29 @@ impl DatasetReader {
         Ok(metadata)
     }
 
+    /// The resolved configuration (`fmc.config`) of sweep point `point`, from the metadata of
+    /// its first `rollouts/` part file; None when no part of it is here.
+    pub fn point_config(&self, point: u32) -> Result<Option<String>> {
+        let prefix = format!("part-p{point:05}-");
+        for p in self.parts("rollouts")? {
+            if !p
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(&prefix))
+            {
+                continue;
+            }
+            let file = File::open(&p).map_err(|e| data_err(&p, format!("cannot be opened ({e})")))?;
+            let builder = ParquetRecordBatchReaderBuilder::try_new(file)
+                .map_err(|e| data_err(&p, format!("is not a readable Parquet file ({e})")))?;
+            let m = crate::data::parquet::key_values(builder.metadata().file_metadata());
+            if let Some(c) = meta(&m, "fmc.config") {
+                return Ok(Some(c.to_string()));
+            }
+        }
+        Ok(None)
+    }
+
     /// The trace rows of rollout `rollout` of point `point` (every UAV, in file order), and the
     /// point's configuration (`fmc.config`).
     pub fn trace(&self, point: u32, rollout: u32) -> Result<(Trace, String)> {

@@ -83,9 +83,9 @@ pub struct RolloutRecord {
     pub initial_redraws: u32,
     /// How often the obstacles were drawn again (`randomize.min_initial_obstacle_clearance_m`).
     pub obstacle_redraws: u32,
-    /// First time after which every neighbour distance stays above r1; 0 if never at or below,
-    /// +∞ if still at or below at the end.
-    pub recovery_time_s: f64,
+    /// First time after which every neighbour distance stays above r1; None (null in Parquet)
+    /// if no neighbour distance was ever at or below r1, +∞ if one still is at the end.
+    pub recovery_time_s: Option<f64>,
     /// Mean formation error over the last 10% of the horizon.
     pub formation_error_final_m: f64,
     /// RMS formation error over the horizon.

@@ -57,9 +57,9 @@ pub fn finish<R: Real>(
     let after = acc.events().since(acc.at_start);
     let dt = plan.config.run.dt_s;
     let recovery = match acc.last_close_step {
-        None => 0.0,
-        Some(s) if s == acc.last_step => f64::INFINITY,
-        Some(s) => (s + 1) as f64 * dt,
+        None => None,
+        Some(s) if s == acc.last_step => Some(f64::INFINITY),
+        Some(s) => Some((s + 1) as f64 * dt),
     };
     let final_fe = if acc.fe_final_samples > 0 {
         acc.fe_final_sum.f64() / acc.fe_final_samples as f64

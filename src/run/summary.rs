@@ -297,9 +297,17 @@ pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool
             2,
         ));
     }
-    let rec = col(&|r| r.recovery_time_s);
+    let rec = col(&|r| r.recovery_time_s.unwrap_or(f64::NAN));
     let never = rec.iter().filter(|x| x.is_infinite()).count();
+    let clear = finite.iter().filter(|r| r.recovery_time_s.is_none()).count();
     out.push_str(&spread("recovery time", "s", &rec, 2));
+    if clear > 0 {
+        let _ = writeln!(
+            out,
+            "{:<22}{clear} rollouts never came within r1: no recovery time (null in the dataset)",
+            ""
+        );
+    }
     if never > 0 {
         let _ = writeln!(
             out,

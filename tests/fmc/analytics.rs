@@ -16,7 +16,7 @@ fn sweep_dataset(dir: &Path) -> std::path::PathBuf {
     let file = dir.join("s.toml");
     std::fs::write(
         &file,
-        "name = \"s\"\n[run]\nduration_s = 6.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n[sweep]\n\"consensus.gamma\" = [1.5, 2.0, 3.0]\n",
+        "name = \"s\"\n[run]\nduration_s = 6.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[iapf]\nr1_m = 2.1\n[randomize]\ninitial_position_sigma_m = 0.5\n[sweep]\n\"consensus.gamma\" = [1.5, 2.0, 3.0]\n",
     )
     .unwrap();
     let out = dir.join("out");
@@ -66,6 +66,18 @@ fn fmc_stats_gives_one_result_as_json_a_table_and_csv() {
     assert_eq!(groups.len(), 3);
     assert_eq!(groups[2]["group"]["consensus.gamma"], 3.0);
     assert_eq!(groups[0]["rollouts"], 40);
+    // With r1 = 2.1 m some rollouts never bring a neighbour within r1: they have no recovery
+    // time (counted, and left out of the quantiles), the others do.
+    let never: u64 = groups
+        .iter()
+        .map(|g| g["recovery_never_within_r1"].as_u64().unwrap())
+        .sum();
+    assert!(never > 0 && never < 120, "{never} rollouts never within r1");
+    assert!(
+        groups
+            .iter()
+            .all(|g| g["quantiles"]["recovery_time_s"]["p50"].as_f64().unwrap() > 0.0)
+    );
     // Wilson bounds bracket the rate; the p5 ≤ p50 ≤ p95 order holds.
     for g in groups {
         let r = &g["p_safety_violation"];

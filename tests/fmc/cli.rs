@@ -562,12 +562,12 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
         .success()
     );
     let d = out.to_str().unwrap();
-    for kind in [
-        "trajectories",
-        "separations",
-        "formation-error",
-        "speed",
-        "effort",
+    for (kind, size) in [
+        ("trajectories", (1000, 860)),
+        ("separations", (1000, 900)),
+        ("formation-error", (1000, 700)),
+        ("speed", (1000, 900)),
+        ("effort", (1000, 700)),
     ] {
         let png = tmp.path().join(format!("{kind}.png"));
         let svg = tmp.path().join(format!("{kind}.svg"));
@@ -585,14 +585,21 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
             u32::from_be_bytes(b[16..20].try_into().unwrap()),
             u32::from_be_bytes(b[20..24].try_into().unwrap()),
         );
-        assert_eq!((w, h), (1000, 700), "{kind}");
+        assert_eq!((w, h), size, "{kind}");
         // Not blank: a blank 1000 × 700 white PNG compresses to a few kB.
         assert!(b.len() > 20_000, "{kind}: {} bytes", b.len());
         let s = std::fs::read_to_string(&svg).unwrap();
         assert!(
-            s.contains("width=\"1000\"") && s.contains("height=\"700\""),
+            s.contains(&format!("width=\"{}\"", size.0)) && s.contains(&format!("height=\"{}\"", size.1)),
             "{kind}"
         );
+        // The time series say their window: the first 5 s by default, cut to the 4 s flown.
+        if ["separations", "formation-error", "speed"].contains(&kind) {
+            assert!(
+                s.contains("t = 0–4 s, sampled every"),
+                "{kind}: no window in the title"
+            );
+        }
         assert!(
             s.contains("<polyline") || s.contains("<rect"),
             "{kind}: nothing drawn"
@@ -621,6 +628,60 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("no trace of point 0, rollout 2"));
+    // --window picks the seconds drawn; a window after the flight, or a malformed one, is refused.
+    let f = tmp.path().join("w.svg");
+    let o = fmc(&[
+        "plot",
+        d,
+        "--kind",
+        "separations",
+        "--window",
+        "1:2.5",
+        "--out",
+        f.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read_to_string(&f).unwrap().contains("t = 1–2.5 s"));
+    for (w, needle) in [
+        ("9:10", "after the traced flight ends"),
+        ("5", "START:END"),
+        ("3:1", "START < END"),
+    ] {
+        let o = fmc(&[
+            "plot",
+            d,
+            "--kind",
+            "speed",
+            "--window",
+            w,
+            "--out",
+            f.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "--window {w}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains("--window") && e.contains(needle), "--window {w}: {e}");
+    }
+    // --width scales a PNG, the height in proportion.
+    let f = tmp.path().join("small.png");
+    let o = fmc(&[
+        "plot",
+        d,
+        "--kind",
+        "speed",
+        "--width",
+        "500",
+        "--out",
+        f.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = std::fs::read(&f).unwrap();
+    assert_eq!(
+        (
+            u32::from_be_bytes(b[16..20].try_into().unwrap()),
+            u32::from_be_bytes(b[20..24].try_into().unwrap())
+        ),
+        (500, 450)
+    );
 }
 
 /// Chromium for the browser test; a missing one fails the test, saying what to do.
@@ -638,6 +699,7 @@ fn chromium() -> &'static str {
 
 /// A short paper dataset with its report written.
 fn reported(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
     let file = short_paper(dir, 4.0, 3);
     let out = dir.join("d");
     assert!(
@@ -658,29 +720,124 @@ fn reported(dir: &Path) -> PathBuf {
     out.join("report.html")
 }
 
-#[test]
-fn the_report_is_self_contained() {
-    let tmp = crate::tempdir::tempdir().unwrap();
-    let html = std::fs::read_to_string(reported(tmp.path())).unwrap();
-    assert!(html.contains("<title>fmc report: paper</title>"));
-    // Five plots of a traced rollout, and the exceedance curve of the minimum separation (the
-    // paper's scenario has no obstacles: no clearance curve).
-    assert_eq!(html.matches("<figure class=\"plot\"").count(), 6);
-    assert!(html.contains("plot-exceedance-min_separation_m"));
-    assert!(!html.contains("plot-exceedance-min_obstacle_clearance_m"));
-    // Self-contained: nothing fetched from anywhere.
+/// A two-key sweep (the paper's formation, its first rollout of each point traced) with its
+/// report written.
+fn sweep_reported(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let file = dir.join("two-keys.toml");
+    std::fs::write(
+        &file,
+        "name = \"two-keys\"\n[run]\nduration_s = 3.0\nrollouts = 12\n[formation]\npreset = \"paper\"\n\
+         [randomize]\ninitial_position_sigma_m = 0.4\n[output]\ntrace_rollouts = 1\ntrace_every_steps = 5\n\
+         [sweep]\n\"consensus.gamma\" = [1.5, 3.0]\n\"iapf.d_min_m\" = [1.5, 2.0, 2.5]\n",
+    )
+    .unwrap();
+    let out = dir.join("s");
+    let o = fmc(&[
+        "run",
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--backend",
+        "cpu",
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = fmc(&["report", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out.join("report.html")
+}
+
+/// Nothing in the page is fetched from anywhere.
+fn self_contained(html: &str) {
     for bad in ["src=\"http", "href=\"http", "<link ", "@import", "url("] {
         assert!(!html.contains(bad), "external reference {bad:?} in the report");
     }
 }
 
 #[test]
+fn the_report_is_self_contained_and_says_what_holds() {
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let html = std::fs::read_to_string(reported(tmp.path())).unwrap();
+    assert!(html.contains("<title>fmc report: paper</title>"));
+    assert!(html.contains("name=\"viewport\""), "not made for phones");
+    // Five plots of a traced rollout, and the exceedance curve of the minimum separation (the
+    // paper's scenario has no obstacles: no clearance curve).
+    assert_eq!(html.matches("<figure class=\"plot\"").count(), 6);
+    assert!(html.contains("plot-exceedance-min_separation_m"));
+    assert!(!html.contains("plot-exceedance-min_obstacle_clearance_m"));
+    // The summary says, in words and with intervals, what holds; it comes before the figures.
+    let summary = html.find("class=\"summary\"").expect("a summary");
+    assert!(summary < html.find("<figure").unwrap());
+    for words in [
+        "<b>Collisions</b>",
+        "<b>Safety violations</b>",
+        "<b>Recovery</b>",
+        "<b>Formation error</b>",
+        "of 3 rollouts (P = ",
+        "95% interval",
+    ] {
+        assert!(html.contains(words), "{words:?} not in the summary");
+    }
+    // One statistics table, sortable; the resolved configuration.
+    assert_eq!(html.matches("class=\"sortable\" id=\"stats\"").count(), 1);
+    assert!(html.contains("[run]"));
+    self_contained(&html);
+}
+
+#[test]
+fn the_sweep_report_draws_each_metric_over_the_swept_keys() {
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let html = std::fs::read_to_string(sweep_reported(tmp.path())).unwrap();
+    // A heat map per metric of interest (no obstacles: no obstacle-hit map).
+    for m in [
+        "p_collision",
+        "p_safety_violation",
+        "min_separation_m.p5",
+        "recovery_time_s.p95",
+        "formation_error_final_m.p95",
+    ] {
+        assert!(
+            html.contains(&format!("id=\"plot-sweep-{m}\"")),
+            "no chart of {m}"
+        );
+    }
+    assert!(!html.contains("plot-sweep-p_obstacle_hit"));
+    assert!(html.contains("P(collision after the start) over consensus.gamma, iapf.d_min_m"));
+    // Point 0 in detail: its traced flight, effort and exceedance.
+    assert!(html.contains("id=\"plot-trajectories\"") && html.contains("id=\"plot-effort\""));
+    // The summary names the best point by its values and how many points it is not apart from.
+    assert!(html.contains("points have intervals overlapping the best one"));
+    assert!(html.contains("consensus.gamma = "));
+    // The statistics table: point, then the swept keys (with units), then the statistics.
+    let table = &html[html.find("id=\"stats\"").unwrap()..];
+    let head = &table[..table.find("</tr>").unwrap()];
+    let (gamma, dmin, rollouts) = (
+        head.find(">consensus.gamma<").expect("gamma column"),
+        head.find(">iapf.d_min_m, m<")
+            .expect("d_min column with its unit"),
+        head.find(">rollouts<").unwrap(),
+    );
+    assert!(
+        gamma < dmin && dmin < rollouts,
+        "swept values are not the first columns"
+    );
+    assert_eq!(
+        table[..table.find("</table>").unwrap()].matches("<tr>").count(),
+        1 + 6
+    );
+    // The configuration: the run file, each point's values, point 0's resolved configuration.
+    assert!(html.contains("two-keys.toml"));
+    assert!(html.contains("id=\"points\""));
+    assert!(html.contains("d_min_m = 1.5"), "point 0's configuration");
+    self_contained(&html);
+}
+
+#[test]
 #[ignore = "needs chromium: run with --include-ignored (scripts/install-test-deps)"]
-fn the_report_renders_in_a_real_browser() {
+fn the_reports_render_in_a_real_browser_at_desktop_and_phone_widths() {
     let chrome = chromium();
     let tmp = crate::tempdir::tempdir().unwrap();
-    let html_path = reported(tmp.path());
-    let url = format!("file://{}", html_path.display());
     let flags = [
         "--headless",
         "--no-sandbox",
@@ -690,44 +847,67 @@ fn the_report_renders_in_a_real_browser() {
         "--disable-background-networking",
         "--disable-component-update",
         "--disable-sync",
+        "--hide-scrollbars",
         "--virtual-time-budget=5000",
     ];
     let profile = tmp.path().join("profile");
     let user_dir = format!("--user-data-dir={}", profile.display());
-    // The DOM after load: the page's own check marks every chart laid out with a non-empty box.
-    let dom = Command::new(chrome)
-        .args(flags)
-        .arg(&user_dir)
-        .args(["--dump-dom", &url])
-        .output()
-        .unwrap();
-    let dom_text = String::from_utf8_lossy(&dom.stdout);
-    assert!(
-        dom_text.contains("data-rendered=\"ok\""),
-        "the page did not render its charts:\n{}",
-        String::from_utf8_lossy(&dom.stderr)
-    );
-    assert!(dom_text.contains("<title>fmc report: paper</title>"));
-    // A screenshot that is not blank.
-    let shot = tmp.path().join("shot.png");
-    let s = Command::new(chrome)
-        .args(flags)
-        .arg(&user_dir)
-        .args([
-            &format!("--screenshot={}", shot.display()),
-            "--window-size=1200,2000",
-            &url,
-        ])
-        .output()
-        .unwrap();
-    let png = std::fs::read(&shot)
-        .unwrap_or_else(|_| panic!("no screenshot: {}", String::from_utf8_lossy(&s.stderr)));
-    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(
-        png.len() > 30_000,
-        "screenshot of {} bytes looks blank",
-        png.len()
-    );
+    for (page, title) in [
+        (reported(&tmp.path().join("paper")), "paper"),
+        (sweep_reported(&tmp.path().join("sweep")), "two-keys"),
+    ] {
+        let url = format!("file://{}", page.display());
+        // The DOM after load at each width: the page's own check marks every figure laid out
+        // with a non-empty box and drawn (not blank), and measures how far the page is wider
+        // than the window.
+        for width in [1400, 400] {
+            let dom = Command::new(chrome)
+                .args(flags)
+                .arg(&user_dir)
+                .arg(format!("--window-size={width},900"))
+                .args(["--dump-dom", &url])
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&dom.stdout);
+            assert!(
+                text.contains(&format!("<title>fmc report: {title}</title>")),
+                "{title} at {width} px: no page\n{}",
+                String::from_utf8_lossy(&dom.stderr)
+            );
+            assert!(
+                text.contains("data-rendered=\"ok\""),
+                "{title} at {width} px: a figure is missing or blank"
+            );
+            assert!(
+                text.contains("data-overflow=\"none\""),
+                "{title} at {width} px: the page overflows the window ({})",
+                text.split("data-overflow=\"")
+                    .nth(1)
+                    .and_then(|s| s.split('"').next())
+                    .unwrap_or("not measured")
+            );
+        }
+        // A screenshot that is not blank.
+        let shot = tmp.path().join(format!("{title}.png"));
+        let s = Command::new(chrome)
+            .args(flags)
+            .arg(&user_dir)
+            .args([
+                &format!("--screenshot={}", shot.display()),
+                "--window-size=1200,2000",
+                &url,
+            ])
+            .output()
+            .unwrap();
+        let png = std::fs::read(&shot)
+            .unwrap_or_else(|_| panic!("no screenshot: {}", String::from_utf8_lossy(&s.stderr)));
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        assert!(
+            png.len() > 30_000,
+            "screenshot of {} bytes looks blank",
+            png.len()
+        );
+    }
 }
 
 #[test]
@@ -799,17 +979,62 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
             }
         }
     }
-    // The line pools over the other swept key and its title says so.
+    // The line does not pool over the other swept key: one panel per value, and the title says so.
     let line = std::fs::read_to_string(tmp.path().join("line.svg")).unwrap();
     assert!(
-        line.contains("pooled over nsb.active_set"),
-        "no pooling in the title"
+        line.contains("one panel per nsb.active_set"),
+        "no facets in the title"
     );
-    // A string key on a line chart, a line without --x over two keys, an unknown metric: exit 2.
+    assert!(line.contains("nsb.active_set = repulsive") && line.contains("nsb.active_set = domain"));
+    assert!(line.contains("bars: 95% Wilson interval"));
+    // The heat map labels every cell with its interval, marks the best, names its scale.
+    let hm = std::fs::read_to_string(tmp.path().join("hm-auto.svg")).unwrap();
+    assert!(
+        hm.contains("95% Wilson interval") && hm.contains("(best)"),
+        "heat map labels"
+    );
+    assert_eq!(hm.matches("(best)").count(), 1);
+    assert!(hm.contains("P(collision after the start)"));
+    // A string key along x is drawn as categories; --scale log and auto are accepted.
+    for args in [
+        vec!["--kind", "line", "--x", "nsb.active_set"],
+        vec!["--kind", "heatmap", "--scale", "log"],
+        vec![
+            "--kind",
+            "line",
+            "--scale",
+            "auto",
+            "--metric",
+            "min_separation_m.p5",
+        ],
+    ] {
+        let f = tmp.path().join("ok.svg");
+        let mut a = vec!["plot", d];
+        a.extend_from_slice(&args);
+        a.extend_from_slice(&["--out", f.to_str().unwrap()]);
+        let o = fmc(&a);
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    assert!(
+        std::fs::read_to_string(tmp.path().join("ok.svg"))
+            .unwrap()
+            .contains("95% interval of the quantile")
+    );
+    // The same key on both axes, an unknown metric: exit 2.
     for (args, needle) in [
-        (vec!["--kind", "line", "--x", "nsb.active_set"], "numeric key"),
         (
-            vec!["--kind", "line"],
+            vec![
+                "--kind",
+                "heatmap",
+                "--x",
+                "consensus.gamma",
+                "--y",
+                "consensus.gamma",
+            ],
             "its swept keys: consensus.gamma, nsb.active_set",
         ),
         (

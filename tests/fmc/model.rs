@@ -88,13 +88,14 @@ fn default_reading_recovers_within_seconds_and_settles() {
     let r = one(&paper(60.0, ""));
     println!(
         "recovery {:.2} s, min separation {:.3} m, formation error max after 20 s {:.4} m, final {:.4} m",
-        r.recovery_time_s, r.min_separation_m, r.formation_error_max_m, r.formation_error_final_m
+        r.recovery_time_s.unwrap_or(f64::NAN),
+        r.min_separation_m,
+        r.formation_error_max_m,
+        r.formation_error_final_m
     );
-    assert!(
-        r.recovery_time_s > 0.0 && r.recovery_time_s < 5.0,
-        "recovery {}",
-        r.recovery_time_s
-    );
+    // The paper's start has neighbours within r1: a recovery time exists.
+    let rec = r.recovery_time_s.expect("the paper's start is within r1");
+    assert!(rec > 0.0 && rec < 5.0, "recovery {rec}");
     assert!(
         r.formation_error_max_m < 0.25,
         "max after settle {}",

@@ -2,7 +2,8 @@
 
 usage: readers_agree.py DATASET_DIR STATS_JSON GROUP_KEY
 
-Exits 0 when every reader gives the same rollouts, collision counts and type-7 quantiles
+Exits 0 when every reader gives the same rollouts, collision counts, rollouts without a
+recovery time (null: never within r1) and type-7 quantiles
 (DuckDB quantile_cont, pyarrow quantile interpolation="linear", polars "linear") as fmc,
 within 1e-9, and when the key-value metadata fmc writes is readable with pyarrow; otherwise it
 prints what differs and exits 1.
@@ -42,7 +43,8 @@ q = ", ".join(
 rows = con.execute(
     f"""SELECT "{key}" AS k, count(*) AS n,
                sum((status = 'nonfinite' OR collisions > 0)::INT) AS c,
-               sum((status = 'nonfinite' OR safety_violations > 0)::INT) AS v, {q}
+               sum((status = 'nonfinite' OR safety_violations > 0)::INT) AS v,
+               sum((status = 'ok' AND recovery_time_s IS NULL)::INT) AS never_within, {q}
         FROM read_parquet('{root}/rollouts/**/*.parquet', hive_partitioning = true)
         GROUP BY ALL ORDER BY k"""
 ).fetchall()
@@ -58,6 +60,8 @@ for r in rows:
     close(r["n"], g["rollouts"], f"duckdb {r['k']} rollouts")
     close(r["c"], g["p_collision"]["count"], f"duckdb {r['k']} collisions")
     close(r["v"], g["p_safety_violation"]["count"], f"duckdb {r['k']} safety violations")
+    # A rollout never within r1 has no recovery time: null, left out of the quantiles.
+    close(r["never_within"], g["recovery_never_within_r1"], f"duckdb {r['k']} never within r1")
     for m in METRICS:
         for name in LEVELS:
             close(r[f"{m}_{name}"], g["quantiles"][m][name], f"duckdb {r['k']} {m} {name}")

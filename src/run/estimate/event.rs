@@ -78,7 +78,8 @@ impl Column {
             Column::SafetyViolations => f64::from(r.safety_violations),
             Column::ObstacleHits => f64::from(r.obstacle_hits),
             Column::ObstacleViolations => f64::from(r.obstacle_violations),
-            Column::RecoveryTime => r.recovery_time_s,
+            // Never within r1: null in the dataset, false in every comparison, as in SQL.
+            Column::RecoveryTime => r.recovery_time_s.unwrap_or(f64::NAN),
             Column::FormationErrorFinal => r.formation_error_final_m,
             Column::FormationErrorRms => r.formation_error_rms_m,
             Column::FormationErrorMax => r.formation_error_max_m,
