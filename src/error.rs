@@ -14,10 +14,27 @@ pub struct ConfigError {
     pub key: Option<String>,
     /// What is wrong and what to do.
     pub message: String,
+    /// Further problems of the same file found in the same pass (each section's first, up to
+    /// [`ConfigError::MAX`] in all), printed one per line after this one.
+    pub more: Vec<ConfigError>,
 }
 
-impl std::fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+impl ConfigError {
+    /// The most problems one error reports.
+    pub const MAX: usize = 5;
+
+    /// One problem of `file`.
+    pub fn new(file: &str, location: Option<(usize, usize)>, key: Option<String>, message: String) -> Self {
+        Self {
+            file: file.to_string(),
+            location,
+            key,
+            message,
+            more: Vec::new(),
+        }
+    }
+
+    fn line(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
         write!(f, "{}", self.file)?;
         if let Some((l, c)) = self.location {
             write!(f, ":{l}:{c}")?;
@@ -27,6 +44,24 @@ impl std::fmt::Display for ConfigError {
             write!(f, "{k}: ")?;
         }
         write!(f, "{}", self.message)
+    }
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        self.line(f)?;
+        for e in &self.more {
+            writeln!(f)?;
+            e.line(f)?;
+        }
+        if 1 + self.more.len() >= Self::MAX {
+            write!(
+                f,
+                "\n(at most {} problems are listed at once; there may be more)",
+                Self::MAX
+            )?;
+        }
+        Ok(())
     }
 }
 

@@ -708,33 +708,35 @@ pub fn parse(text: &str, file: &str) -> std::result::Result<RunConfig, ConfigErr
         {
             message = format!("TOML syntax: duplicate key `{key}`: it is given twice in its table; keep one");
         }
-        ConfigError {
-            file: file.to_string(),
-            location: e.span().map(|s| line_col(text, s.start)),
-            key: None,
-            message,
-        }
+        ConfigError::new(file, e.span().map(|s| line_col(text, s.start)), None, message)
     })?;
     let cfg: RunConfig = toml::from_str(text).map_err(|e| {
         let start = e.span().map(|s| s.start);
-        ConfigError {
-            file: file.to_string(),
-            location: start.map(|s| line_col(text, s)),
-            key: start.and_then(|s| path_at(doc.get_ref(), s)),
-            message: improve_message(e.message()),
-        }
+        ConfigError::new(
+            file,
+            start.map(|s| line_col(text, s)),
+            start.and_then(|s| path_at(doc.get_ref(), s)),
+            improve_message(e.message()),
+        )
     })?;
     let located = |inv: Invalid| {
         let span = span_of(doc.get_ref(), &inv.key);
-        ConfigError {
-            file: file.to_string(),
-            location: span.map(|s| line_col(text, s.start)),
-            key: Some(inv.key),
-            message: inv.message,
-        }
+        ConfigError::new(
+            file,
+            span.map(|s| line_col(text, s.start)),
+            Some(inv.key),
+            inv.message,
+        )
     };
     let cfg = cfg.resolve().map_err(located)?;
-    cfg.validate().map_err(located)?;
+    // Every section's first problem at once, in the file's order of lines.
+    let mut problems: Vec<ConfigError> = cfg.problems().into_iter().map(located).collect();
+    problems.sort_by_key(|e| e.location.unwrap_or((usize::MAX, 0)));
+    let mut problems = problems.into_iter();
+    if let Some(mut first) = problems.next() {
+        first.more = problems.collect();
+        return Err(first);
+    }
     Ok(cfg)
 }
 
@@ -954,14 +956,30 @@ impl RunConfig {
 
     /// Checks every value; the first problem found is returned with its key.
     pub fn validate(&self) -> std::result::Result<(), Invalid> {
-        self.validate_name()?;
-        self.validate_run()?;
-        self.validate_formation()?;
-        self.validate_iapf()?;
-        self.validate_obstacles()?;
-        self.validate_vehicle()?;
-        self.validate_metrics()?;
-        self.validate_output()
+        match self.problems().into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// The first problem of each section (name, run, formation, iapf, obstacles, vehicle,
+    /// metrics, output), up to [`ConfigError::MAX`]: the sections are checked independently, so
+    /// a file with several mistakes hears of them at once.
+    pub fn problems(&self) -> Vec<Invalid> {
+        [
+            self.validate_name(),
+            self.validate_run(),
+            self.validate_formation(),
+            self.validate_iapf(),
+            self.validate_obstacles(),
+            self.validate_vehicle(),
+            self.validate_metrics(),
+            self.validate_output(),
+        ]
+        .into_iter()
+        .filter_map(std::result::Result::err)
+        .take(ConfigError::MAX)
+        .collect()
     }
 
     /// The name: one folder name (the default output folder is `results/<name>-<time>/`).
@@ -1216,7 +1234,12 @@ impl RunConfig {
             KSpec::Value(k) => non_negative("iapf.k", k)?,
             KSpec::Auto => {
                 for (e, edge) in edges.iter().enumerate() {
-                    let d = norm3(sub3(offsets[edge.to - 1], offsets[edge.from - 1]));
+                    // An edge naming no UAV is the formation section's problem, reported there.
+                    let at = |u: usize| u.checked_sub(1).and_then(|i| offsets.get(i)).copied();
+                    let (Some(to), Some(from)) = (at(edge.to), at(edge.from)) else {
+                        continue;
+                    };
+                    let d = norm3(sub3(to, from));
                     if d <= a.d_min_m {
                         return Err(invalid(
                             format!("formation.edges[{e}]"),

@@ -171,12 +171,12 @@ struct Source<'a> {
 
 impl Source<'_> {
     fn err(&self, key: &str, message: String) -> ConfigError {
-        ConfigError {
-            file: self.file.to_string(),
-            location: line_of(self.text, &format!("\"{key}\"")).or_else(|| line_of(self.text, key)),
-            key: Some(format!("sweep.\"{key}\"")),
+        ConfigError::new(
+            self.file,
+            line_of(self.text, &format!("\"{key}\"")).or_else(|| line_of(self.text, key)),
+            Some(format!("sweep.\"{key}\"")),
             message,
-        }
+        )
     }
 }
 

@@ -308,6 +308,23 @@ fn bad_input_is_refused_with_exit_2_and_nothing_written() {
         &format!("{HEAD}[formation]\npreset = \"paper\"\nedges = []\n"),
         "cannot be given together with formation.preset",
     );
+    // Mistakes in several sections are reported at once, one line each, in the file's order.
+    let several = format!(
+        "{paper}[run]\ndt_s = 0.0\n[iapf]\nr1_m = 5.0\n[uav]\ntau_s = -1.0\n[output]\ntrace_every_steps = 0\n"
+    );
+    rejects(&several, "bad.toml:5:1: run.dt_s: must be > 0, got 0\n");
+    rejects(&several, "d_min_m < r1_m < r2_m < d_max_m");
+    rejects(&several, "uav.tau_s");
+    rejects(&several, "output.trace_every_steps");
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let file = tmp.path().join("bad.toml");
+    std::fs::write(&file, &several).unwrap();
+    let err = String::from_utf8(fmc(&["check", file.to_str().unwrap()]).stderr).unwrap();
+    let at = |s: &str| err.find(s).unwrap_or_else(|| panic!("{s} not in {err}"));
+    assert!(
+        at("run.dt_s") < at("uav.tau_s") && at("uav.tau_s") < at("output.trace_every_steps"),
+        "{err}"
+    );
 
     // The same graph is accepted when the user says so.
     let tmp = crate::tempdir::tempdir().unwrap();
