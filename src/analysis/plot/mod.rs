@@ -204,7 +204,11 @@ pub fn render_svg(
 ) -> Result<String> {
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, kind.size()).into_drawing_area();
+        let size = match kind {
+            Kind::Heatmap | Kind::Line => sweep::size(kind, reader, axes),
+            _ => kind.size(),
+        };
+        let root = SVGBackend::with_string(&mut svg, size).into_drawing_area();
         draw(kind, reader, point, rollout, axes, &root)?;
         root.present().map_err(plot_err)?;
     }

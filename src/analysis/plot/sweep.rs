@@ -168,9 +168,15 @@ impl ValueScale {
     }
 }
 
-/// The heat map or line chart of a sweep dataset.
-pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> Result<()> {
-    // Without --x (and --y), the swept keys decide: one for a line, two for a heat map.
+/// Which swept keys go where: x, y (heat map) and the facets.
+struct Layout {
+    by: Vec<String>,
+    facets: Vec<String>,
+}
+
+fn layout(kind: Kind, reader: &DatasetReader, axes: &Axes) -> Result<Layout> {
+    // Without --x (and --y), the swept keys decide: the first for a line, the first two for a
+    // heat map.
     let keys: Vec<String> = reader.manifest().map_or(Vec::new(), |m| m.sweep_keys.clone());
     let listed = if keys.is_empty() {
         "this dataset has no swept key".to_string()
@@ -218,6 +224,60 @@ pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area
     }
     // The other swept keys facet the chart, one panel per combination of their values.
     let facets: Vec<String> = keys.iter().filter(|k| !by.contains(k)).cloned().collect();
+    Ok(Layout { by, facets })
+}
+
+/// Rows and columns of a grid of `n` panels.
+fn grid(n: usize) -> (usize, usize) {
+    let cols = (n.max(1) as f64).sqrt().ceil() as usize;
+    (n.max(1).div_ceil(cols), cols)
+}
+
+/// The picture's size: 1000 × 700, grown so that each small panel keeps about 460 × 380 px.
+pub(super) fn size(kind: Kind, reader: &DatasetReader, axes: &Axes) -> (u32, u32) {
+    let Ok(l) = layout(kind, reader, axes) else {
+        return super::SIZE;
+    };
+    let mut combos: Vec<Vec<String>> = Vec::new();
+    for p in reader.manifest().map_or(&[][..], |m| m.points.as_slice()) {
+        let c: Vec<String> = l
+            .facets
+            .iter()
+            .map(|k| {
+                p.values
+                    .iter()
+                    .find(|(n, _)| n == k)
+                    .map_or(String::new(), |(_, v)| v.to_string())
+            })
+            .collect();
+        if !combos.contains(&c) {
+            combos.push(c);
+        }
+    }
+    let n = combos.len().clamp(1, MAX_PANELS);
+    let (rows, cols) = grid(n);
+    let bar = if kind == Kind::Heatmap { 150 } else { 0 };
+    (
+        (cols as u32 * 460 + bar + 60).max(super::SIZE.0),
+        (rows as u32 * 380 + 150).max(super::SIZE.1),
+    )
+}
+
+/// Swept keys by their last dotted part where that is unambiguous among `keys` (iapf.b → b).
+fn short_key<'a>(k: &'a str, keys: &[String]) -> &'a str {
+    let last = k.rsplit('.').next().unwrap_or(k);
+    if keys.iter().filter(|o| o.rsplit('.').next() == Some(last)).count() == 1 {
+        last
+    } else {
+        k
+    }
+}
+
+/// The heat map or line chart of a sweep dataset.
+pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area) -> Result<()> {
+    let Layout { by, facets } = layout(kind, reader, axes)?;
+    let x = by[0].clone();
+    let keys: Vec<String> = reader.manifest().map_or(Vec::new(), |m| m.sweep_keys.clone());
     let mut all = by.clone();
     all.extend(facets.iter().cloned());
     let stats = Stats::of(reader, &all, Nonfinite::Fail)?;
@@ -237,7 +297,13 @@ pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area
         let (v, lo, hi) = g.metric(&axes.metric).ok_or_else(unknown)?;
         let title = facets
             .iter()
-            .map(|k| format!("{k} = {}", g.group.get(k).map_or("–".into(), show)))
+            .map(|k| {
+                format!(
+                    "{} = {}",
+                    short_key(k, &keys),
+                    g.group.get(k).map_or("–".into(), show)
+                )
+            })
             .collect::<Vec<_>>()
             .join(", ");
         let cell = Cell {
@@ -287,32 +353,36 @@ pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area
     };
     let caption = style::titled(&label, unit);
     let sub = format!(
-        "{per} rollouts per point; {}{}{}",
+        "{per} rollouts per point; {}{}",
         if heat {
             format!("each cell: value [{interval}]; outlined: interval overlaps the best cell's")
         } else {
             format!("bars: {interval}")
         },
-        if facets.is_empty() {
-            String::new()
-        } else {
-            format!("; one panel per {}", facets.join(", "))
-        },
         scale.name()
     );
-    let (head, body) = root.split_vertically(88);
+    let facet_line = if facets.is_empty() {
+        String::new()
+    } else {
+        format!("one panel per {}", facets.join(", "))
+    };
+    let w = root.dim_in_pixel().0 as i32;
+    let (head, body) = root.split_vertically(if facets.is_empty() { 88 } else { 116 });
+    let centre_top = Pos::new(HPos::Center, VPos::Top);
     head.draw(&Text::new(
         caption,
-        (root.dim_in_pixel().0 as i32 / 2, 8),
-        style::font(style::CAPTION).pos(Pos::new(HPos::Center, VPos::Top)),
+        (w / 2, 8),
+        style::font(style::CAPTION).pos(centre_top),
     ))
     .map_err(plot_err)?;
-    head.draw(&Text::new(
-        sub,
-        (root.dim_in_pixel().0 as i32 / 2, 50),
-        style::font(style::SUB).pos(Pos::new(HPos::Center, VPos::Top)),
-    ))
-    .map_err(plot_err)?;
+    for (k, line) in [sub, facet_line].into_iter().enumerate() {
+        head.draw(&Text::new(
+            line,
+            (w / 2, 50 + 30 * k as i32),
+            style::font(style::SUB).pos(centre_top),
+        ))
+        .map_err(plot_err)?;
+    }
     let (body, bar) = if heat {
         let w = body.dim_in_pixel().0;
         let (a, b) = body.split_horizontally(w - 150);
@@ -321,29 +391,64 @@ pub(super) fn chart(kind: Kind, reader: &DatasetReader, axes: &Axes, root: &Area
         (body, None)
     };
     let n = panels.len();
-    let cols = (n as f64).sqrt().ceil() as usize;
-    let rows = n.div_ceil(cols);
+    let small = n > 1;
+    let xl = style::titled(&x, style::key_unit(&x));
+    let yl = if heat {
+        style::titled(&by[1], style::key_unit(&by[1]))
+    } else {
+        style::titled(&label, unit)
+    };
+    // Small multiples share their axis titles: once along the bottom and once up the left.
+    let body = if small {
+        let (bw, bh) = body.dim_in_pixel();
+        let (left, rest) = body.split_horizontally(44);
+        let (grid_area, bottom) = rest.split_vertically(bh - 44);
+        left.draw(&Text::new(
+            yl.clone(),
+            (14, bh as i32 / 2),
+            style::font(style::AXIS_TITLE)
+                .transform(plotters::style::FontTransform::Rotate270)
+                .pos(Pos::new(HPos::Center, VPos::Center)),
+        ))
+        .map_err(plot_err)?;
+        bottom
+            .draw(&Text::new(
+                xl.clone(),
+                ((bw as i32 - 44) / 2, 8),
+                style::font(style::AXIS_TITLE).pos(centre_top),
+            ))
+            .map_err(plot_err)?;
+        grid_area
+    } else {
+        body
+    };
+    let (rows, cols) = grid(n);
     let areas = body.split_evenly((rows, cols));
     let best = best_cell(&cells, &axes.metric);
-    let xl = style::titled(&x, style::key_unit(&x));
+    let (pxl, pyl) = if small {
+        (String::new(), String::new())
+    } else {
+        (xl, yl)
+    };
+    // The longest value label (with "(best)") and interval label of the chart, in characters.
+    let longest =
+        |f: &dyn Fn(&Cell) -> String| cells.iter().map(|c| f(c).chars().count()).max().unwrap_or(1) as f64;
+    let lens = (
+        longest(&|c: &Cell| {
+            let b = best.is_some_and(|b| std::ptr::eq(b, c));
+            format!("{}{}", style::short(c.v), if b { " (best)" } else { "" })
+        }),
+        longest(&|c: &Cell| format!("[{}, {}]", style::short(c.lo), style::short(c.hi))),
+    );
     for (p, area) in panels.iter().zip(areas.iter()) {
         if heat {
-            let y = &by[1];
-            heat_panel(
-                area,
-                p,
-                &xl,
-                &style::titled(y, style::key_unit(y)),
-                &scale,
-                best,
-                n,
-            )?;
+            heat_panel(area, p, &pxl, &pyl, &scale, best, n, lens)?;
         } else {
-            line_panel(area, p, &xl, &style::titled(&label, unit), &scale, n)?;
+            line_panel(area, p, &pxl, &pyl, &scale, n)?;
         }
     }
     if let Some(bar) = bar {
-        colour_bar(&bar, &scale, &style::titled(&label, unit))?;
+        colour_bar(&bar, &scale)?;
     }
     Ok(())
 }
@@ -389,14 +494,15 @@ fn heat_panel(
     scale: &ValueScale,
     best: Option<&Cell>,
     panels: usize,
+    lens: (f64, f64),
 ) -> Result<()> {
     let xv = distinct(p.cells.iter().map(|c| &c.x));
     let yv = distinct(p.cells.iter().filter_map(|c| c.y.as_ref()));
     let small = panels > 1;
     let mut b = ChartBuilder::on(area);
     b.margin(8)
-        .x_label_area_size(if small { 56 } else { 72 })
-        .y_label_area_size(if small { 80 } else { 110 });
+        .x_label_area_size(if small { 40 } else { 72 })
+        .y_label_area_size(if small { 64 } else { 110 });
     if !p.title.is_empty() {
         b.caption(
             &p.title,
@@ -422,8 +528,14 @@ fn heat_panel(
     // Label sizes from the cell's size in pixels.
     let (pw, ph) = c.plotting_area().dim_in_pixel();
     let (cw, ch) = (pw as f64 / xv.len() as f64, ph as f64 / yv.len() as f64);
-    let big = ((cw / 6.5).min(ch / 3.2)).clamp(0.0, 30.0) as u32;
-    let sub = ((cw / 8.0).min(ch / 4.5)).clamp(0.0, 22.0) as u32;
+    // One size for the values and one for the intervals, the same in every panel: the longest
+    // label fits 90% of a cell (a DejaVu glyph is about 0.6 em; plotters writes size / 1.24 px).
+    let (value_len, interval_len) = lens;
+    let big = (1.8 * cw / value_len).min(ch / 3.2).clamp(0.0, 30.0) as u32;
+    let sub = (1.8 * cw / interval_len)
+        .min(ch / 4.5)
+        .min(f64::from(big) * 0.8)
+        .clamp(0.0, 22.0) as u32;
     for cell in &p.cells {
         let i = xv.iter().position(|v| *v == cell.x).expect("listed") as f64;
         let j = yv
@@ -474,10 +586,18 @@ fn heat_panel(
 
 fn line_panel(area: &Area, p: &Panel, xl: &str, yl: &str, scale: &ValueScale, panels: usize) -> Result<()> {
     let small = panels > 1;
-    // A numeric key on a numeric axis; anything else as evenly spaced categories.
+    // A numeric key on a numeric axis (logarithmic when its positive values span more than a
+    // factor of 50, as gains often do); anything else as evenly spaced categories.
     let numeric: Option<Vec<f64>> = p.cells.iter().map(|c| c.x.as_f64()).collect();
+    let log_x = numeric.as_ref().is_some_and(|v| {
+        let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(*x), b.max(*x))
+        });
+        lo > 0.0 && hi / lo > 50.0
+    });
     let cats = distinct(p.cells.iter().map(|c| &c.x));
     let xs: Vec<f64> = match &numeric {
+        Some(v) if log_x => v.iter().map(|x| x.log10()).collect(),
         Some(v) => v.clone(),
         None => p
             .cells
@@ -485,20 +605,19 @@ fn line_panel(area: &Area, p: &Panel, xl: &str, yl: &str, scale: &ValueScale, pa
             .map(|c| cats.iter().position(|k| *k == c.x).expect("listed") as f64 + 0.5)
             .collect(),
     };
-    let xr = match &numeric {
-        Some(v) => {
-            let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-                (a.min(*x), b.max(*x))
-            });
-            let pad = ((hi - lo) * 0.06).max(if hi == lo { hi.abs() * 0.1 + 0.5 } else { 0.0 });
-            (lo - pad)..(hi + pad)
-        }
-        None => 0.0..cats.len() as f64,
+    let xr = if numeric.is_some() {
+        let (lo, hi) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(*x), b.max(*x))
+        });
+        let pad = ((hi - lo) * 0.06).max(if hi == lo { hi.abs() * 0.1 + 0.5 } else { 0.0 });
+        (lo - pad)..(hi + pad)
+    } else {
+        0.0..cats.len() as f64
     };
     let mut b = ChartBuilder::on(area);
     b.margin(10)
-        .x_label_area_size(if small { 56 } else { 72 })
-        .y_label_area_size(if small { 90 } else { 120 });
+        .x_label_area_size(if small { 40 } else { 72 })
+        .y_label_area_size(if small { 70 } else { 120 });
     if !p.title.is_empty() {
         b.caption(
             &p.title,
@@ -508,17 +627,33 @@ fn line_panel(area: &Area, p: &Panel, xl: &str, yl: &str, scale: &ValueScale, pa
     let mut c = b.build_cartesian_2d(xr, scale.lo..scale.hi).map_err(plot_err)?;
     let fy = |v: &f64| scale.tick(*v);
     let fc = category(&cats);
-    let fx = |v: &f64| if numeric.is_some() { style::tick(*v) } else { fc(v) };
+    let fx = |v: &f64| match &numeric {
+        Some(_) if log_x => style::tick(10f64.powf(*v)),
+        Some(_) => style::tick(*v),
+        None => fc(v),
+    };
+    let xl = if log_x && !xl.is_empty() {
+        format!("{xl} (log scale)")
+    } else {
+        xl.to_string()
+    };
     let mut mesh = c.configure_mesh();
     mesh.x_desc(xl)
         .y_desc(yl)
         .y_label_formatter(&fy)
         .x_label_formatter(&fx)
+        .y_labels(if small { 5 } else { 10 })
         .light_line_style(WHITE)
         .label_style(style::font(if small { style::SMALL } else { style::TICKS }))
         .axis_desc_style(style::font(if small { style::SMALL } else { style::AXIS_TITLE }));
-    if numeric.is_none() {
-        mesh.x_labels(cats.len() * 2 + 1);
+    match &numeric {
+        None => {
+            mesh.x_labels(cats.len() * 2 + 1);
+        }
+        Some(_) if small => {
+            mesh.x_labels(5);
+        }
+        Some(_) => {}
     }
     mesh.draw().map_err(plot_err)?;
     let blue = style::series(0);
@@ -548,9 +683,9 @@ fn line_panel(area: &Area, p: &Panel, xl: &str, yl: &str, scale: &ValueScale, pa
 }
 
 /// The colour bar beside a heat map: the scale's colours with its ticks and the metric's name.
-fn colour_bar(area: &Area, scale: &ValueScale, label: &str) -> Result<()> {
+fn colour_bar(area: &Area, scale: &ValueScale) -> Result<()> {
     let mut c = ChartBuilder::on(area)
-        .margin_top(16)
+        .margin_top(26)
         .margin_bottom(70)
         .margin_right(8)
         .y_label_area_size(104)
@@ -574,7 +709,6 @@ fn colour_bar(area: &Area, scale: &ValueScale, label: &str) -> Result<()> {
     }))
     .map_err(plot_err)?;
     let (w, hh) = area.dim_in_pixel();
-    let _ = label;
     area.draw(&Text::new(
         if scale.log { "log scale" } else { "" },
         (w as i32 / 2, hh as i32 - 40),
