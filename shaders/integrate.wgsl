@@ -7,8 +7,16 @@ fn orders(vcmd: vec3<f32>) -> vec3<f32> {
         return vec3<f32>(bitcast<f32>(0x7fc00000u));
     }
     let speed = clamp(length(vcmd), params.v_min, params.v_max);
-    let psi = atan2(vcmd.y, vcmd.x);
-    let theta = clamp(atan2(vcmd.z, sqrt(vcmd.x * vcmd.x + vcmd.y * vcmd.y)), -params.theta_max, params.theta_max);
+    // atan2(0, 0) is undefined in SPIR-V (GLSL.std.450); the CPU twin's is 0.
+    let h = sqrt(vcmd.x * vcmd.x + vcmd.y * vcmd.y);
+    var psi = 0.0;
+    if (h > 0.0) {
+        psi = atan2(vcmd.y, vcmd.x);
+    }
+    var theta = 0.0;
+    if (h > 0.0 || vcmd.z != 0.0) {
+        theta = clamp(atan2(vcmd.z, h), -params.theta_max, params.theta_max);
+    }
     return vec3<f32>(speed * cos(theta) * cos(psi), speed * cos(theta) * sin(psi), speed * sin(theta));
 }
 

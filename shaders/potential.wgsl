@@ -1,21 +1,11 @@
 // Twin of src/model/step/potential.rs: the scalar potentials in overflow-free form.
 
-// expm1 without a builtin (Kahan): exact where exp(x) rounds to 1, accurate elsewhere.
-fn expm1_f32(x: f32) -> f32 {
-    let u = exp(x);
-    if (u == 1.0) {
-        return x;
-    }
-    let um1 = u - 1.0;
-    if (um1 == -1.0) {
-        return -1.0;
-    }
-    return um1 * x / log(u);
-}
+// exp_expm1_nonpos is in shared/fast_math.wgsl (the test kernel numerics_kat.wgsl checks it).
 
 fn g(d: f32, d_min: f32, c: f32) -> f32 {
-    let m = expm1_f32((d_min - d) / c);
-    return exp(-d / c) / (m * m);
+    // Both exponents are ≤ 0 where g is used (d > d_min ≥ 0, c > 0).
+    let m = exp_expm1_nonpos((d_min - d) / c).y;
+    return exp_expm1_nonpos(-d / c).x / (m * m);
 }
 
 fn iapf_magnitude(d: f32, k: f32, weight: f32) -> f32 {
@@ -29,7 +19,7 @@ fn iapf_magnitude(d: f32, k: f32, weight: f32) -> f32 {
 
 fn aux_factor(v_close: f32) -> f32 {
     if (v_close > 0.0) {
-        return exp(-1.0 / v_close);
+        return exp_expm1_nonpos(-1.0 / v_close).x;
     }
     return 0.0;
 }

@@ -1,8 +1,9 @@
 // The per-rollout fused step kernel: one invocation advances one rollout by `dispatch.steps` steps
 // (stages 1-5 of src/model/step/ per step, as src/run/cpu/mod.rs::simulate does), reading and writing
 // only its own slice of the buffers; up to LOCAL_UAVS UAVs its state and terms live in private
-// arrays for the dispatch (shared/private_state.wgsl). The host dispatches chunks of steps and reads back the
-// accumulators (and the trace samples of traced rollouts) at the end of each chunk.
+// arrays for the dispatch (shared/private_state.wgsl). The host dispatches chunks of steps; after
+// each it reads the `progress` count (and the trace samples of traced rollouts), and the
+// accumulators once, after the last.
 
 fn record_sample(r: u32, k: u32) {
     let w = trace_base(r, k);
@@ -28,6 +29,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     if (racc[r].status == STATUS_NONFINITE) {
+        finished_dispatch();
         return;
     }
     let n = dispatch.n;
@@ -62,6 +64,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         if (!finite) {
             racc[r].status = STATUS_NONFINITE;
             store_local(base);
+            finished_dispatch();
             return;
         }
         observe(r, k, f32(k) * params.dt);
@@ -70,4 +73,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
     }
     store_local(base);
+    finished_dispatch();
 }

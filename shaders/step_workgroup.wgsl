@@ -40,6 +40,9 @@ fn main(
         atomicStore(&wg_bad, 0u);
     }
     if (workgroupUniformLoad(&wg_word) == STATUS_NONFINITE) {
+        if (lid == 0u) {
+            finished_dispatch();
+        }
         return;
     }
     let n = dispatch.n;
@@ -74,9 +77,13 @@ fn main(
         if (!finite) {
             atomicStore(&wg_bad, 1u);
         }
-        // Every invocation has read the previous state: replace it.
+        // Every invocation has read the previous state: replace it. Workgroup memory holds it up
+        // to SHARED_UAVS; only the storage path needs the (device-scope) storage barrier.
+        // uses_shared() reads the uniform dispatch.n, so the barrier is in uniform control flow.
         workgroupBarrier();
-        storageBarrier();
+        if (!uses_shared()) {
+            storageBarrier();
+        }
         q = 0u;
         for (var i = lid; i < n; i += WG_SIZE) {
             set_state(base, i, next[q]);
@@ -85,10 +92,15 @@ fn main(
         if (lid == 0u) {
             wg_word = atomicLoad(&wg_bad);
         }
-        storageBarrier();
+        // The new states are read by every invocation below: workgroupUniformLoad is a
+        // workgroup barrier (the shared path); the storage path needs the storage barrier too.
+        if (!uses_shared()) {
+            storageBarrier();
+        }
         if (workgroupUniformLoad(&wg_word) != 0u) {
             if (lid == 0u) {
                 racc[r].status = STATUS_NONFINITE;
+                finished_dispatch();
             }
             store_shared(base, lid);
             return;
@@ -126,4 +138,7 @@ fn main(
         }
     }
     store_shared(base, lid);
+    if (lid == 0u) {
+        finished_dispatch();
+    }
 }

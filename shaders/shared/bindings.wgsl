@@ -38,6 +38,16 @@ fn scratch_stride() -> u32 {
 // [((slot * traced) + r) * (6n + 1) ..]: each UAV's pos and vel, then the formation error.
 @group(0) @binding(10) var<storage, read_write> trace: array<f32>;
 
+// What the host reads after every dispatch, instead of the accumulators: [0] counts the
+// rollouts whose invocation(s) reached the end of the dispatch (every step taken, or stopped
+// as non-finite). An adapter that ends an invocation early (llvmpipe does after ~65535 loop
+// iterations) leaves it short of `dispatch.rollouts`, and the host fails loudly.
+@group(0) @binding(11) var<storage, read_write> progress: array<atomic<u32>, 2>;
+
+fn finished_dispatch() {
+    atomicAdd(&progress[0], 1u);
+}
+
 // First word of rollout r's sample at step k (a multiple of trace_every) in `trace`.
 fn trace_base(r: u32, k: u32) -> u32 {
     let slot = k / dispatch.trace_every - dispatch.trace_slot0;

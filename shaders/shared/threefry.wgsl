@@ -53,6 +53,8 @@ fn normal_pair(w: vec2<u32>) -> vec2<f32> {
     // GPU log is approximate: for u1 just below 1 it may return a tiny positive number, whose
     // −2·log would be negative and its sqrt NaN. The exact value there is ≥ 0.
     let r = sqrt(max(-2.0 * log(u1), 0.0));
-    let a = 6.283185307179586 * u2;
-    return vec2<f32>(r * cos(a), r * sin(a));
+    // WGSL bounds the error of sin and cos only on [−π, π]: the angle 2π·u2 is taken there as
+    // 2π·u2 − π, and cos(a + π) = −cos a, sin(a + π) = −sin a give the same normals.
+    let a = 6.283185307179586 * u2 - 3.141592653589793;
+    return vec2<f32>(-r * cos(a), -r * sin(a));
 }

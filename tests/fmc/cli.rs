@@ -1002,7 +1002,8 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
         line.contains("one panel per nsb.active_set"),
         "no facets in the title"
     );
-    assert!(line.contains("nsb.active_set = repulsive") && line.contains("nsb.active_set = domain"));
+    // Panels are titled by the facet key's last dotted part where that is unambiguous.
+    assert!(line.contains("active_set = repulsive") && line.contains("active_set = domain"));
     assert!(line.contains("bars: 95% Wilson interval"));
     // The heat map labels every cell with its interval, marks the best, names its scale.
     let hm = std::fs::read_to_string(tmp.path().join("hm-auto.svg")).unwrap();

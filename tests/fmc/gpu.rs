@@ -11,7 +11,7 @@ use fmc::model::step::metrics::UavAcc;
 use fmc::model::step::{EdgeParams, Obstacle, Params, Terms, UavState};
 use fmc::run::cpu;
 use fmc::run::gpu::KernelLayout;
-use fmc::run::gpu::runner::{GpuContext, open_device, threefry_on_device};
+use fmc::run::gpu::runner::{GpuContext, numerics_on_device, open_device, threefry_on_device};
 
 use crate::plan;
 use fmc::analysis::verify::{check_one_step, probe_states};
@@ -33,6 +33,7 @@ fn every_shader_parses_and_validates_with_naga() {
         module(&fmc::run::gpu::step_source(layout));
     }
     module(&fmc::run::gpu::threefry_source());
+    module(&fmc::run::gpu::numerics_source());
 }
 
 /// Every `.wgsl` file under `shaders/`, with its text.
@@ -362,6 +363,99 @@ fn threefry_in_wgsl_matches_known_answers_and_the_cpu_stream() {
             "stream word {i}"
         );
     }
+}
+
+/// Distance in f32 units in the last place.
+fn ulps(a: f32, b: f32) -> f64 {
+    if a == b {
+        return 0.0;
+    }
+    let key = |x: f32| {
+        let i = x.to_bits() as i32;
+        if i < 0 {
+            i64::from(i32::MIN) - i64::from(i)
+        } else {
+            i64::from(i)
+        }
+    };
+    (key(a) - key(b)).unsigned_abs() as f64
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn gpu_exponential_and_normals_hold_their_bounds_without_the_adapters_exp_and_log() {
+    require_gpu("gpu_numerics");
+    let (device, queue, _) = open_device(true).unwrap();
+    // Exponents where g needs them: down to −104 (e^x underflows to 0 below), and densely near
+    // 0 where e^x − 1 must stay relative-accurate (Kahan's (u − 1)·x / log u needed log there).
+    let mut xs: Vec<f32> = vec![
+        0.0,
+        -0.0,
+        -1e-30,
+        -1e-10,
+        -1e-7,
+        -1e-4,
+        -0.01,
+        -0.3465,
+        -std::f32::consts::LN_2,
+        -1.0,
+        -20.0,
+        -87.0,
+        -103.0,
+        -104.0,
+        -200.0,
+    ];
+    for k in 0..4000 {
+        xs.push(-12.0 * (k as f32 / 4000.0).powi(3));
+    }
+    // Word pairs: the ends of both uniforms (u1 = 1 and u1 = 2^-24; the angle at −π and near π)
+    // and a stream of the run's own words.
+    let mut words: Vec<[u32; 2]> = vec![
+        [0, 0],
+        [u32::MAX, 0],
+        [0, u32::MAX],
+        [u32::MAX, u32::MAX],
+        [0x8000_0000, 0x8000_0000],
+    ];
+    let key = fmc::model::rng::stream_key(7, 0, fmc::model::rng::Stream::Initial);
+    while words.len() < xs.len() {
+        let r = words.len() as u32;
+        let w = fmc::model::rng::threefry2x32_20([r, fmc::model::rng::initial_word(r % 5, r % 16)], key);
+        words.push(w);
+    }
+    words.truncate(xs.len());
+    let out = numerics_on_device(&device, &queue, &xs, &words).unwrap();
+    // The polynomial is within 1 ULP of the correctly rounded values on the CPU (lanes/wide.rs);
+    // an adapter may contract a·b + c into one FMA (NVIDIA does), which moves each of its roundings
+    // by at most half an ULP: 2 ULP in all, for e^x and for e^x − 1 alike.
+    let (mut worst_e, mut worst_m) = (0.0f64, 0.0f64);
+    for (x, o) in xs.iter().zip(&out) {
+        let (e, m) = (f64::from(*x).exp() as f32, f64::from(*x).exp_m1() as f32);
+        worst_e = worst_e.max(ulps(o[0], e));
+        worst_m = worst_m.max(ulps(o[1], m));
+        assert!(ulps(o[0], e) <= 2.0, "e^{x}: {} against {e}", o[0]);
+        assert!(ulps(o[1], m) <= 2.0, "e^{x} − 1: {} against {m}", o[1]);
+    }
+    // Normals: WGSL bounds sin and cos on [−π, π] to an absolute 2^-11 and log to 3 ULP (an
+    // absolute 2^-21 near 1), so z = r·(cos, sin) may be off by r·2^-11 plus what the log moves
+    // r by (|Δr| ≤ 2^-21 / r): we allow r·2^-11 + 2^-20 + 4 ULP of |z|.
+    let mut worst_z = 0.0f64;
+    for (w, o) in words.iter().zip(&out) {
+        let want = fmc::model::rng::normal_pair(*w);
+        let r = want[0].hypot(want[1]);
+        for k in 0..2 {
+            let got = f64::from(o[2 + k]);
+            assert!(got.is_finite(), "normal of {w:?} is {got}");
+            let err = (got - want[k]).abs();
+            worst_z = worst_z.max(err);
+            let bound = r * 2f64.powi(-11) + 2f64.powi(-20) + 4.0 * want[k].abs() * f64::from(f32::EPSILON);
+            assert!(err <= bound, "normal {k} of {w:?}: {got} against {}", want[k]);
+        }
+    }
+    println!(
+        "adapter: e^x within {worst_e} ULP, e^x − 1 within {worst_m} ULP over {} exponents; normals within {worst_z:.2e} of the f64 ones",
+        xs.len()
+    );
 }
 
 #[test]
@@ -914,6 +1008,37 @@ fn growing_dispatches_change_no_result() {
             assert_eq!(format!("{:?}", a.trace), format!("{:?}", b.trace), "{layout:?}");
         }
         assert!(grown[1].trace.is_some() && grown[2].trace.is_none());
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn the_host_reads_the_same_few_bytes_after_every_dispatch_whatever_the_batch() {
+    require_gpu("bytes_per_dispatch");
+    // Without traces, a dispatch costs the host one 8-byte read of the progress count, for 16
+    // rollouts as for 1024; the accumulators (and final states) come back once, after the last.
+    let p = plan("name = \"t\"\n[run]\nduration_s = 1.0\n[formation]\npreset = \"paper\"\n");
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.grow_dispatches = false;
+    ctx.agent_steps_per_dispatch = 1;
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        for rollouts in [16u32, 1024] {
+            let (d0, b0) = (load(&ctx.dispatches), load(&ctx.bytes_read));
+            let out = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
+            assert_eq!(out.len(), rollouts as usize);
+            let dispatches = load(&ctx.dispatches) - d0;
+            assert_eq!(dispatches, p.steps, "{layout:?}: one step a dispatch");
+            let once = u64::from(rollouts)
+                * (std::mem::size_of::<fmc::run::gpu::layout::RolloutAcc>()
+                    + p.n * std::mem::size_of::<UavAcc<f32>>()) as u64;
+            let per_dispatch = (load(&ctx.bytes_read) - b0 - once) as f64 / dispatches as f64;
+            assert_eq!(
+                per_dispatch, 8.0,
+                "{layout:?}, {rollouts} rollouts: bytes read per dispatch"
+            );
+        }
     }
 }
 

@@ -24,8 +24,15 @@ pub fn orders<R: Real>(p: &Params<R>, vcmd: [R; 3]) -> [R; 3] {
         return [R::nan(); 3];
     }
     let speed = clamp(norm(vcmd), p.v_min, p.v_max);
-    let psi = vcmd[1].atan2(vcmd[0]);
-    let theta = clamp(vcmd[2].atan2(vcmd[0].hypot(vcmd[1])), -p.theta_max, p.theta_max);
+    // No horizontal command: heading 0, as the lane kernel and the WGSL twin take it (atan2 at
+    // the origin is undefined in SPIR-V, and atan2(0, −0) = π here).
+    let h = vcmd[0].hypot(vcmd[1]);
+    let psi = if h > R::zero() {
+        vcmd[1].atan2(vcmd[0])
+    } else {
+        R::zero()
+    };
+    let theta = clamp(vcmd[2].atan2(h), -p.theta_max, p.theta_max);
     let (st, ct) = theta.sin_cos();
     let (sp, cp) = psi.sin_cos();
     [speed * ct * cp, speed * ct * sp, speed * st]

@@ -5,7 +5,7 @@ pub mod layout;
 pub mod runner;
 
 /// Shared WGSL, in the order it is included.
-const SHARED: [(&str, &str); 3] = [
+const SHARED: [(&str, &str); 4] = [
     (
         "shared/types.wgsl",
         include_str!("../../../shaders/shared/types.wgsl"),
@@ -13,6 +13,10 @@ const SHARED: [(&str, &str); 3] = [
     (
         "shared/threefry.wgsl",
         include_str!("../../../shaders/shared/threefry.wgsl"),
+    ),
+    (
+        "shared/fast_math.wgsl",
+        include_str!("../../../shaders/shared/fast_math.wgsl"),
     ),
     (
         "shared/bindings.wgsl",
@@ -85,6 +89,7 @@ impl KernelLayout {
 }
 
 const THREEFRY_KAT: &str = include_str!("../../../shaders/threefry_kat.wgsl");
+const NUMERICS_KAT: &str = include_str!("../../../shaders/numerics_kat.wgsl");
 
 fn concat(parts: &[(&str, &str)]) -> String {
     let mut s = String::new();
@@ -111,4 +116,14 @@ pub fn step_source(layout: KernelLayout) -> String {
 /// Source of the Threefry test kernel.
 pub fn threefry_source() -> String {
     concat(&[SHARED[0], SHARED[1], ("threefry_kat.wgsl", THREEFRY_KAT)])
+}
+
+/// Source of the numerics test kernel (the polynomial exponential, the normals).
+pub fn numerics_source() -> String {
+    concat(&[
+        SHARED[0],
+        SHARED[1],
+        SHARED[2],
+        ("numerics_kat.wgsl", NUMERICS_KAT),
+    ])
 }

@@ -93,6 +93,8 @@ pub struct GpuContext {
     pub max_binding_bytes: u64,
     /// Dispatches submitted so far (for `fmc bench`).
     pub dispatches: std::sync::atomic::AtomicU64,
+    /// Bytes copied back from the device (tests hold the bytes read per dispatch constant).
+    pub bytes_read: std::sync::atomic::AtomicU64,
     /// GPU calls ([`GpuContext::run_batch`]) so far.
     calls: std::sync::atomic::AtomicU64,
     /// The call that fails on purpose ([`FAIL_ENV`]).
@@ -201,6 +203,7 @@ impl GpuContext {
             grow_dispatches: hardware,
             software_step_cap: true,
             dispatches: std::sync::atomic::AtomicU64::new(0),
+            bytes_read: std::sync::atomic::AtomicU64::new(0),
             calls: std::sync::atomic::AtomicU64::new(0),
             fail_at: fail_at_batch(),
         })
@@ -241,6 +244,8 @@ impl GpuContext {
         let mut enc = self.device.create_command_encoder(&Default::default());
         enc.copy_buffer_to_buffer(src, offset, &staging, 0, size);
         self.queue.submit([enc.finish()]);
+        self.bytes_read
+            .fetch_add(size, std::sync::atomic::Ordering::Relaxed);
         let slice = staging.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -432,9 +437,10 @@ impl GpuContext {
             "trace",
             &vec![0.0f32; chunking.slots * host.traced.max(1) * chunking.words],
         );
+        let progress = self.storage("progress", &[0u32; 2]);
         let entries: Vec<wgpu::BindGroupEntry> = [
             &params, &dispatch, &b_graph, &b_edges, &b_obst, &states, &b_terms, &racc, &uacc, &b_scratch,
-            &trace,
+            &trace, &progress,
         ]
         .iter()
         .enumerate()
@@ -460,6 +466,7 @@ impl GpuContext {
             racc,
             uacc,
             trace,
+            progress,
             bind,
         })
     }
@@ -498,6 +505,8 @@ impl GpuContext {
             d.steps = steps as u32;
             d.trace_slot0 = k.div_ceil(every) as u32;
             self.queue.write_buffer(&dev.dispatch, 0, bytemuck::bytes_of(&d));
+            self.queue
+                .write_buffer(&dev.progress, 0, bytemuck::bytes_of(&[0u32; 2]));
             let began = std::time::Instant::now();
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
@@ -509,15 +518,25 @@ impl GpuContext {
             self.queue.submit([enc.finish()]);
             self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let last = k + steps - 1;
-            let accs: Vec<RolloutAcc> = self.read(&dev.racc, 0, count as usize)?;
+            // 8 bytes decide whether to go on: the accumulators stay on the device until the end.
+            let done: Vec<u32> = self.read(&dev.progress, 0, 2)?;
             if self.grow_dispatches && steps == chunk {
                 // Time is about linear in steps: aim the next dispatch at the target.
                 let secs = began.elapsed().as_secs_f64().max(1e-6);
                 let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
                 chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(chunking.cap);
             }
-            check_completed(&host.rollouts, &accs, last)?;
-            self.take_samples(plan, point, host, dev, &chunking, &accs, k, last)?;
+            if done[0] != count {
+                // Which rollout: the accumulators say (read only on this failure).
+                let accs: Vec<RolloutAcc> = self.read(&dev.racc, 0, count as usize)?;
+                check_completed(&host.rollouts, &accs, last)?;
+                return Err(GpuError::Device(format!(
+                    "{} of {count} rollouts did not reach the end of a dispatch that ends at step {last}; \
+                     the batch's results are discarded",
+                    count - done[0].min(count)
+                )));
+            }
+            self.take_samples(plan, point, host, dev, &chunking, k, last)?;
             k += steps;
         }
         Ok(())
@@ -531,7 +550,6 @@ impl GpuContext {
         host: &mut HostBatch,
         dev: &DeviceBatch,
         chunking: &Chunking,
-        accs: &[RolloutAcc],
         k: u64,
         last: u64,
     ) -> Result<(), GpuError> {
@@ -540,6 +558,8 @@ impl GpuContext {
         if traced == 0 || q1 < q0 {
             return Ok(());
         }
+        // The traced rollouts' status (a non-finite one stopped before some sample).
+        let accs: Vec<RolloutAcc> = self.read(&dev.racc, 0, traced)?;
         let got = (q1 - q0 + 1) as usize;
         let buf: Vec<f32> = self.read(&dev.trace, 0, got * traced * words)?;
         for (slot, q) in (q0..=q1).enumerate() {
@@ -575,6 +595,8 @@ impl GpuContext {
     ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
         let (n, m, count) = (plan.n, plan.obstacles_per_rollout(), host.rollouts.len());
         let racc: Vec<RolloutAcc> = self.read(&dev.racc, 0, count)?;
+        // Every rollout took every step or went non-finite (each dispatch's count said so).
+        check_completed(&host.rollouts, &racc, plan.steps)?;
         let uacc: Vec<UavAcc<f32>> = self.read(&dev.uacc, 0, count * n)?;
         let finals: Vec<UavState<f32>> = if final_states {
             self.read(&dev.states, 0, count * n)?
@@ -726,6 +748,8 @@ struct DeviceBatch {
     racc: wgpu::Buffer,
     uacc: wgpu::Buffer,
     trace: wgpu::Buffer,
+    /// The per-dispatch count the host reads (`progress` in bindings.wgsl).
+    progress: wgpu::Buffer,
     bind: wgpu::BindGroup,
 }
 
@@ -849,7 +873,7 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
         entry(1, wgpu::BufferBindingType::Uniform),
     ];
     entries.extend((2..5).map(|b| entry(b, read_only)));
-    entries.extend((5..11).map(|b| entry(b, read_write)));
+    entries.extend((5..12).map(|b| entry(b, read_write)));
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("step"),
         entries: &entries,
@@ -872,59 +896,107 @@ fn compute_pipeline(device: &wgpu::Device, label: &str, source: String) -> wgpu:
     })
 }
 
-/// Runs Threefry2x32-20 on the device for (ctr, key) quadruples (tests).
-pub fn threefry_on_device(
+/// Runs a test kernel (`main`, 64 invocations a workgroup, one per element) over storage
+/// inputs bound at 0, 1, … and an output of `out_size` bytes bound after them; returns the output.
+fn run_test_kernel(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
-    inputs: &[[u32; 4]],
-) -> Result<Vec<[u32; 2]>, GpuError> {
-    let pipeline = compute_pipeline(device, "threefry_kat.wgsl", super::threefry_source());
-    let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-        label: Some("in"),
-        contents: bytemuck::cast_slice(inputs),
-        usage: wgpu::BufferUsages::STORAGE,
-    });
-    let size = (inputs.len() * 8) as u64;
+    label: &str,
+    source: String,
+    inputs: &[&[u8]],
+    elements: usize,
+    out_size: u64,
+) -> Result<Vec<u8>, GpuError> {
+    let pipeline = compute_pipeline(device, label, source);
+    let buffers: Vec<wgpu::Buffer> = inputs
+        .iter()
+        .map(|bytes| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("in"),
+                contents: bytes,
+                usage: wgpu::BufferUsages::STORAGE,
+            })
+        })
+        .collect();
     let output = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("out"),
-        size,
+        size: out_size,
         usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
         mapped_at_creation: false,
     });
     let staging = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("staging"),
-        size,
+        size: out_size,
         usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     });
+    let entries: Vec<wgpu::BindGroupEntry> = buffers
+        .iter()
+        .chain([&output])
+        .enumerate()
+        .map(|(k, b)| wgpu::BindGroupEntry {
+            binding: k as u32,
+            resource: b.as_entire_binding(),
+        })
+        .collect();
     let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: None,
         layout: &pipeline.get_bind_group_layout(0),
-        entries: &[
-            wgpu::BindGroupEntry {
-                binding: 0,
-                resource: input.as_entire_binding(),
-            },
-            wgpu::BindGroupEntry {
-                binding: 1,
-                resource: output.as_entire_binding(),
-            },
-        ],
+        entries: &entries,
     });
     let mut enc = device.create_command_encoder(&Default::default());
     {
         let mut pass = enc.begin_compute_pass(&Default::default());
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups((inputs.len() as u32).div_ceil(64), 1, 1);
+        pass.dispatch_workgroups((elements as u32).div_ceil(64), 1, 1);
     }
-    enc.copy_buffer_to_buffer(&output, 0, &staging, 0, size);
+    enc.copy_buffer_to_buffer(&output, 0, &staging, 0, out_size);
     queue.submit([enc.finish()]);
     let slice = staging.slice(..);
     slice.map_async(wgpu::MapMode::Read, |_| {});
     device
         .poll(wgpu::PollType::wait_indefinitely())
         .map_err(dev_err)?;
-    let out = bytemuck::cast_slice::<u8, [u32; 2]>(&slice.get_mapped_range().map_err(dev_err)?).to_vec();
+    let out = slice.get_mapped_range().map_err(dev_err)?.to_vec();
     Ok(out)
+}
+
+/// Runs Threefry2x32-20 on the device for (ctr, key) quadruples (tests).
+pub fn threefry_on_device(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    inputs: &[[u32; 4]],
+) -> Result<Vec<[u32; 2]>, GpuError> {
+    let out = run_test_kernel(
+        device,
+        queue,
+        "threefry_kat.wgsl",
+        super::threefry_source(),
+        &[bytemuck::cast_slice(inputs)],
+        inputs.len(),
+        (inputs.len() * 8) as u64,
+    )?;
+    Ok(bytemuck::cast_slice::<u8, [u32; 2]>(&out).to_vec())
+}
+
+/// On the device, for each `xs[i]` and `words[i]` (the same length): (e^x, e^x − 1) of the
+/// polynomial exponential (`shared/fast_math.wgsl`) and the two normals of `normal_pair` (tests).
+pub fn numerics_on_device(
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    xs: &[f32],
+    words: &[[u32; 2]],
+) -> Result<Vec<[f32; 4]>, GpuError> {
+    assert_eq!(xs.len(), words.len(), "one word pair per input");
+    let out = run_test_kernel(
+        device,
+        queue,
+        "numerics_kat.wgsl",
+        super::numerics_source(),
+        &[bytemuck::cast_slice(xs), bytemuck::cast_slice(words)],
+        xs.len(),
+        (xs.len() * 16) as u64,
+    )?;
+    Ok(bytemuck::cast_slice::<u8, [f32; 4]>(&out).to_vec())
 }
