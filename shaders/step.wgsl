@@ -23,8 +23,9 @@ fn store_local(base: u32) {
 }
 
 @compute @workgroup_size(ROLLOUT_WG_SIZE)
-fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let r = gid.x;
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    // Beyond 65,535 workgroups (4,194,240 rollouts) per dimension, rows of them.
+    let r = gid.x + gid.y * groups.x * ROLLOUT_WG_SIZE;
     if (r >= dispatch.rollouts) {
         return;
     }

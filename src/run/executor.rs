@@ -247,23 +247,41 @@ impl Executor for CpuExecutor {
     }
 }
 
-/// UAV-rollouts one GPU call holds at most: on a hardware adapter, consecutive units of a point
-/// run as one GPU call up to this size, so the GPU sees tens of thousands of invocations rather
-/// than one unit's 1024 (results are still handed on unit by unit). 2^18 holds 52,428 paper
-/// rollouts, 2,621 of 100 UAVs, and keeps the records held for writing to tens of MB.
+/// UAV-rollouts one GPU call holds at least: on a hardware adapter, consecutive units of a point
+/// run as one GPU call, so the GPU sees hundreds of thousands of invocations rather than one
+/// unit's 1024 (results are still handed on unit by unit). 2^18 holds 52,428 paper rollouts.
 pub const GPU_GROUP_AGENTS: u64 = 1 << 18;
+/// UAV-rollouts one GPU call holds at most: 2^21 is 419,430 paper rollouts, three times the
+/// 135k threads an H100 keeps resident, with about 200 MB of records held on the host.
+pub const GPU_GROUP_AGENTS_MAX: u64 = 1 << 21;
+
+/// The size of a GPU call of `n`-UAV rollouts with `m` obstacles each on an adapter whose
+/// largest binding is `binding_bytes`: as many UAV-rollouts as that binding holds of the largest
+/// per-UAV buffer (state, accumulators, event-flag scratch), within
+/// [`GPU_GROUP_AGENTS`]..=[`GPU_GROUP_AGENTS_MAX`].
+pub fn gpu_group_agents(binding_bytes: u64, n: usize, m: usize) -> u64 {
+    let per_uav = [
+        std::mem::size_of::<crate::model::step::UavState<f32>>(),
+        std::mem::size_of::<crate::model::step::metrics::UavAcc<f32>>(),
+        4 * (n.saturating_sub(1) / 2 + m + 1),
+    ]
+    .into_iter()
+    .max()
+    .unwrap_or(1) as u64;
+    (binding_bytes / per_uav).clamp(GPU_GROUP_AGENTS, GPU_GROUP_AGENTS_MAX)
+}
 /// Set to `1` or `0` to group units into GPU calls or not whatever the adapter.
 pub const GPU_GROUP_ENV: &str = "FMC_GPU_GROUP_CHUNKS";
 
 /// One past the last rollout of the GPU call that starts with `units[0]`: the following units
-/// of the same point that continue its range, while the group holds at most
-/// [`GPU_GROUP_AGENTS`] UAV-rollouts (always at least the first unit).
-pub fn gpu_group(units: &[Unit], n: usize) -> u32 {
+/// of the same point that continue its range, while the group holds at most `agents`
+/// UAV-rollouts (always at least the first unit).
+pub fn gpu_group(units: &[Unit], n: usize, agents: u64) -> u32 {
     let first = units[0];
     let mut end = first.end;
     for u in &units[1..] {
         let total = u64::from(u.end - first.start) * n as u64;
-        if u.point != first.point || u.start != end || total > GPU_GROUP_AGENTS {
+        if u.point != first.point || u.start != end || total > agents {
             break;
         }
         end = u.end;
@@ -320,7 +338,9 @@ impl Executor for GpuExecutor {
             let first = units[i];
             let plan = &study.points[first.point as usize].plan;
             let end = if self.group {
-                gpu_group(&units[i..], plan.n)
+                let agents =
+                    gpu_group_agents(self.ctx.max_binding_bytes, plan.n, plan.obstacles_per_rollout());
+                gpu_group(&units[i..], plan.n, agents)
             } else {
                 first.end
             };
@@ -428,14 +448,31 @@ mod tests {
     #[test]
     fn a_gpu_group_takes_the_following_chunks_of_its_point_up_to_its_size() {
         let units = [u(0, 0, 3), u(0, 3, 6), u(0, 6, 9), u(1, 0, 3), u(1, 3, 6)];
-        assert_eq!(gpu_group(&units, 5), 9);
-        assert_eq!(gpu_group(&units[3..], 5), 6);
+        let a = GPU_GROUP_AGENTS;
+        assert_eq!(gpu_group(&units, 5, a), 9);
+        assert_eq!(gpu_group(&units[3..], 5, a), 6);
         // A gap (a finished chunk skipped on resume) ends the group.
-        assert_eq!(gpu_group(&[u(0, 0, 3), u(0, 6, 9)], 5), 3);
-        // Size: 2^18 UAV-rollouts; one chunk always.
-        let big = GPU_GROUP_AGENTS as usize / 3;
-        assert_eq!(gpu_group(&units, big), 3);
-        assert_eq!(gpu_group(&units, big / 2), 6);
-        assert_eq!(gpu_group(&units[..1], usize::MAX / 8), 3);
+        assert_eq!(gpu_group(&[u(0, 0, 3), u(0, 6, 9)], 5, a), 3);
+        // Size: `a` UAV-rollouts; one chunk always.
+        let big = a as usize / 3;
+        assert_eq!(gpu_group(&units, big, a), 3);
+        assert_eq!(gpu_group(&units, big / 2, a), 6);
+        assert_eq!(gpu_group(&units[..1], usize::MAX / 8, a), 3);
+    }
+
+    #[test]
+    fn a_large_adapter_gets_calls_well_beyond_2_18_uav_rollouts() {
+        // A 128 MiB binding (WebGPU's default): the scratch of 5 UAVs is 12 bytes, the per-UAV
+        // accumulators larger; the call is bounded by them, then by the maximum.
+        let small = gpu_group_agents(128 << 20, 5, 2);
+        assert!(
+            (GPU_GROUP_AGENTS..=GPU_GROUP_AGENTS_MAX).contains(&small),
+            "{small}"
+        );
+        // A card with 4 GiB bindings: the maximum, 8× the old fixed size.
+        assert_eq!(gpu_group_agents(4 << 30, 5, 2), GPU_GROUP_AGENTS_MAX);
+        // 1000 UAVs: 2 kB of scratch a UAV; a 128 MiB binding holds 67k UAV-rollouts, below the
+        // floor (the batches inside the call then split to fit, as before).
+        assert_eq!(gpu_group_agents(128 << 20, 1000, 0), GPU_GROUP_AGENTS);
     }
 }

@@ -1044,6 +1044,36 @@ fn the_host_reads_the_same_few_bytes_after_every_dispatch_whatever_the_batch() {
 
 #[test]
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn a_two_dimensional_grid_of_workgroups_gives_the_rollouts_of_a_row() {
+    require_gpu("two_d_grid");
+    // With 3 workgroups allowed a dimension, 300 rollouts take a 3 × 2 grid on the per-rollout
+    // kernel (5 workgroups of 64) and 3 × 100 on the per-UAV one: the same rollouts, bit for bit,
+    // as one row (the limit is 65,535 on real adapters: past 4,194,240 rollouts for the first).
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 0.4\nrollouts = 300\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.3\n",
+    );
+    let mut ctx = GpuContext::new(true).unwrap();
+    let limit = ctx.workgroups_per_dimension;
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        ctx.workgroups_per_dimension = limit;
+        let row = ctx.run_batch(&p, 0, 0..300).unwrap();
+        ctx.workgroups_per_dimension = 3;
+        let grid = ctx.run_batch(&p, 0, 0..300).unwrap();
+        assert_eq!(row.len(), 300);
+        for (a, b) in row.iter().zip(&grid) {
+            assert_eq!(
+                format!("{:?}", a.rollout),
+                format!("{:?}", b.rollout),
+                "{layout:?}"
+            );
+            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
     require_gpu("long_dispatches");
     // 500 steps in one dispatch (the default size), with and without obstacles and per-step

@@ -92,6 +92,9 @@ pub struct GpuContext {
     /// batches split).
     pub max_binding_bytes: u64,
     /// Dispatches submitted so far (for `fmc bench`).
+    /// Workgroups a dispatch may have in one dimension (the device's limit; tests lower it to
+    /// exercise the 2-D grid).
+    pub workgroups_per_dimension: u32,
     pub dispatches: std::sync::atomic::AtomicU64,
     /// Bytes copied back from the device (tests hold the bytes read per dispatch constant).
     pub bytes_read: std::sync::atomic::AtomicU64,
@@ -202,6 +205,7 @@ impl GpuContext {
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
             grow_dispatches: hardware,
             software_step_cap: true,
+            workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
             dispatches: std::sync::atomic::AtomicU64::new(0),
             bytes_read: std::sync::atomic::AtomicU64::new(0),
             calls: std::sync::atomic::AtomicU64::new(0),
@@ -487,15 +491,14 @@ impl GpuContext {
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
         let pipeline = &self.pipelines[layout as usize];
-        let groups = match layout {
-            KernelLayout::Rollout => (count.div_ceil(ROLLOUT_WG_SIZE), 1),
-            // A workgroup per rollout; beyond the per-dimension limit, rows of them.
-            KernelLayout::Workgroup => {
-                let per_dim = self.device.limits().max_compute_workgroups_per_dimension.max(1);
-                let x = count.clamp(1, per_dim);
-                (x, count.div_ceil(x))
-            }
-        };
+        let groups = grid_of(
+            match layout {
+                KernelLayout::Rollout => count.div_ceil(ROLLOUT_WG_SIZE),
+                // A workgroup per rollout.
+                KernelLayout::Workgroup => count,
+            },
+            self.workgroups_per_dimension,
+        );
         let every = chunking.every;
         let mut chunk = chunking.first;
         let mut k = 1u64;
@@ -603,27 +606,36 @@ impl GpuContext {
         } else {
             Vec::new()
         };
-        let mut out = Vec::with_capacity(count);
-        for (idx, (&r, tr)) in host.rollouts.iter().zip(host.traces).enumerate() {
-            let g = &racc[idx];
-            let mut acc = CpuAcc::<f32>::new(n, m);
-            g.to_cpu(&mut acc);
-            acc.uav.copy_from_slice(&uacc[idx * n..(idx + 1) * n]);
-            acc.at_start = host.at_start[idx];
-            let status = if g.status == STATUS_NONFINITE {
-                Status::Nonfinite
-            } else {
-                Status::Ok
-            };
-            let (initial_redraws, obstacle_redraws, feasible, log_weight) = host.starts[idx];
-            let outcome = Outcome {
-                status: if feasible { status } else { Status::Infeasible },
-                completed: u64::from(g.completed),
-                redraws: (initial_redraws, obstacle_redraws),
-                log_weight,
-            };
-            out.push(finish(plan, point, r, Backend::Gpu, outcome, &acc, tr));
-        }
+        // Each rollout's record is finished on its own, on every core, in rollout order.
+        use rayon::prelude::*;
+        let at_start = &host.at_start;
+        let starts = &host.starts;
+        let out: Vec<RolloutResult> = host
+            .rollouts
+            .par_iter()
+            .zip(host.traces.into_par_iter())
+            .enumerate()
+            .map(|(idx, (&r, tr))| {
+                let g = &racc[idx];
+                let mut acc = CpuAcc::<f32>::new(n, m);
+                g.to_cpu(&mut acc);
+                acc.uav.copy_from_slice(&uacc[idx * n..(idx + 1) * n]);
+                acc.at_start = at_start[idx];
+                let status = if g.status == STATUS_NONFINITE {
+                    Status::Nonfinite
+                } else {
+                    Status::Ok
+                };
+                let (initial_redraws, obstacle_redraws, feasible, log_weight) = starts[idx];
+                let outcome = Outcome {
+                    status: if feasible { status } else { Status::Infeasible },
+                    completed: u64::from(g.completed),
+                    redraws: (initial_redraws, obstacle_redraws),
+                    log_weight,
+                };
+                finish(plan, point, r, Backend::Gpu, outcome, &acc, tr)
+            })
+            .collect();
         Ok((out, finals))
     }
 }
@@ -671,8 +683,20 @@ impl HostBatch {
             starts: Vec::with_capacity(count),
             rollouts,
         };
-        let zero = vec![0.0f32; n];
-        for (idx, &r) in b.rollouts.iter().enumerate() {
+        // Each rollout's start is drawn and observed on its own, on every core; the batch is
+        // then assembled in rollout order (the same bytes whatever the thread count).
+        struct One {
+            states: Vec<UavState<f32>>,
+            obstacles: Vec<Obstacle<f32>>,
+            trace: Option<Trace>,
+            racc: RolloutAcc,
+            at_start: EventCounts,
+            start: (u32, u32, bool, f64),
+            uacc: Vec<UavAcc<f32>>,
+            scratch: Vec<u32>,
+        }
+        let one = |idx: usize, r: u32| -> One {
+            let zero = vec![0.0f32; n];
             let start = plan.start(point, r);
             let s = match init {
                 Some(all) => all[idx * n..(idx + 1) * n].to_vec(),
@@ -695,31 +719,51 @@ impl HostBatch {
             if let Some(t) = tr.as_mut() {
                 sample(t, plan, point, r, 0.0, &s, f64::from(acc.fe_last));
             }
-            b.traces.push(tr);
-            b.obstacles.extend_from_slice(&env.obstacles);
             let mut gpu_acc = RolloutAcc::from_cpu(&acc);
             // A start outside the finite range (or one never run) does not step: the kernels skip a
             // rollout already non-finite.
             if !start.feasible || !s.iter().all(|u| in_range3(u.pos) && in_range3(u.vel)) {
                 gpu_acc.status = STATUS_NONFINITE;
             }
-            b.racc.push(gpu_acc);
-            b.at_start.push(acc.at_start);
-            b.starts.push((
-                start.initial_redraws,
-                start.obstacle_redraws,
-                start.feasible,
-                start.log_weight,
-            ));
-            b.uacc.extend_from_slice(&acc.uav);
-            b.scratch.extend(
-                acc.pair_flags
-                    .iter()
-                    .chain(&acc.obstacle_flags)
-                    .map(|&f| u32::from(f)),
-            );
-            b.scratch.extend(std::iter::repeat_n(0u32, n));
-            b.states.extend_from_slice(&s);
+            let mut scratch: Vec<u32> = acc
+                .pair_flags
+                .iter()
+                .chain(&acc.obstacle_flags)
+                .map(|&f| u32::from(f))
+                .collect();
+            scratch.extend(std::iter::repeat_n(0u32, n));
+            One {
+                states: s,
+                obstacles: env.obstacles,
+                trace: tr,
+                racc: gpu_acc,
+                at_start: acc.at_start,
+                start: (
+                    start.initial_redraws,
+                    start.obstacle_redraws,
+                    start.feasible,
+                    start.log_weight,
+                ),
+                uacc: acc.uav,
+                scratch,
+            }
+        };
+        use rayon::prelude::*;
+        let ones: Vec<One> = b
+            .rollouts
+            .par_iter()
+            .enumerate()
+            .map(|(idx, &r)| one(idx, r))
+            .collect();
+        for o in ones {
+            b.traces.push(o.trace);
+            b.obstacles.extend_from_slice(&o.obstacles);
+            b.racc.push(o.racc);
+            b.at_start.push(o.at_start);
+            b.starts.push(o.start);
+            b.uacc.extend_from_slice(&o.uacc);
+            b.scratch.extend_from_slice(&o.scratch);
+            b.states.extend_from_slice(&o.states);
         }
         b.traced = b.traces.iter().take_while(|t| t.is_some()).count();
         b
@@ -800,6 +844,13 @@ fn check_completed(rollouts: &[u32], accs: &[RolloutAcc], last: u64) -> Result<(
         ))),
         None => Ok(()),
     }
+}
+
+/// `workgroups` laid out as (x, y) within `per_dim` a dimension: rows of full width beyond it
+/// (the kernels number rollouts x-major; the last row's surplus invocations return at once).
+fn grid_of(workgroups: u32, per_dim: u32) -> (u32, u32) {
+    let x = workgroups.clamp(1, per_dim.max(1));
+    (x, workgroups.div_ceil(x).max(1))
 }
 
 /// `range` cut into consecutive batches of at most `per` (≥ 1) rollouts.
@@ -999,4 +1050,20 @@ pub fn numerics_on_device(
         (xs.len() * 16) as u64,
     )?;
     Ok(bytemuck::cast_slice::<u8, [f32; 4]>(&out).to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grids_stay_within_the_dimension_limit_and_cover_every_workgroup() {
+        assert_eq!(grid_of(1, 65_535), (1, 1));
+        assert_eq!(grid_of(0, 65_535), (1, 1));
+        assert_eq!(grid_of(65_535, 65_535), (65_535, 1));
+        assert_eq!(grid_of(65_536, 65_535), (65_535, 2));
+        // 10^8 rollouts of the per-rollout kernel: 1,562,500 workgroups.
+        let (x, y) = grid_of(100_000_000u32.div_ceil(ROLLOUT_WG_SIZE), 65_535);
+        assert!(x <= 65_535 && y <= 65_535 && u64::from(x) * u64::from(y) >= 1_562_500);
+    }
 }
