@@ -110,7 +110,7 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         end: o.rollouts,
     };
     let mut rows = Vec::new();
-    let mut report = |backend: String, mut secs: Vec<f64>, dispatches: Option<f64>| {
+    let mut report = |backend: String, mut secs: Vec<f64>, dispatches: Option<f64>, kernel: Option<f64>| {
         let mut rates: Vec<f64> = secs.iter().map(|s| agent_steps / s).collect();
         let med = median(&mut rates);
         let msec = median(&mut secs);
@@ -122,6 +122,8 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             "ns_per_agent_step": 1e9 / med,
             "dispatches_per_run": dispatches,
             "ms_per_dispatch": dispatches.map(|d| 1e3 * msec / d),
+            // GPU only, where the adapter has timestamp queries: the kernels' own time.
+            "kernel_agent_steps_per_s_median": kernel,
         }));
     };
     // One timed run: the unit through the executor, its results dropped unseen.
@@ -143,6 +145,7 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
                 format!("cpu {} {} ({} threads)", o.precision, k.as_str(), ex.threads),
                 secs,
                 None,
+                None,
             );
         }
     }
@@ -161,13 +164,23 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             }
             ex.ctx.layout = *layout;
             let count = |ex: &GpuExecutor| ex.ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+            let kernel_ns = |ex: &GpuExecutor| ex.ctx.kernel_ns.load(std::sync::atomic::Ordering::Relaxed);
             time(&mut ex)?;
             let mut secs = Vec::new();
+            let mut kernel_secs = Vec::new();
             let d0 = count(&ex);
             for _ in 0..o.repeats {
+                let k0 = kernel_ns(&ex);
                 secs.push(time(&mut ex)?);
+                kernel_secs.push((kernel_ns(&ex) - k0) as f64 * 1e-9);
             }
             let per_run = (count(&ex) - d0) as f64 / o.repeats as f64;
+            // The kernels' own time from timestamp queries, where the adapter has them.
+            let kernel = ex.ctx.timestamps.is_some().then(|| {
+                let mut k: Vec<f64> = kernel_secs.iter().map(|s| agent_steps / s.max(1e-12)).collect();
+                k.sort_by(f64::total_cmp);
+                k[k.len() / 2]
+            });
             let a = &ex.ctx.adapter;
             report(
                 format!(
@@ -178,6 +191,7 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
                 ),
                 secs,
                 Some(per_run),
+                kernel,
             );
         }
     }
@@ -202,14 +216,14 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     );
     let _ = writeln!(
         out,
-        "{:<48} {:>12} {:>12} {:>12} {:>10} {:>12} {:>12}",
-        "backend", "median /s", "min /s", "max /s", "ns/step", "dispatches", "ms/dispatch"
+        "{:<48} {:>12} {:>12} {:>12} {:>10} {:>12} {:>12} {:>12}",
+        "backend", "median /s", "min /s", "max /s", "ns/step", "dispatches", "ms/dispatch", "kernel /s"
     );
     for r in doc["results"].as_array().expect("rows") {
         let a = &r["agent_steps_per_s"];
         let _ = writeln!(
             out,
-            "{:<48} {:>12.3e} {:>12.3e} {:>12.3e} {:>10.1} {:>12} {:>12}",
+            "{:<48} {:>12.3e} {:>12.3e} {:>12.3e} {:>10.1} {:>12} {:>12} {:>12}",
             r["backend"].as_str().unwrap_or(""),
             a["median"].as_f64().unwrap_or(0.0),
             a["min"].as_f64().unwrap_or(0.0),
@@ -221,6 +235,9 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             r["ms_per_dispatch"]
                 .as_f64()
                 .map_or("-".into(), |d| format!("{d:.2}")),
+            r["kernel_agent_steps_per_s_median"]
+                .as_f64()
+                .map_or("-".into(), |k| format!("{k:.3e}")),
         );
     }
     Ok(out)

@@ -1034,8 +1034,10 @@ fn the_host_reads_the_same_few_bytes_after_every_dispatch_whatever_the_batch() {
                 * (std::mem::size_of::<fmc::run::gpu::layout::RolloutAcc>()
                     + p.n * std::mem::size_of::<UavAcc<f32>>()) as u64;
             let per_dispatch = (load(&ctx.bytes_read) - b0 - once) as f64 / dispatches as f64;
+            // The progress count, and the two timestamps where the adapter has them.
+            let want = if ctx.timestamps.is_some() { 24.0 } else { 8.0 };
             assert_eq!(
-                per_dispatch, 8.0,
+                per_dispatch, want,
                 "{layout:?}, {rollouts} rollouts: bytes read per dispatch"
             );
         }
@@ -1342,6 +1344,11 @@ fn fmc_bench_measures_both_gpu_kernels() {
     for (row, kernel) in rows.iter().zip(["rollout kernel", "workgroup kernel"]) {
         assert!(row["backend"].as_str().unwrap().contains(kernel), "{row}");
         assert!(row["dispatches_per_run"].as_f64().unwrap() >= 1.0, "{row}");
+        // Where the adapter has timestamp queries (lavapipe does), the kernels' own rate: their
+        // time is part of each run's wall time, so it is never below the end-to-end rate.
+        if let Some(k) = row["kernel_agent_steps_per_s_median"].as_f64() {
+            assert!(k >= row["agent_steps_per_s"]["median"].as_f64().unwrap(), "{row}");
+        }
     }
     let o = run("1030");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

@@ -98,6 +98,10 @@ pub struct GpuContext {
     pub dispatches: std::sync::atomic::AtomicU64,
     /// Bytes copied back from the device (tests hold the bytes read per dispatch constant).
     pub bytes_read: std::sync::atomic::AtomicU64,
+    /// The timestamp queries of a dispatch, where the adapter has `TIMESTAMP_QUERY`.
+    pub timestamps: Option<Timestamps>,
+    /// Nanoseconds the kernels ran, from the timestamps (0 without them).
+    pub kernel_ns: std::sync::atomic::AtomicU64,
     /// GPU calls ([`GpuContext::run_batch`]) so far.
     calls: std::sync::atomic::AtomicU64,
     /// The call that fails on purpose ([`FAIL_ENV`]).
@@ -151,7 +155,8 @@ pub fn open_device(allow_software: bool) -> Result<(wgpu::Device, wgpu::Queue, A
     };
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("fmc"),
-        required_features: wgpu::Features::empty(),
+        // Timestamps time the kernel alone where the adapter has them (fmc bench, dispatch size).
+        required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
         required_limits: adapter.limits(),
         ..Default::default()
     }))
@@ -192,6 +197,7 @@ impl GpuContext {
             return Err(dev_err(e));
         }
         let limits = device.limits();
+        let timestamps = Timestamps::new(&device);
         let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let hardware = !adapter.software;
         Ok(Self {
@@ -206,6 +212,8 @@ impl GpuContext {
             grow_dispatches: hardware,
             software_step_cap: true,
             workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+            timestamps,
+            kernel_ns: std::sync::atomic::AtomicU64::new(0),
             dispatches: std::sync::atomic::AtomicU64::new(0),
             bytes_read: std::sync::atomic::AtomicU64::new(0),
             calls: std::sync::atomic::AtomicU64::new(0),
@@ -513,19 +521,46 @@ impl GpuContext {
             let began = std::time::Instant::now();
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
-                let mut pass = enc.begin_compute_pass(&Default::default());
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("step"),
+                    timestamp_writes: self
+                        .timestamps
+                        .as_ref()
+                        .map(|t| wgpu::ComputePassTimestampWrites {
+                            query_set: &t.set,
+                            beginning_of_pass_write_index: Some(0),
+                            end_of_pass_write_index: Some(1),
+                        }),
+                });
                 pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &dev.bind, &[]);
                 pass.dispatch_workgroups(groups.0, groups.1, 1);
+            }
+            if let Some(t) = &self.timestamps {
+                enc.resolve_query_set(&t.set, 0..2, &t.resolve, 0);
             }
             self.queue.submit([enc.finish()]);
             self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let last = k + steps - 1;
             // 8 bytes decide whether to go on: the accumulators stay on the device until the end.
             let done: Vec<u32> = self.read(&dev.progress, 0, 2)?;
+            let wall = began.elapsed().as_secs_f64();
+            // The kernel's own time where the adapter has timestamps (16 more bytes), else the
+            // wall time of the dispatch and its 8-byte read.
+            let kernel = match &self.timestamps {
+                Some(t) => {
+                    let ticks: Vec<u64> = self.read(&t.resolve, 0, 2)?;
+                    let ns = ticks[1].saturating_sub(ticks[0]) as f64
+                        * f64::from(self.queue.get_timestamp_period());
+                    self.kernel_ns
+                        .fetch_add(ns as u64, std::sync::atomic::Ordering::Relaxed);
+                    Some(ns * 1e-9)
+                }
+                None => None,
+            };
             if self.grow_dispatches && steps == chunk {
                 // Time is about linear in steps: aim the next dispatch at the target.
-                let secs = began.elapsed().as_secs_f64().max(1e-6);
+                let secs = kernel.filter(|s| *s > 0.0).unwrap_or(wall).max(1e-6);
                 let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
                 chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(chunking.cap);
             }
@@ -637,6 +672,34 @@ impl GpuContext {
             })
             .collect();
         Ok((out, finals))
+    }
+}
+
+/// The two timestamps (start and end of the step's compute pass) and the buffer they resolve to.
+#[derive(Debug)]
+pub struct Timestamps {
+    set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+}
+
+impl Timestamps {
+    fn new(device: &wgpu::Device) -> Option<Self> {
+        if !device.features().contains(wgpu::Features::TIMESTAMP_QUERY) {
+            return None;
+        }
+        Some(Self {
+            set: device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("step timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            }),
+            resolve: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("step timestamps"),
+                size: 16,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            }),
+        })
     }
 }
 
