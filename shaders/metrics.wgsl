@@ -71,24 +71,33 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
     let base = r * n;
     let sbase = r * scratch_stride();
     let me = state(base, i);
-    var umin = uacc[base + i].min_separation;
+    // Squared distances against the exact squares of the thresholds (dispatch.*_sq: what a
+    // correctly rounded √ would decide, whatever the adapter's sqrt), one root per minimum.
+    var own_sq = NO_DISTANCE;
+    var pair_sq = NO_DISTANCE;
     for (var j = j0; j < n; j++) {
         if (j == i) {
             continue;
         }
-        let d = length(v3(me.pos) - v3(state(base, j).pos));
-        umin = min(umin, d);
+        let rel = v3(me.pos) - v3(state(base, j).pos);
+        let d2 = dot(rel, rel);
+        own_sq = min(own_sq, d2);
         if (j > i) {
-            (*part).min_separation = min((*part).min_separation, d);
+            pair_sq = min(pair_sq, d2);
             if (mirror) {
-                uacc[base + j].min_separation = min(uacc[base + j].min_separation, d);
+                uacc[base + j].min_separation = min(uacc[base + j].min_separation, sqrt(d2));
             }
             let w = sbase + pair_word(i, j);
-            (*part).collisions += u32(event(w, BELOW_COLLISION, d < params.collision_distance));
-            (*part).safety_violations += u32(event(w, BELOW_SAFETY, d < params.d_min));
+            (*part).collisions += u32(event(w, BELOW_COLLISION, d2 < dispatch.collision_sq));
+            (*part).safety_violations += u32(event(w, BELOW_SAFETY, d2 < dispatch.d_min_sq));
         }
     }
-    uacc[base + i].min_separation = umin;
+    if (own_sq < NO_DISTANCE) {
+        uacc[base + i].min_separation = min(uacc[base + i].min_separation, sqrt(own_sq));
+    }
+    if (pair_sq < NO_DISTANCE) {
+        (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
+    }
     let obase = sbase + n * (n - 1u) / 2u;
     let m = dispatch.m;
     for (var k = 0u; k < m; k++) {
@@ -102,7 +111,7 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
     // Neighbour distances (recovery time) and the formation error's terms.
     for (var e = row_begin(i); e < row_end(i); e++) {
         let rel = v3(me.pos) - v3(state(base, edge_src(e)).pos);
-        if (length(rel) <= params.r1) {
+        if (dot(rel, rel) <= dispatch.r1_sq) {
             (*part).close = 1u;
         }
         let dev = rel - v3(edges[e].rel_offset);

@@ -66,7 +66,11 @@ struct Dispatch {
     link_key0: u32,
     link_key1: u32,
     loss_threshold: u32,
-    pad: u32,
+    collision_sq: f32,
+    d_min_sq: f32,
+    r1_sq: f32,
+    pad0: u32,
+    pad1: u32,
 }
 
 // Per-rollout accumulators (the GPU form of step::metrics::RolloutAcc).

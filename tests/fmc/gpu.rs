@@ -284,7 +284,11 @@ fn repr_c_structs_match_their_wgsl_twins() {
             link_key0,
             link_key1,
             loss_threshold,
-            pad
+            collision_sq,
+            d_min_sq,
+            r1_sq,
+            pad0,
+            pad1
         ]
     );
     check_layout!(

@@ -113,8 +113,17 @@ pub struct Dispatch {
     pub link_key1: u32,
     /// Link-loss threshold on the 24-bit uniform (`step::link::loss_threshold`).
     pub loss_threshold: u32,
+    /// The squares the metrics compare squared distances with, exactly as a correctly rounded
+    /// √ would decide (`lanes::metrics::sq_below` / `sq_at_most` in f32): d < collision distance.
+    pub collision_sq: f32,
+    /// d < d_min.
+    pub d_min_sq: f32,
+    /// d ≤ r1 (recovery).
+    pub r1_sq: f32,
     /// Padding to a multiple of 16 bytes (uniform layout).
-    pub pad: u32,
+    pub pad0: u32,
+    /// Padding.
+    pub pad1: u32,
 }
 
 /// f32 words per traced rollout and sample: each UAV's position and velocity, then the

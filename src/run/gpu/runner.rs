@@ -889,7 +889,11 @@ fn dispatch_template(
         link_key0: link_key[0],
         link_key1: link_key[1],
         loss_threshold: link.loss_threshold,
-        pad: 0,
+        collision_sq: crate::run::cpu::lanes::metrics::sq_below(model.params.collision_distance),
+        d_min_sq: crate::run::cpu::lanes::metrics::sq_below(model.params.d_min),
+        r1_sq: crate::run::cpu::lanes::metrics::sq_at_most(model.params.r1),
+        pad0: 0,
+        pad1: 0,
     }
 }
 
