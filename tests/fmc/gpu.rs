@@ -32,6 +32,10 @@ fn every_shader_parses_and_validates_with_naga() {
     for layout in fmc::run::gpu::KernelLayout::ALL {
         module(&fmc::run::gpu::step_source(layout));
     }
+    // The per-UAV kernel at every workgroup size a run may compile it at.
+    for wg in fmc::run::gpu::layout::WG_SIZES {
+        module(&fmc::run::gpu::step_source_at(KernelLayout::Workgroup, wg));
+    }
     module(&fmc::run::gpu::threefry_source());
     module(&fmc::run::gpu::numerics_source());
 }

@@ -13,11 +13,31 @@ pub const ROLLOUT_WG_SIZE: u32 = 64;
 /// Formations up to this many UAVs keep their state and terms in the per-rollout kernel's
 /// private arrays (`shaders/shared/private_state.wgsl`); larger ones use the storage buffers.
 pub const LOCAL_UAVS: u32 = 16;
-/// Invocations per workgroup of the per-UAV kernel (`shaders/step_workgroup.wgsl`); invocation
-/// l owns UAVs l, l + WG_SIZE, …
+/// Invocations per workgroup of the per-UAV kernel (`shaders/step_workgroup.wgsl`) as the
+/// shared constants give it to naga's validation; a run compiles the kernel at the size fitted
+/// to its formation ([`wg_size_for`]). Invocation l owns UAVs l, l + WG_SIZE, …
 pub const WG_SIZE: u32 = 64;
-/// UAVs one invocation of the per-UAV kernel owns at most (its private arrays).
+/// UAVs one invocation of the per-UAV kernel owns at most at [`WG_SIZE`] (its private arrays).
 pub const UAVS_PER_INVOCATION: u32 = 16;
+/// The workgroup sizes the per-UAV kernel is compiled at.
+pub const WG_SIZES: [u32; 4] = [32, 64, 128, 256];
+
+/// The per-UAV kernel's workgroup size for `n` UAVs: the smallest of [`WG_SIZES`] that gives every
+/// UAV its own invocation, 256 above (so 20 UAVs leave 12 of 32 invocations idle, not 44 of 64).
+pub fn wg_size_for(n: usize) -> u32 {
+    WG_SIZES.into_iter().find(|&w| n <= w as usize).unwrap_or(256)
+}
+
+/// UAVs an invocation owns at most at workgroup size `wg`: one below 256 (the size is only
+/// picked for n ≤ wg); at 256, enough for [`WORKGROUP_MAX_UAVS`]. Each is a private array entry
+/// (`next` in step_workgroup.wgsl), so fewer keep a rollout's state in registers.
+pub fn uavs_per_invocation(wg: u32) -> u32 {
+    if wg < 256 {
+        1
+    } else {
+        (WORKGROUP_MAX_UAVS as u32).div_ceil(wg)
+    }
+}
 /// Formations up to this many UAVs keep their state in the per-UAV kernel's workgroup memory
 /// (`shaders/shared/workgroup_state.wgsl`: 256 × 24 bytes, inside WebGPU's 16 KiB).
 pub const SHARED_UAVS: u32 = 256;
@@ -45,13 +65,18 @@ pub const STATUS_NONFINITE: u32 = 1;
 /// source: [`super::step_source`] puts these lines before the shaders, which use the names and
 /// define none of them (a test holds that).
 pub fn wgsl_constants() -> String {
+    wgsl_constants_for(WG_SIZE, UAVS_PER_INVOCATION)
+}
+
+/// [`wgsl_constants`] with the per-UAV kernel's workgroup size `wg` and UAVs per invocation.
+pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
     use crate::model::step::fuse::NSB_EPS;
     use crate::model::step::metrics::{BELOW_COLLISION, BELOW_SAFETY, INSIDE};
     let words: [(&str, u32); 16] = [
         ("ROLLOUT_WG_SIZE", ROLLOUT_WG_SIZE),
         ("LOCAL_UAVS", LOCAL_UAVS),
-        ("WG_SIZE", WG_SIZE),
-        ("UAVS_PER_INVOCATION", UAVS_PER_INVOCATION),
+        ("WG_SIZE", wg),
+        ("UAVS_PER_INVOCATION", per_invocation),
         ("SHARED_UAVS", SHARED_UAVS),
         ("SW_IAPF", SW_IAPF),
         ("SW_AUX", SW_AUX),
@@ -229,5 +254,30 @@ impl RolloutAcc {
         into.last_step = u64::from(self.last_step);
         into.fe_samples = u64::from(self.fe_samples);
         into.fe_final_samples = u64::from(self.fe_final_samples);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_formation_size_fits_its_workgroup() {
+        for n in 1..=WORKGROUP_MAX_UAVS {
+            let wg = wg_size_for(n);
+            assert!(WG_SIZES.contains(&wg));
+            assert!((wg * uavs_per_invocation(wg)) as usize >= n, "n {n}: wg {wg}");
+            // The smallest size that gives each UAV an invocation, 256 above.
+            if n <= 256 {
+                assert!(
+                    wg as usize >= n && (wg == 32 || ((wg / 2) as usize) < n),
+                    "n {n}: wg {wg}"
+                );
+            }
+        }
+        assert_eq!(wg_size_for(20), 32);
+        assert_eq!(wg_size_for(70), 128);
+        assert_eq!(wg_size_for(1000), 256);
+        assert_eq!(uavs_per_invocation(256), 4);
     }
 }

@@ -105,12 +105,22 @@ fn concat(parts: &[(&str, &str)]) -> String {
 /// constants shared with Rust, [`layout::wgsl_constants`], then the shared files, the layout's
 /// state accessors, the stages, the kernel).
 pub fn step_source(layout: KernelLayout) -> String {
+    step_source_at(layout, layout::WG_SIZE)
+}
+
+/// [`step_source`] with the per-UAV kernel at workgroup size `wg` (one of
+/// [`layout::WG_SIZES`]; the per-rollout kernel ignores it).
+pub fn step_source_at(layout: KernelLayout, wg: u32) -> String {
     let [state, kernel] = layout.files();
     let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
     parts.push(state);
     parts.extend_from_slice(&STAGES);
     parts.push(kernel);
-    layout::wgsl_constants() + &concat(&parts)
+    let constants = match layout {
+        KernelLayout::Rollout => layout::wgsl_constants(),
+        KernelLayout::Workgroup => layout::wgsl_constants_for(wg, layout::uavs_per_invocation(wg)),
+    };
+    constants + &concat(&parts)
 }
 
 /// Source of the Threefry test kernel.

@@ -10,8 +10,8 @@ use wgpu::util::DeviceExt;
 
 use super::KernelLayout;
 use super::layout::{
-    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_LINK, WG_SIZE,
-    WORKGROUP_MAX_UAVS, switch_bits, trace_words,
+    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_LINK, WORKGROUP_MAX_UAVS,
+    switch_bits, trace_words,
 };
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -74,8 +74,11 @@ pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     bind_layout: wgpu::BindGroupLayout,
-    /// One pipeline per [`KernelLayout`], in the order of [`KernelLayout::ALL`].
-    pipelines: Vec<wgpu::ComputePipeline>,
+    /// The per-rollout kernel.
+    rollout_pipeline: wgpu::ComputePipeline,
+    /// The per-UAV kernel at each workgroup size compiled so far (on first use).
+    workgroup_pipelines: std::sync::Mutex<Vec<(u32, wgpu::ComputePipeline)>>,
+    pipeline_layout: wgpu::PipelineLayout,
     /// The kernel layout to run (None: [`auto_layout`] of the formation size).
     pub layout: Option<KernelLayout>,
     /// The adapter in use.
@@ -175,24 +178,7 @@ impl GpuContext {
             bind_group_layouts: &[Some(&bind_layout)],
             immediate_size: 0,
         });
-        let pipelines = KernelLayout::ALL
-            .iter()
-            .map(|&l| {
-                let label = l.files()[1].0;
-                let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(label),
-                    source: wgpu::ShaderSource::Wgsl(super::step_source(l).into()),
-                });
-                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(label),
-                    layout: Some(&pipeline_layout),
-                    module: &module,
-                    entry_point: Some("main"),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
-            })
-            .collect();
+        let rollout_pipeline = step_pipeline(&device, &pipeline_layout, KernelLayout::Rollout, 0);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
@@ -205,7 +191,9 @@ impl GpuContext {
             device,
             queue,
             bind_layout,
-            pipelines,
+            rollout_pipeline,
+            workgroup_pipelines: std::sync::Mutex::new(Vec::new()),
+            pipeline_layout,
             layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
@@ -219,6 +207,26 @@ impl GpuContext {
             calls: std::sync::atomic::AtomicU64::new(0),
             fail_at: fail_at_batch(),
         })
+    }
+
+    /// The compiled kernel of `layout` for `n` UAVs: the per-UAV one at its fitted workgroup size
+    /// ([`super::layout::wg_size_for`]), compiled on first use.
+    fn pipeline(&self, layout: KernelLayout, n: usize) -> Result<wgpu::ComputePipeline, GpuError> {
+        if layout == KernelLayout::Rollout {
+            return Ok(self.rollout_pipeline.clone());
+        }
+        let wg = super::layout::wg_size_for(n);
+        let mut cache = self.workgroup_pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = cache.iter().find(|(w, _)| *w == wg) {
+            return Ok(p.clone());
+        }
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let p = step_pipeline(&self.device, &self.pipeline_layout, layout, wg);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(dev_err(e));
+        }
+        cache.push((wg, p.clone()));
+        Ok(p)
     }
 
     /// The kernel layout that runs a formation of `n` UAVs.
@@ -498,7 +506,8 @@ impl GpuContext {
         mut d: Dispatch,
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
-        let pipeline = &self.pipelines[layout as usize];
+        let pipeline = self.pipeline(layout, plan.n)?;
+        let pipeline = &pipeline;
         let groups = grid_of(
             match layout {
                 KernelLayout::Rollout => count.div_ceil(ROLLOUT_WG_SIZE),
@@ -946,7 +955,7 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
             8 * (n + edges + pairs + n * m as u64) + 30
         }
         KernelLayout::Workgroup => {
-            let own = n.div_ceil(u64::from(WG_SIZE));
+            let own = n.div_ceil(u64::from(super::layout::wg_size_for(plan.n)));
             let mut incoming = vec![0u64; plan.n];
             for e in &plan.edges {
                 incoming[e.to] += 1;
@@ -995,6 +1004,28 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("step"),
         entries: &entries,
+    })
+}
+
+/// The step kernel of `layout` (the per-UAV one at workgroup size `wg`) on the step bindings.
+fn step_pipeline(
+    device: &wgpu::Device,
+    pipeline_layout: &wgpu::PipelineLayout,
+    layout: KernelLayout,
+    wg: u32,
+) -> wgpu::ComputePipeline {
+    let label = layout.files()[1].0;
+    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(label),
+        source: wgpu::ShaderSource::Wgsl(super::step_source_at(layout, wg).into()),
+    });
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(label),
+        layout: Some(pipeline_layout),
+        module: &module,
+        entry_point: Some("main"),
+        compilation_options: Default::default(),
+        cache: None,
     })
 }
 
