@@ -58,7 +58,7 @@ fn event(w: u32, bit: u32, below: bool) -> bool {
 
 // Scratch word of the unordered pair (i, j), i < j: pairs are numbered i-major, as the CPU does.
 fn pair_word(i: u32, j: u32) -> u32 {
-    let n = dispatch.n;
+    let n = uav_count();
     return i * n - i * (i + 1u) / 2u + (j - i - 1u);
 }
 
@@ -67,7 +67,7 @@ fn pair_word(i: u32, j: u32) -> u32 {
 // `mirror` lower UAV j's minimum too (the per-rollout kernel passes j0 = i + 1 and `mirror`;
 // the per-UAV kernel, where UAV j belongs to another invocation, passes j0 = 0).
 fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32, mirror: bool) {
-    let n = dispatch.n;
+    let n = uav_count();
     let base = r * n;
     let sbase = r * scratch_stride();
     let me = state(base, i);
@@ -99,7 +99,7 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
         (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
     }
     let obase = sbase + n * (n - 1u) / 2u;
-    let m = dispatch.m;
+    let m = obstacle_count();
     for (var k = 0u; k < m; k++) {
         let o = obstacles[r * m + k];
         let d_o = length(v3(me.pos) - obstacle_center(o, t)) - o.radius;
@@ -123,9 +123,9 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
 // UAV i's terms that need the sample's mean speed; and its effort over the step just taken
 // (‖a‖ left in scratch by the kernel).
 fn finish_uav(r: u32, i: u32, mean_speed: f32) {
-    let n = dispatch.n;
+    let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
     let dev = abs(length(v3(state(base, i).vel)) - mean_speed);
     uacc[base + i].max_speed_deviation = max(uacc[base + i].max_speed_deviation, dev);
     uacc[base + i].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
@@ -134,10 +134,10 @@ fn finish_uav(r: u32, i: u32, mean_speed: f32) {
 // Folds the sample of step `step` (all UAVs' parts combined) into rollout r's accumulators.
 fn finish_rollout(r: u32, step: u32, part: MetricPart) {
     var acc = racc[r];
-    if (dispatch.n > 1u) {
+    if (uav_count() > 1u) {
         acc.min_separation = min(acc.min_separation, part.min_separation);
     }
-    if (dispatch.m > 0u) {
+    if (obstacle_count() > 0u) {
         acc.min_clearance = min(acc.min_clearance, part.min_clearance);
     }
     acc.collisions += part.collisions;
@@ -149,7 +149,7 @@ fn finish_rollout(r: u32, step: u32, part: MetricPart) {
     }
     acc.completed = step;
     acc.last_step = step;
-    let edges_total = graph[dispatch.n];
+    let edges_total = graph[uav_count()];
     var fe = 0.0;
     if (edges_total > 0u) {
         fe = sqrt(part.dev_sq_sum / f32(edges_total));
@@ -169,7 +169,7 @@ fn finish_rollout(r: u32, step: u32, part: MetricPart) {
 
 // The whole sample of rollout r, by one invocation (the per-rollout kernel).
 fn observe(r: u32, step: u32, t: f32) {
-    let n = dispatch.n;
+    let n = uav_count();
     var part = empty_part();
     for (var i = 0u; i < n; i++) {
         observe_uav(&part, r, i, t, i + 1u, true);

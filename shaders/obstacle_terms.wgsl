@@ -27,7 +27,7 @@ fn closing_speed(me: UavState, o: Obstacle, u: vec3<f32>) -> f32 {
 fn obstacle_terms(me: UavState, t: f32, obase: u32) -> vec3<f32> {
     var vt = vec3<f32>(0.0);
     let aux = (dispatch.switches & SW_AUX) != 0u;
-    for (var k = 0u; k < dispatch.m; k++) {
+    for (var k = 0u; k < obstacle_count(); k++) {
         let o = obstacles[obase + k];
         let geo = obstacle_geometry(me, obstacle_center(o, t));
         let u = geo.u;

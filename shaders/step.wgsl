@@ -7,16 +7,16 @@
 
 fn record_sample(r: u32, k: u32) {
     let w = trace_base(r, k);
-    for (var i = 0u; i < dispatch.n; i++) {
-        record_uav(w, i, state(r * dispatch.n, i));
+    for (var i = 0u; i < uav_count(); i++) {
+        record_uav(w, i, state(r * uav_count(), i));
     }
-    trace[w + 6u * dispatch.n] = racc[r].fe_last;
+    trace[w + 6u * uav_count()] = racc[r].fe_last;
 }
 
 // Writes the private copy of the state back (see `uses_local`).
 fn store_local(base: u32) {
     if (uses_local()) {
-        for (var i = 0u; i < dispatch.n; i++) {
+        for (var i = 0u; i < uav_count(); i++) {
             states[base + i] = local_states[i];
         }
     }
@@ -33,9 +33,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         finished_dispatch();
         return;
     }
-    let n = dispatch.n;
+    let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_local()) {
@@ -48,7 +48,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         let t_prev = f32(k - 1u) * params.dt;
         for (var i = 0u; i < n; i++) {
             var t = pair_terms(base, i, key, k);
-            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * dispatch.m));
+            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * obstacle_count()));
             set_term(base, i, t);
         }
         var finite = true;

@@ -18,7 +18,7 @@ var<workgroup> wg_bad: atomic<u32>;
 // Writes the workgroup copy of invocation `lid`'s UAVs back to `states`.
 fn store_shared(base: u32, lid: u32) {
     if (uses_shared()) {
-        for (var i = lid; i < dispatch.n; i += WG_SIZE) {
+        for (var i = lid; i < uav_count(); i += WG_SIZE) {
             states[base + i] = shared_states[i];
         }
     }
@@ -45,9 +45,9 @@ fn main(
         }
         return;
     }
-    let n = dispatch.n;
+    let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * dispatch.m;
+    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_shared()) {
@@ -64,7 +64,7 @@ fn main(
         var q = 0u;
         for (var i = lid; i < n; i += WG_SIZE) {
             var t = pair_terms(base, i, key, k);
-            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * dispatch.m));
+            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * obstacle_count()));
             var me = state(base, i);
             let vcmd = fuse(me, t);
             scratch[ebase + i] = bitcast<u32>(integrate(&me, vcmd));
@@ -79,7 +79,7 @@ fn main(
         }
         // Every invocation has read the previous state: replace it. Workgroup memory holds it up
         // to SHARED_UAVS; only the storage path needs the (device-scope) storage barrier.
-        // uses_shared() reads the uniform dispatch.n, so the barrier is in uniform control flow.
+        // uses_shared() reads the uniform uav_count(), so the barrier is in uniform control flow.
         workgroupBarrier();
         if (!uses_shared()) {
             storageBarrier();

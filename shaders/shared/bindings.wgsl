@@ -16,6 +16,27 @@
 // UAV's ‖a‖ of the last step (as f32 bits).
 @group(0) @binding(9) var<storage, read_write> scratch: array<u32>;
 
+// The formation's sizes as pipeline-overridable constants: a run compiles the kernels with its
+// point's UAV and obstacle counts, so that loops over UAVs and obstacles have constant bounds (a
+// driver may unroll them and keep private arrays in registers). The defaults read `dispatch`:
+// the generic kernel, for any size.
+override SPEC_N: u32 = 0u;
+override SPEC_M: u32 = 0xffffffffu;
+
+fn uav_count() -> u32 {
+    if (SPEC_N != 0u) {
+        return SPEC_N;
+    }
+    return dispatch.n;
+}
+
+fn obstacle_count() -> u32 {
+    if (SPEC_M != 0xffffffffu) {
+        return SPEC_M;
+    }
+    return dispatch.m;
+}
+
 fn row_begin(i: u32) -> u32 {
     return graph[i];
 }
@@ -25,12 +46,12 @@ fn row_end(i: u32) -> u32 {
 }
 
 fn edge_src(e: u32) -> u32 {
-    return graph[dispatch.n + 1u + e];
+    return graph[uav_count() + 1u + e];
 }
 
 fn scratch_stride() -> u32 {
-    let n = dispatch.n;
-    return n * (n - 1u) / 2u + n * dispatch.m + n;
+    let n = uav_count();
+    return n * (n - 1u) / 2u + n * obstacle_count() + n;
 }
 
 // Trace samples of rollouts 0..dispatch.traced taken during this dispatch: for sample number
@@ -51,7 +72,7 @@ fn finished_dispatch() {
 // First word of rollout r's sample at step k (a multiple of trace_every) in `trace`.
 fn trace_base(r: u32, k: u32) -> u32 {
     let slot = k / dispatch.trace_every - dispatch.trace_slot0;
-    return (slot * dispatch.traced + r) * (6u * dispatch.n + 1u);
+    return (slot * dispatch.traced + r) * (6u * uav_count() + 1u);
 }
 
 // UAV i's position and velocity in the sample that starts at trace[w].

@@ -3,13 +3,13 @@
 // A rollout of up to LOCAL_UAVS UAVs keeps its state and terms in invocation-private arrays
 // for the whole dispatch (loaded at the start, stored at the end): the stages then read
 // registers or the invocation's stack, not the storage buffers. Larger formations read and
-// write `states` and `terms` directly. `dispatch.n` is uniform, so the choice never diverges.
+// write `states` and `terms` directly. `uav_count()` is uniform, so the choice never diverges.
 // LOCAL_UAVS comes from src/run/gpu/layout.rs (wgsl_constants).
 var<private> local_states: array<UavState, LOCAL_UAVS>;
 var<private> local_terms: array<Terms, LOCAL_UAVS>;
 
 fn uses_local() -> bool {
-    return dispatch.n <= LOCAL_UAVS;
+    return uav_count() <= LOCAL_UAVS;
 }
 
 // UAV i of the invocation's rollout, whose first UAV is states[base].

@@ -1,7 +1,7 @@
 // Where the per-UAV kernel (step_workgroup.wgsl) keeps a rollout's state: one workgroup owns one
 // rollout, so up to SHARED_UAVS UAVs the state lives in workgroup memory for the whole dispatch
 // (loaded at the start, stored at the end), read by every invocation of the workgroup; larger
-// formations read and write `states` directly. `dispatch.n` is uniform, so the choice never
+// formations read and write `states` directly. `uav_count()` is uniform, so the choice never
 // diverges. SHARED_UAVS × 24 bytes (6 KiB) plus the kernel's reduction array stay well inside
 // the 16 KiB of workgroup memory every WebGPU adapter offers.
 
@@ -11,7 +11,7 @@
 var<workgroup> shared_states: array<UavState, SHARED_UAVS>;
 
 fn uses_shared() -> bool {
-    return dispatch.n <= SHARED_UAVS;
+    return uav_count() <= SHARED_UAVS;
 }
 
 // UAV i of the workgroup's rollout, whose first UAV is states[base].

@@ -1084,6 +1084,55 @@ fn a_two_dimensional_grid_of_workgroups_gives_the_rollouts_of_a_row() {
 
 #[test]
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
+    require_gpu("specialized");
+    // The UAV and obstacle counts as override constants change no arithmetic: the same rollouts,
+    // bit for bit, as the kernel that reads them from `dispatch`, in both layouts, with and
+    // without obstacles, on the private and the storage paths.
+    let mut ctx = GpuContext::new(true).unwrap();
+    for (preset, layout) in [
+        ("paper", KernelLayout::Rollout),
+        ("paper-obstacles", KernelLayout::Rollout),
+        ("paper-obstacles", KernelLayout::Workgroup),
+    ] {
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"{preset}\"\n[randomize]\ninitial_position_sigma_m = 0.3\n"
+        ));
+        ctx.layout = Some(layout);
+        ctx.specialize = false;
+        let generic = ctx.run_batch(&p, 0, 0..8).unwrap();
+        ctx.specialize = true;
+        let special = ctx.run_batch(&p, 0, 0..8).unwrap();
+        for (a, b) in generic.iter().zip(&special) {
+            assert_eq!(
+                format!("{:?}", a.rollout),
+                format!("{:?}", b.rollout),
+                "{preset} {layout:?}"
+            );
+            assert_eq!(
+                format!("{:?}", a.uavs),
+                format!("{:?}", b.uavs),
+                "{preset} {layout:?}"
+            );
+        }
+    }
+    let p = wedge(20, 0.4, 4);
+    ctx.layout = Some(KernelLayout::Rollout);
+    ctx.specialize = false;
+    let generic = ctx.run_batch(&p, 0, 0..4).unwrap();
+    ctx.specialize = true;
+    let special = ctx.run_batch(&p, 0, 0..4).unwrap();
+    for (a, b) in generic.iter().zip(&special) {
+        assert_eq!(
+            format!("{:?}", a.rollout),
+            format!("{:?}", b.rollout),
+            "20-UAV wedge"
+        );
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
     require_gpu("long_dispatches");
     // 500 steps in one dispatch (the default size), with and without obstacles and per-step

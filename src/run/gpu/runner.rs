@@ -74,11 +74,13 @@ pub struct GpuContext {
     device: wgpu::Device,
     queue: wgpu::Queue,
     bind_layout: wgpu::BindGroupLayout,
-    /// The per-rollout kernel.
-    rollout_pipeline: wgpu::ComputePipeline,
-    /// The per-UAV kernel at each workgroup size compiled so far (on first use).
-    workgroup_pipelines: std::sync::Mutex<Vec<(u32, wgpu::ComputePipeline)>>,
+    /// The kernels compiled so far, by (layout, workgroup size, specialization), on first use.
+    pipelines: std::sync::Mutex<Vec<(PipelineKey, wgpu::ComputePipeline)>>,
     pipeline_layout: wgpu::PipelineLayout,
+    /// Compile each point's kernels with its UAV and obstacle counts as constants (on by
+    /// default; [`GENERIC_ENV`] or tests turn it off for the kernel that reads them from
+    /// `dispatch`).
+    pub specialize: bool,
     /// The kernel layout to run (None: [`auto_layout`] of the formation size).
     pub layout: Option<KernelLayout>,
     /// The adapter in use.
@@ -178,7 +180,9 @@ impl GpuContext {
             bind_group_layouts: &[Some(&bind_layout)],
             immediate_size: 0,
         });
-        let rollout_pipeline = step_pipeline(&device, &pipeline_layout, KernelLayout::Rollout, 0);
+        // The generic per-rollout kernel, compiled now so that a broken shader fails here.
+        let generic = (KernelLayout::Rollout, 0, None);
+        let first = step_pipeline(&device, &pipeline_layout, generic);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
@@ -191,9 +195,9 @@ impl GpuContext {
             device,
             queue,
             bind_layout,
-            rollout_pipeline,
-            workgroup_pipelines: std::sync::Mutex::new(Vec::new()),
+            pipelines: std::sync::Mutex::new(vec![(generic, first)]),
             pipeline_layout,
+            specialize: std::env::var_os(GENERIC_ENV).is_none(),
             layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
@@ -211,21 +215,22 @@ impl GpuContext {
 
     /// The compiled kernel of `layout` for `n` UAVs: the per-UAV one at its fitted workgroup size
     /// ([`super::layout::wg_size_for`]), compiled on first use.
-    fn pipeline(&self, layout: KernelLayout, n: usize) -> Result<wgpu::ComputePipeline, GpuError> {
-        if layout == KernelLayout::Rollout {
-            return Ok(self.rollout_pipeline.clone());
-        }
-        let wg = super::layout::wg_size_for(n);
-        let mut cache = self.workgroup_pipelines.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, p)) = cache.iter().find(|(w, _)| *w == wg) {
+    fn pipeline(&self, layout: KernelLayout, n: usize, m: usize) -> Result<wgpu::ComputePipeline, GpuError> {
+        let wg = match layout {
+            KernelLayout::Rollout => 0,
+            KernelLayout::Workgroup => super::layout::wg_size_for(n),
+        };
+        let key: PipelineKey = (layout, wg, self.specialize.then_some((n as u32, m as u32)));
+        let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = cache.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let p = step_pipeline(&self.device, &self.pipeline_layout, layout, wg);
+        let p = step_pipeline(&self.device, &self.pipeline_layout, key);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
-        cache.push((wg, p.clone()));
+        cache.push((key, p.clone()));
         Ok(p)
     }
 
@@ -506,7 +511,7 @@ impl GpuContext {
         mut d: Dispatch,
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
-        let pipeline = self.pipeline(layout, plan.n)?;
+        let pipeline = self.pipeline(layout, plan.n, plan.obstacles_per_rollout())?;
         let pipeline = &pipeline;
         let groups = grid_of(
             match layout {
@@ -1007,24 +1012,40 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     })
 }
 
-/// The step kernel of `layout` (the per-UAV one at workgroup size `wg`) on the step bindings.
+/// Set to compile the generic kernels only (UAV and obstacle counts read from `dispatch`), for
+/// comparison with the specialized ones.
+pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
+
+/// A compiled kernel: its layout, the per-UAV kernel's workgroup size (0 for the per-rollout
+/// one), and the (UAVs, obstacles) it is specialized to (None: the generic kernel).
+type PipelineKey = (KernelLayout, u32, Option<(u32, u32)>);
+
+/// The step kernel of `key` on the step bindings: the specialization goes in as the override
+/// constants `SPEC_N`, `SPEC_M` (shared/bindings.wgsl).
 fn step_pipeline(
     device: &wgpu::Device,
     pipeline_layout: &wgpu::PipelineLayout,
-    layout: KernelLayout,
-    wg: u32,
+    key: PipelineKey,
 ) -> wgpu::ComputePipeline {
+    let (layout, wg, spec) = key;
     let label = layout.files()[1].0;
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(super::step_source_at(layout, wg).into()),
+        source: wgpu::ShaderSource::Wgsl(super::step_source_at(layout, wg.max(32)).into()),
     });
+    let constants: Vec<(&str, f64)> = match spec {
+        Some((n, m)) => vec![("SPEC_N", f64::from(n)), ("SPEC_M", f64::from(m))],
+        None => Vec::new(),
+    };
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(pipeline_layout),
         module: &module,
         entry_point: Some("main"),
-        compilation_options: Default::default(),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants: &constants,
+            ..Default::default()
+        },
         cache: None,
     })
 }
