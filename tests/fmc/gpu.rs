@@ -1133,6 +1133,48 @@ fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
 
 #[test]
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn kernels_without_bounds_checks_give_the_checked_kernels_bits() {
+    require_gpu("unchecked");
+    // FMC_GPU_UNCHECKED compiles the step kernels without naga's clamps: on every path (private,
+    // workgroup memory, storage; obstacles, link draws, traces across dispatches) the same rows,
+    // bit for bit, as with them.
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.agent_steps_per_dispatch = 5 * 8 * 7;
+    for (text, layout) in [
+        (
+            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.3\nneighbour_position_sigma_m = 0.2\nlink_loss_probability = 0.1\n[output]\ntrace_rollouts = 2\ntrace_every_steps = 3\n".to_string(),
+            KernelLayout::Rollout,
+        ),
+        (
+            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[output]\ntrace_rollouts = 2\ntrace_every_steps = 3\n".to_string(),
+            KernelLayout::Workgroup,
+        ),
+    ] {
+        let p = plan(&text);
+        ctx.layout = Some(layout);
+        ctx.bounds_checks = true;
+        let checked = ctx.run_batch(&p, 0, 0..8).unwrap();
+        ctx.bounds_checks = false;
+        let unchecked = ctx.run_batch(&p, 0, 0..8).unwrap();
+        for (a, b) in checked.iter().zip(&unchecked) {
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "{layout:?}");
+        }
+    }
+    for (n, layout) in [(20, KernelLayout::Rollout), (260, KernelLayout::Workgroup)] {
+        let p = wedge(n, 0.2, 2);
+        ctx.layout = Some(layout);
+        ctx.bounds_checks = true;
+        let checked = ctx.run_batch(&p, 0, 0..2).unwrap();
+        ctx.bounds_checks = false;
+        let unchecked = ctx.run_batch(&p, 0, 0..2).unwrap();
+        for (a, b) in checked.iter().zip(&unchecked) {
+            assert_eq!(format!("{a:?}"), format!("{b:?}"), "{n} UAVs {layout:?}");
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn long_dispatches_take_every_step_and_a_cut_short_invocation_is_an_error() {
     require_gpu("long_dispatches");
     // 500 steps in one dispatch (the default size), with and without obstacles and per-step

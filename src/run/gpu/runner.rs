@@ -81,6 +81,9 @@ pub struct GpuContext {
     /// default; [`GENERIC_ENV`] or tests turn it off for the kernel that reads them from
     /// `dispatch`).
     pub specialize: bool,
+    /// Keep naga's bounds checks on every array access (on by default; [`UNCHECKED_ENV`] or
+    /// tests turn them off).
+    pub bounds_checks: bool,
     /// The kernel layout to run (None: [`auto_layout`] of the formation size).
     pub layout: Option<KernelLayout>,
     /// The adapter in use.
@@ -181,7 +184,7 @@ impl GpuContext {
             immediate_size: 0,
         });
         // The generic per-rollout kernel, compiled now so that a broken shader fails here.
-        let generic = (KernelLayout::Rollout, 0, None);
+        let generic = (KernelLayout::Rollout, 0, None, true);
         let first = step_pipeline(&device, &pipeline_layout, generic);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
@@ -198,6 +201,7 @@ impl GpuContext {
             pipelines: std::sync::Mutex::new(vec![(generic, first)]),
             pipeline_layout,
             specialize: std::env::var_os(GENERIC_ENV).is_none(),
+            bounds_checks: std::env::var_os(UNCHECKED_ENV).is_none(),
             layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
@@ -220,7 +224,12 @@ impl GpuContext {
             KernelLayout::Rollout => 0,
             KernelLayout::Workgroup => super::layout::wg_size_for(n),
         };
-        let key: PipelineKey = (layout, wg, self.specialize.then_some((n as u32, m as u32)));
+        let key: PipelineKey = (
+            layout,
+            wg,
+            self.specialize.then_some((n as u32, m as u32)),
+            self.bounds_checks,
+        );
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, p)) = cache.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
@@ -1016,9 +1025,13 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
 /// comparison with the specialized ones.
 pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
 
+/// Set to compile the step kernels without naga's bounds checks (`FMC_GPU_UNCHECKED=1`).
+pub const UNCHECKED_ENV: &str = "FMC_GPU_UNCHECKED";
+
 /// A compiled kernel: its layout, the per-UAV kernel's workgroup size (0 for the per-rollout
-/// one), and the (UAVs, obstacles) it is specialized to (None: the generic kernel).
-type PipelineKey = (KernelLayout, u32, Option<(u32, u32)>);
+/// one), the (UAVs, obstacles) it is specialized to (None: the generic kernel), and whether
+/// naga's bounds checks are on.
+type PipelineKey = (KernelLayout, u32, Option<(u32, u32)>, bool);
 
 /// The step kernel of `key` on the step bindings: the specialization goes in as the override
 /// constants `SPEC_N`, `SPEC_M` (shared/bindings.wgsl).
@@ -1027,12 +1040,17 @@ fn step_pipeline(
     pipeline_layout: &wgpu::PipelineLayout,
     key: PipelineKey,
 ) -> wgpu::ComputePipeline {
-    let (layout, wg, spec) = key;
+    let (layout, wg, spec, bounds_checks) = key;
     let label = layout.files()[1].0;
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+    let desc = wgpu::ShaderModuleDescriptor {
         label: Some(label),
         source: wgpu::ShaderSource::Wgsl(super::step_source_at(layout, wg.max(32)).into()),
-    });
+    };
+    let module = if bounds_checks {
+        device.create_shader_module(desc)
+    } else {
+        unchecked_module(device, desc)
+    };
     let constants: Vec<(&str, f64)> = match spec {
         Some((n, m)) => vec![("SPEC_N", f64::from(n)), ("SPEC_M", f64::from(m))],
         None => Vec::new(),
@@ -1048,6 +1066,29 @@ fn step_pipeline(
         },
         cache: None,
     })
+}
+
+/// The step shader without naga's bounds checks (loops stay bounded).
+///
+/// Every index the step kernels compute is within its array when the host built the batch:
+/// per-rollout slices are `r · n + i` with r < `dispatch.rollouts` (the invocations beyond return
+/// first) and i < n, the buffers sized for `rollouts · n` ([`GpuContext::upload`]); edges and
+/// their sources come from the validated CSR graph (`row_start` has n + 1 entries, every source
+/// < n); obstacles `r · m + k`, k < m; scratch `r · stride + w` with w < stride; trace slots are
+/// sized by the chunking for every sample of a dispatch; private arrays are indexed below their
+/// size by the kernels' own guards (`uses_local`, `uses_shared`, at most `UAVS_PER_INVOCATION`
+/// UAVs an invocation, enforced by `check_layout`). Off by default: a test runs both and compares
+/// bits, but the gain (estimated at 5–15% of kernel time on a card) is to be measured on a
+/// card before it becomes the default.
+#[allow(unsafe_code)]
+fn unchecked_module(device: &wgpu::Device, desc: wgpu::ShaderModuleDescriptor) -> wgpu::ShaderModule {
+    let checks = wgpu::ShaderRuntimeChecks {
+        bounds_checks: false,
+        ..wgpu::ShaderRuntimeChecks::checked()
+    };
+    // SAFETY: the indices above are in bounds for every batch the runner builds; loop bounding
+    // and the other runtime checks stay on.
+    unsafe { device.create_shader_module_trusted(desc, checks) }
 }
 
 /// A compute pipeline of the `main` entry point of WGSL `source`, layout inferred.
