@@ -560,6 +560,15 @@ fn generated_formations_run_and_their_size_can_be_swept() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("formation.shape"));
 }
 
+/// Width and height of a PNG, from its IHDR chunk.
+fn png_size(b: &[u8]) -> (u32, u32) {
+    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    (
+        u32::from_be_bytes(b[16..20].try_into().unwrap()),
+        u32::from_be_bytes(b[20..24].try_into().unwrap()),
+    )
+}
+
 #[test]
 fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
     let tmp = crate::tempdir::tempdir().unwrap();
@@ -598,11 +607,7 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
         }
         let b = std::fs::read(&png).unwrap();
         assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{kind}: not a PNG");
-        let (w, h) = (
-            u32::from_be_bytes(b[16..20].try_into().unwrap()),
-            u32::from_be_bytes(b[20..24].try_into().unwrap()),
-        );
-        assert_eq!((w, h), size, "{kind}");
+        assert_eq!(png_size(&b), size, "{kind}");
         // Not blank: a blank 1000 × 700 white PNG compresses to a few kB.
         assert!(b.len() > 20_000, "{kind}: {} bytes", b.len());
         let s = std::fs::read_to_string(&svg).unwrap();
@@ -692,13 +697,7 @@ fn every_plot_kind_renders_a_png_and_an_svg_of_the_stated_size() {
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let b = std::fs::read(&f).unwrap();
-    assert_eq!(
-        (
-            u32::from_be_bytes(b[16..20].try_into().unwrap()),
-            u32::from_be_bytes(b[20..24].try_into().unwrap())
-        ),
-        (500, 450)
-    );
+    assert_eq!(png_size(&b), (500, 450));
 }
 
 /// Chromium for the browser test; a missing one fails the test, saying what to do.
@@ -982,13 +981,7 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
             );
             let b = std::fs::read(&f).unwrap();
             if ext == "png" {
-                assert_eq!(
-                    (
-                        u32::from_be_bytes(b[16..20].try_into().unwrap()),
-                        u32::from_be_bytes(b[20..24].try_into().unwrap())
-                    ),
-                    (1000, 700)
-                );
+                assert_eq!(png_size(&b), (1000, 700));
                 assert!(b.len() > 10_000, "{name}: {} bytes", b.len());
             } else {
                 let s = String::from_utf8(b).unwrap();
