@@ -17,7 +17,7 @@ fn record_sample(r: u32, k: u32) {
 fn store_local(base: u32) {
     if (uses_local()) {
         for (var i = 0u; i < uav_count(); i++) {
-            states[base + i] = local_states[i];
+            states[slot(base, i)] = local_states[i];
         }
     }
 }
@@ -40,7 +40,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_local()) {
         for (var i = 0u; i < n; i++) {
-            local_states[i] = states[base + i];
+            local_states[i] = states[slot(base, i)];
         }
     }
     for (var s = 0u; s < dispatch.steps; s++) {

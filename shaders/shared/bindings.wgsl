@@ -1,5 +1,6 @@
 // Bindings of the fused step kernel (shaders/step.wgsl); the runner in src/run/gpu/ creates them
-// in this order. Arrays are indexed rollout-major: UAV i of rollout r is [r * n + i].
+// in this order. Arrays are indexed rollout-major, UAV i of rollout r at [r * n + i], except the
+// per-rollout kernel's `states` and `terms`, which are UAV-major (shared/private_state.wgsl).
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<uniform> dispatch: Dispatch;

@@ -12,19 +12,26 @@ fn uses_local() -> bool {
     return uav_count() <= LOCAL_UAVS;
 }
 
-// UAV i of the invocation's rollout, whose first UAV is states[base].
+// `states` and `terms` of this kernel are UAV-major: UAV i of rollout r at [i * rollouts + r], so
+// neighbouring invocations (rollouts) touch neighbouring elements (the host transposes the
+// states it uploads and reads back). `base` is the rollout's r * n, as the shared stages pass it.
+fn slot(base: u32, i: u32) -> u32 {
+    return i * dispatch.rollouts + base / uav_count();
+}
+
+// UAV i of the invocation's rollout, whose UAVs are states[slot(base, ·)].
 fn state(base: u32, i: u32) -> UavState {
     if (uses_local()) {
         return local_states[i];
     }
-    return states[base + i];
+    return states[slot(base, i)];
 }
 
 fn set_state(base: u32, i: u32, s: UavState) {
     if (uses_local()) {
         local_states[i] = s;
     } else {
-        states[base + i] = s;
+        states[slot(base, i)] = s;
     }
 }
 
@@ -32,13 +39,13 @@ fn term(base: u32, i: u32) -> Terms {
     if (uses_local()) {
         return local_terms[i];
     }
-    return terms[base + i];
+    return terms[slot(base, i)];
 }
 
 fn set_term(base: u32, i: u32, t: Terms) {
     if (uses_local()) {
         local_terms[i] = t;
     } else {
-        terms[base + i] = t;
+        terms[slot(base, i)] = t;
     }
 }

@@ -391,7 +391,12 @@ impl GpuContext {
         let dev = self.upload(&model, &host, layout, &chunking)?;
         let template = dispatch_template(plan, &model, point, &host, &chunking);
         self.step_to_horizon(plan, point, &mut host, &dev, layout, chunking, template)?;
-        self.results(plan, point, host, &dev, init.is_some())
+        let (out, finals) = self.results(plan, point, host, &dev, init.is_some())?;
+        let finals = match layout {
+            KernelLayout::Rollout if !finals.is_empty() => transpose(&finals, plan.n, finals.len() / plan.n),
+            _ => finals,
+        };
+        Ok((out, finals))
     }
 
     /// How the batch's steps are cut into dispatches: the first from the work per dispatch,
@@ -462,7 +467,12 @@ impl GpuContext {
         let b_graph = self.storage("graph", &graph);
         let b_edges = self.storage("edges", &model.graph.edge);
         let b_obst = self.storage("obstacles", &host.obstacles);
-        let states = self.storage("states", &host.states);
+        // The per-rollout kernel keeps states UAV-major (shared/private_state.wgsl: coalesced
+        // across its invocations); the per-UAV kernel rollout-major (its invocations are UAVs).
+        let states = match layout {
+            KernelLayout::Rollout => self.storage("states", &transpose(&host.states, count, n)),
+            KernelLayout::Workgroup => self.storage("states", &host.states),
+        };
         let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); terms_len]);
         let racc = self.storage("racc", &host.racc);
         let uacc = self.storage("uacc", &host.uacc);
@@ -936,6 +946,19 @@ fn check_completed(rollouts: &[u32], accs: &[RolloutAcc], last: u64) -> Result<(
     }
 }
 
+/// `rows` × `cols` elements, row-major, transposed: element (a, b) moves from a · cols + b to
+/// b · rows + a (rollout-major ↔ UAV-major for rollouts × UAVs).
+fn transpose<T: Copy>(v: &[T], rows: usize, cols: usize) -> Vec<T> {
+    debug_assert_eq!(v.len(), rows * cols);
+    let mut out = Vec::with_capacity(v.len());
+    for b in 0..cols {
+        for a in 0..rows {
+            out.push(v[a * cols + b]);
+        }
+    }
+    out
+}
+
 /// `workgroups` laid out as (x, y) within `per_dim` a dimension: rows of full width beyond it
 /// (the kernels number rollouts x-major; the last row's surplus invocations return at once).
 fn grid_of(workgroups: u32, per_dim: u32) -> (u32, u32) {
@@ -1215,6 +1238,14 @@ pub fn numerics_on_device(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transposing_twice_gives_the_rows_back() {
+        let v: Vec<u32> = (0..12).collect();
+        let t = transpose(&v, 3, 4);
+        assert_eq!(t, vec![0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]);
+        assert_eq!(transpose(&t, 4, 3), v);
+    }
 
     #[test]
     fn grids_stay_within_the_dimension_limit_and_cover_every_workgroup() {
