@@ -85,7 +85,7 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
         if (j > i) {
             pair_sq = min(pair_sq, d2);
             if (mirror) {
-                uacc[base + j].min_separation = min(uacc[base + j].min_separation, sqrt(d2));
+                uacc[slot(base, j)].min_separation = min(uacc[slot(base, j)].min_separation, sqrt(d2));
             }
             let w = sbase + pair_word(i, j);
             (*part).collisions += u32(event(w, BELOW_COLLISION, d2 < dispatch.collision_sq));
@@ -93,7 +93,7 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
         }
     }
     if (own_sq < NO_DISTANCE) {
-        uacc[base + i].min_separation = min(uacc[base + i].min_separation, sqrt(own_sq));
+        uacc[slot(base, i)].min_separation = min(uacc[slot(base, i)].min_separation, sqrt(own_sq));
     }
     if (pair_sq < NO_DISTANCE) {
         (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
@@ -127,8 +127,8 @@ fn finish_uav(r: u32, i: u32, mean_speed: f32) {
     let base = r * n;
     let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
     let dev = abs(length(v3(state(base, i).vel)) - mean_speed);
-    uacc[base + i].max_speed_deviation = max(uacc[base + i].max_speed_deviation, dev);
-    uacc[base + i].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
+    uacc[slot(base, i)].max_speed_deviation = max(uacc[slot(base, i)].max_speed_deviation, dev);
+    uacc[slot(base, i)].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
 }
 
 // Folds the sample of step `step` (all UAVs' parts combined) into rollout r's accumulators.

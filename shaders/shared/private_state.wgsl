@@ -12,7 +12,7 @@ fn uses_local() -> bool {
     return uav_count() <= LOCAL_UAVS;
 }
 
-// `states` and `terms` of this kernel are UAV-major: UAV i of rollout r at [i * rollouts + r], so
+// `states`, `terms` and `uacc` of this kernel are UAV-major: UAV i of rollout r at [i * rollouts + r], so
 // neighbouring invocations (rollouts) touch neighbouring elements (the host transposes the
 // states it uploads and reads back). `base` is the rollout's r * n, as the shared stages pass it.
 fn slot(base: u32, i: u32) -> u32 {

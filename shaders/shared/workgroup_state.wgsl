@@ -14,6 +14,12 @@ fn uses_shared() -> bool {
     return uav_count() <= SHARED_UAVS;
 }
 
+// Where UAV i of the rollout whose first UAV is at `base` sits in `states` and `uacc`: this
+// kernel keeps them rollout-major (its invocations are the rollout's UAVs).
+fn slot(base: u32, i: u32) -> u32 {
+    return base + i;
+}
+
 // UAV i of the workgroup's rollout, whose first UAV is states[base].
 fn state(base: u32, i: u32) -> UavState {
     if (uses_shared()) {

@@ -391,7 +391,7 @@ impl GpuContext {
         let dev = self.upload(&model, &host, layout, &chunking)?;
         let template = dispatch_template(plan, &model, point, &host, &chunking);
         self.step_to_horizon(plan, point, &mut host, &dev, layout, chunking, template)?;
-        let (out, finals) = self.results(plan, point, host, &dev, init.is_some())?;
+        let (out, finals) = self.results(plan, point, host, &dev, layout, init.is_some())?;
         let finals = match layout {
             KernelLayout::Rollout if !finals.is_empty() => transpose(&finals, plan.n, finals.len() / plan.n),
             _ => finals,
@@ -475,7 +475,10 @@ impl GpuContext {
         };
         let b_terms = self.storage("terms", &vec![Terms::<f32>::default(); terms_len]);
         let racc = self.storage("racc", &host.racc);
-        let uacc = self.storage("uacc", &host.uacc);
+        let uacc = match layout {
+            KernelLayout::Rollout => self.storage("uacc", &transpose(&host.uacc, count, n)),
+            KernelLayout::Workgroup => self.storage("uacc", &host.uacc),
+        };
         let b_scratch = self.storage("scratch", &host.scratch);
         let trace = self.storage(
             "trace",
@@ -662,6 +665,7 @@ impl GpuContext {
         point: u32,
         host: HostBatch,
         dev: &DeviceBatch,
+        layout: KernelLayout,
         final_states: bool,
     ) -> Result<(Vec<RolloutResult>, Vec<UavState<f32>>), GpuError> {
         let (n, m, count) = (plan.n, plan.obstacles_per_rollout(), host.rollouts.len());
@@ -669,6 +673,11 @@ impl GpuContext {
         // Every rollout took every step or went non-finite (each dispatch's count said so).
         check_completed(&host.rollouts, &racc, plan.steps)?;
         let uacc: Vec<UavAcc<f32>> = self.read(&dev.uacc, 0, count * n)?;
+        // Rollout-major again (the per-rollout kernel keeps them UAV-major).
+        let uacc = match layout {
+            KernelLayout::Rollout => transpose(&uacc, n, count),
+            KernelLayout::Workgroup => uacc,
+        };
         let finals: Vec<UavState<f32>> = if final_states {
             self.read(&dev.states, 0, count * n)?
         } else {
