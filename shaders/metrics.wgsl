@@ -69,7 +69,6 @@ fn pair_word(i: u32, j: u32) -> u32 {
 fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32, mirror: bool) {
     let n = uav_count();
     let base = r * n;
-    let sbase = r * scratch_stride();
     let me = state(base, i);
     // Squared distances against the exact squares of the thresholds (dispatch.*_sq: what a
     // correctly rounded √ would decide, whatever the adapter's sqrt), one root per minimum.
@@ -87,7 +86,7 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
             if (mirror) {
                 uacc[slot(base, j)].min_separation = min(uacc[slot(base, j)].min_separation, sqrt(d2));
             }
-            let w = sbase + pair_word(i, j);
+            let w = word(r, pair_word(i, j));
             (*part).collisions += u32(event(w, BELOW_COLLISION, d2 < dispatch.collision_sq));
             (*part).safety_violations += u32(event(w, BELOW_SAFETY, d2 < dispatch.d_min_sq));
         }
@@ -98,13 +97,13 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
     if (pair_sq < NO_DISTANCE) {
         (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
     }
-    let obase = sbase + n * (n - 1u) / 2u;
+    let obase = n * (n - 1u) / 2u;
     let m = obstacle_count();
     for (var k = 0u; k < m; k++) {
         let o = obstacles[r * m + k];
         let d_o = length(v3(me.pos) - obstacle_center(o, t)) - o.radius;
         (*part).min_clearance = min((*part).min_clearance, d_o);
-        let w = obase + i * m + k;
+        let w = word(r, obase + i * m + k);
         (*part).obstacle_hits += u32(event(w, INSIDE, d_o <= 0.0));
         (*part).obstacle_violations += u32(event(w, BELOW_SAFETY, d_o <= params.od_min));
     }
@@ -125,10 +124,10 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
 fn finish_uav(r: u32, i: u32, mean_speed: f32) {
     let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
+    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     let dev = abs(length(v3(state(base, i).vel)) - mean_speed);
     uacc[slot(base, i)].max_speed_deviation = max(uacc[slot(base, i)].max_speed_deviation, dev);
-    uacc[slot(base, i)].effort += bitcast<f32>(scratch[ebase + i]) * params.dt;
+    uacc[slot(base, i)].effort += bitcast<f32>(scratch[word(r, ebase + i)]) * params.dt;
 }
 
 // Folds the sample of step `step` (all UAVs' parts combined) into rollout r's accumulators.

@@ -35,7 +35,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
+    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_local()) {
@@ -57,7 +57,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             let vcmd = fuse(me, term(base, i));
             let a = integrate(&me, vcmd);
             set_state(base, i, me);
-            scratch[ebase + i] = bitcast<u32>(a);
+            scratch[word(r, ebase + i)] = bitcast<u32>(a);
             for (var c = 0u; c < 3u; c++) {
                 finite = finite && is_finite(me.pos[c]) && is_finite(me.vel[c]);
             }

@@ -47,7 +47,7 @@ fn main(
     }
     let n = uav_count();
     let base = r * n;
-    let ebase = r * scratch_stride() + n * (n - 1u) / 2u + n * obstacle_count();
+    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_shared()) {
@@ -67,7 +67,7 @@ fn main(
             t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * obstacle_count()));
             var me = state(base, i);
             let vcmd = fuse(me, t);
-            scratch[ebase + i] = bitcast<u32>(integrate(&me, vcmd));
+            scratch[word(r, ebase + i)] = bitcast<u32>(integrate(&me, vcmd));
             next[q] = me;
             q++;
             for (var c = 0u; c < 3u; c++) {

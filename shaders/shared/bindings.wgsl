@@ -1,7 +1,8 @@
 // Bindings of the fused step kernel (shaders/step.wgsl); the runner in src/run/gpu/ creates them
 // in this order. Arrays are indexed rollout-major, UAV i of rollout r at [r * n + i], except the
-// per-rollout kernel's `states`, `terms` and `uacc`, which are UAV-major (`slot` in
-// shared/private_state.wgsl; shared/workgroup_state.wgsl's is rollout-major).
+// per-rollout kernel's `states`, `terms` and `uacc`, which are UAV-major, and its `scratch`,
+// word-major (`slot` and `word` in shared/private_state.wgsl; shared/workgroup_state.wgsl's are
+// rollout-major).
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<uniform> dispatch: Dispatch;

@@ -19,6 +19,11 @@ fn slot(base: u32, i: u32) -> u32 {
     return i * dispatch.rollouts + base / uav_count();
 }
 
+// Where word w of rollout r's scratch (bindings.wgsl) sits: word-major, [w * rollouts + r].
+fn word(r: u32, w: u32) -> u32 {
+    return w * dispatch.rollouts + r;
+}
+
 // UAV i of the invocation's rollout, whose UAVs are states[slot(base, ·)].
 fn state(base: u32, i: u32) -> UavState {
     if (uses_local()) {

@@ -20,6 +20,11 @@ fn slot(base: u32, i: u32) -> u32 {
     return base + i;
 }
 
+// Where word w of rollout r's scratch (bindings.wgsl) sits: rollout-major too.
+fn word(r: u32, w: u32) -> u32 {
+    return r * scratch_stride() + w;
+}
+
 // UAV i of the workgroup's rollout, whose first UAV is states[base].
 fn state(base: u32, i: u32) -> UavState {
     if (uses_shared()) {

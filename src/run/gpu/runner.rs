@@ -479,7 +479,12 @@ impl GpuContext {
             KernelLayout::Rollout => self.storage("uacc", &transpose(&host.uacc, count, n)),
             KernelLayout::Workgroup => self.storage("uacc", &host.uacc),
         };
-        let b_scratch = self.storage("scratch", &host.scratch);
+        // Word-major for the per-rollout kernel (`word` in shared/private_state.wgsl).
+        let stride = host.scratch.len() / count.max(1);
+        let b_scratch = match layout {
+            KernelLayout::Rollout => self.storage("scratch", &transpose(&host.scratch, count, stride)),
+            KernelLayout::Workgroup => self.storage("scratch", &host.scratch),
+        };
         let trace = self.storage(
             "trace",
             &vec![0.0f32; chunking.slots * host.traced.max(1) * chunking.words],
