@@ -137,7 +137,7 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     };
     if o.cpu {
         for &k in &o.kernels {
-            let k = k.resolve(plan.n, o.precision);
+            let k = k.resolve(plan, o.precision);
             let mut ex = CpuExecutor::new(o.threads, o.precision, k)?;
             time(&mut ex)?;
             let secs: Vec<f64> = (0..o.repeats).map(|_| time(&mut ex)).collect::<Result<_>>()?;

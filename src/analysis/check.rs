@@ -6,7 +6,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::error::Result;
-use crate::model::config::KSpec;
+use crate::model::config::{DelayCompensation, KSpec};
+use crate::model::delay_margin;
 use crate::model::plan::Plan;
 use crate::model::sweep::Study;
 use crate::model::topology;
@@ -22,6 +23,7 @@ pub fn check(file: &Path) -> Result<String> {
     edges_section(&mut o, plan);
     obstacles_section(&mut o, plan);
     topology_section(&mut o, plan);
+    margins_by_point(&mut o, &study);
     notes_section(&mut o, plan);
     Ok(o)
 }
@@ -200,6 +202,147 @@ fn topology_section(o: &mut String, plan: &Plan) {
         o,
         "  (the autopilot lag and limits of the UAV model make this necessary, not sufficient)"
     );
+    delay_margin_lines(o, plan, &weighted);
+}
+
+/// The delay margin of the consensus (docs/model.md §11) and the verdict on the configured delay.
+fn delay_margin_lines(o: &mut String, plan: &Plan, weighted: &[(usize, usize, f64)]) {
+    let c = &plan.config;
+    let l = &c.links;
+    let extrapolate = l.delay_compensation == DelayCompensation::Extrapolate;
+    let reading = if extrapolate {
+        "dead-reckoned positions"
+    } else {
+        "raw delayed states"
+    };
+    let worst = c.max_delay_steps() as f64 * c.run.dt_s;
+    let configured = if worst > 0.0 {
+        if worst > l.delay_s {
+            format!("messages {} to {} s late", short(l.delay_s), short(worst))
+        } else {
+            format!("delay_s = {} s", short(l.delay_s))
+        }
+    } else {
+        "no delay configured".to_string()
+    };
+    if plan.n > delay_margin::MAX_UAVS {
+        let _ = writeln!(
+            o,
+            "  delay margin: not computed (formation of {} UAVs; fmc computes it up to {}); {configured}",
+            plan.n,
+            delay_margin::MAX_UAVS
+        );
+        return;
+    }
+    let lp = delay_margin::Loop::new(plan.n, weighted, c.consensus.gamma, extrapolate);
+    match lp.margin() {
+        delay_margin::Margin::At { tau, omega } => {
+            let verdict = if worst == 0.0 {
+                String::new()
+            } else if worst < tau {
+                format!(
+                    ": {configured} is inside it ({:.0}% of the margin)",
+                    100.0 * worst / tau
+                )
+            } else {
+                format!(": {configured} is BEYOND it, the linearized consensus does not converge")
+            };
+            let _ = writeln!(
+                o,
+                "  delay margin: {tau:.4} s (uniform delay of every received state, {reading}; the loop crosses at ω = {omega:.3} rad/s){verdict}"
+            );
+        }
+        delay_margin::Margin::UnstableAtZero => {
+            let _ = writeln!(
+                o,
+                "  delay margin: 0 s (the consensus does not converge even without delay); {configured}"
+            );
+        }
+        delay_margin::Margin::Beyond(t) => {
+            let _ = writeln!(
+                o,
+                "  delay margin: > {t:.1} s (stable at every uniform delay up to {t:.1} s, {reading}); {configured}"
+            );
+        }
+    }
+    let _ = writeln!(
+        o,
+        "  (of the linearized consensus without IAPF, limits or autopilot lag: a guide, not a guarantee)"
+    );
+}
+
+/// Where a sweep varies what the delay margin depends on (the graph, γ, the compensation) or
+/// the delay itself: the margin and the verdict of each distinct point (the first 20).
+fn margins_by_point(o: &mut String, study: &Study) {
+    let varies = study
+        .keys
+        .iter()
+        .any(|k| k.starts_with("consensus.") || k.starts_with("links.") || k.starts_with("formation."));
+    if study.points.len() < 2 || !varies {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "
+delay margin by point (of the linearized consensus, as above)
+  {:>5} {:>8} {:>12} {:>11} {:>13}  verdict",
+        "point", "γ", "compensation", "margin s", "worst delay s"
+    );
+    // (edges with their weights' bits, γ's bits, extrapolate) → margin.
+    type LoopKey = (Vec<(usize, usize, u64)>, u64, bool);
+    let mut seen: Vec<(LoopKey, f64)> = Vec::new();
+    for p in study.points.iter().take(20) {
+        let (plan, c) = (&p.plan, &p.plan.config);
+        let extrapolate = c.links.delay_compensation == DelayCompensation::Extrapolate;
+        let worst = c.max_delay_steps() as f64 * c.run.dt_s;
+        let edges: Vec<(usize, usize, f64)> = plan.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
+        let key = (
+            edges
+                .iter()
+                .map(|e| (e.0, e.1, e.2.to_bits()))
+                .collect::<Vec<_>>(),
+            c.consensus.gamma.to_bits(),
+            extrapolate,
+        );
+        let margin = match seen.iter().find(|s| s.0 == key) {
+            Some(s) => s.1,
+            None if plan.n > delay_margin::MAX_UAVS => f64::NAN,
+            None => {
+                let m = match delay_margin::Loop::new(plan.n, &edges, c.consensus.gamma, extrapolate).margin()
+                {
+                    delay_margin::Margin::At { tau, .. } => tau,
+                    delay_margin::Margin::UnstableAtZero => 0.0,
+                    delay_margin::Margin::Beyond(_) => f64::INFINITY,
+                };
+                seen.push((key, m));
+                m
+            }
+        };
+        let verdict = if margin.is_nan() {
+            "not computed (over 40 UAVs)"
+        } else if worst < margin {
+            "inside"
+        } else {
+            "BEYOND: does not converge"
+        };
+        let _ = writeln!(
+            o,
+            "  {:>5} {:>8} {:>12} {:>11.4} {:>13}  {verdict}",
+            p.index,
+            short(c.consensus.gamma),
+            if extrapolate { "extrapolate" } else { "none" },
+            margin,
+            short(worst)
+        );
+    }
+    if study.points.len() > 20 {
+        let _ = writeln!(o, "  … {} more points", study.points.len() - 20);
+    }
+}
+
+/// A number as short as it reads exactly.
+fn short(x: f64) -> String {
+    format!("{}", (x * 1e9).round() / 1e9)
 }
 
 /// Notes on what the user may not expect: an empty settle window, initial pairs inside d_min.

@@ -56,6 +56,10 @@ pub struct RunConfig {
     /// Randomized initial conditions (docs/model.md §10).
     #[serde(default)]
     pub randomize: RandomizeSection,
+    /// Communication delay and what a receiver does with late and lost messages
+    /// (docs/model.md §11).
+    #[serde(default, skip_serializing_if = "LinksSection::is_default")]
+    pub links: LinksSection,
     /// Optional trajectory traces.
     #[serde(default)]
     pub output: OutputSection,
@@ -388,6 +392,13 @@ pub struct RandomizeSection {
     pub neighbour_velocity_sigma_mps: f64,
     /// Probability that an edge's message is lost in a step (the term is dropped that step).
     pub link_loss_probability: f64,
+    /// Own-state estimation error: σ of each coordinate of the position a UAV's controller
+    /// believes it has, drawn per step and UAV (the truth flies on), m.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub own_position_sigma_m: f64,
+    /// The same for each component of its own velocity, m/s.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub own_velocity_sigma_mps: f64,
     /// σ of the Gaussian jitter of each listed obstacle's centre, per rollout, m.
     pub obstacle_center_sigma_m: f64,
     /// σ of a Gaussian velocity added to every obstacle (listed and random), per rollout, m/s.
@@ -402,6 +413,65 @@ pub struct RandomizeSection {
     /// A rollout's obstacles are drawn again until every UAV starts at least this far from
     /// every obstacle's surface, m; 0 (the default): no UAV starts inside one.
     pub min_initial_obstacle_clearance_m: f64,
+}
+
+/// Keys added after 0.3 are left out of the resolved TOML at their default, so that the
+/// configuration hash of a run file that does not use them stays what it was.
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// Most steps a message may be late (base delay plus jitter): 1000 steps, 20 s at the paper's
+/// dt. Each rollout keeps this many past states of every UAV (docs/model.md §11).
+pub const MAX_DELAY_STEPS: u64 = 1000;
+
+/// What a received position is before the consensus and the IAPF use it (docs/model.md §11).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum DelayCompensation {
+    /// Dead reckoning: the position sent τ ago plus τ times the velocity sent with it.
+    #[default]
+    Extrapolate,
+    /// The position as sent, τ old.
+    None,
+}
+
+/// What a receiver does in a step whose message over an edge is lost (docs/model.md §11).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LostMessage {
+    /// The edge contributes nothing that step (the packet-drop model).
+    #[default]
+    Drop,
+    /// The newest message received earlier over the edge stands in, aged (and, with
+    /// `delay_compensation = "extrapolate"`, extrapolated over its age); none yet: dropped.
+    Hold,
+}
+
+/// `[links]`: communication delay and what a receiver does with late and lost messages.
+/// Every key's default keeps the instant, memoryless links of the paper.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinksSection {
+    /// Delay of every received message, s: a whole number of steps (0: instant).
+    pub delay_s: f64,
+    /// With it, each (rollout, edge) draws its own fixed delay, uniform over the whole steps
+    /// from `delay_s` to `delay_max_s`, s. Absent: every edge `delay_s`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub delay_max_s: Option<f64>,
+    /// Each message is late by a further 0..=J steps, uniform, drawn per (step, edge).
+    pub delay_jitter_steps: u32,
+    /// What a received position is: dead-reckoned to the present (default) or as sent.
+    pub delay_compensation: DelayCompensation,
+    /// A lost message: the edge's terms dropped that step (default), or the last one held.
+    pub lost_message: LostMessage,
+}
+
+impl LinksSection {
+    /// True when every key has its default (instant links, lost messages dropped).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// `[randomize.random_obstacles]`: `count` spheres per rollout, centres uniform in a cylinder
@@ -974,6 +1044,7 @@ impl RunConfig {
             self.validate_obstacles(),
             self.validate_vehicle(),
             self.validate_metrics(),
+            self.validate_links(),
             self.validate_output(),
         ]
         .into_iter()
@@ -1374,6 +1445,90 @@ impl RunConfig {
             ));
         }
         Ok(())
+    }
+
+    /// `[links]`: delays of whole steps within [`MAX_DELAY_STEPS`]; the own-state σ ≥ 0.
+    fn validate_links(&self) -> std::result::Result<(), Invalid> {
+        let r = &self.randomize;
+        non_negative("randomize.own_position_sigma_m", r.own_position_sigma_m)?;
+        non_negative("randomize.own_velocity_sigma_mps", r.own_velocity_sigma_mps)?;
+        let l = &self.links;
+        let dt = self.run.dt_s;
+        let whole = |key: &str, v: f64| -> std::result::Result<u64, Invalid> {
+            non_negative(key, v)?;
+            let steps = v / dt;
+            if (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
+                let lo = steps.floor() * dt;
+                let hi = steps.ceil() * dt;
+                return Err(invalid(
+                    key,
+                    format!(
+                        "{v} s is not a whole number of steps of run.dt_s = {dt} s (messages arrive at steps); \
+                         use {} or {} s",
+                        short(lo),
+                        short(hi)
+                    ),
+                ));
+            }
+            Ok(steps.round() as u64)
+        };
+        let base = whole("links.delay_s", l.delay_s)?;
+        let mut most = base;
+        if let Some(max) = l.delay_max_s {
+            let m = whole("links.delay_max_s", max)?;
+            if m < base {
+                return Err(invalid(
+                    "links.delay_max_s",
+                    format!("must be ≥ links.delay_s = {} s, got {max} s", l.delay_s),
+                ));
+            }
+            most = m;
+        }
+        let total = most + u64::from(l.delay_jitter_steps);
+        if total > MAX_DELAY_STEPS {
+            return Err(invalid(
+                if l.delay_jitter_steps > 0 {
+                    "links.delay_jitter_steps"
+                } else if l.delay_max_s.is_some() {
+                    "links.delay_max_s"
+                } else {
+                    "links.delay_s"
+                },
+                format!(
+                    "a message may be {total} steps late, more than the limit of {MAX_DELAY_STEPS} steps \
+                     ({} s at dt_s = {dt} s): every rollout keeps that many past states of each UAV; shorten the delay",
+                    short(MAX_DELAY_STEPS as f64 * dt)
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The keys the resolved TOML leaves out at their defaults ([`is_zero`], an all-default
+    /// `[links]`), by section, with their values: sweepable like any other key.
+    pub fn defaulted_keys(&self) -> Vec<(String, toml::Table)> {
+        let links = toml::Table::try_from(&self.links).expect("serializes");
+        let mut randomize = toml::Table::new();
+        randomize.insert(
+            "own_position_sigma_m".into(),
+            toml::Value::Float(self.randomize.own_position_sigma_m),
+        );
+        randomize.insert(
+            "own_velocity_sigma_mps".into(),
+            toml::Value::Float(self.randomize.own_velocity_sigma_mps),
+        );
+        vec![("links".into(), links), ("randomize".into(), randomize)]
+    }
+
+    /// The most steps a message is late (base delay, the per-edge maximum, plus jitter).
+    pub fn max_delay_steps(&self) -> u64 {
+        let dt = self.run.dt_s;
+        let most = self
+            .links
+            .delay_max_s
+            .unwrap_or(self.links.delay_s)
+            .max(self.links.delay_s);
+        (most / dt).round() as u64 + u64::from(self.links.delay_jitter_steps)
     }
 
     /// Conditions on a rollout's start that no draw can meet, found before anything runs: the

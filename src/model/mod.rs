@@ -4,6 +4,7 @@
 //! ([`step`], the CPU twin of `shaders/`). Nothing here knows how or where a run executes.
 
 pub mod config;
+pub mod delay_margin;
 pub mod formation;
 pub mod plan;
 pub mod rng;

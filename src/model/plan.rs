@@ -12,6 +12,7 @@ use crate::model::rng::{
 use crate::model::step::link::{Link, loss_threshold};
 use crate::model::step::metrics::Windows;
 use crate::model::step::potential::k_auto;
+use crate::model::step::world::{World, WorldEnv};
 use crate::model::step::{EdgeParams, Graph, Obstacle, Params, Real, Switches, UavState};
 
 /// One directed edge of the plan (0-based UAV indices).
@@ -423,6 +424,14 @@ impl Plan {
                 vel_sigma: R::of(r.neighbour_velocity_sigma_mps),
                 active,
             },
+            world: World::<R>::of(c).map(|w| {
+                WorldEnv::new(
+                    &w,
+                    rollout_key(c.run.seed, point, rollout, Stream::Delay),
+                    rollout_key(c.run.seed, point, rollout, Stream::Navigation),
+                    self.edges.len(),
+                )
+            }),
         }
     }
 
@@ -500,7 +509,35 @@ impl Plan {
             switches,
             graph,
             obstacles,
+            world: World::of(c),
         }
+    }
+
+    /// The keys of the run file that only the plain CPU step implements so far (docs/model.md
+    /// §11): empty when the lane kernel and the GPU kernels run it.
+    pub fn plain_only_keys(&self) -> Vec<&'static str> {
+        let c = &self.config;
+        let (l, r) = (&c.links, &c.randomize);
+        let mut keys = Vec::new();
+        if l.delay_s > 0.0 {
+            keys.push("links.delay_s");
+        }
+        if l.delay_max_s.is_some_and(|m| m > l.delay_s) {
+            keys.push("links.delay_max_s");
+        }
+        if l.delay_jitter_steps > 0 {
+            keys.push("links.delay_jitter_steps");
+        }
+        if l.lost_message == crate::model::config::LostMessage::Hold {
+            keys.push("links.lost_message");
+        }
+        if r.own_position_sigma_m > 0.0 {
+            keys.push("randomize.own_position_sigma_m");
+        }
+        if r.own_velocity_sigma_mps > 0.0 {
+            keys.push("randomize.own_velocity_sigma_mps");
+        }
+        keys
     }
 }
 
@@ -559,6 +596,8 @@ pub struct RolloutEnv<R> {
     pub obstacles: Vec<Obstacle<R>>,
     /// Link loss and measurement noise.
     pub link: Link<R>,
+    /// Its delay draws and keys, when the run has a [`World`] (docs/model.md §11).
+    pub world: Option<WorldEnv>,
 }
 
 /// The step's inputs in one precision.
@@ -572,6 +611,8 @@ pub struct Model<R> {
     pub graph: Graph<R>,
     /// The listed obstacles as written (nominal; a rollout's own are in [`RolloutEnv`]).
     pub obstacles: Vec<Obstacle<R>>,
+    /// Delays, held messages, own-state error: None when the run file asks for none of them.
+    pub world: Option<World<R>>,
 }
 
 #[cfg(test)]

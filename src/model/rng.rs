@@ -52,6 +52,11 @@ pub enum Stream {
     /// branches from with counter `[r, 2b + 1]` and the key of its fresh link stream with
     /// counter `[r, 2b]`.
     Splitting = 6,
+    /// Communication delay (docs/model.md §11): key [`rollout_key`], counter `[0, edge]` for an
+    /// edge's fixed delay, `[step, edge]` for its jitter in that step.
+    Delay = 7,
+    /// Own-state estimation error: key [`rollout_key`], counter `[step, uav << 2 | draw]`.
+    Navigation = 8,
 }
 
 /// What a redraw draws again.

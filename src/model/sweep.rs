@@ -205,7 +205,19 @@ pub fn parse(text: &str, file: &str, o: Overrides) -> std::result::Result<Study,
 /// file as written (generated sections, `formation.shape` and `.topology`, are consumed by
 /// resolution and so absent from the resolved configuration).
 fn sweepable_paths(base: &RunConfig, raw: &toml::Table) -> Paths {
-    let schema: toml::Table = toml::Table::try_from(base).expect("a config serializes");
+    let mut schema: toml::Table = toml::Table::try_from(base).expect("a config serializes");
+    // Keys left out of the resolved TOML at their defaults (so that old run files keep their
+    // hash) are sweepable all the same.
+    for (section, table) in base.defaulted_keys() {
+        let into = schema
+            .entry(section)
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let Some(into) = into.as_table_mut() {
+            for (k, v) in table {
+                into.entry(k).or_insert(v);
+            }
+        }
+    }
     let mut names = Vec::new();
     leaves(&schema, "", &mut names);
     leaves(raw, "", &mut names);

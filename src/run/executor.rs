@@ -202,7 +202,7 @@ impl CpuExecutor {
             study
                 .points
                 .iter()
-                .map(|p| self.kernel.resolve(p.plan.n, self.precision).as_str()),
+                .map(|p| self.kernel.resolve(&p.plan, self.precision).as_str()),
         )
     }
 }
@@ -216,7 +216,7 @@ impl Executor for CpuExecutor {
     ) -> std::result::Result<(), ExecError> {
         for u in units {
             let plan = &study.points[u.point as usize].plan;
-            let (precision, kernel) = (self.precision, self.kernel.resolve(plan.n, self.precision));
+            let (precision, kernel) = (self.precision, self.kernel.resolve(plan, self.precision));
             let results = self
                 .pool
                 .install(|| cpu::run_batch_with(plan, precision, kernel, u.point, u.start..u.end));

@@ -116,7 +116,37 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
     let wanted = plan.precision.or(dataset_precision);
     let study = plan.study;
     let mut note = String::new();
-    if plan.backend != BackendChoice::Cpu {
+    // What only the plain CPU step implements so far (docs/model.md §11).
+    let mut plain_only: Vec<&str> = study
+        .points
+        .iter()
+        .flat_map(|p| p.plan.plain_only_keys())
+        .collect();
+    plain_only.sort_unstable();
+    plain_only.dedup();
+    if !plain_only.is_empty() {
+        let keys = plain_only.join(", ");
+        if plan.cpu_kernel == cpu::CpuKernel::Lanes {
+            return Err(Error::Flag {
+                flag: "--cpu-kernel",
+                message: format!(
+                    "lanes: the lane kernel does not implement {keys} yet (docs/model.md §11); use --cpu-kernel auto or plain"
+                ),
+            });
+        }
+        if plan.backend == BackendChoice::Gpu {
+            return Err(Error::Flag {
+                flag: "--backend",
+                message: format!(
+                    "gpu: the GPU kernels do not implement {keys} yet (docs/model.md §11); run with --backend cpu, \
+                     or auto, which picks the CPU for this run file"
+                ),
+            });
+        }
+    }
+    if plan.backend != BackendChoice::Cpu && !plain_only.is_empty() {
+        note = format!("; {} only on the CPU's plain step so far", plain_only.join(", "));
+    } else if plan.backend != BackendChoice::Cpu {
         if wanted == Some(Precision::F64) {
             if plan.backend == BackendChoice::Gpu {
                 return Err(Error::Flag {

@@ -1066,3 +1066,111 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
         );
     }
 }
+
+#[test]
+fn delays_are_checked_explained_by_fmc_check_and_run_on_the_plain_cpu_step() {
+    let paper = format!("{HEAD}[formation]\npreset = \"paper\"\n");
+    // Whole steps only, within the history limit, the per-edge maximum above the base.
+    rejects(
+        &format!("{paper}[links]\ndelay_s = 0.03\n"),
+        "links.delay_s: 0.03 s is not a whole number of steps of run.dt_s = 0.02 s",
+    );
+    rejects(
+        &format!("{paper}[links]\ndelay_s = 0.1\ndelay_max_s = 0.04\n"),
+        "links.delay_max_s: must be ≥ links.delay_s",
+    );
+    rejects(
+        &format!("{paper}[links]\ndelay_s = 30.0\n"),
+        "limit of 1000 steps",
+    );
+    rejects(
+        &format!("{paper}[links]\ndelay_compensation = \"predict\"\n"),
+        "use one of: extrapolate, none",
+    );
+    rejects(
+        &format!("{paper}[randomize]\nown_position_sigma_m = -1.0\n"),
+        "own_position_sigma_m",
+    );
+
+    let tmp = crate::tempdir::tempdir().unwrap();
+    // fmc check: the margin always, and a verdict on the configured delay.
+    let margin_of = |s: &str| -> f64 {
+        let line = s
+            .lines()
+            .find(|l| l.trim_start().starts_with("delay margin:"))
+            .unwrap_or_else(|| panic!("{s}"));
+        line.trim_start()["delay margin:".len()..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let o = fmc(&["check", repo("sweeps/paper.toml").to_str().unwrap()]);
+    let s = String::from_utf8_lossy(&o.stdout);
+    let m = margin_of(&s);
+    assert!(m > 0.1 && m < 5.0, "{s}");
+    for (delay, verdict) in [("0.2", "is inside it"), ("1.0", "is BEYOND it")] {
+        let f = tmp.path().join(format!("d{delay}.toml"));
+        std::fs::write(
+            &f,
+            format!("{paper}[run]\nduration_s = 2.0\nrollouts = 4\n[links]\ndelay_s = {delay}\n"),
+        )
+        .unwrap();
+        let o = fmc(&["check", f.to_str().unwrap()]);
+        let s = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success() && s.contains(verdict), "{s}");
+        assert_eq!(
+            margin_of(&s),
+            m,
+            "the margin does not depend on the configured delay"
+        );
+        // Raw delayed states have their own, smaller margin.
+        let raw = tmp.path().join(format!("raw{delay}.toml"));
+        std::fs::write(
+            &raw,
+            format!("{paper}[links]\ndelay_s = {delay}\ndelay_compensation = \"none\"\n"),
+        )
+        .unwrap();
+        let r = String::from_utf8_lossy(&fmc(&["check", raw.to_str().unwrap()]).stdout).to_string();
+        assert!(r.contains("raw delayed states"), "{r}");
+        assert!(margin_of(&r) != m, "{r}");
+
+        // fmc run: auto runs it on the CPU's plain step and says why; an explicit GPU or lane
+        // kernel is refused before anything is written.
+        let out = tmp.path().join(format!("ds{delay}"));
+        let o = fmc(&["run", f.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        let so = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            so.contains("plain kernel") && so.contains("links.delay_s only on the CPU's plain step"),
+            "{so}"
+        );
+        for (flag, value, needle) in [
+            (
+                "--backend",
+                "gpu",
+                "the GPU kernels do not implement links.delay_s",
+            ),
+            (
+                "--cpu-kernel",
+                "lanes",
+                "the lane kernel does not implement links.delay_s",
+            ),
+        ] {
+            let out2 = tmp.path().join(format!("refused{delay}{value}"));
+            let o = fmc(&[
+                "run",
+                f.to_str().unwrap(),
+                flag,
+                value,
+                "--out",
+                out2.to_str().unwrap(),
+            ]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{err}");
+            assert!(err.contains(needle) && err.contains(flag), "{err}");
+            assert!(!out2.exists(), "{flag} {value}: output written");
+        }
+    }
+}

@@ -104,7 +104,11 @@ fn every_constant_shared_with_wgsl_is_defined_in_rust_only_and_used() {
 }
 
 /// Public functions of the CPU stage files with no WGSL function of the same name, and why.
-const CPU_ONLY: [(&str, &str); 7] = [
+const CPU_ONLY: [(&str, &str); 8] = [
+    (
+        "pair_terms::pair_terms_from",
+        "stage 1 over the delayed and held messages of docs/model.md §11, which the WGSL kernels do not have yet (the GPU refuses such a plan)",
+    ),
     (
         "fuse::null_space_matrix",
         "the explicit projector, for tests; both sides apply it as null_space_project",

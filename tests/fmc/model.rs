@@ -386,10 +386,12 @@ fn lane_and_plain_kernels_agree_on_a_large_formation() {
     // and events.
     let toml = "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 16\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 260 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[[obstacles]]\ncenter_m = [60.0, 5.0, 1000.0]\nradius_m = 10.0\n[obstacle_field]\nb = 1000.0\nc = 100.0\n";
     let p = plan(toml);
-    assert_eq!(CpuKernel::Auto.resolve(p.n, Precision::F32), CpuKernel::Lanes);
-    assert_eq!(CpuKernel::Auto.resolve(p.n, Precision::F64), CpuKernel::Lanes);
-    assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F64), CpuKernel::Plain);
-    assert_eq!(CpuKernel::Auto.resolve(2049, Precision::F32), CpuKernel::Plain);
+    assert_eq!(CpuKernel::Auto.resolve(&p, Precision::F32), CpuKernel::Lanes);
+    assert_eq!(CpuKernel::Auto.resolve(&p, Precision::F64), CpuKernel::Lanes);
+    let mut big = p.clone();
+    big.n = 2049; // only the size decides here
+    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F64), CpuKernel::Plain);
+    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F32), CpuKernel::Plain);
     let one = fmc::analysis::verify::with_steps(&p, 1);
     let states: Vec<Vec<UavState<f32>>> = probe_states(&one, 16).chunks(p.n).map(<[_]>::to_vec).collect();
     let w32 = lanes_match_plain::<f32>(&one, &states);
@@ -430,6 +432,98 @@ fn lane_and_plain_kernels_agree_on_a_large_formation() {
         assert!(
             events <= 1,
             "{precision}: {events} of 16 rollouts differ in events"
+        );
+    }
+}
+
+#[test]
+fn the_monte_carlo_agrees_with_the_delay_margin_of_fmc_check() {
+    use fmc::model::delay_margin::{Loop, Margin};
+    // The paper topology with the IAPF, the NSB projection and the vehicle's limits off, so
+    // that the step is the linear consensus (22) the margin is computed for (with the
+    // autopilot's v_cmd = v + τ·a^f, a = (v_cmd − v)/τ = a^f), flown with every received state
+    // delayed and dead-reckoned (the default). From the paper's compressed start, the formation
+    // error converges just below the margin and grows just above it.
+    let linear = "[iapf]\nenabled = false\n[nsb]\nenabled = false\n[uav]\nv_min_mps = 0.5\nv_max_mps = 1000.0\na_t_max_mps2 = 1e6\na_n_max_mps2 = 1e6\ntheta_max_deg = 89.0\n";
+    let p = plan(&paper(1.0, linear));
+    let edges: Vec<_> = p.edges.iter().map(|e| (e.from, e.to, e.weight)).collect();
+    let lp = Loop::new(p.n, &edges, p.config.consensus.gamma, true);
+    let Margin::At { tau, .. } = lp.margin() else {
+        panic!("{:?}", lp.margin())
+    };
+    let dt = p.config.run.dt_s;
+    let below = ((0.92 * tau) / dt).floor() * dt;
+    let above = ((1.08 * tau) / dt).ceil() * dt;
+    let (rb, ra) = (lp.rightmost(below).unwrap().re, lp.rightmost(above).unwrap().re);
+    // Long enough for the slower of the two to change e(t) by e^6.
+    let horizon = (6.0 / rb.abs().min(ra)).ceil().max(60.0);
+    let e0 = initial_formation_error();
+    let fly = |delay: f64| {
+        let toml = paper(horizon, &format!("{linear}[links]\ndelay_s = {delay}\n"));
+        let p = plan(&toml);
+        let m = p.model::<f64>();
+        simulate(&p, &m, 0, 0).rollout
+    };
+    let (b, a) = (fly(below), fly(above));
+    println!(
+        "margin {tau:.4} s; {horizon} s flown; e(0) {e0:.3} m; delay {below:.2} s (root Re {rb:.4}): final e {:.3e} m; \
+         delay {above:.2} s (root Re {ra:.4}): final e {:.3e} m, status {:?}",
+        b.formation_error_final_m, a.formation_error_final_m, a.status
+    );
+    assert!(rb < 0.0 && ra > 0.0, "the roots bracket the margin");
+    assert_eq!(b.status, Status::Ok);
+    assert!(
+        b.formation_error_final_m < 0.05 * e0,
+        "below the margin the error converges"
+    );
+    assert!(
+        a.status == Status::Nonfinite || a.formation_error_final_m > 20.0 * e0,
+        "above the margin the error grows"
+    );
+}
+
+#[test]
+fn the_world_step_with_nothing_to_do_gives_the_plain_steps_bits_and_a_delay_changes_the_flight() {
+    // `lost_message = "hold"` without loss takes the world step (history, messages, own
+    // estimate) and must give exactly the plain step's rollouts; a delay or own-state error
+    // must not.
+    let base = "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = 0.1\n";
+    let rows = |extra: &str| {
+        let p = plan(&paper_n(20.0, 3, &format!("{base}{extra}")));
+        assert_eq!(
+            cpu::CpuKernel::Auto.resolve(&p, Precision::F64).as_str(),
+            if extra.is_empty() { "lanes" } else { "plain" }
+        );
+        cpu::run_batch_with(&p, Precision::F64, cpu::CpuKernel::Plain, 0, 0..3)
+            .into_iter()
+            .map(|r| r.rollout)
+            .collect::<Vec<_>>()
+    };
+    let plain = rows("");
+    let held = rows("[links]\nlost_message = \"hold\"\n");
+    assert_eq!(plain, held);
+    let delayed = rows("[links]\nlost_message = \"hold\"\ndelay_s = 0.1\n");
+    let noisy = rows("[links]\nlost_message = \"hold\"\n").len();
+    let noisy = {
+        let p = plan(&paper_n(
+            20.0,
+            3,
+            "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = 0.1\nown_position_sigma_m = 0.2\n",
+        ));
+        assert_eq!(noisy, 3);
+        cpu::run_batch(&p, Precision::F64, 0, 0..3)
+            .into_iter()
+            .map(|r| r.rollout)
+            .collect::<Vec<_>>()
+    };
+    for (name, other) in [("delay", &delayed), ("own-state error", &noisy)] {
+        assert!(
+            plain
+                .iter()
+                .zip(other.iter())
+                .all(|(a, b)| a.formation_error_rms_m != b.formation_error_rms_m
+                    && a.control_effort != b.control_effort),
+            "{name} changed nothing"
         );
     }
 }

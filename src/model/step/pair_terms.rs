@@ -44,12 +44,26 @@ pub fn pair_terms<R: Real>(
     s: &[UavState<R>],
     i: usize,
 ) -> Terms<R> {
-    let me = s[i];
+    pair_terms_from(p, sw, g, s[i], i, |e, j| receive(link, e as u32, step, s[j]))
+}
+
+/// Stage 1 for UAV i whose controller believes its state is `me`, with what it received over
+/// edge e from j given by `received(e, j)` (None: nothing, the edge's terms dropped). The plain
+/// step passes [`receive`] of the previous states; `step::world` delayed and held messages.
+#[inline(always)]
+pub fn pair_terms_from<R: Real>(
+    p: &Params<R>,
+    sw: &Switches,
+    g: &Graph<R>,
+    me: UavState<R>,
+    i: usize,
+    mut received: impl FnMut(usize, usize) -> Option<UavState<R>>,
+) -> Terms<R> {
     let mut t = Terms::default();
     for e in g.row(i) {
         let j = g.src[e] as usize;
         let ep = g.edge[e];
-        let Some(other) = receive(link, e as u32, step, s[j]) else {
+        let Some(other) = received(e, j) else {
             continue;
         };
         let rel = sub(me.pos, other.pos);

@@ -1,12 +1,13 @@
 //! One rollout as a value that steps: its state, environment, accumulators and trace, one
 //! [`Flight::advance`] a step. [`super::simulate`] runs a flight to its end; splitting
 //! (`run::estimate::ams`) watches a flight's running metrics after every step and restarts
-//! rollouts with a fresh link stream from a chosen step. The plain step of [`super::step`],
-//! nothing else.
+//! rollouts with a fresh link stream from a chosen step. The plain step of [`super::step`]
+//! (with the run's world, [`super::step_world`]), nothing else.
 
 use crate::data::records::{Backend, RolloutResult, Status, Trace};
 use crate::model::plan::{Model, Plan, RolloutEnv, Start};
 use crate::model::step::metrics::{RolloutAcc, observe};
+use crate::model::step::world::WorldState;
 use crate::model::step::{Real, Terms, UavState, states_in_range, to_precision};
 use crate::run::record::{Outcome, finish, sample};
 
@@ -23,6 +24,8 @@ pub struct Flight<'a, R: Real> {
     s: Vec<UavState<R>>,
     terms: Vec<Terms<R>>,
     effort: Vec<R>,
+    /// Its past states and held messages, when the run has a world (docs/model.md §11).
+    world: Option<WorldState<R>>,
     /// Its accumulators after the last step.
     pub acc: RolloutAcc<R>,
     trace: Option<Trace>,
@@ -70,6 +73,10 @@ impl<'a, R: Real> Flight<'a, R> {
         } else {
             0
         };
+        let world = model
+            .world
+            .as_ref()
+            .map(|w| WorldState::new(w, &s, model.graph.src.len()));
         Self {
             plan,
             model,
@@ -77,6 +84,7 @@ impl<'a, R: Real> Flight<'a, R> {
             rollout,
             start,
             env,
+            world,
             s,
             terms: vec![Terms::default(); n],
             effort,
@@ -101,15 +109,30 @@ impl<'a, R: Real> Flight<'a, R> {
         }
         let k = self.k + 1;
         let dt = self.plan.config.run.dt_s;
-        super::step(
-            self.model,
-            &self.env,
-            k,
-            dt,
-            &mut self.s,
-            &mut self.terms,
-            &mut self.effort,
-        );
+        match self.world.as_mut() {
+            None => super::step(
+                self.model,
+                &self.env,
+                k,
+                dt,
+                &mut self.s,
+                &mut self.terms,
+                &mut self.effort,
+            ),
+            Some(ws) => {
+                super::step_world(
+                    self.model,
+                    &self.env,
+                    ws,
+                    k,
+                    dt,
+                    &mut self.s,
+                    &mut self.terms,
+                    &mut self.effort,
+                );
+                ws.push(k, &self.s);
+            }
+        }
         if !states_in_range(&self.s) {
             self.status = Status::Nonfinite;
             return true;

@@ -16,7 +16,8 @@ use crate::model::step::Precision;
 use crate::model::step::fuse::fuse;
 use crate::model::step::integrate::integrate;
 use crate::model::step::obstacle_terms::obstacle_terms;
-use crate::model::step::pair_terms::pair_terms;
+use crate::model::step::pair_terms::{pair_terms, pair_terms_from};
+use crate::model::step::world::{WorldState, own_estimate};
 use crate::model::step::{Real, Terms, UavState};
 
 /// Which CPU step runs the rollouts.
@@ -33,10 +34,14 @@ pub enum CpuKernel {
 }
 
 impl CpuKernel {
-    /// The kernel that runs a formation of `n` UAVs at `precision`.
-    pub fn resolve(self, n: usize, precision: Precision) -> CpuKernel {
+    /// The kernel that runs `plan` at `precision`: the lanes up to [`lanes::max_uavs`] UAVs,
+    /// unless the plan uses what only the plain step has ([`Plan::plain_only_keys`]; an
+    /// explicit `Lanes` is refused for such a plan before anything runs).
+    pub fn resolve(self, plan: &Plan, precision: Precision) -> CpuKernel {
         match self {
-            CpuKernel::Auto if n <= lanes::max_uavs(precision) => CpuKernel::Lanes,
+            CpuKernel::Auto if plan.n <= lanes::max_uavs(precision) && plan.plain_only_keys().is_empty() => {
+                CpuKernel::Lanes
+            }
             CpuKernel::Auto => CpuKernel::Plain,
             k => k,
         }
@@ -66,7 +71,7 @@ pub fn run_batch_with(
     point: u32,
     range: Range<u32>,
 ) -> Vec<RolloutResult> {
-    match (precision, kernel.resolve(plan.n, precision)) {
+    match (precision, kernel.resolve(plan, precision)) {
         (Precision::F32, CpuKernel::Lanes) => lanes::run_typed::<f32>(plan, point, range),
         (Precision::F64, CpuKernel::Lanes) => lanes::run_typed::<f64>(plan, point, range),
         (Precision::F32, _) => run_typed::<f32>(plan, point, range),
@@ -103,6 +108,42 @@ pub fn step<R: Real>(
     // Every term above read the previous state; now each UAV moves on its own terms.
     for i in 0..s.len() {
         let vcmd = fuse(p, sw, &s[i], &terms[i]);
+        effort[i] = integrate(p, &mut s[i], vcmd);
+    }
+}
+
+/// [`step`] with the run's world (docs/model.md §11): neighbours' states as delayed, held and
+/// dead-reckoned messages from `ws`, each controller on its own-state estimate; the vehicles
+/// fly the truth. `ws` must hold the states up to step k − 1 ([`WorldState::push`]).
+pub fn step_world<R: Real>(
+    model: &Model<R>,
+    env: &RolloutEnv<R>,
+    ws: &mut WorldState<R>,
+    k: u64,
+    dt: f64,
+    s: &mut [UavState<R>],
+    terms: &mut [Terms<R>],
+    effort: &mut [R],
+) {
+    let (p, sw) = (&model.params, &model.switches);
+    let (w, wenv) = (
+        model.world.as_ref().expect("a world"),
+        env.world.as_ref().expect("a world's draws"),
+    );
+    let t_prev = R::of((k - 1) as f64 * dt);
+    let step = k as u32;
+    for i in 0..s.len() {
+        let me = own_estimate(w, wenv, step, i, s[i]);
+        let mut t = pair_terms_from(p, sw, &model.graph, me, i, |e, j| {
+            ws.message(w, wenv, &env.link, e, j, step)
+        });
+        obstacle_terms(p, sw, &env.obstacles, t_prev, &me, &mut t.vt);
+        terms[i] = t;
+    }
+    for i in 0..s.len() {
+        let me = own_estimate(w, wenv, step, i, s[i]);
+        // The controller commands from its estimate; the vehicle responds from the truth.
+        let vcmd = fuse(p, sw, &me, &terms[i]);
         effort[i] = integrate(p, &mut s[i], vcmd);
     }
 }

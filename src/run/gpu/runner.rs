@@ -319,6 +319,14 @@ impl GpuContext {
     /// The workgroup kernel holds at most [`WORKGROUP_MAX_UAVS`] UAVs (its per-invocation
     /// arrays); `auto` never picks it above, a forced choice is an error.
     fn check_layout(&self, plan: &Plan) -> Result<(), GpuError> {
+        // The world of docs/model.md §11 is not in the kernels yet: never run without it.
+        let keys = plan.plain_only_keys();
+        if !keys.is_empty() {
+            return Err(GpuError::Device(format!(
+                "the GPU kernels do not implement {} yet (docs/model.md §11); the CPU's plain step does",
+                keys.join(", ")
+            )));
+        }
         if self.layout_for(plan.n) == KernelLayout::Workgroup && plan.n > WORKGROUP_MAX_UAVS {
             return Err(GpuError::Device(format!(
                 "the workgroup kernel runs at most {WORKGROUP_MAX_UAVS} UAVs and this formation has {}; \

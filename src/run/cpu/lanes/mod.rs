@@ -50,6 +50,12 @@ pub fn max_uavs(precision: crate::model::step::Precision) -> usize {
 
 /// Runs rollouts `range` of sweep point `point` in groups of `L`, in parallel.
 pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
+    // Callers resolve such a plan to the plain step, and refuse an explicit `lanes` for it.
+    assert!(
+        plan.plain_only_keys().is_empty(),
+        "the lane kernel does not implement {:?}",
+        plan.plain_only_keys()
+    );
     let model = plan.model::<R>();
     let starts: Vec<u32> = range.clone().step_by(L).collect();
     starts
