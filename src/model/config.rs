@@ -60,6 +60,9 @@ pub struct RunConfig {
     /// (docs/model.md §11).
     #[serde(default, skip_serializing_if = "LinksSection::is_default")]
     pub links: LinksSection,
+    /// Steady wind and Dryden turbulence (docs/model.md §12).
+    #[serde(default, skip_serializing_if = "WindSection::is_default")]
+    pub wind: WindSection,
     /// Optional trajectory traces.
     #[serde(default)]
     pub output: OutputSection,
@@ -471,6 +474,114 @@ impl LinksSection {
     /// True when every key has its default (instant links, lost messages dropped).
     pub fn is_default(&self) -> bool {
         *self == Self::default()
+    }
+}
+
+/// Named turbulence intensities (docs/model.md §12).
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Turbulence {
+    /// σ = 1.5 m/s on every axis, L = 533 m.
+    Light,
+    /// σ = 3.0 m/s, L = 533 m.
+    Moderate,
+    /// σ = 6.0 m/s, L = 533 m (our extrapolation, docs/model.md §12).
+    Severe,
+}
+
+impl Turbulence {
+    /// σ_u, σ_v, σ_w, m/s.
+    pub fn sigma_mps(self) -> [f64; 3] {
+        let s = match self {
+            Turbulence::Light => 1.5,
+            Turbulence::Moderate => 3.0,
+            Turbulence::Severe => 6.0,
+        };
+        [s; 3]
+    }
+}
+
+/// A number or a list of three numbers (the same number on every axis).
+fn one_or_three<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<Option<[f64; 3]>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrThree {
+        One(f64),
+        Three([f64; 3]),
+    }
+    match OneOrThree::deserialize(d) {
+        Ok(OneOrThree::One(x)) => Ok(Some([x; 3])),
+        Ok(OneOrThree::Three(v)) => Ok(Some(v)),
+        Err(_) => Err(de::Error::custom(
+            "expected a number (σ on every axis) or a list of three numbers [σ_u, σ_v, σ_w]",
+        )),
+    }
+}
+
+/// The Dryden length scales at medium altitude (Beard & McLain 2012, table 4.1, from
+/// MIL-F-8785C): L_u = L_v = L_w = 533 m.
+pub const DRYDEN_LENGTH_M: [f64; 3] = [533.0; 3];
+
+/// `[wind]`: a steady wind, randomized per rollout, and Dryden turbulence. Every key's default
+/// keeps the still air of the paper.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct WindSection {
+    /// The steady wind, ground frame (x, y, z), m/s.
+    pub velocity_mps: [f64; 3],
+    /// Per rollout, the steady wind's horizontal speed is |s + σ·z| (a folded normal), m/s.
+    pub speed_sigma_mps: f64,
+    /// Per rollout, its horizontal direction turns by σ·z, degrees.
+    pub direction_sigma_deg: f64,
+    /// Dryden turbulence by name; absent: none (unless `sigma_mps` is given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub turbulence: Option<Turbulence>,
+    /// σ_u, σ_v, σ_w of the gusts directly (along the course, across it, vertical), m/s, or
+    /// one number for all three; overrides those of `turbulence`.
+    #[serde(
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "one_or_three",
+        default
+    )]
+    pub sigma_mps: Option<[f64; 3]>,
+    /// L_u, L_v, L_w, m; absent: 533 m each.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub length_m: Option<[f64; 3]>,
+    /// Correlation of the gusts that different UAVs of a rollout feel: 1 one shared field, 0
+    /// independent per UAV.
+    pub gust_correlation: f64,
+}
+
+impl Default for WindSection {
+    fn default() -> Self {
+        Self {
+            velocity_mps: [0.0; 3],
+            speed_sigma_mps: 0.0,
+            direction_sigma_deg: 0.0,
+            turbulence: None,
+            sigma_mps: None,
+            length_m: None,
+            gust_correlation: 1.0,
+        }
+    }
+}
+
+impl WindSection {
+    /// True when every key has its default (still air).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+
+    /// σ_u, σ_v, σ_w of the gusts (None: no turbulence).
+    pub fn gust_sigma(&self) -> Option<[f64; 3]> {
+        self.sigma_mps
+            .or_else(|| self.turbulence.map(Turbulence::sigma_mps))
+            .filter(|s| s.iter().any(|x| *x > 0.0))
+    }
+
+    /// L_u, L_v, L_w.
+    pub fn gust_length(&self) -> [f64; 3] {
+        self.length_m.unwrap_or(DRYDEN_LENGTH_M)
     }
 }
 
@@ -1045,6 +1156,7 @@ impl RunConfig {
             self.validate_vehicle(),
             self.validate_metrics(),
             self.validate_links(),
+            self.validate_wind(),
             self.validate_output(),
         ]
         .into_iter()
@@ -1517,7 +1629,48 @@ impl RunConfig {
             "own_velocity_sigma_mps".into(),
             toml::Value::Float(self.randomize.own_velocity_sigma_mps),
         );
-        vec![("links".into(), links), ("randomize".into(), randomize)]
+        let mut wind = toml::Table::try_from(&self.wind).expect("serializes");
+        let floats = |v: [f64; 3]| toml::Value::Array(v.iter().map(|x| toml::Value::Float(*x)).collect());
+        wind.entry("sigma_mps")
+            .or_insert_with(|| floats(self.wind.gust_sigma().unwrap_or([0.0; 3])));
+        wind.entry("length_m")
+            .or_insert_with(|| floats(self.wind.gust_length()));
+        vec![
+            ("links".into(), links),
+            ("randomize".into(), randomize),
+            ("wind".into(), wind),
+        ]
+    }
+
+    /// `[wind]`: finite values, σ ≥ 0, lengths > 0, a correlation in [0, 1].
+    fn validate_wind(&self) -> std::result::Result<(), Invalid> {
+        let w = &self.wind;
+        for (c, v) in w.velocity_mps.iter().enumerate() {
+            finite(&format!("wind.velocity_mps[{c}]"), *v)?;
+        }
+        non_negative("wind.speed_sigma_mps", w.speed_sigma_mps)?;
+        non_negative("wind.direction_sigma_deg", w.direction_sigma_deg)?;
+        if let Some(s) = w.sigma_mps {
+            for (c, v) in s.iter().enumerate() {
+                non_negative(&format!("wind.sigma_mps[{c}]"), *v)?;
+            }
+        }
+        if let Some(l) = w.length_m {
+            for (c, v) in l.iter().enumerate() {
+                positive(&format!("wind.length_m[{c}]"), *v)?;
+            }
+        }
+        finite("wind.gust_correlation", w.gust_correlation)?;
+        if !(0.0..=1.0).contains(&w.gust_correlation) {
+            return Err(invalid(
+                "wind.gust_correlation",
+                format!(
+                    "must be in [0, 1] (1: one shared field, 0: independent per UAV), got {}",
+                    w.gust_correlation
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// The most steps a message is late (base delay, the per-edge maximum, plus jitter).

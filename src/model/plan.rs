@@ -12,6 +12,7 @@ use crate::model::rng::{
 use crate::model::step::link::{Link, loss_threshold};
 use crate::model::step::metrics::Windows;
 use crate::model::step::potential::k_auto;
+use crate::model::step::wind::steady_wind;
 use crate::model::step::world::{World, WorldEnv};
 use crate::model::step::{EdgeParams, Graph, Obstacle, Params, Real, Switches, UavState};
 
@@ -425,11 +426,14 @@ impl Plan {
                 active,
             },
             world: World::<R>::of(c).map(|w| {
-                WorldEnv::new(
+                let wind_key = rollout_key(c.run.seed, point, rollout, Stream::Wind);
+                WorldEnv::with_wind(
                     &w,
                     rollout_key(c.run.seed, point, rollout, Stream::Delay),
                     rollout_key(c.run.seed, point, rollout, Stream::Navigation),
                     self.edges.len(),
+                    wind_key,
+                    steady_wind(&c.wind, wind_key),
                 )
             }),
         }
@@ -536,6 +540,20 @@ impl Plan {
         }
         if r.own_velocity_sigma_mps > 0.0 {
             keys.push("randomize.own_velocity_sigma_mps");
+        }
+        let w = &c.wind;
+        if w.velocity_mps.iter().any(|x| *x != 0.0) {
+            keys.push("wind.velocity_mps");
+        }
+        if w.speed_sigma_mps > 0.0 {
+            keys.push("wind.speed_sigma_mps");
+        }
+        if w.gust_sigma().is_some() {
+            keys.push(if w.sigma_mps.is_some() {
+                "wind.sigma_mps"
+            } else {
+                "wind.turbulence"
+            });
         }
         keys
     }

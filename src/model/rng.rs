@@ -57,6 +57,8 @@ pub enum Stream {
     Delay = 7,
     /// Own-state estimation error: key [`rollout_key`], counter `[step, uav << 2 | draw]`.
     Navigation = 8,
+    /// Wind (docs/model.md §12): key [`rollout_key`], counter `[step, s << 3 | draw]`.
+    Wind = 9,
 }
 
 /// What a redraw draws again.

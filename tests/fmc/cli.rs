@@ -1091,6 +1091,18 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_plain_cpu_step() {
         &format!("{paper}[randomize]\nown_position_sigma_m = -1.0\n"),
         "own_position_sigma_m",
     );
+    rejects(
+        &format!("{paper}[wind]\nturbulence = \"strong\"\n"),
+        "use one of: light, moderate, severe",
+    );
+    rejects(
+        &format!("{paper}[wind]\nturbulence = \"light\"\ngust_correlation = 1.5\n"),
+        "wind.gust_correlation: must be in [0, 1]",
+    );
+    rejects(
+        &format!("{paper}[wind]\nlength_m = [533.0, 0.0, 533.0]\n"),
+        "wind.length_m[1]",
+    );
 
     let tmp = crate::tempdir::tempdir().unwrap();
     // fmc check: the margin always, and a verdict on the configured delay.

@@ -527,3 +527,70 @@ fn the_world_step_with_nothing_to_do_gives_the_plain_steps_bits_and_a_delay_chan
         );
     }
 }
+
+#[test]
+fn in_wind_the_speed_band_holds_the_airspeed_and_turbulence_spreads_the_formation_unless_shared() {
+    // A 10 m/s headwind against the paper formation (ground speed 39 m/s on heading 45°): the
+    // airspeed would be 49 m/s, above the 46 m/s band, so the UAVs slow to at most 46 m/s
+    // through the air, at most 36 m/s over the ground (the consensus has no speed reference, so
+    // they settle where the transient leaves them); every sample's airspeed is in the band, and
+    // the formation holds.
+    let h = std::f64::consts::FRAC_1_SQRT_2 * 10.0;
+    let toml = paper(
+        30.0,
+        &format!(
+            "[output]\ntrace_rollouts = 1\n[wind]\nvelocity_mps = [{}, {}, 0.0]\n",
+            -h, -h
+        ),
+    );
+    let p = plan(&toml);
+    let r = simulate(&p, &p.model::<f64>(), 0, 0);
+    let tr = r.trace.expect("traced");
+    let last = tr.t.iter().copied().fold(0.0, f64::max);
+    let speeds: Vec<f64> = (0..tr.t.len())
+        .filter(|&k| tr.t[k] == last)
+        .map(|k| tr.speed[k])
+        .collect();
+    assert_eq!(speeds.len(), 5);
+    for s in &speeds {
+        assert!(*s <= 36.0 + 1e-9 && *s > 32.0 - 10.0, "ground speeds {speeds:?}");
+    }
+    for k in (0..tr.t.len()).filter(|&k| tr.t[k] > 0.0) {
+        let air = ((tr.vel[0][k] + h).powi(2) + (tr.vel[1][k] + h).powi(2) + tr.vel[2][k].powi(2)).sqrt();
+        assert!(
+            (32.0 - 1e-9..=46.0 + 1e-9).contains(&air),
+            "t {} airspeed {air}",
+            tr.t[k]
+        );
+    }
+    assert!(
+        r.rollout.formation_error_final_m < 0.1,
+        "{}",
+        r.rollout.formation_error_final_m
+    );
+
+    // Moderate turbulence: one shared gust field moves the formation as a whole; independent
+    // gusts per UAV spread it.
+    let fe = |rho: f64| {
+        let toml = paper_n(
+            60.0,
+            8,
+            &format!("[wind]\nturbulence = \"moderate\"\ngust_correlation = {rho}\n"),
+        );
+        let p = plan(&toml);
+        let rows = run_batch(&p, Precision::F64, 0, 0..8);
+        let mut v: Vec<f64> = rows.iter().map(|r| r.rollout.formation_error_final_m).collect();
+        v.sort_by(f64::total_cmp);
+        v[4]
+    };
+    let (shared, independent) = (fe(1.0), fe(0.0));
+    let still = one(&paper(60.0, "")).formation_error_final_m;
+    println!(
+        "median final formation error: still air {still:.3} m, shared gusts {shared:.3} m, independent {independent:.3} m"
+    );
+    assert!(
+        (shared - still).abs() < 0.05,
+        "a shared field barely moves the formation's shape"
+    );
+    assert!(independent > still + 0.2, "independent gusts spread it");
+}

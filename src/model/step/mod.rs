@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod obstacle_terms;
 pub mod pair_terms;
 pub mod potential;
+pub mod wind;
 pub mod world;
 
 use crate::model::config::ActiveSet;

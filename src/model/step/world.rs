@@ -21,6 +21,7 @@
 //! counter `[k, i << 2 | d]`, d = 0..2 three Box-Muller pairs (pos x y, pos z vel x, vel y z).
 
 use super::link::{Link, receive};
+use super::wind::{Wind, WindState};
 use super::{Real, UavState};
 use crate::model::config::{DelayCompensation, LostMessage};
 use crate::model::rng::{normal_pair, threefry2x32_20};
@@ -44,6 +45,8 @@ pub struct World<R> {
     pub own_pos_sigma: R,
     /// σ of the own velocity estimate, m/s.
     pub own_vel_sigma: R,
+    /// Steady wind and gusts (docs/model.md §12), None in still air.
+    pub wind: Option<Wind<R>>,
 }
 
 impl<R: Real> World<R> {
@@ -72,9 +75,13 @@ impl<R: Real> World<R> {
             hold: l.lost_message == LostMessage::Hold,
             own_pos_sigma: R::of(r.own_position_sigma_m),
             own_vel_sigma: R::of(r.own_velocity_sigma_mps),
+            wind: Wind::of(c),
         };
-        let needed =
-            w.history_len() > 1 || w.hold || w.own_pos_sigma > R::zero() || w.own_vel_sigma > R::zero();
+        let needed = w.history_len() > 1
+            || w.hold
+            || w.own_pos_sigma > R::zero()
+            || w.own_vel_sigma > R::zero()
+            || w.wind.is_some();
         needed.then_some(w)
     }
 }
@@ -88,12 +95,28 @@ pub struct WorldEnv {
     pub nav_key: [u32; 2],
     /// Each edge's fixed delay, steps.
     pub edge_delay: Vec<u32>,
+    /// The rollout's key of stream `Wind`.
+    pub wind_key: [u32; 2],
+    /// Its steady wind, ground frame, m/s ([`super::wind::steady_wind`]).
+    pub steady_wind: [f64; 3],
 }
 
 impl WorldEnv {
     /// Draws the fixed delays of `edges` edges: `delay` each, or uniform over
     /// `delay..=delay_max` from counter `[0, e]` (the top 24 bits scaled, exact).
     pub fn new<R: Real>(w: &World<R>, delay_key: [u32; 2], nav_key: [u32; 2], edges: usize) -> Self {
+        Self::with_wind(w, delay_key, nav_key, edges, [0, 0], [0.0; 3])
+    }
+
+    /// [`WorldEnv::new`] with the rollout's wind key and steady wind.
+    pub fn with_wind<R: Real>(
+        w: &World<R>,
+        delay_key: [u32; 2],
+        nav_key: [u32; 2],
+        edges: usize,
+        wind_key: [u32; 2],
+        steady_wind: [f64; 3],
+    ) -> Self {
         let span = u64::from(w.delay_max - w.delay) + 1;
         let edge_delay = (0..edges as u32)
             .map(|e| {
@@ -108,6 +131,8 @@ impl WorldEnv {
             delay_key,
             nav_key,
             edge_delay,
+            wind_key,
+            steady_wind,
         }
     }
 }
@@ -139,12 +164,18 @@ pub struct WorldState<R> {
     n: usize,
     /// Per edge, the newest message received (with `hold`).
     held: Vec<Option<Held<R>>>,
+    /// The wind each UAV feels, when there is wind.
+    pub wind: Option<WindState<R>>,
 }
 
 impl<R: Real> WorldState<R> {
     /// At the start: the initial states `s` are state 0.
-    pub fn new(w: &World<R>, s: &[UavState<R>], edges: usize) -> Self {
+    pub fn new(w: &World<R>, env: &WorldEnv, s: &[UavState<R>], edges: usize) -> Self {
         let (h, n) = (w.history_len(), s.len());
+        let wind = w
+            .wind
+            .as_ref()
+            .map(|wind| WindState::new(wind, env.steady_wind, env.wind_key, n));
         let mut hist = vec![UavState::default(); h * n];
         hist[..n].copy_from_slice(s);
         Self {
@@ -153,6 +184,7 @@ impl<R: Real> WorldState<R> {
             h,
             n,
             held: vec![None; if w.hold { edges } else { 0 }],
+            wind,
         }
     }
 
@@ -263,6 +295,7 @@ mod tests {
             hold,
             own_pos_sigma: 0.0,
             own_vel_sigma: 0.0,
+            wind: None,
         }
     }
 
@@ -283,7 +316,7 @@ mod tests {
         for extrapolate in [false, true] {
             let w = world(3, 0, extrapolate, false);
             let env = WorldEnv::new(&w, [1, 2], [3, 4], 1);
-            let mut st = WorldState::new(&w, &[at(0.0)], 1);
+            let mut st = WorldState::new(&w, &env, &[at(0.0)], 1);
             for k in 1..=10u32 {
                 // Step k reads the states after step k − 1 (pushed), sent 3 steps earlier.
                 let m = st.message(&w, &env, &no_link(), 0, 0, k).unwrap();
@@ -307,7 +340,7 @@ mod tests {
         for d in 2..=4 {
             assert!(env.edge_delay.contains(&d), "delay {d} never drawn");
         }
-        let mut st = WorldState::new(&w, &[at(0.0)], 1);
+        let mut st = WorldState::new(&w, &env, &[at(0.0)], 1);
         let mut seen = [0u32; 8];
         for k in 1..=2000u32 {
             let m = st.message(&w, &env, &no_link(), 0, 0, k).unwrap();
@@ -336,7 +369,7 @@ mod tests {
             active: true,
             ..Default::default()
         };
-        let mut st = WorldState::new(&w, &[at(0.0)], 1);
+        let mut st = WorldState::new(&w, &env, &[at(0.0)], 1);
         // Nothing received yet: dropped.
         assert_eq!(st.message(&w, &env, &all_lost, 0, 0, 1), None);
         assert_eq!(st.message(&w, &env, &no_link(), 0, 0, 1), Some(at(0.0)));
@@ -346,7 +379,7 @@ mod tests {
         let m = st.message(&w, &env, &all_lost, 0, 0, 3).unwrap();
         assert!((m.pos[0] - 2.0).abs() < 1e-12, "{m:?}");
         // Without hold the same loss drops the edge.
-        let mut drop = WorldState::new(&world(0, 0, true, false), &[at(0.0)], 1);
+        let mut drop = WorldState::new(&world(0, 0, true, false), &env, &[at(0.0)], 1);
         assert_eq!(
             drop.message(&world(0, 0, true, false), &env, &all_lost, 0, 0, 1),
             None

@@ -73,10 +73,14 @@ impl<'a, R: Real> Flight<'a, R> {
         } else {
             0
         };
-        let world = model
-            .world
-            .as_ref()
-            .map(|w| WorldState::new(w, &s, model.graph.src.len()));
+        let world = model.world.as_ref().map(|w| {
+            WorldState::new(
+                w,
+                env.world.as_ref().expect("a world's draws"),
+                &s,
+                model.graph.src.len(),
+            )
+        });
         Self {
             plan,
             model,

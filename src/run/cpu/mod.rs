@@ -17,6 +17,7 @@ use crate::model::step::fuse::fuse;
 use crate::model::step::integrate::integrate;
 use crate::model::step::obstacle_terms::obstacle_terms;
 use crate::model::step::pair_terms::{pair_terms, pair_terms_from};
+use crate::model::step::wind::integrate_in_wind;
 use crate::model::step::world::{WorldState, own_estimate};
 use crate::model::step::{Real, Terms, UavState};
 
@@ -140,11 +141,17 @@ pub fn step_world<R: Real>(
         obstacle_terms(p, sw, &env.obstacles, t_prev, &me, &mut t.vt);
         terms[i] = t;
     }
+    if let (Some(wind), Some(ww)) = (w.wind.as_ref(), ws.wind.as_mut()) {
+        ww.advance(wind, step);
+    }
     for i in 0..s.len() {
         let me = own_estimate(w, wenv, step, i, s[i]);
         // The controller commands from its estimate; the vehicle responds from the truth.
         let vcmd = fuse(p, sw, &me, &terms[i]);
-        effort[i] = integrate(p, &mut s[i], vcmd);
+        effort[i] = match ws.wind.as_ref() {
+            None => integrate(p, &mut s[i], vcmd),
+            Some(ww) => integrate_in_wind(p, &mut s[i], vcmd, ww.before[i], ww.now[i]),
+        };
     }
 }
 
