@@ -140,10 +140,51 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
                 .join(" · "),
         );
     }
+    // Recovery under each vehicle model (the default reading), beside the paper's 4.8 s.
+    let vehicles = sweep::parse(
+        &format!("{PAPER}\n[sweep]\n\"uav.model\" = [\"kinematic\", \"bank-to-turn\"]\n"),
+        "sweeps/paper.toml + [sweep] uav.model",
+        ov,
+    )?;
     let _ = writeln!(
         md,
-        "\nThe paper reports 4.8 s with its 6-DOF model; ours is the point-mass model of docs/model.md §7.\n"
+        "\nThe paper reports 4.8 s with its 6-DOF model and autopilot. Recovery under each vehicle model of fmc \
+         (NSB reading `repulsive`): the kinematic point mass of docs/model.md §7 and the bank-to-turn vehicle of §13 \
+         (roll rate ≤ {:.0}°/s, bank ≤ {:.1}°, roll and heading loops of {} s and {} s):\n\n\
+         | vehicle | recovery p50 s | recovery p95 s | never recovered | paper |\n|---|---|---|---|---|",
+        vehicles.points[1].plan.config.uav.bank_to_turn.roll_rate_max_dps,
+        vehicles.points[1].plan.config.bank_max_deg(),
+        vehicles.points[1]
+            .plan
+            .config
+            .uav
+            .bank_to_turn
+            .roll_time_constant_s,
+        vehicles.points[1]
+            .plan
+            .config
+            .uav
+            .bank_to_turn
+            .heading_time_constant_s,
     );
+    for p in &vehicles.points {
+        let res = run_point(&mut cpu, &vehicles, p)?;
+        let rec = sorted(
+            &res.iter()
+                .map(|r| r.rollout.recovery_time_s.unwrap_or(f64::NAN))
+                .collect::<Vec<_>>(),
+        );
+        let never = rec.iter().filter(|x| x.is_infinite()).count();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {never} of {} | 4.8 |",
+            sweep::show(&p.values[0].1),
+            pct(&rec, 0.5),
+            pct(&rec, 0.95),
+            res.len(),
+        );
+    }
+    let _ = writeln!(md);
 
     // Claims 3 and 4: the auxiliary term and the triangle after avoidance, under each reading.
     let _ = writeln!(

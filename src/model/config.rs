@@ -343,7 +343,76 @@ pub struct UavSection {
     pub theta_max_deg: f64,
     /// Saturation of V^t and of the push inside d_min, m/s.
     pub v_sat_mps: f64,
+    /// The vehicle: `"kinematic"` (the point mass of docs/model.md §7) or `"bank-to-turn"`
+    /// (§13). Left out of the resolved TOML at its default.
+    #[serde(skip_serializing_if = "VehicleModel::is_kinematic")]
+    pub model: VehicleModel,
+    /// The bank-to-turn vehicle's roll and heading loops (§13).
+    #[serde(skip_serializing_if = "BankToTurnSection::is_default")]
+    pub bank_to_turn: BankToTurnSection,
 }
+
+/// `uav.model`.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum VehicleModel {
+    /// A point mass that turns by accelerating sideways (docs/model.md §7).
+    #[default]
+    Kinematic,
+    /// Coordinated turns through the bank angle, first-order airspeed, flight-path and roll
+    /// loops (docs/model.md §13).
+    BankToTurn,
+}
+
+impl VehicleModel {
+    fn is_kinematic(&self) -> bool {
+        *self == VehicleModel::Kinematic
+    }
+
+    /// The name used in files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VehicleModel::Kinematic => "kinematic",
+            VehicleModel::BankToTurn => "bank-to-turn",
+        }
+    }
+}
+
+/// `[uav.bank_to_turn]` (docs/model.md §13, where each default comes from).
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct BankToTurnSection {
+    /// Largest bank angle, degrees; absent: atan(a_n_max / g), the kinematic model's lateral
+    /// acceleration limit as a level coordinated turn.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bank_max_deg: Option<f64>,
+    /// Largest roll rate, degrees per second.
+    pub roll_rate_max_dps: f64,
+    /// Time constant of the roll loop φ → φ_c, s.
+    pub roll_time_constant_s: f64,
+    /// Time constant of the heading loop (the turn rate asked for is Δψ / this), s.
+    pub heading_time_constant_s: f64,
+}
+
+impl Default for BankToTurnSection {
+    fn default() -> Self {
+        Self {
+            bank_max_deg: None,
+            roll_rate_max_dps: 60.0,
+            roll_time_constant_s: 0.25,
+            heading_time_constant_s: 1.0,
+        }
+    }
+}
+
+impl BankToTurnSection {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// Standard gravity, m/s².
+pub const G: f64 = 9.80665;
 
 impl Default for UavSection {
     fn default() -> Self {
@@ -355,6 +424,8 @@ impl Default for UavSection {
             a_n_max_mps2: 10.0,
             theta_max_deg: 30.0,
             v_sat_mps: 30.0,
+            model: VehicleModel::Kinematic,
+            bank_to_turn: BankToTurnSection::default(),
         }
     }
 }
@@ -1157,6 +1228,7 @@ impl RunConfig {
             self.validate_metrics(),
             self.validate_links(),
             self.validate_wind(),
+            self.validate_bank(),
             self.validate_output(),
         ]
         .into_iter()
@@ -1629,6 +1701,15 @@ impl RunConfig {
             "own_velocity_sigma_mps".into(),
             toml::Value::Float(self.randomize.own_velocity_sigma_mps),
         );
+        let mut uav = toml::Table::new();
+        uav.insert(
+            "model".into(),
+            toml::Value::String(self.uav.model.as_str().into()),
+        );
+        let mut bank = toml::Table::try_from(&self.uav.bank_to_turn).expect("serializes");
+        bank.entry("bank_max_deg")
+            .or_insert(toml::Value::Float(self.bank_max_deg()));
+        uav.insert("bank_to_turn".into(), toml::Value::Table(bank));
         let mut wind = toml::Table::try_from(&self.wind).expect("serializes");
         let floats = |v: [f64; 3]| toml::Value::Array(v.iter().map(|x| toml::Value::Float(*x)).collect());
         wind.entry("sigma_mps")
@@ -1639,7 +1720,50 @@ impl RunConfig {
             ("links".into(), links),
             ("randomize".into(), randomize),
             ("wind".into(), wind),
+            ("uav".into(), uav),
         ]
+    }
+
+    /// The bank-to-turn vehicle's largest bank angle, degrees.
+    pub fn bank_max_deg(&self) -> f64 {
+        self.uav
+            .bank_to_turn
+            .bank_max_deg
+            .unwrap_or_else(|| (self.uav.a_n_max_mps2 / G).atan().to_degrees())
+    }
+
+    /// `[uav.bank_to_turn]`: positive limits, a bank below 90°, loops no faster than the step.
+    fn validate_bank(&self) -> std::result::Result<(), Invalid> {
+        let b = &self.uav.bank_to_turn;
+        if let Some(phi) = b.bank_max_deg {
+            positive("uav.bank_to_turn.bank_max_deg", phi)?;
+            if phi >= 90.0 {
+                return Err(invalid(
+                    "uav.bank_to_turn.bank_max_deg",
+                    "must be below 90 degrees",
+                ));
+            }
+        }
+        positive("uav.bank_to_turn.roll_rate_max_dps", b.roll_rate_max_dps)?;
+        for (key, v) in [
+            ("uav.bank_to_turn.roll_time_constant_s", b.roll_time_constant_s),
+            (
+                "uav.bank_to_turn.heading_time_constant_s",
+                b.heading_time_constant_s,
+            ),
+        ] {
+            positive(key, v)?;
+            if v < self.run.dt_s {
+                return Err(invalid(
+                    key,
+                    format!(
+                        "{v} s is shorter than the step run.dt_s = {} s; the explicit step is unstable there",
+                        self.run.dt_s
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// `[wind]`: finite values, σ ≥ 0, lengths > 0, a correlation in [0, 1].

@@ -541,6 +541,9 @@ impl Plan {
         if r.own_velocity_sigma_mps > 0.0 {
             keys.push("randomize.own_velocity_sigma_mps");
         }
+        if c.uav.model == crate::model::config::VehicleModel::BankToTurn {
+            keys.push("uav.model");
+        }
         let w = &c.wind;
         if w.velocity_mps.iter().any(|x| *x != 0.0) {
             keys.push("wind.velocity_mps");

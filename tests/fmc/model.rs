@@ -594,3 +594,55 @@ fn in_wind_the_speed_band_holds_the_airspeed_and_turbulence_spreads_the_formatio
     );
     assert!(independent > still + 0.2, "independent gusts spread it");
 }
+
+#[test]
+fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly() {
+    // The same rollouts under both vehicles: the formation converges under each, the bank-to-
+    // turn vehicle (which must roll before it turns) recovers its separations no faster.
+    let rec = |model: &str| {
+        let p = plan(&paper_n(
+            30.0,
+            16,
+            &format!("[randomize]\ninitial_position_sigma_m = 0.5\n[uav]\nmodel = \"{model}\"\n"),
+        ));
+        let rows = run_batch(&p, Precision::F64, 0, 0..16);
+        assert!(rows.iter().all(|r| r.rollout.status == Status::Ok));
+        assert!(rows.iter().all(|r| r.rollout.formation_error_final_m < 0.1));
+        let mut v: Vec<f64> = rows.iter().map(|r| r.rollout.recovery_time_s.unwrap()).collect();
+        v.sort_by(f64::total_cmp);
+        v[8]
+    };
+    let (kin, bank) = (rec("kinematic"), rec("bank-to-turn"));
+    println!("median recovery: kinematic {kin:.2} s, bank-to-turn {bank:.2} s");
+    assert!(bank.is_finite() && bank >= kin, "{kin} {bank}");
+}
+
+#[test]
+fn every_world_switch_is_named_as_plain_only_so_no_other_kernel_runs_without_it() {
+    // The lane kernel and the GPU refuse a plan whose `plain_only_keys` is not empty; the world
+    // step runs exactly when the model has a world. The two must agree for every switch.
+    for extra in [
+        "",
+        "[links]\ndelay_s = 0.1\n",
+        "[links]\ndelay_s = 0.0\ndelay_max_s = 0.04\n",
+        "[links]\ndelay_jitter_steps = 2\n",
+        "[links]\nlost_message = \"hold\"\n",
+        "[links]\ndelay_compensation = \"none\"\n",
+        "[randomize]\nown_position_sigma_m = 0.1\n",
+        "[randomize]\nown_velocity_sigma_mps = 0.1\n",
+        "[wind]\nvelocity_mps = [1.0, 0.0, 0.0]\n",
+        "[wind]\nspeed_sigma_mps = 1.0\n",
+        "[wind]\nturbulence = \"light\"\n",
+        "[wind]\nsigma_mps = 0.5\n",
+        "[wind]\ngust_correlation = 0.3\n",
+        "[uav]\nmodel = \"bank-to-turn\"\n",
+    ] {
+        let p = plan(&paper(1.0, extra));
+        let keys = p.plain_only_keys();
+        assert_eq!(
+            !keys.is_empty(),
+            p.model::<f64>().world.is_some(),
+            "{extra:?}: keys {keys:?}"
+        );
+    }
+}

@@ -9,6 +9,7 @@
 //! 4. [`integrate`]: orders (32), autopilot lag, limits, semi-implicit Euler (section 7);
 //! 5. [`metrics`]: separations, clearances, formation error, effort (section 9).
 
+pub mod bank;
 pub mod fuse;
 pub mod integrate;
 pub mod link;

@@ -20,6 +20,7 @@
 //! edge's fixed delay and `[k, e]` for its jitter in step k; stream `Navigation`, rollout key,
 //! counter `[k, i << 2 | d]`, d = 0..2 three Box-Muller pairs (pos x y, pos z vel x, vel y z).
 
+use super::bank::BankToTurn;
 use super::link::{Link, receive};
 use super::wind::{Wind, WindState};
 use super::{Real, UavState};
@@ -47,6 +48,8 @@ pub struct World<R> {
     pub own_vel_sigma: R,
     /// Steady wind and gusts (docs/model.md §12), None in still air.
     pub wind: Option<Wind<R>>,
+    /// The bank-to-turn vehicle (docs/model.md §13), None for the kinematic one.
+    pub bank: Option<BankToTurn<R>>,
 }
 
 impl<R: Real> World<R> {
@@ -76,12 +79,14 @@ impl<R: Real> World<R> {
             own_pos_sigma: R::of(r.own_position_sigma_m),
             own_vel_sigma: R::of(r.own_velocity_sigma_mps),
             wind: Wind::of(c),
+            bank: BankToTurn::of(c),
         };
         let needed = w.history_len() > 1
             || w.hold
             || w.own_pos_sigma > R::zero()
             || w.own_vel_sigma > R::zero()
-            || w.wind.is_some();
+            || w.wind.is_some()
+            || w.bank.is_some();
         needed.then_some(w)
     }
 }
@@ -166,6 +171,8 @@ pub struct WorldState<R> {
     held: Vec<Option<Held<R>>>,
     /// The wind each UAV feels, when there is wind.
     pub wind: Option<WindState<R>>,
+    /// Each UAV's bank angle, rad (the bank-to-turn vehicle; wings level at the start).
+    pub bank: Vec<R>,
 }
 
 impl<R: Real> WorldState<R> {
@@ -185,6 +192,7 @@ impl<R: Real> WorldState<R> {
             n,
             held: vec![None; if w.hold { edges } else { 0 }],
             wind,
+            bank: vec![R::zero(); if w.bank.is_some() { n } else { 0 }],
         }
     }
 
@@ -296,6 +304,7 @@ mod tests {
             own_pos_sigma: 0.0,
             own_vel_sigma: 0.0,
             wind: None,
+            bank: None,
         }
     }
 

@@ -13,6 +13,7 @@ pub use flight::Flight;
 use crate::data::records::RolloutResult;
 use crate::model::plan::{Model, Plan, RolloutEnv};
 use crate::model::step::Precision;
+use crate::model::step::bank::integrate_bank;
 use crate::model::step::fuse::fuse;
 use crate::model::step::integrate::integrate;
 use crate::model::step::obstacle_terms::obstacle_terms;
@@ -148,9 +149,14 @@ pub fn step_world<R: Real>(
         let me = own_estimate(w, wenv, step, i, s[i]);
         // The controller commands from its estimate; the vehicle responds from the truth.
         let vcmd = fuse(p, sw, &me, &terms[i]);
-        effort[i] = match ws.wind.as_ref() {
-            None => integrate(p, &mut s[i], vcmd),
-            Some(ww) => integrate_in_wind(p, &mut s[i], vcmd, ww.before[i], ww.now[i]),
+        let (before, now) = ws
+            .wind
+            .as_ref()
+            .map_or(([R::zero(); 3], [R::zero(); 3]), |ww| (ww.before[i], ww.now[i]));
+        effort[i] = match (w.bank.as_ref(), ws.wind.is_some()) {
+            (Some(b), _) => integrate_bank(p, b, &mut s[i], &mut ws.bank[i], vcmd, before, now),
+            (None, true) => integrate_in_wind(p, &mut s[i], vcmd, before, now),
+            (None, false) => integrate(p, &mut s[i], vcmd),
         };
     }
 }
