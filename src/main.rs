@@ -367,6 +367,10 @@ enum Command {
         /// Output format.
         #[arg(long, value_enum, default_value = "table")]
         format: FormatArg,
+        /// A run-file key set on top of the bench's scenario, KEY=VALUE (repeatable), such as
+        /// links.delay_s=0.1, wind.turbulence=moderate or uav.model=bank-to-turn.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
     },
     /// Measure the paper's Section V claims under each NSB reading and print them as Markdown.
     #[command(
@@ -692,7 +696,9 @@ fn main() -> ExitCode {
             gpu_kernel,
             threads,
             format,
+            sets,
         } => fmc::analysis::bench::bench(&fmc::analysis::bench::BenchOptions {
+            sets,
             gpu_layouts: match gpu_kernel {
                 GpuKernelArg::All => fmc::run::gpu::KernelLayout::ALL
                     .iter()

@@ -43,6 +43,47 @@ pub struct BenchOptions {
     pub threads: Option<usize>,
     /// JSON instead of a table.
     pub json: bool,
+    /// `--set KEY=VALUE`: run-file keys set on top of the bench's scenario (for example
+    /// `links.delay_s=0.1`), in order.
+    pub sets: Vec<String>,
+}
+
+/// The bench's run file with `sets` applied: each `KEY=VALUE` puts the TOML value (a bare word
+/// is taken as a string) at the dotted path, creating tables as needed.
+fn with_sets(text: &str, sets: &[String]) -> Result<String> {
+    if sets.is_empty() {
+        return Ok(text.to_string());
+    }
+    let mut doc: toml::Table = text.parse().expect("the bench's own file parses");
+    for set in sets {
+        let bad = |why: &str| Error::Flag {
+            flag: "--set",
+            message: format!(
+                "{set:?}: {why}; write KEY=VALUE with a dotted run-file key, such as links.delay_s=0.1 or wind.turbulence=moderate"
+            ),
+        };
+        let (key, value) = set.split_once('=').ok_or_else(|| bad("no `=`"))?;
+        let (key, value) = (key.trim(), value.trim());
+        if key.is_empty() || value.is_empty() {
+            return Err(bad("an empty key or value"));
+        }
+        let value = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let parts: Vec<&str> = key.split('.').collect();
+        let mut at = &mut doc;
+        for part in &parts[..parts.len() - 1] {
+            at = at
+                .entry(part.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .ok_or_else(|| bad("a part of the key is a value, not a table"))?;
+        }
+        at.insert(parts[parts.len() - 1].to_string(), value);
+    }
+    Ok(toml::to_string(&doc).expect("serializes"))
 }
 
 /// The run file a bench measures.
@@ -100,9 +141,13 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             });
         }
     }
-    let text = bench_config(o);
-    let study = crate::model::sweep::parse(&text, "<fmc bench>", Default::default())?;
+    let text = with_sets(&bench_config(o), &o.sets)?;
+    let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
     let plan = &study.points[0].plan;
+    // What only the plain CPU step implements: the other kernels are skipped, or refused when
+    // asked for alone.
+    let plain_only = plan.plain_only_keys();
+    let mut skipped = Vec::new();
     let agent_steps = plan.agent_steps();
     let unit = Unit {
         point: 0,
@@ -137,6 +182,22 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     };
     if o.cpu {
         for &k in &o.kernels {
+            if k == CpuKernel::Lanes && !plain_only.is_empty() {
+                if o.kernels.len() == 1 {
+                    return Err(Error::Flag {
+                        flag: "--cpu-kernel",
+                        message: format!(
+                            "lanes: the lane kernel does not implement {} yet (docs/model.md §11-13); use auto or plain",
+                            plain_only.join(", ")
+                        ),
+                    });
+                }
+                skipped.push(format!(
+                    "cpu lanes (it does not implement {} yet)",
+                    plain_only.join(", ")
+                ));
+                continue;
+            }
             let k = k.resolve(plan, o.precision);
             let mut ex = CpuExecutor::new(o.threads, o.precision, k)?;
             time(&mut ex)?;
@@ -149,7 +210,21 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             );
         }
     }
-    if o.gpu {
+    if o.gpu && !plain_only.is_empty() {
+        if !o.cpu {
+            return Err(Error::Flag {
+                flag: "--backend",
+                message: format!(
+                    "gpu: the GPU kernels do not implement {} yet (docs/model.md §11-13); use --backend cpu",
+                    plain_only.join(", ")
+                ),
+            });
+        }
+        skipped.push(format!(
+            "gpu (the kernels do not implement {} yet)",
+            plain_only.join(", ")
+        ));
+    } else if o.gpu {
         let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {
             message: format!("fmc bench --backend gpu: {e}"),
         })?;
@@ -196,8 +271,9 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         }
     }
     let doc = json!({
-        "scenario": { "uavs": plan.n, "edges": plan.edges.len(), "obstacles": plan.obstacles_per_rollout(), "rollouts": o.rollouts, "steps": plan.steps },
+        "scenario": { "uavs": plan.n, "edges": plan.edges.len(), "obstacles": plan.obstacles_per_rollout(), "rollouts": o.rollouts, "steps": plan.steps, "set": o.sets },
         "results": rows,
+        "skipped": skipped,
     });
     if o.json {
         return Ok(serde_json::to_string_pretty(&doc).expect("serializable") + "\n");
@@ -214,6 +290,12 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
         agent_steps,
         o.repeats
     );
+    if !o.sets.is_empty() {
+        let _ = writeln!(out, "set: {}", o.sets.join(", "));
+    }
+    for s in &skipped {
+        let _ = writeln!(out, "skipped: {s}");
+    }
     let _ = writeln!(
         out,
         "{:<48} {:>12} {:>12} {:>12} {:>10} {:>12} {:>12} {:>12}",

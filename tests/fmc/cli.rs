@@ -487,6 +487,55 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
     let o = fmc(&["bench", "--uavs", "1"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--uavs"));
+    // --set puts run-file keys on the scenario; what only the plain step has runs there, the
+    // lane kernel is skipped (or refused when asked for alone), and a bad key is refused.
+    let small = [
+        "--backend",
+        "cpu",
+        "--rollouts",
+        "4",
+        "--steps",
+        "10",
+        "--repeats",
+        "1",
+    ];
+    let with = |extra: &[&str]| {
+        let mut args = vec!["bench"];
+        args.extend_from_slice(&small);
+        args.extend_from_slice(extra);
+        fmc(&args)
+    };
+    let o = with(&[
+        "--set",
+        "links.delay_s=0.1",
+        "--set",
+        "wind.turbulence=moderate",
+        "--cpu-kernel",
+        "all",
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        out.contains("set: links.delay_s=0.1, wind.turbulence=moderate"),
+        "{out}"
+    );
+    assert!(
+        out.contains("skipped: cpu lanes") && out.contains("cpu f32 plain"),
+        "{out}"
+    );
+    for (extra, needle) in [
+        (
+            &["--set", "links.delay_s=0.1", "--cpu-kernel", "lanes"][..],
+            "--cpu-kernel",
+        ),
+        (&["--set", "links.delay_x=0.1"][..], "delay_x"),
+        (&["--set", "links.delay_s"][..], "--set"),
+    ] {
+        let o = with(extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
 }
 
 #[test]

@@ -45,7 +45,9 @@ pub fn null_space_matrix<R: Real>(p: [R; 3]) -> [[R; 3]; 3] {
 }
 
 /// Stage 3 for one UAV: the commanded velocity.
-#[inline]
+// Always: a hot call of the plain step's loop; once the world step (run/cpu) called it too, the
+// inliner left it out of line there, costing the plain step 20-25% (docs/performance.md).
+#[inline(always)]
 pub fn fuse<R: Real>(p: &Params<R>, sw: &Switches, me: &UavState<R>, t: &Terms<R>) -> [R; 3] {
     let vt = saturate(t.vt, p.v_sat);
     let f = scale(t.af, p.tau);

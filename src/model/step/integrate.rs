@@ -62,7 +62,9 @@ pub fn limited_acceleration<R: Real>(p: &Params<R>, vel: [R; 3], order: [R; 3]) 
 }
 
 /// Stage 4 for one UAV: advances its state by dt and returns ‖a‖ (for the control effort).
-#[inline]
+// Always: a hot call of the plain step's loop; once the world step (run/cpu) called it too, the
+// inliner left it out of line there, costing the plain step 20-25% (docs/performance.md).
+#[inline(always)]
 pub fn integrate<R: Real>(p: &Params<R>, me: &mut UavState<R>, vcmd: [R; 3]) -> R {
     let order = orders(p, vcmd);
     let a = limited_acceleration(p, me.vel, order);

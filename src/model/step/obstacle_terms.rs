@@ -29,7 +29,9 @@ pub fn closing_speed<R: Real>(me: &UavState<R>, o: &Obstacle<R>, u: [R; 3]) -> R
 }
 
 /// Stage 2 for one UAV at time `t` (of the previous step): adds Σ_o V_io to `vt`.
-#[inline]
+// Always: a hot call of the plain step's loop; once the world step (run/cpu) called it too, the
+// inliner left it out of line there, costing the plain step 20-25% (docs/performance.md).
+#[inline(always)]
 pub fn obstacle_terms<R: Real>(
     p: &Params<R>,
     sw: &Switches,

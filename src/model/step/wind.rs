@@ -214,9 +214,13 @@ impl<R: Real> WindState<R> {
             before: vec![steady.map(R::of); n],
         };
         if w.gusts {
-            let shared = normals(key, 0, 0);
+            let shared = if w.mix[0] == R::zero() {
+                [0.0; 6]
+            } else {
+                normals(key, 0, 0)
+            };
             for i in 0..n {
-                let z = mixed(w, &shared, &normals(key, 0, i as u32 + 1));
+                let z = mixed(w, &shared, key, 0, i as u32 + 1);
                 let g = &mut st.gust[i];
                 g[0] = w.u[1] / (R::one() - w.u[0] * w.u[0]).sqrt() * z[0];
                 for (c, t) in w.vw.iter().enumerate() {
@@ -238,9 +242,13 @@ impl<R: Real> WindState<R> {
             return;
         }
         std::mem::swap(&mut self.before, &mut self.now);
-        let shared = normals(self.key, k, 0);
+        let shared = if w.mix[0] == R::zero() {
+            [0.0; 6]
+        } else {
+            normals(self.key, k, 0)
+        };
         for i in 0..self.gust.len() {
-            let z = mixed(w, &shared, &normals(self.key, k, i as u32 + 1));
+            let z = mixed(w, &shared, self.key, k, i as u32 + 1);
             let g = &mut self.gust[i];
             g[0] = w.u[0] * g[0] + w.u[1] * z[0];
             for (c, t) in w.vw.iter().enumerate() {
@@ -270,9 +278,17 @@ impl<R: Real> WindState<R> {
     }
 }
 
-/// √ρ z_shared + √(1 − ρ) z_own, in R.
-fn mixed<R: Real>(w: &Wind<R>, shared: &[f64; 6], own: &[f64; 6]) -> [R; 6] {
-    std::array::from_fn(|k| w.mix[0] * R::of(shared[k]) + w.mix[1] * R::of(own[k]))
+/// √ρ z_shared + √(1 − ρ) z_own of process `s` in step k, in R (a part whose weight is 0 is not
+/// drawn: with one shared field, ρ = 1, no UAV draws its own noise).
+fn mixed<R: Real>(w: &Wind<R>, shared: &[f64; 6], key: [u32; 2], k: u32, s: u32) -> [R; 6] {
+    if w.mix[1] == R::zero() {
+        return shared.map(R::of);
+    }
+    let own = normals(key, k, s);
+    if w.mix[0] == R::zero() {
+        return own.map(R::of);
+    }
+    std::array::from_fn(|c| w.mix[0] * R::of(shared[c]) + w.mix[1] * R::of(own[c]))
 }
 
 /// Stage 4 in wind: the vehicle flies in the air mass. Its air velocity v − w_before is what the
