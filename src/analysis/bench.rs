@@ -144,9 +144,9 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     let text = with_sets(&bench_config(o), &o.sets)?;
     let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
     let plan = &study.points[0].plan;
-    // What only the plain CPU step implements: the other kernels are skipped, or refused when
-    // asked for alone.
-    let plain_only = plan.plain_only_keys();
+    // What the lane kernel or the GPU kernels do not implement: they are skipped, or refused
+    // when asked for alone.
+    let (lanes_lack, gpu_lacks) = (plan.lanes_lack(), plan.gpu_lacks());
     let mut skipped = Vec::new();
     let agent_steps = plan.agent_steps();
     let unit = Unit {
@@ -182,19 +182,19 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     };
     if o.cpu {
         for &k in &o.kernels {
-            if k == CpuKernel::Lanes && !plain_only.is_empty() {
+            if k == CpuKernel::Lanes && !lanes_lack.is_empty() {
                 if o.kernels.len() == 1 {
                     return Err(Error::Flag {
                         flag: "--cpu-kernel",
                         message: format!(
                             "lanes: the lane kernel does not implement {} yet (docs/model.md §11-13); use auto or plain",
-                            plain_only.join(", ")
+                            lanes_lack.join(", ")
                         ),
                     });
                 }
                 skipped.push(format!(
                     "cpu lanes (it does not implement {} yet)",
-                    plain_only.join(", ")
+                    lanes_lack.join(", ")
                 ));
                 continue;
             }
@@ -210,19 +210,19 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             );
         }
     }
-    if o.gpu && !plain_only.is_empty() {
+    if o.gpu && !gpu_lacks.is_empty() {
         if !o.cpu {
             return Err(Error::Flag {
                 flag: "--backend",
                 message: format!(
                     "gpu: the GPU kernels do not implement {} yet (docs/model.md §11-13); use --backend cpu",
-                    plain_only.join(", ")
+                    gpu_lacks.join(", ")
                 ),
             });
         }
         skipped.push(format!(
             "gpu (the kernels do not implement {} yet)",
-            plain_only.join(", ")
+            gpu_lacks.join(", ")
         ));
     } else if o.gpu {
         let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {

@@ -517,9 +517,23 @@ impl Plan {
         }
     }
 
-    /// The keys of the run file that only the plain CPU step implements so far (docs/model.md
-    /// §11): empty when the lane kernel and the GPU kernels run it.
-    pub fn plain_only_keys(&self) -> Vec<&'static str> {
+    /// The keys of the run file's world (docs/model.md §11-13) that the GPU kernels do not
+    /// implement yet: all of them (empty: the GPU runs it).
+    pub fn gpu_lacks(&self) -> Vec<&'static str> {
+        self.world_keys()
+    }
+
+    /// The keys of the run file's world that the lane kernel does not implement yet: all but a
+    /// uniform fixed `links.delay_s` (either compensation). Empty: the lanes run it.
+    pub fn lanes_lack(&self) -> Vec<&'static str> {
+        self.world_keys()
+            .into_iter()
+            .filter(|k| *k != "links.delay_s")
+            .collect()
+    }
+
+    /// Every key of the run file's world in use (empty: the paper's model, no world).
+    pub fn world_keys(&self) -> Vec<&'static str> {
         let c = &self.config;
         let (l, r) = (&c.links, &c.randomize);
         let mut keys = Vec::new();

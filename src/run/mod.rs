@@ -116,36 +116,36 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
     let wanted = plan.precision.or(dataset_precision);
     let study = plan.study;
     let mut note = String::new();
-    // What only the plain CPU step implements so far (docs/model.md §11).
-    let mut plain_only: Vec<&str> = study
-        .points
-        .iter()
-        .flat_map(|p| p.plan.plain_only_keys())
-        .collect();
-    plain_only.sort_unstable();
-    plain_only.dedup();
-    if !plain_only.is_empty() {
-        let keys = plain_only.join(", ");
-        if plan.cpu_kernel == cpu::CpuKernel::Lanes {
-            return Err(Error::Flag {
-                flag: "--cpu-kernel",
-                message: format!(
-                    "lanes: the lane kernel does not implement {keys} yet (docs/model.md §11); use --cpu-kernel auto or plain"
-                ),
-            });
-        }
-        if plan.backend == BackendChoice::Gpu {
-            return Err(Error::Flag {
-                flag: "--backend",
-                message: format!(
-                    "gpu: the GPU kernels do not implement {keys} yet (docs/model.md §11); run with --backend cpu, \
-                     or auto, which picks the CPU for this run file"
-                ),
-            });
-        }
+    // What the lane kernel and the GPU kernels do not implement yet (docs/model.md §11-13).
+    let lacks = |f: fn(&crate::model::plan::Plan) -> Vec<&'static str>| {
+        let mut keys: Vec<&str> = study.points.iter().flat_map(|p| f(&p.plan)).collect();
+        keys.sort_unstable();
+        keys.dedup();
+        keys.join(", ")
+    };
+    let (lanes_lack, gpu_lacks) = (
+        lacks(crate::model::plan::Plan::lanes_lack),
+        lacks(crate::model::plan::Plan::gpu_lacks),
+    );
+    if plan.cpu_kernel == cpu::CpuKernel::Lanes && !lanes_lack.is_empty() {
+        return Err(Error::Flag {
+            flag: "--cpu-kernel",
+            message: format!(
+                "lanes: the lane kernel does not implement {lanes_lack} yet (docs/model.md §11-13); use --cpu-kernel auto or plain"
+            ),
+        });
     }
-    if plan.backend != BackendChoice::Cpu && !plain_only.is_empty() {
-        note = format!("; {} only on the CPU's plain step so far", plain_only.join(", "));
+    if plan.backend == BackendChoice::Gpu && !gpu_lacks.is_empty() {
+        return Err(Error::Flag {
+            flag: "--backend",
+            message: format!(
+                "gpu: the GPU kernels do not implement {gpu_lacks} yet (docs/model.md §11-13); run with --backend cpu, \
+                 or auto, which picks the CPU for this run file"
+            ),
+        });
+    }
+    if plan.backend != BackendChoice::Cpu && !gpu_lacks.is_empty() {
+        note = format!("; {gpu_lacks} not in the GPU kernels yet");
     } else if plan.backend != BackendChoice::Cpu {
         if wanted == Some(Precision::F64) {
             if plan.backend == BackendChoice::Gpu {

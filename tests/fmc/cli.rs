@@ -525,7 +525,7 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
     );
     for (extra, needle) in [
         (
-            &["--set", "links.delay_s=0.1", "--cpu-kernel", "lanes"][..],
+            &["--set", "wind.turbulence=moderate", "--cpu-kernel", "lanes"][..],
             "--cpu-kernel",
         ),
         (&["--set", "links.delay_x=0.1"][..], "delay_x"),
@@ -1117,7 +1117,7 @@ fn sweep_heatmap_and_line_charts_render_and_bad_axes_are_refused() {
 }
 
 #[test]
-fn delays_are_checked_explained_by_fmc_check_and_run_on_the_plain_cpu_step() {
+fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
     let paper = format!("{HEAD}[formation]\npreset = \"paper\"\n");
     // Whole steps only, within the history limit, the per-edge maximum above the base.
     rejects(
@@ -1204,25 +1204,34 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_plain_cpu_step() {
         let so = String::from_utf8_lossy(&o.stdout);
         assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
         assert!(
-            so.contains("plain kernel") && so.contains("links.delay_s only on the CPU's plain step"),
+            so.contains("lanes kernel") && so.contains("links.delay_s not in the GPU kernels yet"),
             "{so}"
         );
-        for (flag, value, needle) in [
+        // A delay that varies per edge is on the plain step only.
+        let per_edge = tmp.path().join(format!("e{delay}.toml"));
+        std::fs::write(
+            &per_edge,
+            format!("{paper}[run]\nduration_s = 2.0\nrollouts = 4\n[links]\ndelay_s = {delay}\ndelay_max_s = 1.2\n"),
+        )
+        .unwrap();
+        for (file, flag, value, needle) in [
             (
+                &f,
                 "--backend",
                 "gpu",
                 "the GPU kernels do not implement links.delay_s",
             ),
             (
+                &per_edge,
                 "--cpu-kernel",
                 "lanes",
-                "the lane kernel does not implement links.delay_s",
+                "the lane kernel does not implement links.delay_max_s",
             ),
         ] {
             let out2 = tmp.path().join(format!("refused{delay}{value}"));
             let o = fmc(&[
                 "run",
-                f.to_str().unwrap(),
+                file.to_str().unwrap(),
                 flag,
                 value,
                 "--out",

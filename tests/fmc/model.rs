@@ -618,9 +618,10 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 }
 
 #[test]
-fn every_world_switch_is_named_as_plain_only_so_no_other_kernel_runs_without_it() {
-    // The lane kernel and the GPU refuse a plan whose `plain_only_keys` is not empty; the world
-    // step runs exactly when the model has a world. The two must agree for every switch.
+fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
+    // The lane kernel and the GPU refuse a plan whose `lanes_lack` / `gpu_lacks` is not empty;
+    // the world step runs exactly when the model has a world. They must agree for every switch,
+    // and only a uniform fixed delay runs on the lanes.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",
@@ -638,11 +639,72 @@ fn every_world_switch_is_named_as_plain_only_so_no_other_kernel_runs_without_it(
         "[uav]\nmodel = \"bank-to-turn\"\n",
     ] {
         let p = plan(&paper(1.0, extra));
-        let keys = p.plain_only_keys();
+        let keys = p.world_keys();
         assert_eq!(
             !keys.is_empty(),
             p.model::<f64>().world.is_some(),
             "{extra:?}: keys {keys:?}"
+        );
+        assert_eq!(p.gpu_lacks(), keys);
+        let lanes_run_it = keys.is_empty() || extra == "[links]\ndelay_s = 0.1\n";
+        assert_eq!(
+            p.lanes_lack().is_empty(),
+            lanes_run_it,
+            "{extra:?}: {:?}",
+            p.lanes_lack()
+        );
+    }
+}
+
+#[test]
+fn a_uniform_delay_runs_on_the_lane_kernel_as_on_the_plain_step() {
+    // 0.1 s (5 steps) of delay, raw and dead-reckoned, with and without link noise (which takes
+    // the per-edge path through `received`): the lane kernel's rollouts equal the plain step's
+    // to the lane tolerance of the test above (5 mm), and the delay changes them.
+    use fmc::run::cpu::CpuKernel;
+    for (comp, noise) in [("extrapolate", 0.0), ("none", 0.0), ("extrapolate", 0.2)] {
+        let toml = paper_n(
+            20.0,
+            16,
+            &format!(
+                "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = {noise}\n[links]\ndelay_s = 0.1\ndelay_compensation = \"{comp}\"\n"
+            ),
+        );
+        let p = plan(&toml);
+        assert_eq!(CpuKernel::Auto.resolve(&p, Precision::F32), CpuKernel::Lanes);
+        for precision in [Precision::F32, Precision::F64] {
+            let a = cpu::run_batch_with(&p, precision, CpuKernel::Lanes, 0, 0..16);
+            let b = cpu::run_batch_with(&p, precision, CpuKernel::Plain, 0, 0..16);
+            for (a, b) in a.iter().zip(&b) {
+                let (x, y) = (&a.rollout, &b.rollout);
+                assert_eq!(x.status, y.status);
+                for (u, v, what) in [
+                    (x.min_separation_m, y.min_separation_m, "min separation"),
+                    (
+                        x.formation_error_rms_m,
+                        y.formation_error_rms_m,
+                        "formation error rms",
+                    ),
+                    (
+                        x.formation_error_final_m,
+                        y.formation_error_final_m,
+                        "final formation error",
+                    ),
+                ] {
+                    assert!(
+                        (u - v).abs() < 5e-3,
+                        "{comp} σ {noise} {precision} {what}: lanes {u} plain {v}"
+                    );
+                }
+            }
+        }
+        let undelayed = plan(&toml.replace("delay_s = 0.1", "delay_s = 0.0"));
+        let c = cpu::run_batch_with(&undelayed, Precision::F64, CpuKernel::Lanes, 0, 0..16);
+        let d = cpu::run_batch_with(&p, Precision::F64, CpuKernel::Lanes, 0, 0..16);
+        assert!(
+            c.iter()
+                .zip(&d)
+                .all(|(c, d)| c.rollout.formation_error_rms_m != d.rollout.formation_error_rms_m)
         );
     }
 }

@@ -320,10 +320,10 @@ impl GpuContext {
     /// arrays); `auto` never picks it above, a forced choice is an error.
     fn check_layout(&self, plan: &Plan) -> Result<(), GpuError> {
         // The world of docs/model.md §11 is not in the kernels yet: never run without it.
-        let keys = plan.plain_only_keys();
+        let keys = plan.gpu_lacks();
         if !keys.is_empty() {
             return Err(GpuError::Device(format!(
-                "the GPU kernels do not implement {} yet (docs/model.md §11); the CPU's plain step does",
+                "the GPU kernels do not implement {} yet (docs/model.md §11-13); the CPU does",
                 keys.join(", ")
             )));
         }

@@ -22,7 +22,7 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
-use self::step::{Derived, LaneEnv, LaneObstacle, LaneState, Scratch};
+use self::step::{Derived, LaneEnv, LaneHistory, LaneObstacle, LaneState, Scratch};
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -52,9 +52,9 @@ pub fn max_uavs(precision: crate::model::step::Precision) -> usize {
 pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
     // Callers resolve such a plan to the plain step, and refuse an explicit `lanes` for it.
     assert!(
-        plan.plain_only_keys().is_empty(),
+        plan.lanes_lack().is_empty(),
         "the lane kernel does not implement {:?}",
-        plan.plain_only_keys()
+        plan.lanes_lack()
     );
     let model = plan.model::<R>();
     let starts: Vec<u32> = range.clone().step_by(L).collect();
@@ -127,6 +127,12 @@ pub fn run_group<R: Fast>(
     let dv = Derived::new(&m.params);
     let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
+    // A uniform fixed delay is the only part of the run's world the lanes have
+    // (Plan::lanes_lack); its history starts from state 0.
+    let mut history = m.world.as_ref().map(|w| {
+        debug_assert!(w.delay == w.delay_max && w.jitter == 0 && !w.hold && w.wind.is_none());
+        LaneHistory::new(&s, u64::from(w.delay), w.dt, w.extrapolate)
+    });
     let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);
     acc.active = std::array::from_fn(|l| l < count);
     let out = &plan.config.output;
@@ -183,7 +189,19 @@ pub fn run_group<R: Fast>(
     }
     let steps = if live == 0 { 0 } else { plan.steps };
     for k in 1..=steps {
-        step::step(m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
+        step::step(
+            m,
+            &dv,
+            &env,
+            k,
+            &mut s,
+            &mut scratch,
+            &mut effort,
+            history.as_ref(),
+        );
+        if let Some(h) = history.as_mut() {
+            h.push(k, &s);
+        }
         let ok = s.finite_after_step();
         if (0..count).any(|l| !ok.get(l)) {
             for l in 0..count {
@@ -263,6 +281,7 @@ pub fn step_states<R: Fast>(
         &mut s,
         &mut scratch,
         &mut effort,
+        None,
     );
     (0..count)
         .map(|l| (s.lane(l), effort.iter().map(|w| w.0[l]).collect()))
@@ -443,7 +462,7 @@ mod tests {
                 scratch.share_pairs = share;
                 let mut effort = vec![W::zero(); p.n];
                 for k in 1..=20 {
-                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort);
+                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort, None);
                 }
                 out.push((s, effort));
             }

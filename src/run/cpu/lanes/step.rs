@@ -77,6 +77,57 @@ impl<R: Real> LaneState<R> {
     }
 }
 
+/// A group's past states for a uniform, fixed communication delay of d steps
+/// (docs/model.md §11; the lane twin of [`crate::model::step::world::WorldState`] for that case):
+/// the states after steps k − 1 − d … k − 1, the ones before the start flown back from state 0.
+#[derive(Clone, Debug)]
+pub struct LaneHistory<R> {
+    slots: Vec<LaneState<R>>,
+    d: u64,
+    /// d·dt, s: the age of every message.
+    age: R,
+    extrapolate: bool,
+}
+
+impl<R: Real> LaneHistory<R> {
+    /// At the start (state 0 is `s0`): d steps of delay, step dt; dead reckoning or not.
+    pub fn new(s0: &LaneState<R>, d: u64, dt: R, extrapolate: bool) -> Self {
+        let h = d as usize + 1;
+        let mut slots = vec![s0.clone(); h];
+        for q in -(d as i64)..0 {
+            let back = R::of(q as f64) * dt;
+            let slot = &mut slots[q.rem_euclid(h as i64) as usize];
+            for (p, v) in slot.pos.iter_mut().zip(&s0.vel) {
+                for c in 0..3 {
+                    p[c] += W::splat(back) * v[c];
+                }
+            }
+        }
+        Self {
+            slots,
+            d,
+            age: R::of(d as f64) * dt,
+            extrapolate,
+        }
+    }
+
+    /// The states sent in step k (after step k − 1 − d).
+    #[inline(always)]
+    pub fn sent(&self, k: u64) -> &LaneState<R> {
+        let h = self.slots.len() as i64;
+        &self.slots[(k as i64 - 1 - self.d as i64).rem_euclid(h) as usize]
+    }
+
+    /// Records the states after step k (over the ones just used).
+    #[inline(always)]
+    pub fn push(&mut self, k: u64, s: &LaneState<R>) {
+        let h = self.slots.len() as u64;
+        let slot = &mut self.slots[(k % h) as usize];
+        slot.pos.copy_from_slice(&s.pos);
+        slot.vel.copy_from_slice(&s.vel);
+    }
+}
+
 /// What a group's step needs besides its state.
 #[derive(Clone, Debug)]
 pub struct LaneEnv<R> {
@@ -327,8 +378,14 @@ fn terms<R: Fast>(
     env: &LaneEnv<R>,
     step: u32,
     s: &LaneState<R>,
+    delayed: Option<&LaneHistory<R>>,
     i: usize,
 ) -> LaneTerms<R> {
+    // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay.
+    let (others, age) = match delayed {
+        Some(h) => (h.sent(u64::from(step)), h.extrapolate.then_some(splat(h.age))),
+        None => (s, None),
+    };
     let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
     let (me_p, me_v) = (s.pos[i], s.vel[i]);
     let mut t = LaneTerms::default();
@@ -336,7 +393,11 @@ fn terms<R: Fast>(
     for e in gr.row(i) {
         let j = gr.src[e] as usize;
         let ep = gr.edge[e];
-        let (op, ov, ok) = received(env, e as u32, step, s.pos[j], s.vel[j]);
+        let (op, ov, ok) = received(env, e as u32, step, others.pos[j], others.vel[j]);
+        let op = match age {
+            Some(a) => add3(op, scale3(ov, a)),
+            None => op,
+        };
         let rel = sub3(me_p, op);
         let d = norm3(rel);
         let zs = if i < j { R::one() } else { -R::one() };
@@ -600,8 +661,9 @@ pub fn step<R: Fast>(
     s: &mut LaneState<R>,
     scratch: &mut Scratch<R>,
     effort: &mut [W<R>],
+    delayed: Option<&LaneHistory<R>>,
 ) {
-    if scratch.share_pairs && !env.link_active {
+    if scratch.share_pairs && !env.link_active && delayed.is_none() {
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
             let t = terms_shared(m, dv, env, s, scratch, i);
@@ -609,7 +671,7 @@ pub fn step<R: Fast>(
         }
     } else {
         for i in 0..s.pos.len() {
-            let t = terms(m, dv, env, k as u32, s, i);
+            let t = terms(m, dv, env, k as u32, s, delayed, i);
             scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
         }
     }
