@@ -43,6 +43,17 @@ fn run_point(cpu: &mut CpuExecutor, study: &Study, p: &sweep::Point) -> Result<V
         .collect())
 }
 
+/// The rollouts' recovery times, sorted (null as NaN), and how many never recovered (+∞).
+fn recoveries(res: &[RolloutResult]) -> (Vec<f64>, usize) {
+    let rec = sorted(
+        &res.iter()
+            .map(|r| r.rollout.recovery_time_s.unwrap_or(f64::NAN))
+            .collect::<Vec<_>>(),
+    );
+    let never = rec.iter().filter(|x| x.is_infinite()).count();
+    (rec, never)
+}
+
 fn pct(s: &[f64], q: f64) -> String {
     let (lo, hi) = quantile_ci(s, q);
     format!("{:.2} [{:.2}, {:.2}]", quantile_sorted(s, q), lo, hi)
@@ -94,12 +105,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
     );
     for p in &readings.points {
         let res = run_point(&mut cpu, &readings, p)?;
-        let rec = sorted(
-            &res.iter()
-                .map(|r| r.rollout.recovery_time_s.unwrap_or(f64::NAN))
-                .collect::<Vec<_>>(),
-        );
-        let never = rec.iter().filter(|x| x.is_infinite()).count();
+        let (rec, never) = recoveries(&res);
         let p95 = quantile_sorted(&rec, 0.95);
         let n = p.plan.n;
         let mut effort = vec![0.0; n];
@@ -169,12 +175,7 @@ pub fn claims(o: &ClaimsOptions) -> Result<String> {
     );
     for p in &vehicles.points {
         let res = run_point(&mut cpu, &vehicles, p)?;
-        let rec = sorted(
-            &res.iter()
-                .map(|r| r.rollout.recovery_time_s.unwrap_or(f64::NAN))
-                .collect::<Vec<_>>(),
-        );
-        let never = rec.iter().filter(|x| x.is_infinite()).count();
+        let (rec, never) = recoveries(&res);
         let _ = writeln!(
             md,
             "| {} | {} | {} | {never} of {} | 4.8 |",

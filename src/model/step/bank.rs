@@ -130,16 +130,7 @@ mod tests {
     use super::*;
 
     fn params() -> Params<f64> {
-        Params {
-            dt: 0.02,
-            tau: 0.5,
-            v_min: 32.0,
-            v_max: 46.0,
-            theta_max: 30f64.to_radians(),
-            a_t_max: 5.0,
-            a_n_max: 10.0,
-            ..Default::default()
-        }
+        crate::model::step::integrate::test_vehicle()
     }
 
     fn vehicle() -> BankToTurn<f64> {

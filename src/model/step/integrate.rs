@@ -84,21 +84,28 @@ pub fn integrate<R: Real>(p: &Params<R>, me: &mut UavState<R>, vcmd: [R; 3]) -> 
     norm(a)
 }
 
+/// The paper's vehicle parameters of stage 4 (dt 0.02 s, the rest 0), for the stage-4 tests of
+/// this module, `wind` and `bank`.
+#[cfg(test)]
+pub(crate) fn test_vehicle() -> Params<f64> {
+    Params {
+        dt: 0.02,
+        tau: 0.5,
+        v_min: 32.0,
+        v_max: 46.0,
+        theta_max: 30f64.to_radians(),
+        a_t_max: 5.0,
+        a_n_max: 10.0,
+        ..Default::default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn params() -> Params<f64> {
-        Params {
-            dt: 0.02,
-            tau: 0.5,
-            v_min: 32.0,
-            v_max: 46.0,
-            theta_max: 30f64.to_radians(),
-            a_t_max: 5.0,
-            a_n_max: 10.0,
-            ..Default::default()
-        }
+        test_vehicle()
     }
 
     #[test]

@@ -46,23 +46,29 @@ pub fn receive<R: Real>(l: &Link<R>, e: u32, step: u32, other: UavState<R>) -> O
     if l.pos_sigma == R::zero() && l.vel_sigma == R::zero() {
         return Some(other);
     }
-    let a = normal_pair(word(1));
-    let b = normal_pair(word(2));
-    let c = normal_pair(word(3));
-    let (sp, sv) = (l.pos_sigma, l.vel_sigma);
+    let pairs = [word(1), word(2), word(3)].map(normal_pair);
+    Some(perturbed(other, l.pos_sigma, l.vel_sigma, pairs))
+}
+
+/// `s` with Gaussian errors of σ_p on each position and σ_v on each velocity component, from
+/// three Box-Muller pairs in the order (pos x y, pos z + vel x, vel y z). Also the own-state
+/// estimate of `step::world`.
+#[inline(always)]
+pub(crate) fn perturbed<R: Real>(s: UavState<R>, sp: R, sv: R, pairs: [[f64; 2]; 3]) -> UavState<R> {
+    let [a, b, c] = pairs;
     let z = |x: f64| R::of(x);
-    Some(UavState {
+    UavState {
         pos: [
-            other.pos[0] + sp * z(a[0]),
-            other.pos[1] + sp * z(a[1]),
-            other.pos[2] + sp * z(b[0]),
+            s.pos[0] + sp * z(a[0]),
+            s.pos[1] + sp * z(a[1]),
+            s.pos[2] + sp * z(b[0]),
         ],
         vel: [
-            other.vel[0] + sv * z(b[1]),
-            other.vel[1] + sv * z(c[0]),
-            other.vel[2] + sv * z(c[1]),
+            s.vel[0] + sv * z(b[1]),
+            s.vel[1] + sv * z(c[0]),
+            s.vel[2] + sv * z(c[1]),
         ],
-    })
+    }
 }
 
 #[cfg(test)]

@@ -401,16 +401,7 @@ mod tests {
 
     #[test]
     fn limits_act_on_the_airspeed_and_the_ground_velocity_carries_the_wind() {
-        let p = Params {
-            dt: 0.02,
-            tau: 0.5,
-            v_min: 32.0,
-            v_max: 46.0,
-            theta_max: 30f64.to_radians(),
-            a_t_max: 5.0,
-            a_n_max: 10.0,
-            ..Default::default()
-        };
+        let p = crate::model::step::integrate::test_vehicle();
         // A 10 m/s tailwind: flying at the top of the band through the air is 56 m/s over the
         // ground, however fast the command.
         let tail = [10.0, 0.0, 0.0];

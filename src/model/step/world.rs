@@ -21,7 +21,7 @@
 //! counter `[k, i << 2 | d]`, d = 0..2 three Box-Muller pairs (pos x y, pos z vel x, vel y z).
 
 use super::bank::BankToTurn;
-use super::link::{Link, receive};
+use super::link::{Link, perturbed, receive};
 use super::wind::{Wind, WindState};
 use super::{Real, UavState};
 use crate::model::config::{DelayCompensation, LostMessage};
@@ -272,21 +272,8 @@ pub fn own_estimate<R: Real>(
         return me;
     }
     let word = |d: u32| threefry2x32_20([step, ((i as u32) << 2) | d], env.nav_key);
-    let (a, b, c) = (normal_pair(word(0)), normal_pair(word(1)), normal_pair(word(2)));
-    let (sp, sv) = (w.own_pos_sigma, w.own_vel_sigma);
-    let z = R::of;
-    UavState {
-        pos: [
-            me.pos[0] + sp * z(a[0]),
-            me.pos[1] + sp * z(a[1]),
-            me.pos[2] + sp * z(b[0]),
-        ],
-        vel: [
-            me.vel[0] + sv * z(b[1]),
-            me.vel[1] + sv * z(c[0]),
-            me.vel[2] + sv * z(c[1]),
-        ],
-    }
+    let pairs = [word(0), word(1), word(2)].map(normal_pair);
+    perturbed(me, w.own_pos_sigma, w.own_vel_sigma, pairs)
 }
 
 #[cfg(test)]
