@@ -524,11 +524,20 @@ impl Plan {
     }
 
     /// The keys of the run file's world that the lane kernel does not implement yet: all but a
-    /// uniform fixed `links.delay_s` (either compensation). Empty: the lanes run it.
+    /// uniform fixed `links.delay_s` (either compensation), the wind and the bank-to-turn
+    /// vehicle. Empty: the lanes run it.
     pub fn lanes_lack(&self) -> Vec<&'static str> {
+        const LANES_HAVE: [&str; 6] = [
+            "links.delay_s",
+            "wind.velocity_mps",
+            "wind.speed_sigma_mps",
+            "wind.turbulence",
+            "wind.sigma_mps",
+            "uav.model",
+        ];
         self.world_keys()
             .into_iter()
-            .filter(|k| *k != "links.delay_s")
+            .filter(|k| !LANES_HAVE.contains(k))
             .collect()
     }
 

@@ -621,7 +621,7 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
     // The lane kernel and the GPU refuse a plan whose `lanes_lack` / `gpu_lacks` is not empty;
     // the world step runs exactly when the model has a world. They must agree for every switch,
-    // and only a uniform fixed delay runs on the lanes.
+    // and the lanes run a uniform fixed delay, the wind and the bank-to-turn vehicle.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",
@@ -646,13 +646,62 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
             "{extra:?}: keys {keys:?}"
         );
         assert_eq!(p.gpu_lacks(), keys);
-        let lanes_run_it = keys.is_empty() || extra == "[links]\ndelay_s = 0.1\n";
+        let lanes_run_it = keys.is_empty()
+            || extra.starts_with("[wind]")
+            || extra.starts_with("[uav]")
+            || extra == "[links]\ndelay_s = 0.1\n";
         assert_eq!(
             p.lanes_lack().is_empty(),
             lanes_run_it,
             "{extra:?}: {:?}",
             p.lanes_lack()
         );
+    }
+}
+
+#[test]
+fn wind_and_the_bank_to_turn_vehicle_run_on_the_lane_kernel_as_on_the_plain_step() {
+    // Each lane flies the plain step's own gusts (the same draws, to the bit); the kinematic
+    // vehicle in wind steps lane-wise, the bank-to-turn one lane by lane. The rollouts equal the
+    // plain step's to the lane tolerance (5 mm), with and without a delay.
+    use fmc::run::cpu::CpuKernel;
+    for extra in [
+        "[wind]\nvelocity_mps = [-5.0, 5.0, 0.0]\nturbulence = \"moderate\"\ngust_correlation = 0.5\n",
+        "[uav]\nmodel = \"bank-to-turn\"\n",
+        "[uav]\nmodel = \"bank-to-turn\"\n[links]\ndelay_s = 0.1\n[wind]\nturbulence = \"moderate\"\n",
+    ] {
+        let p = plan(&paper_n(
+            20.0,
+            16,
+            &format!("[randomize]\ninitial_position_sigma_m = 0.5\n{extra}"),
+        ));
+        assert_eq!(
+            CpuKernel::Auto.resolve(&p, Precision::F32),
+            CpuKernel::Lanes,
+            "{extra}"
+        );
+        for precision in [Precision::F32, Precision::F64] {
+            let a = cpu::run_batch_with(&p, precision, CpuKernel::Lanes, 0, 0..16);
+            let b = cpu::run_batch_with(&p, precision, CpuKernel::Plain, 0, 0..16);
+            for (a, b) in a.iter().zip(&b) {
+                let (x, y) = (&a.rollout, &b.rollout);
+                assert_eq!(x.status, y.status);
+                for (u, v, what) in [
+                    (x.min_separation_m, y.min_separation_m, "min separation"),
+                    (
+                        x.formation_error_rms_m,
+                        y.formation_error_rms_m,
+                        "formation error rms",
+                    ),
+                    (x.control_effort, y.control_effort, "control effort"),
+                ] {
+                    assert!(
+                        (u - v).abs() < 5e-3 * v.abs().max(1.0),
+                        "{extra} {precision} {what}: lanes {u} plain {v}"
+                    );
+                }
+            }
+        }
     }
 }
 

@@ -22,12 +22,13 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
-use self::step::{Derived, LaneEnv, LaneHistory, LaneObstacle, LaneState, Scratch};
+use self::step::{Derived, LaneEnv, LaneHistory, LaneObstacle, LaneState, LaneVehicle, Scratch};
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
 use crate::model::plan::{Model, Plan, RolloutEnv, Start};
 use crate::model::step::metrics::{PairMethod, RolloutAcc};
+use crate::model::step::wind::WindState;
 use crate::model::step::{Real, UavState, states_in_range, to_precision};
 use crate::run::record::{Outcome, finish, sample};
 
@@ -127,11 +128,27 @@ pub fn run_group<R: Fast>(
     let dv = Derived::new(&m.params);
     let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
-    // A uniform fixed delay is the only part of the run's world the lanes have
-    // (Plan::lanes_lack); its history starts from state 0.
-    let mut history = m.world.as_ref().map(|w| {
-        debug_assert!(w.delay == w.delay_max && w.jitter == 0 && !w.hold && w.wind.is_none());
-        LaneHistory::new(&s, u64::from(w.delay), w.dt, w.extrapolate)
+    // Of the run's world the lanes have a uniform fixed delay, the wind and the bank-to-turn
+    // vehicle (Plan::lanes_lack); the history starts from state 0, each lane's wind from its
+    // draws, the banks level.
+    let mut history = m.world.as_ref().and_then(|w| {
+        debug_assert!(w.delay == w.delay_max && w.jitter == 0 && !w.hold);
+        (w.delay > 0).then(|| LaneHistory::new(&s, u64::from(w.delay), w.dt, w.extrapolate))
+    });
+    let mut vehicle = m.world.as_ref().and_then(|w| {
+        (w.wind.is_some() || w.bank.is_some()).then(|| LaneVehicle {
+            wind: w.wind.map(|wind| {
+                let lanes = envs
+                    .iter()
+                    .map(|e| {
+                        let we = e.world.as_ref().expect("a world's draws");
+                        WindState::new(&wind, we.steady_wind, we.wind_key, n)
+                    })
+                    .collect();
+                (wind, lanes)
+            }),
+            bank: w.bank.map(|b| (b, vec![vec![R::zero(); n]; L])),
+        })
     });
     let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);
     acc.active = std::array::from_fn(|l| l < count);
@@ -198,6 +215,7 @@ pub fn run_group<R: Fast>(
             &mut scratch,
             &mut effort,
             history.as_ref(),
+            vehicle.as_mut(),
         );
         if let Some(h) = history.as_mut() {
             h.push(k, &s);
@@ -281,6 +299,7 @@ pub fn step_states<R: Fast>(
         &mut s,
         &mut scratch,
         &mut effort,
+        None,
         None,
     );
     (0..count)
@@ -462,7 +481,7 @@ mod tests {
                 scratch.share_pairs = share;
                 let mut effort = vec![W::zero(); p.n];
                 for k in 1..=20 {
-                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort, None);
+                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort, None, None);
                 }
                 out.push((s, effort));
             }

@@ -9,8 +9,10 @@
 use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
+use crate::model::step::bank::{BankToTurn, integrate_bank};
 use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
+use crate::model::step::wind::{Wind, WindState};
 use crate::model::step::{Params, Real, UavState};
 
 /// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
@@ -125,6 +127,86 @@ impl<R: Real> LaneHistory<R> {
         let slot = &mut self.slots[(k % h) as usize];
         slot.pos.copy_from_slice(&s.pos);
         slot.vel.copy_from_slice(&s.vel);
+    }
+}
+
+/// The vehicle side of the run's world on the lanes (docs/model.md §12-13): each lane's wind
+/// (the plain step's [`WindState`], one per lane, so the gusts are the plain step's to the bit)
+/// and, for the bank-to-turn vehicle, each lane's bank angles. The kinematic vehicle in wind is
+/// stepped lane-wise; the bank-to-turn one lane by lane with the plain step's
+/// [`integrate_bank`].
+#[derive(Clone, Debug)]
+pub struct LaneVehicle<R> {
+    /// The wind's constants and each lane's wind.
+    pub wind: Option<(Wind<R>, Vec<WindState<R>>)>,
+    /// The bank-to-turn constants and each lane's bank angle of each UAV.
+    pub bank: Option<(BankToTurn<R>, Vec<Vec<R>>)>,
+}
+
+impl<R: Real> LaneVehicle<R> {
+    /// Stage 4 of step k for every UAV of every lane, flying each lane's wind; ‖a‖ in `effort`.
+    #[inline(always)]
+    fn integrate(
+        &mut self,
+        p: &Params<R>,
+        dv: &Derived<R>,
+        k: u64,
+        s: &mut LaneState<R>,
+        vcmd: &[V3<R>],
+        effort: &mut [W<R>],
+    ) where
+        R: Fast,
+    {
+        if let Some((w, lanes)) = self.wind.as_mut() {
+            for ws in lanes.iter_mut() {
+                ws.advance(w, k as u32);
+            }
+        }
+        let wind_of = |lanes: &Option<(Wind<R>, Vec<WindState<R>>)>, i: usize, now: bool| -> V3<R> {
+            match lanes {
+                None => [W::zero(); 3],
+                Some((_, ws)) => std::array::from_fn(|c| {
+                    W(std::array::from_fn(|l| {
+                        if now { ws[l].now[i][c] } else { ws[l].before[i][c] }
+                    }))
+                }),
+            }
+        };
+        for i in 0..s.pos.len() {
+            let (before, now) = (wind_of(&self.wind, i, false), wind_of(&self.wind, i, true));
+            match self.bank.as_mut() {
+                Some((b, banks)) => {
+                    for l in 0..super::wide::L {
+                        let lane = |v: V3<R>| v.map(|w| w.0[l]);
+                        let mut me = UavState {
+                            pos: lane(s.pos[i]),
+                            vel: lane(s.vel[i]),
+                        };
+                        effort[i].0[l] = integrate_bank(
+                            p,
+                            b,
+                            &mut me,
+                            &mut banks[l][i],
+                            lane(vcmd[i]),
+                            lane(before),
+                            lane(now),
+                        );
+                        for c in 0..3 {
+                            s.pos[i][c].0[l] = me.pos[c];
+                            s.vel[i][c].0[l] = me.vel[c];
+                        }
+                    }
+                }
+                None => {
+                    // integrate_in_wind, lane-wise: the air velocity through stage 4, then over the ground.
+                    let mut air = sub3(s.vel[i], before);
+                    let mut pos = s.pos[i];
+                    effort[i] = integrate(p, dv, &mut pos, &mut air, sub3(vcmd[i], before));
+                    s.vel[i] = add3(air, now);
+                    s.pos[i] = add3(s.pos[i], scale3(s.vel[i], splat(p.dt)));
+                }
+            }
+        }
     }
 }
 
@@ -662,6 +744,7 @@ pub fn step<R: Fast>(
     scratch: &mut Scratch<R>,
     effort: &mut [W<R>],
     delayed: Option<&LaneHistory<R>>,
+    vehicle: Option<&mut LaneVehicle<R>>,
 ) {
     if scratch.share_pairs && !env.link_active && delayed.is_none() {
         pair_geometry(m, dv, s, scratch);
@@ -674,6 +757,10 @@ pub fn step<R: Fast>(
             let t = terms(m, dv, env, k as u32, s, delayed, i);
             scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
         }
+    }
+    if let Some(v) = vehicle {
+        v.integrate(&m.params, dv, k, s, &scratch.vcmd, effort);
+        return;
     }
     for i in 0..s.pos.len() {
         let vcmd = scratch.vcmd[i];
