@@ -509,14 +509,14 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
         "--set",
         "links.delay_s=0.1",
         "--set",
-        "wind.turbulence=moderate",
+        "randomize.own_position_sigma_m=0.1",
         "--cpu-kernel",
         "all",
     ]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
     assert!(
-        out.contains("set: links.delay_s=0.1, wind.turbulence=moderate"),
+        out.contains("set: links.delay_s=0.1, randomize.own_position_sigma_m=0.1"),
         "{out}"
     );
     assert!(
@@ -525,7 +525,7 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
     );
     for (extra, needle) in [
         (
-            &["--set", "wind.turbulence=moderate", "--cpu-kernel", "lanes"][..],
+            &["--set", "links.lost_message=hold", "--cpu-kernel", "lanes"][..],
             "--cpu-kernel",
         ),
         (&["--set", "links.delay_x=0.1"][..], "delay_x"),
