@@ -20,6 +20,7 @@ pub fn check(file: &Path) -> Result<String> {
     let _ = writeln!(o, "{}: valid", file.display());
     sweep_section(&mut o, &study);
     plan_section(&mut o, plan);
+    world_line(&mut o, plan);
     edges_section(&mut o, plan);
     obstacles_section(&mut o, plan);
     topology_section(&mut o, plan);
@@ -93,6 +94,88 @@ fn plan_section(o: &mut String, plan: &Plan) {
         c.consensus.gamma,
         c.run.seed,
         c.randomize.initial_position_sigma_m
+    );
+}
+
+/// The world of docs/model.md §11-13 the run file switches on, and which kernels run it.
+fn world_line(o: &mut String, plan: &Plan) {
+    let c = &plan.config;
+    if plan.world_keys().is_empty() {
+        return;
+    }
+    let mut parts = Vec::new();
+    let (l, r, w) = (&c.links, &c.randomize, &c.wind);
+    let most = c.max_delay_steps() as f64 * c.run.dt_s;
+    if most > 0.0 {
+        let comp = if l.delay_compensation == DelayCompensation::Extrapolate {
+            "dead-reckoned"
+        } else {
+            "raw"
+        };
+        if most > l.delay_s {
+            parts.push(format!(
+                "delay {} to {} s ({comp})",
+                short(l.delay_s),
+                short(most)
+            ));
+        } else {
+            parts.push(format!("delay {} s ({comp})", short(l.delay_s)));
+        }
+    }
+    if l.lost_message == crate::model::config::LostMessage::Hold {
+        parts.push("lost messages held".into());
+    }
+    if r.own_position_sigma_m > 0.0 || r.own_velocity_sigma_mps > 0.0 {
+        parts.push(format!(
+            "own-state error σ {} m, {} m/s",
+            short(r.own_position_sigma_m),
+            short(r.own_velocity_sigma_mps)
+        ));
+    }
+    if w.velocity_mps.iter().any(|x| *x != 0.0) || w.speed_sigma_mps > 0.0 {
+        let v = w.velocity_mps;
+        parts.push(format!(
+            "wind ({}, {}, {}) m/s (speed σ {} m/s, direction σ {}°)",
+            short(v[0]),
+            short(v[1]),
+            short(v[2]),
+            short(w.speed_sigma_mps),
+            short(w.direction_sigma_deg)
+        ));
+    }
+    if let Some(sig) = w.gust_sigma() {
+        let len = w.gust_length();
+        parts.push(format!(
+            "Dryden gusts σ ({}, {}, {}) m/s, L ({}, {}, {}) m, shared ρ = {}",
+            short(sig[0]),
+            short(sig[1]),
+            short(sig[2]),
+            short(len[0]),
+            short(len[1]),
+            short(len[2]),
+            short(w.gust_correlation)
+        ));
+    }
+    if c.uav.model == crate::model::config::VehicleModel::BankToTurn {
+        parts.push(format!(
+            "bank-to-turn vehicle (bank ≤ {:.1}°, roll rate ≤ {}°/s)",
+            c.bank_max_deg(),
+            short(c.uav.bank_to_turn.roll_rate_max_dps)
+        ));
+    }
+    let runs_on = if plan.lanes_lack().is_empty() {
+        "the CPU (lane kernel)".to_string()
+    } else {
+        format!(
+            "the CPU's plain step (the lanes lack {})",
+            plan.lanes_lack().join(", ")
+        )
+    };
+    let _ = writeln!(
+        o,
+        "{:<12}{}; runs on {runs_on}, not on the GPU yet",
+        "world",
+        parts.join(", ")
     );
 }
 

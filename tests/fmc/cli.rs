@@ -1186,6 +1186,12 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
             m,
             "the margin does not depend on the configured delay"
         );
+        assert!(
+            s.lines().any(|l| l.starts_with("world")
+                && l.contains("(dead-reckoned)")
+                && l.contains("lane kernel")),
+            "{s}"
+        );
         // Raw delayed states have their own, smaller margin.
         let raw = tmp.path().join(format!("raw{delay}.toml"));
         std::fs::write(
