@@ -473,3 +473,45 @@ fn bad_sweep_input_is_named_at_its_line_with_exit_2() {
         &["--shard", "K/N"],
     );
 }
+
+#[test]
+fn every_example_sweep_loads_and_world_keys_sweep_like_any_key() {
+    // Every file of sweeps/ is a valid run file; in the three that sweep the world's keys
+    // (docs/model.md §11-13), each point's plan has the swept value.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("sweeps");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 13, "{files:?}");
+    for f in &files {
+        fmc::model::sweep::load(f, Default::default()).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+    }
+    let load = |name: &str| fmc::model::sweep::load(&dir.join(name), Default::default()).unwrap();
+    let s = load("delay-gamma.toml");
+    assert_eq!(s.points.len(), 18);
+    for p in &s.points {
+        let want = p.values[1].1.as_float().unwrap();
+        assert_eq!(p.plan.config.links.delay_s, want);
+        assert_eq!(p.plan.config.consensus.gamma, p.values[0].1.as_float().unwrap());
+    }
+    let s = load("wind-turbulence.toml");
+    assert_eq!(s.points.len(), 12);
+    for p in &s.points {
+        let sigma = p.values[1].1.as_float().unwrap();
+        assert_eq!(
+            p.plan.config.wind.gust_sigma(),
+            (sigma > 0.0).then_some([sigma; 3])
+        );
+        assert_eq!(p.plan.config.wind.gust_correlation, 0.5);
+    }
+    let s = load("vehicle-obstacles.toml");
+    let models: Vec<&str> = s
+        .points
+        .iter()
+        .map(|p| p.plan.config.uav.model.as_str())
+        .collect();
+    assert_eq!(models, ["kinematic", "kinematic", "bank-to-turn", "bank-to-turn"]);
+}
