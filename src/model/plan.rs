@@ -425,10 +425,13 @@ impl Plan {
                 vel_sigma: R::of(r.neighbour_velocity_sigma_mps),
                 active,
             },
-            world: World::<R>::of(c).map(|w| {
+            // Not World::of: that discretizes the gust filters, once per run is enough.
+            world: (!self.world_keys().is_empty()).then(|| {
                 let wind_key = rollout_key(c.run.seed, point, rollout, Stream::Wind);
+                let (delay, delay_max) = World::<R>::delay_steps(c);
                 WorldEnv::with_wind(
-                    &w,
+                    delay,
+                    delay_max,
                     rollout_key(c.run.seed, point, rollout, Stream::Delay),
                     rollout_key(c.run.seed, point, rollout, Stream::Navigation),
                     self.edges.len(),

@@ -58,19 +58,25 @@ impl<R: Real> World<R> {
         1 + self.delay_max.max(self.delay) as usize + self.jitter as usize
     }
 
+    /// The base delay and the per-edge maximum of a run file, steps.
+    pub fn delay_steps(c: &crate::model::config::RunConfig) -> (u32, u32) {
+        let (l, dt) = (&c.links, c.run.dt_s);
+        let delay = (l.delay_s / dt).round() as u32;
+        (
+            delay,
+            l.delay_max_s
+                .map_or(delay, |m| (m / dt).round() as u32)
+                .max(delay),
+        )
+    }
+
     /// The world of a run file, or None when it asks for nothing of this module (the plain
     /// step then runs without it, exactly as before).
     pub fn of(c: &crate::model::config::RunConfig) -> Option<Self> {
-        let l = &c.links;
-        let r = &c.randomize;
-        let dt = c.run.dt_s;
-        let delay = (l.delay_s / dt).round() as u32;
-        let delay_max = l
-            .delay_max_s
-            .map_or(delay, |m| (m / dt).round() as u32)
-            .max(delay);
+        let (l, r) = (&c.links, &c.randomize);
+        let (delay, delay_max) = Self::delay_steps(c);
         let w = World {
-            dt: R::of(dt),
+            dt: R::of(c.run.dt_s),
             delay,
             delay_max,
             jitter: l.delay_jitter_steps,
@@ -110,25 +116,27 @@ impl WorldEnv {
     /// Draws the fixed delays of `edges` edges: `delay` each, or uniform over
     /// `delay..=delay_max` from counter `[0, e]` (the top 24 bits scaled, exact).
     pub fn new<R: Real>(w: &World<R>, delay_key: [u32; 2], nav_key: [u32; 2], edges: usize) -> Self {
-        Self::with_wind(w, delay_key, nav_key, edges, [0, 0], [0.0; 3])
+        Self::with_wind(w.delay, w.delay_max, delay_key, nav_key, edges, [0, 0], [0.0; 3])
     }
 
-    /// [`WorldEnv::new`] with the rollout's wind key and steady wind.
-    pub fn with_wind<R: Real>(
-        w: &World<R>,
+    /// [`WorldEnv::new`] for a base delay and per-edge maximum (steps, [`World::delay_steps`]),
+    /// with the rollout's wind key and steady wind.
+    pub fn with_wind(
+        delay: u32,
+        delay_max: u32,
         delay_key: [u32; 2],
         nav_key: [u32; 2],
         edges: usize,
         wind_key: [u32; 2],
         steady_wind: [f64; 3],
     ) -> Self {
-        let span = u64::from(w.delay_max - w.delay) + 1;
+        let span = u64::from(delay_max - delay) + 1;
         let edge_delay = (0..edges as u32)
             .map(|e| {
                 if span == 1 {
-                    w.delay
+                    delay
                 } else {
-                    w.delay + pick(threefry2x32_20([0, e], delay_key)[0], span)
+                    delay + pick(threefry2x32_20([0, e], delay_key)[0], span)
                 }
             })
             .collect();
@@ -173,6 +181,8 @@ pub struct WorldState<R> {
     pub wind: Option<WindState<R>>,
     /// Each UAV's bank angle, rad (the bank-to-turn vehicle; wings level at the start).
     pub bank: Vec<R>,
+    /// Each UAV's own state as its controller believes it this step (scratch of the step).
+    pub estimate: Vec<UavState<R>>,
 }
 
 impl<R: Real> WorldState<R> {
@@ -193,6 +203,7 @@ impl<R: Real> WorldState<R> {
             held: vec![None; if w.hold { edges } else { 0 }],
             wind,
             bank: vec![R::zero(); if w.bank.is_some() { n } else { 0 }],
+            estimate: s.to_vec(),
         }
     }
 

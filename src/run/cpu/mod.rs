@@ -136,6 +136,7 @@ pub fn step_world<R: Real>(
     let step = k as u32;
     for i in 0..s.len() {
         let me = own_estimate(w, wenv, step, i, s[i]);
+        ws.estimate[i] = me;
         let mut t = pair_terms_from(p, sw, &model.graph, me, i, |e, j| {
             ws.message(w, wenv, &env.link, e, j, step)
         });
@@ -146,9 +147,8 @@ pub fn step_world<R: Real>(
         ww.advance(wind, step);
     }
     for i in 0..s.len() {
-        let me = own_estimate(w, wenv, step, i, s[i]);
         // The controller commands from its estimate; the vehicle responds from the truth.
-        let vcmd = fuse(p, sw, &me, &terms[i]);
+        let vcmd = fuse(p, sw, &ws.estimate[i], &terms[i]);
         let (before, now) = ws
             .wind
             .as_ref()
