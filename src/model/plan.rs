@@ -526,12 +526,14 @@ impl Plan {
         self.world_keys()
     }
 
-    /// The keys of the run file's world that the lane kernel does not implement yet: all but a
-    /// uniform fixed `links.delay_s` (either compensation), the wind and the bank-to-turn
-    /// vehicle. Empty: the lanes run it.
+    /// The keys of the run file's world that the lane kernel does not implement yet: held
+    /// messages and the own-state error (it has the delays, either compensation, the wind and
+    /// the bank-to-turn vehicle). Empty: the lanes run it.
     pub fn lanes_lack(&self) -> Vec<&'static str> {
-        const LANES_HAVE: [&str; 6] = [
+        const LANES_HAVE: [&str; 8] = [
             "links.delay_s",
+            "links.delay_max_s",
+            "links.delay_jitter_steps",
             "wind.velocity_mps",
             "wind.speed_sigma_mps",
             "wind.turbulence",

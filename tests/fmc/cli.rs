@@ -1213,11 +1213,11 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
             so.contains("lanes kernel") && so.contains("links.delay_s not in the GPU kernels yet"),
             "{so}"
         );
-        // A delay that varies per edge is on the plain step only.
+        // Held messages are on the plain step only.
         let per_edge = tmp.path().join(format!("e{delay}.toml"));
         std::fs::write(
             &per_edge,
-            format!("{paper}[run]\nduration_s = 2.0\nrollouts = 4\n[links]\ndelay_s = {delay}\ndelay_max_s = 1.2\n"),
+            format!("{paper}[run]\nduration_s = 2.0\nrollouts = 4\n[links]\ndelay_s = {delay}\nlost_message = \"hold\"\n"),
         )
         .unwrap();
         for (file, flag, value, needle) in [
@@ -1231,7 +1231,7 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
                 &per_edge,
                 "--cpu-kernel",
                 "lanes",
-                "the lane kernel does not implement links.delay_max_s",
+                "the lane kernel does not implement links.lost_message",
             ),
         ] {
             let out2 = tmp.path().join(format!("refused{delay}{value}"));

@@ -621,7 +621,7 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
     // The lane kernel and the GPU refuse a plan whose `lanes_lack` / `gpu_lacks` is not empty;
     // the world step runs exactly when the model has a world. They must agree for every switch,
-    // and the lanes run a uniform fixed delay, the wind and the bank-to-turn vehicle.
+    // and the lanes run everything but held messages and the own-state error.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",
@@ -649,7 +649,7 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
         let lanes_run_it = keys.is_empty()
             || extra.starts_with("[wind]")
             || extra.starts_with("[uav]")
-            || extra == "[links]\ndelay_s = 0.1\n";
+            || extra.starts_with("[links]\ndelay");
         assert_eq!(
             p.lanes_lack().is_empty(),
             lanes_run_it,
@@ -706,17 +706,25 @@ fn wind_and_the_bank_to_turn_vehicle_run_on_the_lane_kernel_as_on_the_plain_step
 }
 
 #[test]
-fn a_uniform_delay_runs_on_the_lane_kernel_as_on_the_plain_step() {
+fn delays_run_on_the_lane_kernel_as_on_the_plain_step() {
     // 0.1 s (5 steps) of delay, raw and dead-reckoned, with and without link noise (which takes
-    // the per-edge path through `received`): the lane kernel's rollouts equal the plain step's
-    // to the lane tolerance of the test above (5 mm), and the delay changes them.
+    // the per-edge path through `received`), uniform, per (rollout, edge) and jittered per step:
+    // the lane kernel's rollouts equal the plain step's to the lane tolerance of the test above
+    // (5 mm), and the delay changes them.
     use fmc::run::cpu::CpuKernel;
-    for (comp, noise) in [("extrapolate", 0.0), ("none", 0.0), ("extrapolate", 0.2)] {
+    for (comp, noise, more) in [
+        ("extrapolate", 0.0, ""),
+        ("none", 0.0, ""),
+        ("extrapolate", 0.2, ""),
+        ("extrapolate", 0.0, "delay_max_s = 0.3\n"),
+        ("none", 0.1, "delay_jitter_steps = 3\n"),
+        ("extrapolate", 0.0, "delay_max_s = 0.2\ndelay_jitter_steps = 2\n"),
+    ] {
         let toml = paper_n(
             20.0,
             16,
             &format!(
-                "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = {noise}\n[links]\ndelay_s = 0.1\ndelay_compensation = \"{comp}\"\n"
+                "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = {noise}\n[links]\ndelay_s = 0.1\ndelay_compensation = \"{comp}\"\n{more}"
             ),
         );
         let p = plan(&toml);
@@ -742,7 +750,7 @@ fn a_uniform_delay_runs_on_the_lane_kernel_as_on_the_plain_step() {
                 ] {
                     assert!(
                         (u - v).abs() < 5e-3,
-                        "{comp} σ {noise} {precision} {what}: lanes {u} plain {v}"
+                        "{comp} σ {noise} {more:?} {precision} {what}: lanes {u} plain {v}"
                     );
                 }
             }

@@ -22,7 +22,7 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
-use self::step::{Derived, LaneEnv, LaneHistory, LaneObstacle, LaneState, LaneVehicle, Scratch};
+use self::step::{Derived, LaneDelays, LaneEnv, LaneHistory, LaneObstacle, LaneState, LaneVehicle, Scratch};
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -132,8 +132,19 @@ pub fn run_group<R: Fast>(
     // vehicle (Plan::lanes_lack); the history starts from state 0, each lane's wind from its
     // draws, the banks level.
     let mut history = m.world.as_ref().and_then(|w| {
-        debug_assert!(w.delay == w.delay_max && w.jitter == 0 && !w.hold);
-        (w.delay > 0).then(|| LaneHistory::new(&s, u64::from(w.delay), w.dt, w.extrapolate))
+        debug_assert!(!w.hold);
+        let most = u64::from(w.delay_max.max(w.delay) + w.jitter);
+        let varying = (w.delay_max > w.delay || w.jitter > 0).then(|| LaneDelays {
+            edge: (0..m.graph.src.len())
+                .map(|e| {
+                    std::array::from_fn(|l| envs[l].world.as_ref().expect("a world's draws").edge_delay[e])
+                })
+                .collect(),
+            jitter: w.jitter,
+            keys: std::array::from_fn(|l| envs[l].world.as_ref().expect("a world's draws").delay_key),
+        });
+        (most > 0)
+            .then(|| LaneHistory::with_delays(&s, u64::from(w.delay), most, w.dt, w.extrapolate, varying))
     });
     let mut vehicle = m.world.as_ref().and_then(|w| {
         (w.wind.is_some() || w.bank.is_some()).then(|| LaneVehicle {

@@ -9,10 +9,12 @@
 use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
+use crate::model::rng::threefry2x32_20;
 use crate::model::step::bank::{BankToTurn, integrate_bank};
 use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
 use crate::model::step::wind::{Wind, WindState};
+use crate::model::step::world::pick;
 use crate::model::step::{Params, Real, UavState};
 
 /// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
@@ -79,24 +81,51 @@ impl<R: Real> LaneState<R> {
     }
 }
 
-/// A group's past states for a uniform, fixed communication delay of d steps
-/// (docs/model.md §11; the lane twin of [`crate::model::step::world::WorldState`] for that case):
-/// the states after steps k − 1 − d … k − 1, the ones before the start flown back from state 0.
+/// Delays that differ between lanes and edges (docs/model.md §11): each lane's fixed delay of
+/// each edge (`delay_max_s`) and the jitter drawn per (step, edge) from each lane's key.
+#[derive(Clone, Debug)]
+pub struct LaneDelays {
+    /// `edge[e][l]`: edge e's fixed delay in lane l, steps.
+    pub edge: Vec<[u32; super::wide::L]>,
+    /// A message is a further 0..=J steps late.
+    pub jitter: u32,
+    /// Each lane's key of stream `Delay`.
+    pub keys: [[u32; 2]; super::wide::L],
+}
+
+/// A group's past states for the communication delay (docs/model.md §11; the lane twin of
+/// [`crate::model::step::world::WorldState`]'s history): the states after steps k − 1 − most …
+/// k − 1, the ones before the start flown back from state 0. Uniform (`varying` None): every
+/// message d steps old; otherwise each (lane, edge, step) its own.
 #[derive(Clone, Debug)]
 pub struct LaneHistory<R> {
     slots: Vec<LaneState<R>>,
     d: u64,
-    /// d·dt, s: the age of every message.
+    /// d·dt, s: the age of every message (uniform delay).
     age: R,
+    dt: R,
     extrapolate: bool,
+    varying: Option<LaneDelays>,
 }
 
 impl<R: Real> LaneHistory<R> {
-    /// At the start (state 0 is `s0`): d steps of delay, step dt; dead reckoning or not.
+    /// At the start (state 0 is `s0`): a uniform delay of d steps, step dt; dead reckoning or not.
     pub fn new(s0: &LaneState<R>, d: u64, dt: R, extrapolate: bool) -> Self {
-        let h = d as usize + 1;
+        Self::with_delays(s0, d, d, dt, extrapolate, None)
+    }
+
+    /// The same with per-(lane, edge) delays and jitter of at most `most` steps.
+    pub fn with_delays(
+        s0: &LaneState<R>,
+        d: u64,
+        most: u64,
+        dt: R,
+        extrapolate: bool,
+        varying: Option<LaneDelays>,
+    ) -> Self {
+        let h = most as usize + 1;
         let mut slots = vec![s0.clone(); h];
-        for q in -(d as i64)..0 {
+        for q in -(most as i64)..0 {
             let back = R::of(q as f64) * dt;
             let slot = &mut slots[q.rem_euclid(h as i64) as usize];
             for (p, v) in slot.pos.iter_mut().zip(&s0.vel) {
@@ -109,8 +138,36 @@ impl<R: Real> LaneHistory<R> {
             slots,
             d,
             age: R::of(d as f64) * dt,
+            dt,
             extrapolate,
+            varying,
         }
+    }
+
+    /// What edge e (from j) delivers in step k in every lane, before the link model: the states
+    /// sent and their ages d·dt (uniform or per lane).
+    #[inline(always)]
+    fn message(&self, k: u64, e: usize, j: usize) -> (V3<R>, V3<R>, W<R>) {
+        let Some(v) = &self.varying else {
+            let s = self.sent(k);
+            return (s.pos[j], s.vel[j], W::splat(self.age));
+        };
+        let h = self.slots.len() as i64;
+        let (mut p, mut vel, mut age) = ([W::zero(); 3], [W::zero(); 3], W::zero());
+        for l in 0..super::wide::L {
+            let mut d = v.edge[e][l];
+            if v.jitter > 0 {
+                let word = threefry2x32_20([k as u32, e as u32], v.keys[l])[0];
+                d += pick(word, u64::from(v.jitter) + 1);
+            }
+            let slot = &self.slots[(k as i64 - 1 - i64::from(d)).rem_euclid(h) as usize];
+            for c in 0..3 {
+                p[c].0[l] = slot.pos[j][c].0[l];
+                vel[c].0[l] = slot.vel[j][c].0[l];
+            }
+            age.0[l] = R::of(f64::from(d)) * self.dt;
+        }
+        (p, vel, age)
     }
 
     /// The states sent in step k (after step k − 1 − d).
@@ -464,10 +521,6 @@ fn terms<R: Fast>(
     i: usize,
 ) -> LaneTerms<R> {
     // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay.
-    let (others, age) = match delayed {
-        Some(h) => (h.sent(u64::from(step)), h.extrapolate.then_some(splat(h.age))),
-        None => (s, None),
-    };
     let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
     let (me_p, me_v) = (s.pos[i], s.vel[i]);
     let mut t = LaneTerms::default();
@@ -475,7 +528,14 @@ fn terms<R: Fast>(
     for e in gr.row(i) {
         let j = gr.src[e] as usize;
         let ep = gr.edge[e];
-        let (op, ov, ok) = received(env, e as u32, step, others.pos[j], others.vel[j]);
+        let (sp, sv, age) = match delayed {
+            Some(h) => {
+                let (p, v, age) = h.message(u64::from(step), e, j);
+                (p, v, h.extrapolate.then_some(age))
+            }
+            None => (s.pos[j], s.vel[j], None),
+        };
+        let (op, ov, ok) = received(env, e as u32, step, sp, sv);
         let op = match age {
             Some(a) => add3(op, scale3(ov, a)),
             None => op,
