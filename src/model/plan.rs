@@ -527,13 +527,15 @@ impl Plan {
     }
 
     /// The keys of the run file's world that the lane kernel does not implement yet: held
-    /// messages and the own-state error (it has the delays, either compensation, the wind and
-    /// the bank-to-turn vehicle). Empty: the lanes run it.
+    /// messages (it has the delays, either compensation, the own-state error, the wind and the
+    /// bank-to-turn vehicle). Empty: the lanes run it.
     pub fn lanes_lack(&self) -> Vec<&'static str> {
-        const LANES_HAVE: [&str; 8] = [
+        const LANES_HAVE: [&str; 10] = [
             "links.delay_s",
             "links.delay_max_s",
             "links.delay_jitter_steps",
+            "randomize.own_position_sigma_m",
+            "randomize.own_velocity_sigma_mps",
             "wind.velocity_mps",
             "wind.speed_sigma_mps",
             "wind.turbulence",

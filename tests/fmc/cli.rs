@@ -509,14 +509,14 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
         "--set",
         "links.delay_s=0.1",
         "--set",
-        "randomize.own_position_sigma_m=0.1",
+        "links.lost_message=hold",
         "--cpu-kernel",
         "all",
     ]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}{}", String::from_utf8_lossy(&o.stderr));
     assert!(
-        out.contains("set: links.delay_s=0.1, randomize.own_position_sigma_m=0.1"),
+        out.contains("set: links.delay_s=0.1, links.lost_message=hold"),
         "{out}"
     );
     assert!(

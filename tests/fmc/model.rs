@@ -621,7 +621,7 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
     // The lane kernel and the GPU refuse a plan whose `lanes_lack` / `gpu_lacks` is not empty;
     // the world step runs exactly when the model has a world. They must agree for every switch,
-    // and the lanes run everything but held messages and the own-state error.
+    // and the lanes run everything but held messages.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",
@@ -646,10 +646,7 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
             "{extra:?}: keys {keys:?}"
         );
         assert_eq!(p.gpu_lacks(), keys);
-        let lanes_run_it = keys.is_empty()
-            || extra.starts_with("[wind]")
-            || extra.starts_with("[uav]")
-            || extra.starts_with("[links]\ndelay");
+        let lanes_run_it = !extra.contains("hold");
         assert_eq!(
             p.lanes_lack().is_empty(),
             lanes_run_it,
@@ -660,7 +657,7 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
 }
 
 #[test]
-fn wind_and_the_bank_to_turn_vehicle_run_on_the_lane_kernel_as_on_the_plain_step() {
+fn wind_the_bank_to_turn_vehicle_and_own_state_error_run_on_the_lane_kernel_as_on_the_plain_step() {
     // Each lane flies the plain step's own gusts (the same draws, to the bit); the kinematic
     // vehicle in wind steps lane-wise, the bank-to-turn one lane by lane. The rollouts equal the
     // plain step's to the lane tolerance (5 mm), with and without a delay.
@@ -669,6 +666,9 @@ fn wind_and_the_bank_to_turn_vehicle_run_on_the_lane_kernel_as_on_the_plain_step
         "[wind]\nvelocity_mps = [-5.0, 5.0, 0.0]\nturbulence = \"moderate\"\ngust_correlation = 0.5\n",
         "[uav]\nmodel = \"bank-to-turn\"\n",
         "[uav]\nmodel = \"bank-to-turn\"\n[links]\ndelay_s = 0.1\n[wind]\nturbulence = \"moderate\"\n",
+        // (under the [randomize] the test writes first)
+        "own_position_sigma_m = 0.3\nown_velocity_sigma_mps = 0.1\n",
+        "own_position_sigma_m = 0.3\n[links]\ndelay_s = 0.1\n[wind]\nturbulence = \"light\"\n",
     ] {
         let p = plan(&paper_n(
             20.0,

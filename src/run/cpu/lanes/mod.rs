@@ -22,7 +22,9 @@ use std::ops::Range;
 use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
-use self::step::{Derived, LaneDelays, LaneEnv, LaneHistory, LaneObstacle, LaneState, LaneVehicle, Scratch};
+use self::step::{
+    Derived, LaneDelays, LaneEnv, LaneHistory, LaneObstacle, LaneOwn, LaneState, LaneVehicle, Scratch,
+};
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -146,6 +148,17 @@ pub fn run_group<R: Fast>(
         (most > 0)
             .then(|| LaneHistory::with_delays(&s, u64::from(w.delay), most, w.dt, w.extrapolate, varying))
     });
+    let mut own = m.world.as_ref().and_then(|w| {
+        (w.own_pos_sigma > R::zero() || w.own_vel_sigma > R::zero()).then(|| LaneOwn {
+            world: *w,
+            envs: envs
+                .iter()
+                .map(|e| e.world.clone().expect("a world's draws"))
+                .collect(),
+            pos: vec![[W::zero(); 3]; n],
+            vel: vec![[W::zero(); 3]; n],
+        })
+    });
     let mut vehicle = m.world.as_ref().and_then(|w| {
         (w.wind.is_some() || w.bank.is_some()).then(|| LaneVehicle {
             wind: w.wind.map(|wind| {
@@ -227,6 +240,7 @@ pub fn run_group<R: Fast>(
             &mut effort,
             history.as_ref(),
             vehicle.as_mut(),
+            own.as_mut(),
         );
         if let Some(h) = history.as_mut() {
             h.push(k, &s);
@@ -310,6 +324,7 @@ pub fn step_states<R: Fast>(
         &mut s,
         &mut scratch,
         &mut effort,
+        None,
         None,
         None,
     );
@@ -492,7 +507,18 @@ mod tests {
                 scratch.share_pairs = share;
                 let mut effort = vec![W::zero(); p.n];
                 for k in 1..=20 {
-                    step::step(&m, &dv, &env, k, &mut s, &mut scratch, &mut effort, None, None);
+                    step::step(
+                        &m,
+                        &dv,
+                        &env,
+                        k,
+                        &mut s,
+                        &mut scratch,
+                        &mut effort,
+                        None,
+                        None,
+                        None,
+                    );
                 }
                 out.push((s, effort));
             }

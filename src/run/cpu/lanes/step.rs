@@ -14,7 +14,7 @@ use crate::model::step::bank::{BankToTurn, integrate_bank};
 use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
 use crate::model::step::wind::{Wind, WindState};
-use crate::model::step::world::pick;
+use crate::model::step::world::{World, WorldEnv, own_estimate, pick};
 use crate::model::step::{Params, Real, UavState};
 
 /// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
@@ -184,6 +184,40 @@ impl<R: Real> LaneHistory<R> {
         let slot = &mut self.slots[(k % h) as usize];
         slot.pos.copy_from_slice(&s.pos);
         slot.vel.copy_from_slice(&s.vel);
+    }
+}
+
+/// The own-state error on the lanes (docs/model.md §11): each lane's draws as the plain step
+/// makes them ([`own_estimate`]), the estimates of the step in `pos` and `vel`.
+#[derive(Clone, Debug)]
+pub struct LaneOwn<R> {
+    /// The run's world (its σ).
+    pub world: World<R>,
+    /// Each lane's draws.
+    pub envs: Vec<WorldEnv>,
+    /// This step's estimates, per UAV.
+    pub pos: Vec<V3<R>>,
+    /// This step's estimates, per UAV.
+    pub vel: Vec<V3<R>>,
+}
+
+impl<R: Real> LaneOwn<R> {
+    /// Draws every lane's estimates of step `step` from the true states `s`.
+    #[inline(always)]
+    fn estimate(&mut self, step: u32, s: &LaneState<R>) {
+        for i in 0..s.pos.len() {
+            for l in 0..super::wide::L {
+                let me = UavState {
+                    pos: s.pos[i].map(|w| w.0[l]),
+                    vel: s.vel[i].map(|w| w.0[l]),
+                };
+                let e = own_estimate(&self.world, &self.envs[l], step, i, me);
+                for c in 0..3 {
+                    self.pos[i][c].0[l] = e.pos[c];
+                    self.vel[i][c].0[l] = e.vel[c];
+                }
+            }
+        }
     }
 }
 
@@ -518,11 +552,16 @@ fn terms<R: Fast>(
     step: u32,
     s: &LaneState<R>,
     delayed: Option<&LaneHistory<R>>,
+    own: Option<&LaneOwn<R>>,
     i: usize,
 ) -> LaneTerms<R> {
-    // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay.
+    // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay; UAV i as its
+    // controller believes it, with an own-state error.
     let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
-    let (me_p, me_v) = (s.pos[i], s.vel[i]);
+    let (me_p, me_v) = match own {
+        Some(o) => (o.pos[i], o.vel[i]),
+        None => (s.pos[i], s.vel[i]),
+    };
     let mut t = LaneTerms::default();
     let one = splat(R::one());
     for e in gr.row(i) {
@@ -805,8 +844,13 @@ pub fn step<R: Fast>(
     effort: &mut [W<R>],
     delayed: Option<&LaneHistory<R>>,
     vehicle: Option<&mut LaneVehicle<R>>,
+    own: Option<&mut LaneOwn<R>>,
 ) {
-    if scratch.share_pairs && !env.link_active && delayed.is_none() {
+    let own = own.map(|o| {
+        o.estimate(k as u32, s);
+        &*o
+    });
+    if scratch.share_pairs && !env.link_active && delayed.is_none() && own.is_none() {
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
             let t = terms_shared(m, dv, env, s, scratch, i);
@@ -814,8 +858,9 @@ pub fn step<R: Fast>(
         }
     } else {
         for i in 0..s.pos.len() {
-            let t = terms(m, dv, env, k as u32, s, delayed, i);
-            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
+            let t = terms(m, dv, env, k as u32, s, delayed, own, i);
+            let vel = own.map_or(s.vel[i], |o| o.vel[i]);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, vel, &t);
         }
     }
     if let Some(v) = vehicle {
