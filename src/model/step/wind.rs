@@ -1,6 +1,6 @@
 //! Wind (docs/model.md §12): a steady wind, randomized per rollout, plus Dryden turbulence
-//! discretized exactly for the step, and the vehicle flying in it. The plain CPU step runs it;
-//! the lane kernel and the WGSL kernels do not have it yet.
+//! discretized exactly for the step, and the vehicle flying in it. Both CPU steps run it (the
+//! lanes keep one [`WindState`] per lane); the WGSL kernels do not have it yet.
 //!
 //! Gusts, per UAV, along the nominal course (u), across it (v) and vertical (w), driven by unit
 //! white noise at the nominal airspeed V:

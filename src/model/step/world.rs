@@ -1,6 +1,7 @@
 //! Stage 0 with memory: delayed messages, held messages and the UAV's own-state estimate
-//! (docs/model.md §11). The plain CPU step runs it; the lane kernel and the WGSL kernels do not
-//! have it yet, and a run that needs it takes the plain step (docs/gpu.md, docs/performance.md).
+//! (docs/model.md §11). The plain CPU step runs it (`run::cpu::step_world`); the lane kernel
+//! has all but the held messages (`run::cpu::lanes::step`), the WGSL kernels none yet
+//! (`Plan::lanes_lack`, `Plan::gpu_lacks`; docs/gpu.md, docs/performance.md).
 //!
 //! A rollout keeps the last H = 1 + (most steps a message is late) states of every UAV. The
 //! message UAV i receives over edge e (from j) in step k (state k − 1 → k) is j's state after
