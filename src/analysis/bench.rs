@@ -144,9 +144,8 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     let text = with_sets(&bench_config(o), &o.sets)?;
     let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
     let plan = &study.points[0].plan;
-    // What the lane kernel or the GPU kernels do not implement: they are skipped, or refused
-    // when asked for alone.
-    let (lanes_lack, gpu_lacks) = (plan.lanes_lack(), plan.gpu_lacks());
+    // What the GPU kernels do not implement: skipped, or refused when asked for alone.
+    let gpu_lacks = plan.gpu_lacks();
     let mut skipped = Vec::new();
     let agent_steps = plan.agent_steps();
     let unit = Unit {
@@ -182,22 +181,6 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     };
     if o.cpu {
         for &k in &o.kernels {
-            if k == CpuKernel::Lanes && !lanes_lack.is_empty() {
-                if o.kernels.len() == 1 {
-                    return Err(Error::Flag {
-                        flag: "--cpu-kernel",
-                        message: format!(
-                            "lanes: the lane kernel does not implement {} yet (docs/model.md §11-13); use auto or plain",
-                            lanes_lack.join(", ")
-                        ),
-                    });
-                }
-                skipped.push(format!(
-                    "cpu lanes (it does not implement {} yet)",
-                    lanes_lack.join(", ")
-                ));
-                continue;
-            }
             let k = k.resolve(plan, o.precision);
             let mut ex = CpuExecutor::new(o.threads, o.precision, k)?;
             time(&mut ex)?;

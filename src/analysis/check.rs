@@ -163,17 +163,9 @@ fn world_line(o: &mut String, plan: &Plan) {
             short(c.uav.bank_to_turn.roll_rate_max_dps)
         ));
     }
-    let runs_on = if plan.lanes_lack().is_empty() {
-        "the CPU (lane kernel)".to_string()
-    } else {
-        format!(
-            "the CPU's plain step (the lanes lack {})",
-            plan.lanes_lack().join(", ")
-        )
-    };
     let _ = writeln!(
         o,
-        "{:<12}{}; runs on {runs_on}, not on the GPU yet",
+        "{:<12}{}; runs on the CPU (lane kernel or plain step), not on the GPU yet",
         "world",
         parts.join(", ")
     );

@@ -526,28 +526,6 @@ impl Plan {
         self.world_keys()
     }
 
-    /// The keys of the run file's world that the lane kernel does not implement yet: held
-    /// messages (it has the delays, either compensation, the own-state error, the wind and the
-    /// bank-to-turn vehicle). Empty: the lanes run it.
-    pub fn lanes_lack(&self) -> Vec<&'static str> {
-        const LANES_HAVE: [&str; 10] = [
-            "links.delay_s",
-            "links.delay_max_s",
-            "links.delay_jitter_steps",
-            "randomize.own_position_sigma_m",
-            "randomize.own_velocity_sigma_mps",
-            "wind.velocity_mps",
-            "wind.speed_sigma_mps",
-            "wind.turbulence",
-            "wind.sigma_mps",
-            "uav.model",
-        ];
-        self.world_keys()
-            .into_iter()
-            .filter(|k| !LANES_HAVE.contains(k))
-            .collect()
-    }
-
     /// Every key of the run file's world in use (empty: the paper's model, no world).
     pub fn world_keys(&self) -> Vec<&'static str> {
         let c = &self.config;

@@ -116,25 +116,11 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
     let wanted = plan.precision.or(dataset_precision);
     let study = plan.study;
     let mut note = String::new();
-    // What the lane kernel and the GPU kernels do not implement yet (docs/model.md §11-13).
-    let lacks = |f: fn(&crate::model::plan::Plan) -> Vec<&'static str>| {
-        let mut keys: Vec<&str> = study.points.iter().flat_map(|p| f(&p.plan)).collect();
-        keys.sort_unstable();
-        keys.dedup();
-        keys.join(", ")
-    };
-    let (lanes_lack, gpu_lacks) = (
-        lacks(crate::model::plan::Plan::lanes_lack),
-        lacks(crate::model::plan::Plan::gpu_lacks),
-    );
-    if plan.cpu_kernel == cpu::CpuKernel::Lanes && !lanes_lack.is_empty() {
-        return Err(Error::Flag {
-            flag: "--cpu-kernel",
-            message: format!(
-                "lanes: the lane kernel does not implement {lanes_lack} yet (docs/model.md §11-13); use --cpu-kernel auto or plain"
-            ),
-        });
-    }
+    // What the GPU kernels do not implement yet (docs/model.md §11-13).
+    let mut gpu_lacks: Vec<&str> = study.points.iter().flat_map(|p| p.plan.gpu_lacks()).collect();
+    gpu_lacks.sort_unstable();
+    gpu_lacks.dedup();
+    let gpu_lacks = gpu_lacks.join(", ");
     if plan.backend == BackendChoice::Gpu && !gpu_lacks.is_empty() {
         return Err(Error::Flag {
             flag: "--backend",

@@ -520,14 +520,14 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
         "{out}"
     );
     assert!(
-        out.contains("skipped: cpu lanes") && out.contains("cpu f32 plain"),
+        out.contains("cpu f32 lanes") && out.contains("cpu f32 plain"),
         "{out}"
     );
+    // Alone, the GPU is refused for what its kernels lack.
+    let o = fmc(&["bench", "--backend", "gpu", "--set", "links.delay_s=0.1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("the GPU kernels do not implement links.delay_s"));
     for (extra, needle) in [
-        (
-            &["--set", "links.lost_message=hold", "--cpu-kernel", "lanes"][..],
-            "--cpu-kernel",
-        ),
         (&["--set", "links.delay_x=0.1"][..], "delay_x"),
         (&["--set", "links.delay_s"][..], "--set"),
     ] {
@@ -1213,40 +1213,22 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
             so.contains("lanes kernel") && so.contains("links.delay_s not in the GPU kernels yet"),
             "{so}"
         );
-        // Held messages are on the plain step only.
-        let per_edge = tmp.path().join(format!("e{delay}.toml"));
-        std::fs::write(
-            &per_edge,
-            format!("{paper}[run]\nduration_s = 2.0\nrollouts = 4\n[links]\ndelay_s = {delay}\nlost_message = \"hold\"\n"),
-        )
-        .unwrap();
-        for (file, flag, value, needle) in [
-            (
-                &f,
-                "--backend",
-                "gpu",
-                "the GPU kernels do not implement links.delay_s",
-            ),
-            (
-                &per_edge,
-                "--cpu-kernel",
-                "lanes",
-                "the lane kernel does not implement links.lost_message",
-            ),
-        ] {
-            let out2 = tmp.path().join(format!("refused{delay}{value}"));
-            let o = fmc(&[
-                "run",
-                file.to_str().unwrap(),
-                flag,
-                value,
-                "--out",
-                out2.to_str().unwrap(),
-            ]);
-            let err = String::from_utf8_lossy(&o.stderr);
-            assert_eq!(o.status.code(), Some(2), "{err}");
-            assert!(err.contains(needle) && err.contains(flag), "{err}");
-            assert!(!out2.exists(), "{flag} {value}: output written");
-        }
+        // --backend gpu is refused before anything is written.
+        let out2 = tmp.path().join(format!("refused{delay}"));
+        let o = fmc(&[
+            "run",
+            f.to_str().unwrap(),
+            "--backend",
+            "gpu",
+            "--out",
+            out2.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("the GPU kernels do not implement links.delay_s") && err.contains("--backend"),
+            "{err}"
+        );
+        assert!(!out2.exists(), "--backend gpu: output written");
     }
 }

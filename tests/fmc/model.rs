@@ -490,10 +490,7 @@ fn the_world_step_with_nothing_to_do_gives_the_plain_steps_bits_and_a_delay_chan
     let base = "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = 0.1\n";
     let rows = |extra: &str| {
         let p = plan(&paper_n(20.0, 3, &format!("{base}{extra}")));
-        assert_eq!(
-            cpu::CpuKernel::Auto.resolve(&p, Precision::F64).as_str(),
-            if extra.is_empty() { "lanes" } else { "plain" }
-        );
+        assert_eq!(cpu::CpuKernel::Auto.resolve(&p, Precision::F64).as_str(), "lanes");
         cpu::run_batch_with(&p, Precision::F64, cpu::CpuKernel::Plain, 0, 0..3)
             .into_iter()
             .map(|r| r.rollout)
@@ -646,12 +643,10 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
             "{extra:?}: keys {keys:?}"
         );
         assert_eq!(p.gpu_lacks(), keys);
-        let lanes_run_it = !extra.contains("hold");
         assert_eq!(
-            p.lanes_lack().is_empty(),
-            lanes_run_it,
-            "{extra:?}: {:?}",
-            p.lanes_lack()
+            cpu::CpuKernel::Auto.resolve(&p, Precision::F32),
+            cpu::CpuKernel::Lanes,
+            "{extra:?}"
         );
     }
 }
@@ -712,19 +707,32 @@ fn delays_run_on_the_lane_kernel_as_on_the_plain_step() {
     // the lane kernel's rollouts equal the plain step's to the lane tolerance of the test above
     // (5 mm), and the delay changes them.
     use fmc::run::cpu::CpuKernel;
-    for (comp, noise, more) in [
-        ("extrapolate", 0.0, ""),
-        ("none", 0.0, ""),
-        ("extrapolate", 0.2, ""),
-        ("extrapolate", 0.0, "delay_max_s = 0.3\n"),
-        ("none", 0.1, "delay_jitter_steps = 3\n"),
-        ("extrapolate", 0.0, "delay_max_s = 0.2\ndelay_jitter_steps = 2\n"),
+    for (comp, noise, loss, more) in [
+        ("extrapolate", 0.0, 0.0, ""),
+        ("none", 0.0, 0.0, ""),
+        ("extrapolate", 0.2, 0.0, ""),
+        ("extrapolate", 0.0, 0.0, "delay_max_s = 0.3\n"),
+        ("none", 0.1, 0.0, "delay_jitter_steps = 3\n"),
+        (
+            "extrapolate",
+            0.0,
+            0.0,
+            "delay_max_s = 0.2\ndelay_jitter_steps = 2\n",
+        ),
+        // Held messages over lossy links, with and without jitter.
+        ("extrapolate", 0.1, 0.4, "lost_message = \"hold\"\n"),
+        (
+            "none",
+            0.0,
+            0.4,
+            "lost_message = \"hold\"\ndelay_jitter_steps = 2\n",
+        ),
     ] {
         let toml = paper_n(
             20.0,
             16,
             &format!(
-                "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = {noise}\n[links]\ndelay_s = 0.1\ndelay_compensation = \"{comp}\"\n{more}"
+                "[randomize]\ninitial_position_sigma_m = 0.5\nneighbour_position_sigma_m = {noise}\nlink_loss_probability = {loss}\n[links]\ndelay_s = 0.1\ndelay_compensation = \"{comp}\"\n{more}"
             ),
         );
         let p = plan(&toml);

@@ -36,14 +36,10 @@ pub enum CpuKernel {
 }
 
 impl CpuKernel {
-    /// The kernel that runs `plan` at `precision`: the lanes up to [`lanes::max_uavs`] UAVs,
-    /// unless the plan uses what only the plain step has ([`Plan::lanes_lack`]; an explicit
-    /// `Lanes` is refused for such a plan before anything runs).
+    /// The kernel that runs `plan` at `precision`: the lanes up to [`lanes::max_uavs`] UAVs.
     pub fn resolve(self, plan: &Plan, precision: Precision) -> CpuKernel {
         match self {
-            CpuKernel::Auto if plan.n <= lanes::max_uavs(precision) && plan.lanes_lack().is_empty() => {
-                CpuKernel::Lanes
-            }
+            CpuKernel::Auto if plan.n <= lanes::max_uavs(precision) => CpuKernel::Lanes,
             CpuKernel::Auto => CpuKernel::Plain,
             k => k,
         }

@@ -23,7 +23,8 @@ use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
 use self::step::{
-    Derived, LaneDelays, LaneEnv, LaneHistory, LaneObstacle, LaneOwn, LaneState, LaneVehicle, Scratch,
+    Derived, LaneDelays, LaneEnv, LaneHeld, LaneHistory, LaneObstacle, LaneOwn, LaneState, LaneVehicle,
+    Scratch,
 };
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
@@ -53,12 +54,6 @@ pub fn max_uavs(precision: crate::model::step::Precision) -> usize {
 
 /// Runs rollouts `range` of sweep point `point` in groups of `L`, in parallel.
 pub fn run_typed<R: Fast>(plan: &Plan, point: u32, range: Range<u32>) -> Vec<RolloutResult> {
-    // Callers resolve such a plan to the plain step, and refuse an explicit `lanes` for it.
-    assert!(
-        plan.lanes_lack().is_empty(),
-        "the lane kernel does not implement {:?}",
-        plan.lanes_lack()
-    );
     let model = plan.model::<R>();
     let starts: Vec<u32> = range.clone().step_by(L).collect();
     starts
@@ -130,11 +125,10 @@ pub fn run_group<R: Fast>(
     let dv = Derived::new(&m.params);
     let mut scratch = Scratch::new(m);
     let mut effort = vec![W::zero(); n];
-    // Of the run's world the lanes have a uniform fixed delay, the wind and the bank-to-turn
-    // vehicle (Plan::lanes_lack); the history starts from state 0, each lane's wind from its
-    // draws, the banks level.
+    // The run's world (docs/model.md §11-13): the delay history starts from state 0 (flown back
+    // before it), each lane's wind and own-state error from its draws, the banks level, no
+    // message held.
     let mut history = m.world.as_ref().and_then(|w| {
-        debug_assert!(!w.hold);
         let most = u64::from(w.delay_max.max(w.delay) + w.jitter);
         let varying = (w.delay_max > w.delay || w.jitter > 0).then(|| LaneDelays {
             edge: (0..m.graph.src.len())
@@ -147,6 +141,10 @@ pub fn run_group<R: Fast>(
         });
         (most > 0)
             .then(|| LaneHistory::with_delays(&s, u64::from(w.delay), most, w.dt, w.extrapolate, varying))
+    });
+    let mut held = m.world.as_ref().and_then(|w| {
+        w.hold
+            .then(|| LaneHeld::new(m.graph.src.len(), w.dt, w.extrapolate))
     });
     let mut own = m.world.as_ref().and_then(|w| {
         (w.own_pos_sigma > R::zero() || w.own_vel_sigma > R::zero()).then(|| LaneOwn {
@@ -241,6 +239,7 @@ pub fn run_group<R: Fast>(
             history.as_ref(),
             vehicle.as_mut(),
             own.as_mut(),
+            held.as_mut(),
         );
         if let Some(h) = history.as_mut() {
             h.push(k, &s);
@@ -324,6 +323,7 @@ pub fn step_states<R: Fast>(
         &mut s,
         &mut scratch,
         &mut effort,
+        None,
         None,
         None,
         None,
@@ -515,6 +515,7 @@ mod tests {
                         &mut s,
                         &mut scratch,
                         &mut effort,
+                        None,
                         None,
                         None,
                         None,

@@ -145,29 +145,32 @@ impl<R: Real> LaneHistory<R> {
     }
 
     /// What edge e (from j) delivers in step k in every lane, before the link model: the states
-    /// sent and their ages d·dt (uniform or per lane).
+    /// sent, their ages d·dt (uniform or per lane) and the steps they were sent after.
     #[inline(always)]
-    fn message(&self, k: u64, e: usize, j: usize) -> (V3<R>, V3<R>, W<R>) {
+    fn message(&self, k: u64, e: usize, j: usize) -> (V3<R>, V3<R>, W<R>, [i64; super::wide::L]) {
         let Some(v) = &self.varying else {
             let s = self.sent(k);
-            return (s.pos[j], s.vel[j], W::splat(self.age));
+            let q = k as i64 - 1 - self.d as i64;
+            return (s.pos[j], s.vel[j], W::splat(self.age), [q; super::wide::L]);
         };
         let h = self.slots.len() as i64;
         let (mut p, mut vel, mut age) = ([W::zero(); 3], [W::zero(); 3], W::zero());
+        let mut sent = [0i64; super::wide::L];
         for l in 0..super::wide::L {
             let mut d = v.edge[e][l];
             if v.jitter > 0 {
                 let word = threefry2x32_20([k as u32, e as u32], v.keys[l])[0];
                 d += pick(word, u64::from(v.jitter) + 1);
             }
-            let slot = &self.slots[(k as i64 - 1 - i64::from(d)).rem_euclid(h) as usize];
+            sent[l] = k as i64 - 1 - i64::from(d);
+            let slot = &self.slots[sent[l].rem_euclid(h) as usize];
             for c in 0..3 {
                 p[c].0[l] = slot.pos[j][c].0[l];
                 vel[c].0[l] = slot.vel[j][c].0[l];
             }
             age.0[l] = R::of(f64::from(d)) * self.dt;
         }
-        (p, vel, age)
+        (p, vel, age, sent)
     }
 
     /// The states sent in step k (after step k − 1 − d).
@@ -184,6 +187,61 @@ impl<R: Real> LaneHistory<R> {
         let slot = &mut self.slots[(k % h) as usize];
         slot.pos.copy_from_slice(&s.pos);
         slot.vel.copy_from_slice(&s.vel);
+    }
+}
+
+/// One lane's held message: position and velocity as received, and the step sent after.
+type HeldMessage<R> = ([R; 3], [R; 3], i64);
+
+/// Held messages on the lanes (`lost_message = "hold"`, docs/model.md §11): per edge and lane the
+/// newest-stamped message received (noise included) and the step it was sent after.
+#[derive(Clone, Debug)]
+pub struct LaneHeld<R> {
+    msgs: Vec<[Option<HeldMessage<R>>; super::wide::L]>,
+    dt: R,
+    extrapolate: bool,
+}
+
+impl<R: Real> LaneHeld<R> {
+    /// No message held yet over any of `edges` edges.
+    pub fn new(edges: usize, dt: R, extrapolate: bool) -> Self {
+        Self {
+            msgs: vec![[None; super::wide::L]; edges],
+            dt,
+            extrapolate,
+        }
+    }
+
+    /// What lane l uses over edge e in step `now + 1`, as the plain step's `WorldState::message`
+    /// decides: the message just received if it is the newest so far (it is then held), else the
+    /// held one, else nothing; and its age (now − sent)·dt.
+    #[inline(always)]
+    fn apply(
+        &mut self,
+        e: usize,
+        now: i64,
+        sent: &[i64; super::wide::L],
+        (mut op, mut ov, mut ok): (V3<R>, V3<R>, Mask),
+    ) -> (V3<R>, V3<R>, Mask, W<R>) {
+        let mut age = W::zero();
+        for l in 0..super::wide::L {
+            let slot = &mut self.msgs[e][l];
+            if ok.get(l) && slot.is_none_or(|h| sent[l] >= h.2) {
+                *slot = Some((op.map(|w| w.0[l]), ov.map(|w| w.0[l]), sent[l]));
+            }
+            match *slot {
+                Some((p, v, q)) => {
+                    for c in 0..3 {
+                        op[c].0[l] = p[c];
+                        ov[c].0[l] = v[c];
+                    }
+                    ok.set(l, true);
+                    age.0[l] = R::of((now - q) as f64) * self.dt;
+                }
+                None => ok.set(l, false),
+            }
+        }
+        (op, ov, ok, age)
     }
 }
 
@@ -553,6 +611,7 @@ fn terms<R: Fast>(
     s: &LaneState<R>,
     delayed: Option<&LaneHistory<R>>,
     own: Option<&LaneOwn<R>>,
+    mut held: Option<&mut LaneHeld<R>>,
     i: usize,
 ) -> LaneTerms<R> {
     // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay; UAV i as its
@@ -567,14 +626,22 @@ fn terms<R: Fast>(
     for e in gr.row(i) {
         let j = gr.src[e] as usize;
         let ep = gr.edge[e];
-        let (sp, sv, age) = match delayed {
+        let now = i64::from(step) - 1;
+        let (sp, sv, age, sent) = match delayed {
             Some(h) => {
-                let (p, v, age) = h.message(u64::from(step), e, j);
-                (p, v, h.extrapolate.then_some(age))
+                let (p, v, age, sent) = h.message(u64::from(step), e, j);
+                (p, v, h.extrapolate.then_some(age), sent)
             }
-            None => (s.pos[j], s.vel[j], None),
+            None => (s.pos[j], s.vel[j], None, [now; super::wide::L]),
         };
-        let (op, ov, ok) = received(env, e as u32, step, sp, sv);
+        let got = received(env, e as u32, step, sp, sv);
+        let (op, ov, ok, age) = match held.as_deref_mut() {
+            Some(hd) => {
+                let (op, ov, ok, a) = hd.apply(e, now, &sent, got);
+                (op, ov, ok, hd.extrapolate.then_some(a))
+            }
+            None => (got.0, got.1, got.2, age),
+        };
         let op = match age {
             Some(a) => add3(op, scale3(ov, a)),
             None => op,
@@ -845,12 +912,13 @@ pub fn step<R: Fast>(
     delayed: Option<&LaneHistory<R>>,
     vehicle: Option<&mut LaneVehicle<R>>,
     own: Option<&mut LaneOwn<R>>,
+    mut held: Option<&mut LaneHeld<R>>,
 ) {
     let own = own.map(|o| {
         o.estimate(k as u32, s);
         &*o
     });
-    if scratch.share_pairs && !env.link_active && delayed.is_none() && own.is_none() {
+    if scratch.share_pairs && !env.link_active && delayed.is_none() && own.is_none() && held.is_none() {
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
             let t = terms_shared(m, dv, env, s, scratch, i);
@@ -858,7 +926,7 @@ pub fn step<R: Fast>(
         }
     } else {
         for i in 0..s.pos.len() {
-            let t = terms(m, dv, env, k as u32, s, delayed, own, i);
+            let t = terms(m, dv, env, k as u32, s, delayed, own, held.as_deref_mut(), i);
             let vel = own.map_or(s.vel[i], |o| o.vel[i]);
             scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, vel, &t);
         }
