@@ -616,9 +616,8 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 
 #[test]
 fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
-    // The lane kernel and the GPU refuse a plan whose `lanes_lack` / `gpu_lacks` is not empty;
-    // the world step runs exactly when the model has a world. They must agree for every switch,
-    // and the lanes run everything but held messages.
+    // The GPU refuses a plan whose `gpu_lacks` is not empty; the world step runs exactly when the
+    // model has a world. They must agree for every switch, and `auto` runs each on the lanes.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",

@@ -114,14 +114,15 @@ pub struct WorldEnv {
 }
 
 impl WorldEnv {
-    /// Draws the fixed delays of `edges` edges: `delay` each, or uniform over
-    /// `delay..=delay_max` from counter `[0, e]` (the top 24 bits scaled, exact).
+    /// [`WorldEnv::with_wind`] in still air, with `w`'s delays (for tests).
+    #[cfg(test)]
     pub fn new<R: Real>(w: &World<R>, delay_key: [u32; 2], nav_key: [u32; 2], edges: usize) -> Self {
         Self::with_wind(w.delay, w.delay_max, delay_key, nav_key, edges, [0, 0], [0.0; 3])
     }
 
-    /// [`WorldEnv::new`] for a base delay and per-edge maximum (steps, [`World::delay_steps`]),
-    /// with the rollout's wind key and steady wind.
+    /// A rollout's draws: the fixed delays of `edges` edges, `delay` each or uniform over
+    /// `delay..=delay_max` (steps, [`World::delay_steps`]) from counter `[0, e]` (the top 24
+    /// bits scaled, exact), and its keys and steady wind.
     pub fn with_wind(
         delay: u32,
         delay_max: u32,

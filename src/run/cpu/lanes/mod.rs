@@ -139,8 +139,7 @@ pub fn run_group<R: Fast>(
             jitter: w.jitter,
             keys: std::array::from_fn(|l| envs[l].world.as_ref().expect("a world's draws").delay_key),
         });
-        (most > 0)
-            .then(|| LaneHistory::with_delays(&s, u64::from(w.delay), most, w.dt, w.extrapolate, varying))
+        (most > 0).then(|| LaneHistory::new(&s, u64::from(w.delay), most, w.dt, w.extrapolate, varying))
     });
     let mut held = m.world.as_ref().and_then(|w| {
         w.hold

@@ -109,13 +109,9 @@ pub struct LaneHistory<R> {
 }
 
 impl<R: Real> LaneHistory<R> {
-    /// At the start (state 0 is `s0`): a uniform delay of d steps, step dt; dead reckoning or not.
-    pub fn new(s0: &LaneState<R>, d: u64, dt: R, extrapolate: bool) -> Self {
-        Self::with_delays(s0, d, d, dt, extrapolate, None)
-    }
-
-    /// The same with per-(lane, edge) delays and jitter of at most `most` steps.
-    pub fn with_delays(
+    /// At the start (state 0 is `s0`), step dt, dead reckoning or not: a uniform delay of d
+    /// steps (`varying` None), or per-(lane, edge) delays and jitter of at most `most` steps.
+    pub fn new(
         s0: &LaneState<R>,
         d: u64,
         most: u64,
