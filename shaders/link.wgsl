@@ -23,10 +23,13 @@ fn receive(key: vec2<u32>, e: u32, step: u32, other: UavState) -> Received {
     let a = normal_pair(threefry2x32_20(vec2<u32>(step, (e << 2u) | 1u), key));
     let b = normal_pair(threefry2x32_20(vec2<u32>(step, (e << 2u) | 2u), key));
     let c = normal_pair(threefry2x32_20(vec2<u32>(step, (e << 2u) | 3u), key));
-    let sp = params.link_pos_sigma;
-    let sv = params.link_vel_sigma;
-    var s = other;
-    s.pos = a3(v3(other.pos) + sp * vec3<f32>(a.x, a.y, b.x));
-    s.vel = a3(v3(other.vel) + sv * vec3<f32>(b.y, c.x, c.y));
-    return Received(true, s);
+    return Received(true, perturbed(other, params.link_pos_sigma, params.link_vel_sigma, a, b, c));
+}
+
+// A state with Gaussian errors: position by σ_p (a.x, a.y, b.x), velocity by σ_v (b.y, c.x, c.y).
+fn perturbed(s: UavState, sp: f32, sv: f32, a: vec2<f32>, b: vec2<f32>, c: vec2<f32>) -> UavState {
+    return UavState(
+        a3(v3(s.pos) + sp * vec3<f32>(a.x, a.y, b.x)),
+        a3(v3(s.vel) + sv * vec3<f32>(b.y, c.x, c.y)),
+    );
 }

@@ -18,15 +18,28 @@ fn in_active_set(d: f32) -> bool {
     return d <= params.r1;
 }
 
-fn pair_terms(base: u32, i: u32, key: vec2<u32>, step: u32) -> Terms {
-    let me = state(base, i);
+// Stage 1 for UAV i of rollout r (first UAV at `base`) in step `step`, on the previous states as
+// received (stage 0, `receive`: lost messages drop the edge's terms).
+fn pair_terms(base: u32, r: u32, i: u32, key: vec2<u32>, step: u32) -> Terms {
+    return pair_terms_from(base, r, i, state(base, i), key, step);
+}
+
+// Stage 1 for UAV i whose controller believes its state is `me`; with a world (`SW_WORLD`) the
+// messages are the delayed and held ones of world.wgsl.
+fn pair_terms_from(base: u32, r: u32, i: u32, me: UavState, key: vec2<u32>, step: u32) -> Terms {
     var vt = vec3<f32>(0.0);
     var p = vec3<f32>(0.0);
     var af = vec3<f32>(0.0);
+    let world = has_world();
     for (var e = row_begin(i); e < row_end(i); e++) {
         let j = edge_src(e);
         let ep = edges[e];
-        let got = receive(key, e, step, state(base, j));
+        var got: Received;
+        if (world) {
+            got = world_message(base, r, key, e, j, step);
+        } else {
+            got = receive(key, e, step, state(base, j));
+        }
         if (!got.ok) {
             continue;
         }

@@ -43,19 +43,38 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             local_states[i] = states[slot(base, i)];
         }
     }
+    // The world of docs/model.md §11-13 (world.wgsl), when the run has one.
+    let world = has_world();
     for (var s = 0u; s < dispatch.steps; s++) {
         let k = dispatch.step0 + s; // the step being taken: state k-1 → k
         let t_prev = f32(k - 1u) * params.dt;
         for (var i = 0u; i < n; i++) {
-            var t = pair_terms(base, i, key, k);
-            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * obstacle_count()));
+            var me = state(base, i);
+            if (world) {
+                me = own_estimate(r, k, i, me);
+            }
+            var t = pair_terms_from(base, r, i, me, key, k);
+            t.vt = a3(v3(t.vt) + obstacle_terms(me, t_prev, r * obstacle_count()));
             set_term(base, i, t);
         }
         var finite = true;
+        var formation_noise = Six(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        if (world && world_on(W_GUSTS)) {
+            formation_noise = wind_shared(r, k);
+        }
         for (var i = 0u; i < n; i++) {
             var me = state(base, i);
-            let vcmd = fuse(me, term(base, i));
-            let a = integrate(&me, vcmd);
+            var a: f32;
+            if (world) {
+                // The controller commands from its estimate (the same draws as above); the vehicle
+                // flies the truth, and the history records it.
+                let vcmd = fuse(own_estimate(r, k, i, me), term(base, i));
+                a = integrate_world(r, k, i, &me, vcmd, formation_noise);
+                push(r, k, i, me);
+            } else {
+                let vcmd = fuse(me, term(base, i));
+                a = integrate(&me, vcmd);
+            }
             set_state(base, i, me);
             scratch[word(r, ebase + i)] = bitcast<u32>(a);
             for (var c = 0u; c < 3u; c++) {

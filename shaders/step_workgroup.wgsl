@@ -57,17 +57,36 @@ fn main(
     }
     workgroupBarrier();
     var next: array<UavState, UAVS_PER_INVOCATION>;
+    // The world of docs/model.md §11-13 (world.wgsl), when the run has one. Each invocation owns
+    // its UAVs' held messages, gusts and bank angles; the history is read by every invocation.
+    let world = has_world();
+    // The history is in storage: its writes need the storage barrier before the next step reads.
+    let history = (dispatch.switches & SW_HISTORY) != 0u;
     for (var s = 0u; s < dispatch.steps; s++) {
         let k = dispatch.step0 + s; // the step being taken: state k-1 → k
         let t_prev = f32(k - 1u) * params.dt;
         var finite = true;
         var q = 0u;
+        var formation_noise = Six(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        if (world && world_on(W_GUSTS)) {
+            formation_noise = wind_shared(r, k);
+        }
         for (var i = lid; i < n; i += WG_SIZE) {
-            var t = pair_terms(base, i, key, k);
-            t.vt = a3(v3(t.vt) + obstacle_terms(state(base, i), t_prev, r * obstacle_count()));
             var me = state(base, i);
-            let vcmd = fuse(me, t);
-            scratch[word(r, ebase + i)] = bitcast<u32>(integrate(&me, vcmd));
+            var est = me;
+            if (world) {
+                est = own_estimate(r, k, i, me);
+            }
+            var t = pair_terms_from(base, r, i, est, key, k);
+            t.vt = a3(v3(t.vt) + obstacle_terms(est, t_prev, r * obstacle_count()));
+            let vcmd = fuse(est, t);
+            var a: f32;
+            if (world) {
+                a = integrate_world(r, k, i, &me, vcmd, formation_noise);
+            } else {
+                a = integrate(&me, vcmd);
+            }
+            scratch[word(r, ebase + i)] = bitcast<u32>(a);
             next[q] = me;
             q++;
             for (var c = 0u; c < 3u; c++) {
@@ -87,14 +106,18 @@ fn main(
         q = 0u;
         for (var i = lid; i < n; i += WG_SIZE) {
             set_state(base, i, next[q]);
+            if (world) {
+                push(r, k, i, next[q]);
+            }
             q++;
         }
         if (lid == 0u) {
             wg_word = atomicLoad(&wg_bad);
         }
         // The new states are read by every invocation below: workgroupUniformLoad is a
-        // workgroup barrier (the shared path); the storage path needs the storage barrier too.
-        if (!uses_shared()) {
+        // workgroup barrier (the shared path); the storage path needs the storage barrier too,
+        // and so does the history (read by other invocations in the next step).
+        if (!uses_shared() || history) {
             storageBarrier();
         }
         if (workgroupUniformLoad(&wg_word) != 0u) {

@@ -25,6 +25,11 @@
 // the generic kernel, for any size.
 override SPEC_N: u32 = 0u;
 override SPEC_M: u32 = 0xffffffffu;
+// The run's world (docs/model.md §11-13): 0 none, else W_ACTIVE | its W_* flags (layout.rs
+// WorldParams::spec); SPEC_WORLD_GENERIC (the generic kernel) reads `dispatch.switches` and
+// `wparams.flags`. A kernel compiled for a world has none of the code of the parts it does not
+// use (on lavapipe the paper's kernel with the world's branches left in ran at half its speed).
+override SPEC_WORLD: u32 = 0xffffffffu;
 
 fn uav_count() -> u32 {
     if (SPEC_N != 0u) {
@@ -84,4 +89,21 @@ fn record_uav(w: u32, i: u32, s: UavState) {
         trace[w + 6u * i + c] = s.pos[c];
         trace[w + 6u * i + 3u + c] = s.vel[c];
     }
+}
+
+// The world of docs/model.md §11-13 (all unused without one, `SW_WORLD` off): its constants, each
+// rollout's draws (`world_env`, rollout-major: the Delay, Navigation and Wind keys, the steady
+// wind, each edge's fixed delay) and its memory (`world_mem`: history, held messages, gusts and
+// bank angles; where word w of rollout r sits is `world_word` of the layout). layout.rs
+// WorldParams gives the words.
+@group(0) @binding(12) var<storage, read> wparams: WorldParams;
+@group(0) @binding(13) var<storage, read> world_env: array<u32>;
+@group(0) @binding(14) var<storage, read_write> world_mem: array<u32>;
+
+fn env_word(r: u32, w: u32) -> u32 {
+    return world_env[r * wparams.env_stride + w];
+}
+
+fn env_key(r: u32, which: u32) -> vec2<u32> {
+    return vec2<u32>(env_word(r, 2u * which), env_word(r, 2u * which + 1u));
 }

@@ -54,3 +54,8 @@ fn set_term(base: u32, i: u32, t: Terms) {
         terms[slot(base, i)] = t;
     }
 }
+
+// Where word w of rollout r's world memory (bindings.wgsl) sits: word-major, [w * rollouts + r].
+fn world_word(r: u32, w: u32) -> u32 {
+    return w * dispatch.rollouts + r;
+}

@@ -73,6 +73,30 @@ struct Dispatch {
     pad1: u32,
 }
 
+// The world's constants and memory layout (GPU only; src/run/gpu/layout.rs WorldParams).
+struct WorldParams {
+    flags: u32,
+    delay: u32,
+    jitter: u32,
+    hist_len: u32,
+    edges: u32,
+    env_stride: u32,
+    mem_stride: u32,
+    held_base: u32,
+    vehicle_base: u32,
+    own_pos_sigma: f32,
+    own_vel_sigma: f32,
+    g: f32,
+    bank_max: f32,
+    roll_rate_max: f32,
+    tau_roll: f32,
+    tau_heading: f32,
+    gust_u: array<f32, 2>,
+    gust_vw: array<f32, 28>,
+    gust_mix: array<f32, 2>,
+    gust_axes: array<f32, 9>,
+}
+
 // Per-rollout accumulators (the GPU form of step::metrics::RolloutAcc).
 struct RolloutAcc {
     min_separation: f32,

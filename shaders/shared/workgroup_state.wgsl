@@ -40,3 +40,8 @@ fn set_state(base: u32, i: u32, s: UavState) {
         states[base + i] = s;
     }
 }
+
+// Where word w of rollout r's world memory (bindings.wgsl) sits: rollout-major.
+fn world_word(r: u32, w: u32) -> u32 {
+    return r * wparams.mem_stride + w;
+}

@@ -144,9 +144,8 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     let text = with_sets(&bench_config(o), &o.sets)?;
     let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
     let plan = &study.points[0].plan;
-    // What the GPU kernels do not implement: skipped, or refused when asked for alone.
-    let gpu_lacks = plan.gpu_lacks();
-    let mut skipped = Vec::new();
+    // What was asked for and not measured, and why (in the table and the JSON).
+    let mut skipped: Vec<String> = Vec::new();
     let agent_steps = plan.agent_steps();
     let unit = Unit {
         point: 0,
@@ -193,31 +192,17 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             );
         }
     }
-    if o.gpu && !gpu_lacks.is_empty() {
-        if !o.cpu {
-            return Err(Error::Flag {
-                flag: "--backend",
-                message: format!(
-                    "gpu: the GPU kernels do not implement {} yet (docs/model.md §11-13); use --backend cpu",
-                    gpu_lacks.join(", ")
-                ),
-            });
-        }
-        skipped.push(format!(
-            "gpu (the kernels do not implement {} yet)",
-            gpu_lacks.join(", ")
-        ));
-    } else if o.gpu {
+    if o.gpu {
         let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {
             message: format!("fmc bench --backend gpu: {e}"),
         })?;
         for layout in &o.gpu_layouts {
             let too_big = plan.n > crate::run::gpu::layout::WORKGROUP_MAX_UAVS;
             if *layout == Some(KernelLayout::Workgroup) && too_big && o.gpu_layouts.len() > 1 {
-                eprintln!(
-                    "bench: workgroup kernel skipped: it runs at most {} UAVs",
+                skipped.push(format!(
+                    "gpu workgroup kernel (it runs at most {} UAVs)",
                     crate::run::gpu::layout::WORKGROUP_MAX_UAVS
-                );
+                ));
                 continue;
             }
             ex.ctx.layout = *layout;

@@ -520,12 +520,6 @@ impl Plan {
         }
     }
 
-    /// The keys of the run file's world (docs/model.md §11-13) that the GPU kernels do not
-    /// implement yet: all of them (empty: the GPU runs it).
-    pub fn gpu_lacks(&self) -> Vec<&'static str> {
-        self.world_keys()
-    }
-
     /// Every key of the run file's world in use (empty: the paper's model, no world).
     pub fn world_keys(&self) -> Vec<&'static str> {
         let c = &self.config;

@@ -116,23 +116,7 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
     let wanted = plan.precision.or(dataset_precision);
     let study = plan.study;
     let mut note = String::new();
-    // What the GPU kernels do not implement yet (docs/model.md §11-13).
-    let mut gpu_lacks: Vec<&str> = study.points.iter().flat_map(|p| p.plan.gpu_lacks()).collect();
-    gpu_lacks.sort_unstable();
-    gpu_lacks.dedup();
-    let gpu_lacks = gpu_lacks.join(", ");
-    if plan.backend == BackendChoice::Gpu && !gpu_lacks.is_empty() {
-        return Err(Error::Flag {
-            flag: "--backend",
-            message: format!(
-                "gpu: the GPU kernels do not implement {gpu_lacks} yet (docs/model.md §11-13); run with --backend cpu, \
-                 or auto, which picks the CPU for this run file"
-            ),
-        });
-    }
-    if plan.backend != BackendChoice::Cpu && !gpu_lacks.is_empty() {
-        note = format!("; {gpu_lacks} not in the GPU kernels yet");
-    } else if plan.backend != BackendChoice::Cpu {
+    if plan.backend != BackendChoice::Cpu {
         if wanted == Some(Precision::F64) {
             if plan.backend == BackendChoice::Gpu {
                 return Err(Error::Flag {

@@ -523,10 +523,6 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
         out.contains("cpu f32 lanes") && out.contains("cpu f32 plain"),
         "{out}"
     );
-    // Alone, the GPU is refused for what its kernels lack.
-    let o = fmc(&["bench", "--backend", "gpu", "--set", "links.delay_s=0.1"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("the GPU kernels do not implement links.delay_s"));
     for (extra, needle) in [
         (&["--set", "links.delay_x=0.1"][..], "delay_x"),
         (&["--set", "links.delay_s"][..], "--set"),
@@ -1203,32 +1199,18 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
         assert!(r.contains("raw delayed states"), "{r}");
         assert!(margin_of(&r) != m, "{r}");
 
-        // fmc run: auto runs it on the CPU's plain step and says why; an explicit GPU or lane
-        // kernel is refused before anything is written.
+        // fmc run on the CPU runs it on the lane kernel (the GPU's run of a delay: tests/fmc/gpu.rs).
         let out = tmp.path().join(format!("ds{delay}"));
-        let o = fmc(&["run", f.to_str().unwrap(), "--out", out.to_str().unwrap()]);
-        let so = String::from_utf8_lossy(&o.stdout);
-        assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
-        assert!(
-            so.contains("lanes kernel") && so.contains("links.delay_s not in the GPU kernels yet"),
-            "{so}"
-        );
-        // --backend gpu is refused before anything is written.
-        let out2 = tmp.path().join(format!("refused{delay}"));
         let o = fmc(&[
             "run",
             f.to_str().unwrap(),
             "--backend",
-            "gpu",
+            "cpu",
             "--out",
-            out2.to_str().unwrap(),
+            out.to_str().unwrap(),
         ]);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{err}");
-        assert!(
-            err.contains("the GPU kernels do not implement links.delay_s") && err.contains("--backend"),
-            "{err}"
-        );
-        assert!(!out2.exists(), "--backend gpu: output written");
+        let so = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
+        assert!(so.contains("lanes kernel"), "{so}");
     }
 }

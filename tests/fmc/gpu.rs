@@ -104,10 +104,14 @@ fn every_constant_shared_with_wgsl_is_defined_in_rust_only_and_used() {
 }
 
 /// Public functions of the CPU stage files with no WGSL function of the same name, and why.
-const CPU_ONLY: [(&str, &str); 8] = [
+const CPU_ONLY: [(&str, &str); 9] = [
     (
-        "pair_terms::pair_terms_from",
-        "stage 1 over the delayed and held messages of docs/model.md §11, which the WGSL kernels do not have yet (the GPU refuses such a plan)",
+        "wind::transverse_autocorrelation",
+        "the continuous Dryden model, a test reference",
+    ),
+    (
+        "wind::steady_wind",
+        "drawn per rollout on the host (f64 trig) and uploaded in world_env",
     ),
     (
         "fuse::null_space_matrix",
@@ -156,6 +160,9 @@ fn every_stage_function_of_the_cpu_step_has_a_wgsl_twin_of_the_same_name() {
         "metrics",
         "link",
         "potential",
+        "world",
+        "wind",
+        "bank",
     ] {
         assert!(
             std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -297,6 +304,33 @@ fn repr_c_structs_match_their_wgsl_twins() {
             r1_sq,
             pad0,
             pad1
+        ]
+    );
+    check_layout!(
+        &m,
+        "WorldParams",
+        fmc::run::gpu::layout::WorldParams,
+        [
+            flags,
+            delay,
+            jitter,
+            hist_len,
+            edges,
+            env_stride,
+            mem_stride,
+            held_base,
+            vehicle_base,
+            own_pos_sigma,
+            own_vel_sigma,
+            g,
+            bank_max,
+            roll_rate_max,
+            tau_roll,
+            tau_heading,
+            gust_u,
+            gust_vw,
+            gust_mix,
+            gust_axes
         ]
     );
     check_layout!(
@@ -1090,17 +1124,22 @@ fn a_two_dimensional_grid_of_workgroups_gives_the_rollouts_of_a_row() {
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
     require_gpu("specialized");
-    // The UAV and obstacle counts as override constants change no arithmetic: the same rollouts,
-    // bit for bit, as the kernel that reads them from `dispatch`, in both layouts, with and
-    // without obstacles, on the private and the storage paths.
+    // The UAV and obstacle counts and whether there is a world, as override constants, change no
+    // arithmetic: the same rollouts, bit for bit, as the kernel that reads them from `dispatch`,
+    // in both layouts, with and without obstacles and the world, on the private and the storage
+    // paths.
     let mut ctx = GpuContext::new(true).unwrap();
-    for (preset, layout) in [
-        ("paper", KernelLayout::Rollout),
-        ("paper-obstacles", KernelLayout::Rollout),
-        ("paper-obstacles", KernelLayout::Workgroup),
+    let jitter = "[randomize]\ninitial_position_sigma_m = 0.3\n";
+    let world = WORLDS[5].1.replace("[randomize]\n", jitter);
+    for (preset, layout, extra) in [
+        ("paper", KernelLayout::Rollout, jitter),
+        ("paper-obstacles", KernelLayout::Rollout, jitter),
+        ("paper-obstacles", KernelLayout::Workgroup, jitter),
+        ("paper", KernelLayout::Rollout, world.as_str()),
+        ("paper", KernelLayout::Workgroup, world.as_str()),
     ] {
         let p = plan(&format!(
-            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"{preset}\"\n[randomize]\ninitial_position_sigma_m = 0.3\n"
+            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"{preset}\"\n{extra}"
         ));
         ctx.layout = Some(layout);
         ctx.specialize = false;
@@ -1457,5 +1496,157 @@ fn fmc_bench_measures_both_gpu_kernels() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(d["results"].as_array().unwrap().len(), 1);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("workgroup kernel skipped"));
+    let skipped = d["skipped"].as_array().unwrap();
+    assert!(
+        skipped.len() == 1 && skipped[0].as_str().unwrap().contains("workgroup kernel"),
+        "{d}"
+    );
+}
+
+/// The world of docs/model.md §11-13, one switch set per case (each with the paper formation).
+const WORLDS: [(&str, &str); 6] = [
+    ("uniform delay", "[links]\ndelay_s = 0.1\n"),
+    (
+        "per-edge delays, jitter, held messages, raw",
+        "[links]\ndelay_s = 0.04\ndelay_max_s = 0.1\ndelay_jitter_steps = 2\nlost_message = \"hold\"\ndelay_compensation = \"none\"\n[randomize]\nlink_loss_probability = 0.3\nneighbour_position_sigma_m = 0.2\n",
+    ),
+    (
+        "own-state error",
+        "[randomize]\nown_position_sigma_m = 0.5\nown_velocity_sigma_mps = 0.2\n",
+    ),
+    (
+        "steady wind and gusts",
+        "[wind]\nvelocity_mps = [5.0, -3.0, 0.5]\nspeed_sigma_mps = 1.0\ndirection_sigma_deg = 10.0\nturbulence = \"moderate\"\ngust_correlation = 0.6\n",
+    ),
+    (
+        "independent gusts",
+        "[wind]\nturbulence = \"severe\"\ngust_correlation = 0.0\n",
+    ),
+    (
+        "bank-to-turn in wind with a delay",
+        "[uav]\nmodel = \"bank-to-turn\"\n[wind]\nvelocity_mps = [0.0, 8.0, 0.0]\nturbulence = \"light\"\n[links]\ndelay_s = 0.1\nlost_message = \"hold\"\n[randomize]\nlink_loss_probability = 0.1\n",
+    ),
+];
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn the_world_runs_on_the_gpu_as_on_the_cpu_step_by_step_and_over_a_horizon() {
+    require_gpu("world");
+    let mut ctx = GpuContext::new(true).unwrap();
+    for (what, world) in WORLDS {
+        // One step from probe states (the history holds only the start: the received states are
+        // the start flown back), within the tolerances of `fmc verify`.
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = 0.02\n[formation]\npreset = \"paper\"\n{world}"
+        ));
+        assert!(p.model::<f32>().world.is_some(), "{what}");
+        let init = probe_states(&p, 256);
+        for layout in LAYOUTS {
+            ctx.layout = Some(layout);
+            let gpu = ctx.run_from_states(&p, &init).unwrap();
+            let c = check_one_step(&p, &init, &gpu);
+            assert!(c.beyond.is_empty(), "{what}, {layout:?}: {:#?}", c.beyond);
+            assert!(c.flips <= 6, "{what}, {layout:?}: {} flips", c.flips);
+            assert!(c.max_vs_f32 > 0.0, "{what}, {layout:?}: no difference at all");
+        }
+        // 3 s of 64 jittered rollouts (150 steps: the history ring wraps many times, messages are
+        // held and lost, gusts evolve): the metrics within 5 mm of the CPU f32 path, event counts
+        // equal but for one rollout in 64 (as without a world), recovery times within a step.
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = 3.0\nrollouts = 64\n[formation]\npreset = \"paper\"\n{}{}",
+            if world.contains("[randomize]") {
+                ""
+            } else {
+                "[randomize]\ninitial_position_sigma_m = 0.2\n"
+            },
+            world.replace("[randomize]\n", "[randomize]\ninitial_position_sigma_m = 0.2\n")
+        ));
+        let c = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..64);
+        for layout in LAYOUTS {
+            ctx.layout = Some(layout);
+            let g = ctx.run_batch(&p, 0, 0..64).unwrap();
+            let mut mismatched = 0;
+            for (g, c) in g.iter().zip(&c) {
+                let (g, c) = (&g.rollout, &c.rollout);
+                assert_eq!(g.status, c.status, "{what}, {layout:?}");
+                for (name, a, b) in [
+                    ("min separation", g.min_separation_m, c.min_separation_m),
+                    (
+                        "formation error",
+                        g.formation_error_rms_m,
+                        c.formation_error_rms_m,
+                    ),
+                    (
+                        "final formation error",
+                        g.formation_error_final_m,
+                        c.formation_error_final_m,
+                    ),
+                ] {
+                    assert!((a - b).abs() < 5e-3, "{what}, {layout:?}: {name} {a} vs {b}");
+                }
+                if g.collisions != c.collisions || g.safety_violations != c.safety_violations {
+                    mismatched += 1;
+                }
+                // The recovery time is the last step within r1: a distance within rounding of r1
+                // moves it by a step (seen here: 0.02 s in 2 of 64 rollouts of the bank-to-turn
+                // case, whose f64 and f32 CPU paths differ as much).
+                let (gr, cr) = (
+                    g.recovery_time_s.unwrap_or(-1.0),
+                    c.recovery_time_s.unwrap_or(-1.0),
+                );
+                assert!(
+                    gr == cr || (gr - cr).abs() <= 0.0201,
+                    "{what}, {layout:?}: recovery {gr} vs {cr}"
+                );
+            }
+            assert!(
+                mismatched <= 1,
+                "{what}, {layout:?}: {mismatched} rollouts differ in events"
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn fmc_verify_and_fmc_run_take_the_whole_world_to_the_gpu() {
+    require_gpu("world_verify");
+    // The flight-test world at once: bank-to-turn, wind with moderate turbulence, a
+    // 0.1 s delay with held messages over lossy links. 300 rollouts of 20 s on each backend: the
+    // statistics of `fmc verify` agree (its three checks, on the world's draws).
+    let world = "[uav]\nmodel = \"bank-to-turn\"\n[wind]\nvelocity_mps = [3.0, 4.0, 0.0]\nturbulence = \"moderate\"\n[links]\ndelay_s = 0.1\nlost_message = \"hold\"\n[randomize]\ninitial_position_sigma_m = 0.5\nlink_loss_probability = 0.1\n";
+    let toml = format!(
+        "name = \"v\"\n[run]\nduration_s = 20.0\nrollouts = 300\n[formation]\npreset = \"paper\"\n{world}"
+    );
+    let (tmp, file, o) = verify_run(&toml, &[]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        text.contains("3. statistics, 300 rollouts × 1000 steps") && !text.contains("DISAGREE"),
+        "{text}"
+    );
+    // fmc run --backend gpu writes it from the GPU (no longer refused).
+    let out = tmp.path().join("ds");
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args([
+            "run",
+            file.to_str().unwrap(),
+            "--backend",
+            "gpu",
+            "--rollouts",
+            "16",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let so = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{so}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(so.contains("backend: gpu"), "{so}");
+    let manifest = std::fs::read_to_string(out.join("manifest.json")).unwrap();
+    assert!(manifest.contains("\"gpu\""), "{manifest}");
 }

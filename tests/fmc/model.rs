@@ -616,8 +616,9 @@ fn the_bank_to_turn_vehicle_flies_the_paper_formation_and_recovers_more_slowly()
 
 #[test]
 fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
-    // The GPU refuses a plan whose `gpu_lacks` is not empty; the world step runs exactly when the
-    // model has a world. They must agree for every switch, and `auto` runs each on the lanes.
+    // The rollout's world draws (`RolloutEnv::world`, which the GPU uploads) exist exactly when
+    // the model has a world (which the CPU steps and the GPU's `WorldParams` follow). They must
+    // agree for every switch, and `auto` runs each on the lanes.
     for extra in [
         "",
         "[links]\ndelay_s = 0.1\n",
@@ -641,7 +642,11 @@ fn every_world_switch_is_named_so_no_kernel_runs_without_it() {
             p.model::<f64>().world.is_some(),
             "{extra:?}: keys {keys:?}"
         );
-        assert_eq!(p.gpu_lacks(), keys);
+        assert_eq!(
+            p.rollout_env::<f32>(0, 0).world.is_some(),
+            !keys.is_empty(),
+            "{extra:?}"
+        );
         assert_eq!(
             cpu::CpuKernel::Auto.resolve(&p, Precision::F32),
             cpu::CpuKernel::Lanes,

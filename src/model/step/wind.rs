@@ -1,6 +1,6 @@
 //! Wind (docs/model.md §12): a steady wind, randomized per rollout, plus Dryden turbulence
 //! discretized exactly for the step, and the vehicle flying in it. Both CPU steps run it (the
-//! lanes keep one [`WindState`] per lane); the WGSL kernels do not have it yet.
+//! lanes keep one [`WindState`] per lane), and both GPU kernels (its twin `shaders/wind.wgsl`).
 //!
 //! Gusts, per UAV, along the nominal course (u), across it (v) and vertical (w), driven by unit
 //! white noise at the nominal airspeed V:
@@ -259,6 +259,11 @@ impl<R: Real> WindState<R> {
             }
         }
         self.update_now(w);
+    }
+
+    /// UAV i's gust state: u, then v's and w's two filter states.
+    pub fn gust_state(&self, i: usize) -> [R; 5] {
+        self.gust[i]
     }
 
     /// UAV i's gust along, across and up (m/s).

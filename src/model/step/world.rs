@@ -1,7 +1,7 @@
 //! Stage 0 with memory: delayed messages, held messages and the UAV's own-state estimate
 //! (docs/model.md §11). Both CPU steps run it (`run::cpu::step_world`, and the lane kernel's
-//! `LaneHistory`, `LaneHeld` and `LaneOwn`); the WGSL kernels not yet (`Plan::gpu_lacks`;
-//! docs/gpu.md, docs/performance.md).
+//! `LaneHistory`, `LaneHeld` and `LaneOwn`), and both GPU kernels (its twin `shaders/world.wgsl`;
+//! docs/gpu.md).
 //!
 //! A rollout keeps the last H = 1 + (most steps a message is late) states of every UAV. The
 //! message UAV i receives over edge e (from j) in step k (state k − 1 → k) is j's state after

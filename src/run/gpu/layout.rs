@@ -56,6 +56,45 @@ pub const SW_SET_DOMAIN: u32 = 8;
 pub const SW_SET_ALL: u32 = 16;
 /// Link loss or measurement noise on (stage 0 draws).
 pub const SW_LINK: u32 = 32;
+/// The run has a world (docs/model.md §11-13): stage 0 reads messages through `world.wgsl`,
+/// stage 4 flies the vehicle of `wind.wgsl` / `bank.wgsl`; [`WorldParams::flags`] says which
+/// parts.
+pub const SW_WORLD: u32 = 64;
+/// Past states are kept (a delay): the per-UAV kernel orders their writes with `storageBarrier`.
+pub const SW_HISTORY: u32 = 128;
+/// `WorldParams::flags`: dead reckoning of received positions.
+pub const W_EXTRAPOLATE: u32 = 1;
+/// A lost message is replaced by the last one held.
+pub const W_HOLD: u32 = 2;
+/// Own-state estimation error.
+pub const W_OWN: u32 = 4;
+/// Wind (steady, maybe gusts).
+pub const W_WIND: u32 = 8;
+/// Dryden gusts.
+pub const W_GUSTS: u32 = 16;
+/// The bank-to-turn vehicle.
+pub const W_BANK: u32 = 32;
+/// Per-(rollout, edge) fixed delays, read from `world_env`.
+pub const W_EDGE_DELAYS: u32 = 64;
+/// Gusts have a shared part (ρ > 0).
+pub const W_SHARED_GUSTS: u32 = 128;
+/// Gusts have a per-UAV part (ρ < 1).
+pub const W_OWN_GUSTS: u32 = 256;
+/// A history of past states is kept (H > 1).
+pub const W_HISTORY: u32 = 512;
+/// In the `SPEC_WORLD` override constant: the run has a world (with these `W_*` bits).
+pub const W_ACTIVE: u32 = 1 << 30;
+/// `SPEC_WORLD` of the generic kernel: read `dispatch.switches` and `wparams.flags`.
+pub const SPEC_WORLD_GENERIC: u32 = u32::MAX;
+/// Words of a rollout's `world_env` before its edges' delays: the `Delay`, `Navigation` and
+/// `Wind` keys, then the steady wind (f32 bits).
+pub const WORLD_ENV_HEAD: u32 = 9;
+/// Words of one held message in `world_mem`: the state as received, the step it carries
+/// (i32 bits), whether one is held.
+pub const HELD_WORDS: u32 = 8;
+/// Words of one UAV's vehicle state in `world_mem`: its gust (u, v's two, w's two), its bank.
+pub const VEHICLE_WORDS: u32 = 6;
+
 /// `last_close_step` when no neighbour was ever within r1.
 pub const NO_STEP: u32 = u32::MAX;
 /// `status` of a rollout that went non-finite.
@@ -72,7 +111,7 @@ pub fn wgsl_constants() -> String {
 pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
     use crate::model::step::fuse::NSB_EPS;
     use crate::model::step::metrics::{BELOW_COLLISION, BELOW_SAFETY, INSIDE};
-    let words: [(&str, u32); 16] = [
+    let words: [(&str, u32); 33] = [
         ("ROLLOUT_WG_SIZE", ROLLOUT_WG_SIZE),
         ("LOCAL_UAVS", LOCAL_UAVS),
         ("WG_SIZE", wg),
@@ -84,6 +123,23 @@ pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
         ("SW_SET_DOMAIN", SW_SET_DOMAIN),
         ("SW_SET_ALL", SW_SET_ALL),
         ("SW_LINK", SW_LINK),
+        ("SW_WORLD", SW_WORLD),
+        ("SW_HISTORY", SW_HISTORY),
+        ("W_EXTRAPOLATE", W_EXTRAPOLATE),
+        ("W_HOLD", W_HOLD),
+        ("W_OWN", W_OWN),
+        ("W_WIND", W_WIND),
+        ("W_GUSTS", W_GUSTS),
+        ("W_BANK", W_BANK),
+        ("W_EDGE_DELAYS", W_EDGE_DELAYS),
+        ("W_SHARED_GUSTS", W_SHARED_GUSTS),
+        ("W_OWN_GUSTS", W_OWN_GUSTS),
+        ("W_HISTORY", W_HISTORY),
+        ("W_ACTIVE", W_ACTIVE),
+        ("SPEC_WORLD_GENERIC", SPEC_WORLD_GENERIC),
+        ("WORLD_ENV_HEAD", WORLD_ENV_HEAD),
+        ("HELD_WORDS", HELD_WORDS),
+        ("VEHICLE_WORDS", VEHICLE_WORDS),
         ("NO_STEP", NO_STEP),
         ("STATUS_NONFINITE", STATUS_NONFINITE),
         ("BELOW_COLLISION", u32::from(BELOW_COLLISION)),
@@ -149,6 +205,173 @@ pub struct Dispatch {
     pub pad0: u32,
     /// Padding.
     pub pad1: u32,
+}
+
+/// The world's constants (docs/model.md §11-13) and the layout of its per-rollout memory, the
+/// GPU form of [`crate::model::step::world::World`] (a read-only storage binding: `wparams` in
+/// shared/bindings.wgsl). All zero without a world.
+///
+/// A rollout's `world_env` (read-only, [`WorldParams::env_stride`] words): the three keys, the
+/// steady wind, then each edge's fixed delay when they are drawn. Its `world_mem` (read-write,
+/// [`WorldParams::mem_stride`] words): the history, (H + 1)·n states of 6 words (slot q mod H
+/// holds the states after step q, slot H the start; none when H = 1), then one held message per
+/// edge ([`HELD_WORDS`], with `hold`), then per UAV its gust and bank ([`VEHICLE_WORDS`], with
+/// wind or the bank-to-turn vehicle).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct WorldParams {
+    /// `W_*` bits.
+    pub flags: u32,
+    /// Base delay of every edge, steps.
+    pub delay: u32,
+    /// Jitter: up to this many further steps.
+    pub jitter: u32,
+    /// H, the states kept per UAV.
+    pub hist_len: u32,
+    /// Edges of the graph.
+    pub edges: u32,
+    /// Words of a rollout's `world_env`.
+    pub env_stride: u32,
+    /// Words of a rollout's `world_mem`.
+    pub mem_stride: u32,
+    /// First word of the held messages in `world_mem`.
+    pub held_base: u32,
+    /// First word of the vehicle states in `world_mem`.
+    pub vehicle_base: u32,
+    /// σ of the own position estimate, m.
+    pub own_pos_sigma: f32,
+    /// σ of the own velocity estimate, m/s.
+    pub own_vel_sigma: f32,
+    /// g, m/s² (bank-to-turn).
+    pub g: f32,
+    /// φ_max, rad.
+    pub bank_max: f32,
+    /// p_max, rad/s.
+    pub roll_rate_max: f32,
+    /// τ_φ, s.
+    pub tau_roll: f32,
+    /// τ_ψ, s.
+    pub tau_heading: f32,
+    /// The u gust's φ and σ√(1 − φ²).
+    pub gust_u: [f32; 2],
+    /// v's then w's Φ, Q_d factor, P factor (row-major) and C: 14 words each.
+    pub gust_vw: [f32; 28],
+    /// √ρ and √(1 − ρ).
+    pub gust_mix: [f32; 2],
+    /// The gust axes in the ground frame, row by row.
+    pub gust_axes: [f32; 9],
+}
+
+impl WorldParams {
+    /// The world of `model` for a graph of `n` UAVs and `edges` edges (all zero without one).
+    pub fn of(model: &crate::model::plan::Model<f32>) -> Self {
+        let Some(w) = model.world.as_ref() else {
+            return Self::default();
+        };
+        let (n, edges) = (model.graph.n as u32, model.graph.src.len() as u32);
+        let bit = |on: bool, b: u32| if on { b } else { 0 };
+        let mut flags = bit(w.extrapolate, W_EXTRAPOLATE)
+            | bit(w.hold, W_HOLD)
+            | bit(w.own_pos_sigma > 0.0 || w.own_vel_sigma > 0.0, W_OWN)
+            | bit(w.bank.is_some(), W_BANK)
+            | bit(w.delay_max > w.delay, W_EDGE_DELAYS)
+            | bit(w.history_len() > 1, W_HISTORY);
+        let mut p = Self {
+            delay: w.delay,
+            jitter: w.jitter,
+            hist_len: w.history_len() as u32,
+            edges,
+            own_pos_sigma: w.own_pos_sigma,
+            own_vel_sigma: w.own_vel_sigma,
+            ..Self::default()
+        };
+        if let Some(wind) = w.wind.as_ref() {
+            flags |= W_WIND
+                | bit(wind.gusts, W_GUSTS)
+                | bit(wind.mix[0] != 0.0, W_SHARED_GUSTS)
+                | bit(wind.mix[1] != 0.0, W_OWN_GUSTS);
+            p.gust_u = wind.u;
+            for c in 0..2 {
+                p.gust_vw[14 * c..14 * (c + 1)].copy_from_slice(&wind.vw[c]);
+            }
+            p.gust_mix = wind.mix;
+            for a in 0..3 {
+                p.gust_axes[3 * a..3 * (a + 1)].copy_from_slice(&wind.axes[a]);
+            }
+        }
+        if let Some(b) = w.bank.as_ref() {
+            (p.g, p.bank_max, p.roll_rate_max, p.tau_roll, p.tau_heading) =
+                (b.g, b.bank_max, b.roll_rate_max, b.tau_roll, b.tau_heading);
+        }
+        p.flags = flags;
+        let hist = if p.hist_len > 1 {
+            (p.hist_len + 1) * n * 6
+        } else {
+            0
+        };
+        p.held_base = hist;
+        p.vehicle_base = hist + if w.hold { edges * HELD_WORDS } else { 0 };
+        let vehicle = if flags & (W_WIND | W_BANK) != 0 {
+            n * VEHICLE_WORDS
+        } else {
+            0
+        };
+        p.mem_stride = p.vehicle_base + vehicle;
+        p.env_stride = WORLD_ENV_HEAD + if flags & W_EDGE_DELAYS != 0 { edges } else { 0 };
+        p
+    }
+
+    /// Whether the run has a world at all.
+    pub fn active(&self) -> bool {
+        self.env_stride > 0
+    }
+
+    /// The `SPEC_WORLD` override constant of a kernel compiled for this world: 0 without one,
+    /// else [`W_ACTIVE`] and its flags, so that the parts it does not use are not compiled in.
+    pub fn spec(&self) -> u32 {
+        if self.active() { W_ACTIVE | self.flags } else { 0 }
+    }
+
+    /// A rollout's `world_env` and initial `world_mem` (rollout-major words) from its draws
+    /// and initial states (the gusts' stationary start drawn as the CPU draws it, in f32).
+    pub fn rollout_words(
+        &self,
+        model: &crate::model::plan::Model<f32>,
+        env: &crate::model::step::world::WorldEnv,
+        s: &[crate::model::step::UavState<f32>],
+    ) -> (Vec<u32>, Vec<u32>) {
+        let mut e = Vec::with_capacity(self.env_stride as usize);
+        e.extend(env.delay_key.into_iter().chain(env.nav_key).chain(env.wind_key));
+        e.extend(env.steady_wind.map(|x| (x as f32).to_bits()));
+        if self.flags & W_EDGE_DELAYS != 0 {
+            e.extend_from_slice(&env.edge_delay);
+        }
+        let mut m = vec![0u32; self.mem_stride as usize];
+        let put = |m: &mut [u32], at: usize, u: &crate::model::step::UavState<f32>| {
+            for c in 0..3 {
+                m[at + c] = u.pos[c].to_bits();
+                m[at + 3 + c] = u.vel[c].to_bits();
+            }
+        };
+        if self.hist_len > 1 {
+            let n = s.len();
+            for (i, u) in s.iter().enumerate() {
+                put(&mut m, 6 * i, u); // state 0 in slot 0
+                put(&mut m, 6 * (self.hist_len as usize * n + i), u); // the start
+            }
+        }
+        if self.flags & W_GUSTS != 0 {
+            let wind = model.world.as_ref().and_then(|w| w.wind.as_ref()).expect("gusts");
+            let st = crate::model::step::wind::WindState::new(wind, env.steady_wind, env.wind_key, s.len());
+            for i in 0..s.len() {
+                let at = self.vehicle_base as usize + VEHICLE_WORDS as usize * i;
+                for (c, g) in st.gust_state(i).into_iter().enumerate() {
+                    m[at + c] = g.to_bits();
+                }
+            }
+        }
+        (e, m)
+    }
 }
 
 /// f32 words per traced rollout and sample: each UAV's position and velocity, then the

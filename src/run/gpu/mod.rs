@@ -25,9 +25,10 @@ const SHARED: [(&str, &str); 4] = [
 ];
 
 /// Stage files, each the twin of `src/model/step/<name>.rs`.
-const STAGES: [(&str, &str); 7] = [
+const STAGES: [(&str, &str); 10] = [
     ("potential.wgsl", include_str!("../../../shaders/potential.wgsl")),
     ("link.wgsl", include_str!("../../../shaders/link.wgsl")),
+    ("world.wgsl", include_str!("../../../shaders/world.wgsl")),
     (
         "pair_terms.wgsl",
         include_str!("../../../shaders/pair_terms.wgsl"),
@@ -38,6 +39,8 @@ const STAGES: [(&str, &str); 7] = [
     ),
     ("fuse.wgsl", include_str!("../../../shaders/fuse.wgsl")),
     ("integrate.wgsl", include_str!("../../../shaders/integrate.wgsl")),
+    ("wind.wgsl", include_str!("../../../shaders/wind.wgsl")),
+    ("bank.wgsl", include_str!("../../../shaders/bank.wgsl")),
     ("metrics.wgsl", include_str!("../../../shaders/metrics.wgsl")),
 ];
 

@@ -10,8 +10,8 @@ use wgpu::util::DeviceExt;
 
 use super::KernelLayout;
 use super::layout::{
-    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_LINK, WORKGROUP_MAX_UAVS,
-    switch_bits, trace_words,
+    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_HISTORY, SW_LINK, SW_WORLD,
+    WORKGROUP_MAX_UAVS, WorldParams, switch_bits, trace_words,
 };
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -219,7 +219,13 @@ impl GpuContext {
 
     /// The compiled kernel of `layout` for `n` UAVs: the per-UAV one at its fitted workgroup size
     /// ([`super::layout::wg_size_for`]), compiled on first use.
-    fn pipeline(&self, layout: KernelLayout, n: usize, m: usize) -> Result<wgpu::ComputePipeline, GpuError> {
+    fn pipeline(
+        &self,
+        layout: KernelLayout,
+        n: usize,
+        m: usize,
+        world: u32,
+    ) -> Result<wgpu::ComputePipeline, GpuError> {
         let wg = match layout {
             KernelLayout::Rollout => 0,
             KernelLayout::Workgroup => super::layout::wg_size_for(n),
@@ -227,7 +233,7 @@ impl GpuContext {
         let key: PipelineKey = (
             layout,
             wg,
-            self.specialize.then_some((n as u32, m as u32)),
+            self.specialize.then_some((n as u32, m as u32, world)),
             self.bounds_checks,
         );
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
@@ -319,14 +325,6 @@ impl GpuContext {
     /// The workgroup kernel holds at most [`WORKGROUP_MAX_UAVS`] UAVs (its per-invocation
     /// arrays); `auto` never picks it above, a forced choice is an error.
     fn check_layout(&self, plan: &Plan) -> Result<(), GpuError> {
-        // The world of docs/model.md §11 is not in the kernels yet: never run without it.
-        let keys = plan.gpu_lacks();
-        if !keys.is_empty() {
-            return Err(GpuError::Device(format!(
-                "the GPU kernels do not implement {} yet (docs/model.md §11-13); the CPU does",
-                keys.join(", ")
-            )));
-        }
         if self.layout_for(plan.n) == KernelLayout::Workgroup && plan.n > WORKGROUP_MAX_UAVS {
             return Err(GpuError::Device(format!(
                 "the workgroup kernel runs at most {WORKGROUP_MAX_UAVS} UAVs and this formation has {}; \
@@ -344,8 +342,11 @@ impl GpuContext {
         let n = plan.n as u64;
         let m = plan.obstacles_per_rollout() as u64;
         let scratch = 4 * (n * n.saturating_sub(1) / 2 + n * m + n);
+        let world = WorldParams::of(&plan.model::<f32>());
         let per_rollout = [
             scratch,
+            4 * u64::from(world.mem_stride),
+            4 * u64::from(world.env_stride),
             (std::mem::size_of::<Terms<f32>>() as u64) * n,
             (std::mem::size_of::<UavState<f32>>() as u64) * n,
             (std::mem::size_of::<Obstacle<f32>>() as u64) * m,
@@ -498,9 +499,19 @@ impl GpuContext {
             &vec![0.0f32; chunking.slots * host.traced.max(1) * chunking.words],
         );
         let progress = self.storage("progress", &[0u32; 2]);
+        let wparams = self.storage("world params", &[host.world]);
+        let world_env = self.storage("world env", &host.world_env);
+        // Word-major for the per-rollout kernel (`world_word` in shared/private_state.wgsl).
+        let mem_stride = host.world.mem_stride as usize;
+        let world_mem = match layout {
+            KernelLayout::Rollout if mem_stride > 0 => {
+                self.storage("world mem", &transpose(&host.world_mem, count, mem_stride))
+            }
+            _ => self.storage("world mem", &host.world_mem),
+        };
         let entries: Vec<wgpu::BindGroupEntry> = [
             &params, &dispatch, &b_graph, &b_edges, &b_obst, &states, &b_terms, &racc, &uacc, &b_scratch,
-            &trace, &progress,
+            &trace, &progress, &wparams, &world_env, &world_mem,
         ]
         .iter()
         .enumerate()
@@ -546,7 +557,7 @@ impl GpuContext {
         mut d: Dispatch,
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
-        let pipeline = self.pipeline(layout, plan.n, plan.obstacles_per_rollout())?;
+        let pipeline = self.pipeline(layout, plan.n, plan.obstacles_per_rollout(), host.world.spec())?;
         let pipeline = &pipeline;
         let groups = grid_of(
             match layout {
@@ -774,6 +785,11 @@ struct HostBatch {
     at_start: Vec<EventCounts>,
     /// Each rollout's start ([`Plan::start`]): redraws, feasibility and log likelihood ratio.
     starts: Vec<(u32, u32, bool, f64)>,
+    /// The world's constants and layout (all zero without a world).
+    world: WorldParams,
+    /// Each rollout's world draws and initial world memory, rollout-major.
+    world_env: Vec<u32>,
+    world_mem: Vec<u32>,
 }
 
 impl HostBatch {
@@ -799,8 +815,12 @@ impl HostBatch {
             traced: 0,
             at_start: Vec::with_capacity(count),
             starts: Vec::with_capacity(count),
+            world: WorldParams::of(model),
+            world_env: Vec::new(),
+            world_mem: Vec::new(),
             rollouts,
         };
+        let world = b.world;
         // Each rollout's start is drawn and observed on its own, on every core; the batch is
         // then assembled in rollout order (the same bytes whatever the thread count).
         struct One {
@@ -812,6 +832,7 @@ impl HostBatch {
             start: (u32, u32, bool, f64),
             uacc: Vec<UavAcc<f32>>,
             scratch: Vec<u32>,
+            world: (Vec<u32>, Vec<u32>),
         }
         let one = |idx: usize, r: u32| -> One {
             let zero = vec![0.0f32; n];
@@ -850,7 +871,12 @@ impl HostBatch {
                 .map(|&f| u32::from(f))
                 .collect();
             scratch.extend(std::iter::repeat_n(0u32, n));
+            let world = match env.world.as_ref() {
+                Some(we) if world.active() => world.rollout_words(model, we, &s),
+                _ => (Vec::new(), Vec::new()),
+            };
             One {
+                world,
                 states: s,
                 obstacles: env.obstacles,
                 trace: tr,
@@ -882,6 +908,8 @@ impl HostBatch {
             b.uacc.extend_from_slice(&o.uacc);
             b.scratch.extend_from_slice(&o.scratch);
             b.states.extend_from_slice(&o.states);
+            b.world_env.extend_from_slice(&o.world.0);
+            b.world_mem.extend_from_slice(&o.world.1);
         }
         b.traced = b.traces.iter().take_while(|t| t.is_some()).count();
         b
@@ -934,7 +962,10 @@ fn dispatch_template(
         rollouts: host.rollouts.len() as u32,
         step0: 1,
         steps: 0,
-        switches: switch_bits(&model.switches) | if link.active { SW_LINK } else { 0 },
+        switches: switch_bits(&model.switches)
+            | if link.active { SW_LINK } else { 0 }
+            | if host.world.active() { SW_WORLD } else { 0 }
+            | if host.world.hist_len > 1 { SW_HISTORY } else { 0 },
         final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
         settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
         traced: host.traced as u32,
@@ -1008,21 +1039,29 @@ const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
 fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
     let n = plan.n as u64;
     let edges = plan.edges.len() as u64;
-    let per_step = match layout {
-        KernelLayout::Rollout => {
-            let pairs = n * n.saturating_sub(1) / 2;
-            8 * (n + edges + pairs + n * m as u64) + 30
-        }
-        KernelLayout::Workgroup => {
-            let own = n.div_ceil(u64::from(super::layout::wg_size_for(plan.n)));
-            let mut incoming = vec![0u64; plan.n];
-            for e in &plan.edges {
-                incoming[e.to] += 1;
-            }
-            let max_in = incoming.into_iter().max().unwrap_or(0);
-            8 * (own * (n + 2 * max_in + m as u64 + 1) + 8) + 30
-        }
+    // The world's stage 0 and vehicle loop over nothing more (their state words are written
+    // out), but count them generously: an edge and a UAV more each.
+    let world = if plan.world_keys().is_empty() {
+        0
+    } else {
+        8 * (n + edges)
     };
+    let per_step = world
+        + match layout {
+            KernelLayout::Rollout => {
+                let pairs = n * n.saturating_sub(1) / 2;
+                8 * (n + edges + pairs + n * m as u64) + 30
+            }
+            KernelLayout::Workgroup => {
+                let own = n.div_ceil(u64::from(super::layout::wg_size_for(plan.n)));
+                let mut incoming = vec![0u64; plan.n];
+                for e in &plan.edges {
+                    incoming[e.to] += 1;
+                }
+                let max_in = incoming.into_iter().max().unwrap_or(0);
+                8 * (own * (n + 2 * max_in + m as u64 + 1) + 8) + 30
+            }
+        };
     (SOFTWARE_LOOP_BUDGET / per_step).max(1)
 }
 
@@ -1060,6 +1099,8 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
     ];
     entries.extend((2..5).map(|b| entry(b, read_only)));
     entries.extend((5..12).map(|b| entry(b, read_write)));
+    // The world: its constants and draws read-only, its memory read-write.
+    entries.extend([entry(12, read_only), entry(13, read_only), entry(14, read_write)]);
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some("step"),
         entries: &entries,
@@ -1076,7 +1117,8 @@ pub const UNCHECKED_ENV: &str = "FMC_GPU_UNCHECKED";
 /// A compiled kernel: its layout, the per-UAV kernel's workgroup size (0 for the per-rollout
 /// one), the (UAVs, obstacles) it is specialized to (None: the generic kernel), and whether
 /// naga's bounds checks are on.
-type PipelineKey = (KernelLayout, u32, Option<(u32, u32)>, bool);
+/// (layout, workgroup size, specialization to (n, m, `WorldParams::spec`), bounds checks).
+type PipelineKey = (KernelLayout, u32, Option<(u32, u32, u32)>, bool);
 
 /// The step kernel of `key` on the step bindings: the specialization goes in as the override
 /// constants `SPEC_N`, `SPEC_M` (shared/bindings.wgsl).
@@ -1097,7 +1139,11 @@ fn step_pipeline(
         unchecked_module(device, desc)
     };
     let constants: Vec<(&str, f64)> = match spec {
-        Some((n, m)) => vec![("SPEC_N", f64::from(n)), ("SPEC_M", f64::from(m))],
+        Some((n, m, world)) => vec![
+            ("SPEC_N", f64::from(n)),
+            ("SPEC_M", f64::from(m)),
+            ("SPEC_WORLD", f64::from(world)),
+        ],
         None => Vec::new(),
     };
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
