@@ -185,7 +185,15 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
             time(&mut ex)?;
             let secs: Vec<f64> = (0..o.repeats).map(|_| time(&mut ex)).collect::<Result<_>>()?;
             report(
-                format!("cpu {} {} ({} threads)", o.precision, k.as_str(), ex.threads),
+                match k {
+                    CpuKernel::Lanes => format!(
+                        "cpu {} lanes {} ({} threads)",
+                        o.precision,
+                        crate::run::cpu::lanes::Isa::detect().as_str(),
+                        ex.threads
+                    ),
+                    _ => format!("cpu {} {} ({} threads)", o.precision, k.as_str(), ex.threads),
+                },
                 secs,
                 None,
                 None,

@@ -5,9 +5,10 @@
 //!
 //! A lane only ever reads its own lane, so a rollout's numbers depend on (seed, point, rollout)
 //! alone, never on which rollouts share its group (a short group repeats its last rollout in
-//! the spare lanes and drops their results). On x86-64 the group loop is compiled twice, for the
-//! baseline and for AVX2 + FMA, and picked at run time; Rust never fuses a multiply and an add
-//! on its own, so both give the same bits.
+//! the spare lanes and drops their results). On x86-64 the group loop is compiled three times,
+//! for the baseline, for AVX2 + FMA and for AVX-512 (F, VL, DQ, BW: a 16-lane f32 value in one
+//! register, 32 registers), and the best the CPU has is picked at run time ([`Isa::detect`]);
+//! Rust never fuses a multiply and an add on its own, so all give the same bits.
 //!
 //! It is equivalent to the plain step within a stated tolerance, not bit for bit: exp and
 //! expm1 are polynomials here ([`wide::Fast`]) and the orders (32) skip the trigonometry
@@ -77,15 +78,78 @@ fn run_group_dispatch<R: Fast>(
     r: Range<u32>,
     pairs: PairMethod,
 ) -> Vec<RolloutResult> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            #[allow(unsafe_code)]
-            // SAFETY: the CPU has just been checked to support AVX2 and FMA, the only
-            // requirement of calling a function compiled with those target features.
-            return unsafe { run_group_avx2(plan, m, point, r, pairs) };
+    match Isa::detect() {
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        // SAFETY: `detect` found the CPU supports the AVX-512 subsets the function is compiled
+        // with, the only requirement of calling it.
+        Isa::Avx512 => unsafe { run_group_avx512(plan, m, point, r, pairs) },
+        #[cfg(target_arch = "x86_64")]
+        #[allow(unsafe_code)]
+        // SAFETY: `detect` found AVX2 and FMA.
+        Isa::Avx2 => unsafe { run_group_avx2(plan, m, point, r, pairs) },
+        _ => run_group(plan, m, point, r, pairs),
+    }
+}
+
+/// The instruction sets the group loop is compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// The target's baseline (SSE2 on x86-64).
+    Baseline,
+    /// AVX2 + FMA.
+    Avx2,
+    /// AVX-512 F, VL, DQ and BW (with AVX2 + FMA).
+    Avx512,
+}
+
+impl Isa {
+    /// The best build this CPU runs. `FMC_CPU_ISA=baseline|avx2` caps it (for comparisons).
+    pub fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let cap = std::env::var("FMC_CPU_ISA").ok();
+            let (allow512, allow2) = match cap.as_deref() {
+                Some("baseline") => (false, false),
+                Some("avx2") => (false, true),
+                _ => (true, true),
+            };
+            let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+            let avx512 = avx2
+                && std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512vl")
+                && std::is_x86_feature_detected!("avx512dq")
+                && std::is_x86_feature_detected!("avx512bw");
+            if avx512 && allow512 {
+                return Isa::Avx512;
+            }
+            if avx2 && allow2 {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Baseline
+    }
+
+    /// "baseline", "avx2" or "avx512".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Isa::Baseline => "baseline",
+            Isa::Avx2 => "avx2",
+            Isa::Avx512 => "avx512",
         }
     }
+}
+
+/// [`run_group`] compiled for AVX-512 (its callees are `#[inline(always)]`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+fn run_group_avx512<R: Fast>(
+    plan: &Plan,
+    m: &Model<R>,
+    point: u32,
+    r: Range<u32>,
+    pairs: PairMethod,
+) -> Vec<RolloutResult> {
     run_group(plan, m, point, r, pairs)
 }
 
@@ -397,12 +461,18 @@ mod tests {
     }
 
     #[test]
-    fn the_avx2_build_gives_the_bits_of_the_baseline_build() {
+    fn the_avx2_and_avx512_builds_give_the_bits_of_the_baseline_build() {
         #[cfg(target_arch = "x86_64")]
         {
             if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
                 println!("SKIPPED: this CPU has no AVX2/FMA, so there is only the baseline build to run");
                 return;
+            }
+            let avx512 = Isa::detect() == Isa::Avx512;
+            if !avx512 {
+                println!(
+                    "SKIPPED (in part): this CPU has no AVX-512 (F, VL, DQ, BW), so only the AVX2 build is compared with the baseline"
+                );
             }
             let p = plan(
                 "[randomize.random_obstacles]\ncount = 2\nalong_min_m = 10.0\nalong_max_m = 30.0\ncorridor_radius_m = 5.0\n",
@@ -430,6 +500,32 @@ mod tests {
                 ),
             ] {
                 assert_eq!(a, b);
+            }
+            if avx512 {
+                for (a, b) in [
+                    (
+                        text(&run_group(
+                            &p,
+                            &p.model::<f32>(),
+                            0,
+                            0..L as u32,
+                            PairMethod::Direct,
+                        )),
+                        #[allow(unsafe_code)]
+                        // SAFETY: AVX-512 was detected above.
+                        text(&unsafe {
+                            run_group_avx512(&p, &p.model::<f32>(), 0, 0..L as u32, PairMethod::Direct)
+                        }),
+                    ),
+                    (
+                        text(&run_group(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid)),
+                        #[allow(unsafe_code)]
+                        // SAFETY: as above.
+                        text(&unsafe { run_group_avx512(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid) }),
+                    ),
+                ] {
+                    assert_eq!(a, b);
+                }
             }
         }
     }
