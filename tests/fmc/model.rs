@@ -777,3 +777,104 @@ fn delays_run_on_the_lane_kernel_as_on_the_plain_step() {
         );
     }
 }
+
+/// A bank-to-turn case: state, bank angle, command, wind before and after.
+type BankCase<R> = (UavState<R>, R, [R; 3], [R; 3], [R; 3]);
+
+/// One lane-wise bank-to-turn step against the plain step's `integrate_bank` from random
+/// states, winds, banks and commands; the largest |Δ| / tolerance.
+fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::plan::Plan) -> f64 {
+    use fmc::model::rng::{normal_pair, threefry2x32_20, uniform};
+    use fmc::model::step::bank::{BankToTurn, integrate_bank};
+    use fmc::run::cpu::lanes::step::integrate_bank_lanes;
+    use fmc::run::cpu::lanes::wide::{L, W};
+    // Tolerance, derived before measuring: the two compute the airspeed with the same
+    // operations; the angles differ by the lane kernel's atan2 and sin/cos (within 2 ulp of
+    // libm, against libm's 1) and by the heading kept as a unit vector rather than an angle (a
+    // few ulp), so the new air velocity by a few ulp of V ≤ v_max: we allow 8 ε v_max, as for
+    // the kinematic orders; positions that times dt plus 2 ulp; ‖a‖ = ‖Δv_air‖/dt that over dt.
+    let m = p.model::<R>();
+    let b = BankToTurn::<R>::of(&p.config).expect("bank-to-turn");
+    let eps = R::epsilon().f64();
+    let (dt, v_max) = (p.config.run.dt_s, p.config.uav.v_max_mps);
+    let tol_v = 8.0 * eps * v_max;
+    let ulp = |x: f64| 2.0 * eps * x.abs();
+    let mut worst: f64 = 0.0;
+    let key = [0x5eed, 0xba11];
+    for g in 0..400u32 {
+        let mut lanes: Vec<BankCase<R>> = Vec::new();
+        for l in 0..L as u32 {
+            let z = |d: u32| normal_pair(threefry2x32_20([g * L as u32 + l, d], key));
+            let u = |d: u32| uniform(threefry2x32_20([g * L as u32 + l, 100 + d], key)[0]);
+            let (a, bb, c, d, e) = (z(0), z(1), z(2), z(3), z(4));
+            let speed = 32.0 + 24.0 * u(0);
+            let (psi, gam) = (std::f64::consts::TAU * u(1), 0.3 * (u(2) - 0.5));
+            let air = [
+                speed * gam.cos() * psi.cos(),
+                speed * gam.cos() * psi.sin(),
+                speed * gam.sin(),
+            ];
+            let wind = [5.0 * a[0], 5.0 * a[1], 0.5 * bb[0]];
+            let now = [wind[0] + 0.3 * bb[1], wind[1] + 0.3 * c[0], wind[2] + 0.3 * c[1]];
+            let vel: [f64; 3] = std::array::from_fn(|k| air[k] + wind[k]);
+            let vcmd = [vel[0] + 15.0 * d[0], vel[1] + 15.0 * d[1], vel[2] + 3.0 * e[0]];
+            let bank = (u(3) - 0.5) * 1.5;
+            let s = UavState {
+                pos: [1000.0 * e[1], 500.0, 1000.0].map(R::of),
+                vel: vel.map(R::of),
+            };
+            lanes.push((s, R::of(bank), vcmd.map(R::of), wind.map(R::of), now.map(R::of)));
+        }
+        let pack = |f: &dyn Fn(&BankCase<R>) -> [R; 3]| -> [W<R>; 3] {
+            std::array::from_fn(|k| W(std::array::from_fn(|l| f(&lanes[l])[k])))
+        };
+        let (mut pos, mut vel) = (pack(&|x| x.0.pos), pack(&|x| x.0.vel));
+        let mut bank = W(std::array::from_fn(|l| lanes[l].1));
+        let effort = integrate_bank_lanes(
+            &m.params,
+            &b,
+            &mut pos,
+            &mut vel,
+            &mut bank,
+            pack(&|x| x.2),
+            pack(&|x| x.3),
+            pack(&|x| x.4),
+        );
+        for (l, (s0, bank0, vcmd, before, now)) in lanes.iter().enumerate() {
+            let (mut s, mut bk) = (*s0, *bank0);
+            let a = integrate_bank(&m.params, &b, &mut s, &mut bk, *vcmd, *before, *now);
+            for c in 0..3 {
+                for (what, x, y, tol) in [
+                    ("pos", pos[c].0[l], s.pos[c], tol_v * dt),
+                    ("vel", vel[c].0[l], s.vel[c], tol_v),
+                ] {
+                    let (x, y) = (x.f64(), y.f64());
+                    let d = (x - y).abs();
+                    assert!(d <= tol + ulp(y), "{} {what}[{c}]: lanes {x} plain {y}", R::NAME);
+                    worst = worst.max(d / (tol + ulp(y)));
+                }
+            }
+            let (x, y) = (bank.0[l].f64(), bk.f64());
+            assert!(
+                (x - y).abs() <= 8.0 * eps,
+                "{} bank: lanes {x} plain {y}",
+                R::NAME
+            );
+            let (x, y) = (effort.0[l].f64(), a.f64());
+            let tol = tol_v / dt + ulp(y);
+            assert!((x - y).abs() <= tol, "{} ‖a‖: lanes {x} plain {y}", R::NAME);
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_lane_wise_bank_to_turn_step_equals_the_plain_one_within_the_lane_tolerance() {
+    let p = plan(&paper(1.0, "[uav]\nmodel = \"bank-to-turn\"\n"));
+    let (w32, w64) = (
+        bank_lanes_match_plain::<f32>(&p),
+        bank_lanes_match_plain::<f64>(&p),
+    );
+    println!("bank-to-turn, 6400 random steps: largest |Δ| / tolerance f32 {w32:.3}, f64 {w64:.3}");
+    assert!(w32 > 0.0, "the f32 comparison saw no difference at all");
+}

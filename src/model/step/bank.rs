@@ -1,7 +1,8 @@
 //! Stage 4 for a bank-to-turn vehicle (docs/model.md §13): the coordinated-turn guidance model
 //! of Beard & McLain (*Small Unmanned Aircraft*, 2012, chapter 9) with first-order airspeed,
 //! flight-path and roll loops and roll-angle and roll-rate limits. Both CPU steps run it (the
-//! lanes call [`integrate_bank`] lane by lane), and both GPU kernels (`shaders/bank.wgsl`).
+//! lane kernel's `integrate_bank_lanes`, the same step lane-wise), and both GPU kernels
+//! (`shaders/bank.wgsl`).
 //!
 //! The vehicle's state is its air velocity (airspeed V, heading ψ, flight-path angle γ, all
 //! relative to the air mass) and its bank angle φ. In a coordinated turn ψ̇ = (g/V) tan φ, which

@@ -232,7 +232,7 @@ pub fn run_group<R: Fast>(
                     .collect();
                 (wind, lanes)
             }),
-            bank: w.bank.map(|b| (b, vec![vec![R::zero(); n]; L])),
+            bank: w.bank.map(|b| (b, vec![W::zero(); n])),
         })
     });
     let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);

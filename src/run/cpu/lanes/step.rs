@@ -10,7 +10,7 @@ use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3,
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
 use crate::model::rng::threefry2x32_20;
-use crate::model::step::bank::{BankToTurn, integrate_bank};
+use crate::model::step::bank::BankToTurn;
 use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
 use crate::model::step::wind::{Wind, WindState};
@@ -277,15 +277,14 @@ impl<R: Real> LaneOwn<R> {
 
 /// The vehicle side of the run's world on the lanes (docs/model.md §12-13): each lane's wind
 /// (the plain step's [`WindState`], one per lane, so the gusts are the plain step's to the bit)
-/// and, for the bank-to-turn vehicle, each lane's bank angles. The kinematic vehicle in wind is
-/// stepped lane-wise; the bank-to-turn one lane by lane with the plain step's
-/// [`integrate_bank`].
+/// and, for the bank-to-turn vehicle, each lane's bank angles. Both vehicles are stepped
+/// lane-wise (the bank-to-turn one by [`integrate_bank_lanes`]).
 #[derive(Clone, Debug)]
 pub struct LaneVehicle<R> {
     /// The wind's constants and each lane's wind.
     pub wind: Option<(Wind<R>, Vec<WindState<R>>)>,
-    /// The bank-to-turn constants and each lane's bank angle of each UAV.
-    pub bank: Option<(BankToTurn<R>, Vec<Vec<R>>)>,
+    /// The bank-to-turn constants and each UAV's bank angle in every lane.
+    pub bank: Option<(BankToTurn<R>, Vec<W<R>>)>,
 }
 
 impl<R: Real> LaneVehicle<R> {
@@ -321,26 +320,16 @@ impl<R: Real> LaneVehicle<R> {
             let (before, now) = (wind_of(&self.wind, i, false), wind_of(&self.wind, i, true));
             match self.bank.as_mut() {
                 Some((b, banks)) => {
-                    for l in 0..super::wide::L {
-                        let lane = |v: V3<R>| v.map(|w| w.0[l]);
-                        let mut me = UavState {
-                            pos: lane(s.pos[i]),
-                            vel: lane(s.vel[i]),
-                        };
-                        effort[i].0[l] = integrate_bank(
-                            p,
-                            b,
-                            &mut me,
-                            &mut banks[l][i],
-                            lane(vcmd[i]),
-                            lane(before),
-                            lane(now),
-                        );
-                        for c in 0..3 {
-                            s.pos[i][c].0[l] = me.pos[c];
-                            s.vel[i][c].0[l] = me.vel[c];
-                        }
-                    }
+                    effort[i] = integrate_bank_lanes(
+                        p,
+                        b,
+                        &mut s.pos[i],
+                        &mut s.vel[i],
+                        &mut banks[i],
+                        vcmd[i],
+                        before,
+                        now,
+                    );
                 }
                 None => {
                     // integrate_in_wind, lane-wise: the air velocity through stage 4, then over the ground.
@@ -352,6 +341,100 @@ impl<R: Real> LaneVehicle<R> {
                 }
             }
         }
+    }
+}
+
+/// Stage 4 of the bank-to-turn vehicle lane-wise, [`crate::model::step::bank::integrate_bank`]
+/// (docs/model.md §13) with the lane kernel's branch-free trigonometry ([`Fast::fast_atan2`],
+/// [`Fast::fast_sin_cos`], within 2 ulp): the heading is kept as the unit vector of the horizontal
+/// air velocity, the heading error as the angle between it and the command's (one atan2 instead
+/// of two and a wrap), and the turn as a rotation of that vector by (g/V) tan φ · dt. The same
+/// quantities as the plain step up to rounding. Returns ‖a‖ of the air velocity.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn integrate_bank_lanes<R: Fast>(
+    p: &Params<R>,
+    b: &BankToTurn<R>,
+    pos: &mut V3<R>,
+    vel: &mut V3<R>,
+    bank: &mut W<R>,
+    vcmd: V3<R>,
+    before: V3<R>,
+    now: V3<R>,
+) -> W<R> {
+    let (zero, one) = (W::zero(), splat(R::one()));
+    let lanes = |f: &dyn Fn(R, R) -> R, y: W<R>, x: W<R>| y.zip(x, f);
+    let atan2 = |y: W<R>, x: W<R>| lanes(&|y, x| R::fast_atan2(y, x), y, x);
+    let clamp = |x: W<R>, lo: R, hi: R| x.max(splat(lo)).min(splat(hi));
+    let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.max(lo).min(hi);
+    let dt = p.dt;
+    let air = sub3(*vel, before);
+    let c = sub3(vcmd, before);
+    let lim = splat(R::of(crate::model::step::FINITE_LIMIT));
+    let in_range = c[0].abs().le(lim).and(c[1].abs().le(lim)).and(c[2].abs().le(lim));
+    let speed = norm3(air);
+    let h = (air[0] * air[0] + air[1] * air[1]).sqrt();
+    // Heading as a unit vector (ψ = 0 without a horizontal part), flight path γ.
+    let has_h = h.gt(zero);
+    let hx = select(has_h, air[0] / h, one);
+    let hy = select(has_h, air[1] / h, zero);
+    let gamma = atan2(air[2], h);
+    // 1. Orders.
+    let speed_c = clamp(norm3(c), p.v_min, p.v_max);
+    let ch = (c[0] * c[0] + c[1] * c[1]).sqrt();
+    let has_ch = ch.gt(zero);
+    let cx = select(has_ch, c[0] / ch, hx);
+    let cy = select(has_ch, c[1] / ch, hy);
+    let gamma_c = clamp(atan2(c[2], ch), -p.theta_max, p.theta_max);
+    // 2. Airspeed.
+    let v = clamp(
+        speed + clamp((speed_c - speed) / splat(p.tau), -p.a_t_max, p.a_t_max) * splat(dt),
+        p.v_min,
+        p.v_max,
+    );
+    // 3. Flight path, its rate limited by the normal acceleration.
+    let gamma_rate = splat(p.a_n_max) / speed.max(splat(p.v_min));
+    let gamma = clamp(
+        gamma + clampw((gamma_c - gamma) / splat(p.tau), -gamma_rate, gamma_rate) * splat(dt),
+        -p.theta_max,
+        p.theta_max,
+    );
+    // 4. Roll towards the bank that turns at the rate asked for: the heading error in (−π, π].
+    let turn = atan2(hx * cy - hy * cx, hx * cx + hy * cy);
+    let rate = turn / splat(b.tau_heading);
+    let bank_c = clamp(atan2(v * rate / splat(b.g), one), -b.bank_max, b.bank_max);
+    let roll = clamp(
+        (bank_c - *bank) / splat(b.tau_roll),
+        -b.roll_rate_max,
+        b.roll_rate_max,
+    );
+    *bank = clamp(*bank + roll * splat(dt), -b.bank_max, b.bank_max);
+    // 5. Coordinated turn: the heading vector rotated by (g/V) tan φ · dt.
+    let sc = |x: W<R>| {
+        let (mut s, mut c) = (x.0, x.0);
+        for l in 0..super::wide::L {
+            (s[l], c[l]) = R::fast_sin_cos(x.0[l]);
+        }
+        (W(s), W(c))
+    };
+    let (sb, cb) = sc(*bank);
+    let (sd, cd) = sc(splat(b.g) / v * (sb / cb) * splat(dt));
+    let (hx, hy) = (hx * cd - hy * sd, hx * sd + hy * cd);
+    // 6. Air velocity, then over the ground.
+    let (sg, cg) = sc(gamma);
+    let new_air = [v * cg * hx, v * cg * hy, v * sg];
+    let a = scale3(sub3(new_air, air), one / splat(dt));
+    let ground = add3(new_air, now);
+    let moved = add3(*pos, scale3(ground, splat(dt)));
+    let nan = [splat(R::nan()); 3];
+    if in_range.all() {
+        *vel = ground;
+        *pos = moved;
+        norm3(a)
+    } else {
+        *vel = select3(in_range, ground, nan);
+        *pos = select3(in_range, moved, nan);
+        select(in_range, norm3(a), splat(R::nan()))
     }
 }
 

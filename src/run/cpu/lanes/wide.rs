@@ -276,9 +276,94 @@ pub trait Fast: Real {
     fn fast_exp_nonpos(x: Self) -> Self {
         Self::exp_expm1_nonpos(x).0
     }
+    /// atan(x) for |x| ≤ tan(π/8), a polynomial (Cephes).
+    fn atan_kernel(x: Self) -> Self;
+    /// (sin r, cos r) for |r| ≤ π/4, Taylor polynomials (remainder below the precision).
+    fn sin_cos_kernel(r: Self) -> (Self, Self);
+    /// x rounded to the nearest integer (|x| < 2^22 in f32, 2^51 in f64), as a float and as the
+    /// integer's low bits, from the bits of x + 1.5·2^p (no libm call).
+    fn round_split(x: Self) -> (Self, u32);
+    /// π/2 in three parts (Cody–Waite: q·P1 exact for the q [`Fast::fast_sin_cos`] meets).
+    const PIO2: [Self; 3];
+    /// atan(y/x) over (−π, π] with the quadrant of (x, y), as `f64::atan2` (0 at the origin):
+    /// branch-free, within a few ulp (tests below).
+    #[inline(always)]
+    fn fast_atan2(y: Self, x: Self) -> Self {
+        let (ax, ay) = (x.abs(), y.abs());
+        let (hi, lo) = (ax.max(ay), ax.min(ay));
+        let zero = Self::zero();
+        // t ∈ [0, 1]; above tan(π/8) reduced by atan t = π/4 + atan((t − 1)/(t + 1)).
+        let t = Self::blend(mask(hi > zero), lo / hi, zero);
+        let big = t > Self::of(0.414_213_562_373_095_05);
+        let r = Self::blend(mask(big), (t - Self::one()) / (t + Self::one()), t);
+        let a = Self::atan_kernel(r);
+        let a = Self::blend(mask(big), Self::of(std::f64::consts::FRAC_PI_4) + a, a);
+        // The octant, then the quadrant, then the sign of y (atan2(±0, x < 0) = ±π).
+        let a = Self::blend(mask(ay > ax), Self::of(std::f64::consts::FRAC_PI_2) - a, a);
+        let left = x < zero || (x == zero && x.is_sign_negative());
+        let a = Self::blend(mask(left), Self::of(std::f64::consts::PI) - a, a);
+        Self::blend(mask(y.is_sign_negative()), -a, a)
+    }
+    /// (sin x, cos x): x = q·π/2 + r, |r| ≤ π/4, the kernel on r and the quadrant q mod 4.
+    /// Within a few ulp for |x| up to about 1e5 (the steps need |x| ≤ π and small angles).
+    #[inline(always)]
+    fn fast_sin_cos(x: Self) -> (Self, Self) {
+        let (q, qi) = Self::round_split(x * Self::of(std::f64::consts::FRAC_2_PI));
+        let r = x - q * Self::PIO2[0] - q * Self::PIO2[1] - q * Self::PIO2[2];
+        let (s, c) = Self::sin_cos_kernel(r);
+        let swap = qi & 1 != 0;
+        let (s1, c1) = (Self::blend(mask(swap), c, s), Self::blend(mask(swap), s, c));
+        // q mod 4: 0 (s, c), 1 (c, −s), 2 (−s, −c), 3 (−c, s).
+        let neg_s = qi & 2 != 0;
+        let neg_c = (qi.wrapping_add(1)) & 2 != 0;
+        (
+            Self::blend(mask(neg_s), -s1, s1),
+            Self::blend(mask(neg_c), -c1, c1),
+        )
+    }
 }
 
+/// A mask word (all ones or all zeros) of a condition.
+#[inline(always)]
+fn mask(b: bool) -> u32 {
+    u32::from(b).wrapping_neg()
+}
+
+// The polynomial coefficients keep their published digits.
+#[allow(clippy::excessive_precision)]
 impl Fast for f32 {
+    const PIO2: [f32; 3] = [1.570_312_5, 4.837_513e-4, 7.549_79e-8];
+
+    #[inline(always)]
+    fn atan_kernel(x: f32) -> f32 {
+        // Cephes atanf, |x| ≤ tan(π/8).
+        let z = x * x;
+        (((8.053_744_5e-2 * z - 1.387_768_6e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * x + x
+    }
+
+    #[inline(always)]
+    fn sin_cos_kernel(r: f32) -> (f32, f32) {
+        // Taylor to r^11/11! and r^12/12! (|r| ≤ π/4: remainders below 1e-10).
+        let z = r * r;
+        let s = 1.0
+            + z * (-1.0 / 6.0
+                + z * (1.0 / 120.0
+                    + z * (-1.0 / 5040.0 + z * (1.0 / 362_880.0 + z * (-1.0 / 39_916_800.0)))));
+        let c = 1.0
+            + z * (-0.5
+                + z * (1.0 / 24.0
+                    + z * (-1.0 / 720.0
+                        + z * (1.0 / 40_320.0 + z * (-1.0 / 3_628_800.0 + z * (1.0 / 479_001_600.0))))));
+        (r * s, c)
+    }
+
+    #[inline(always)]
+    fn round_split(x: f32) -> (f32, u32) {
+        const MAGIC: f32 = 12_582_912.0;
+        let t = x + MAGIC;
+        (t - MAGIC, t.to_bits().wrapping_sub(MAGIC.to_bits()))
+    }
+
     #[inline(always)]
     fn blend(m: u32, a: f32, b: f32) -> f32 {
         f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
@@ -311,7 +396,61 @@ impl Fast for f32 {
     }
 }
 
+// The polynomial coefficients keep their published digits.
+#[allow(clippy::excessive_precision)]
 impl Fast for f64 {
+    const PIO2: [f64; 3] = [
+        1.570_796_251_296_997_070_31,
+        7.549_789_415_861_596_353_36e-8,
+        5.390_302_858_158_119_052_90e-15,
+    ];
+
+    #[inline(always)]
+    fn atan_kernel(x: f64) -> f64 {
+        // Hart & Cheney, Computer Approximations (1968), ATAN 5077 (19.56 digits on
+        // |x| ≤ tan(π/8)): x · P(x²)/Q(x²).
+        const P: [f64; 5] = [
+            16.153_641_298_223_022_826_2,
+            268.425_481_955_039_737_941_41,
+            1_153.029_351_540_485_011_542_813_6,
+            1_780.406_316_433_196_971_054_645_87,
+            896.785_974_036_638_619_599_874_88,
+        ];
+        const Q: [f64; 5] = [
+            58.956_970_508_444_622_227_91,
+            536.265_374_031_215_315_104_235,
+            1_666.783_814_881_633_718_452_179_8,
+            2_079.334_974_445_409_812_872_759_26,
+            896.785_974_036_638_619_624_811_62,
+        ];
+        let z = x * x;
+        let p = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4];
+        let q = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4];
+        x * (p / q)
+    }
+
+    #[inline(always)]
+    fn sin_cos_kernel(r: f64) -> (f64, f64) {
+        // Taylor to r^21/21! and r^20/20! (|r| ≤ π/4: remainders below 1e-23).
+        let z = r * r;
+        let (mut s, mut c) = (SIN64[10], COS64[10]);
+        for k in (0..10).rev() {
+            s = SIN64[k] + z * s;
+            c = COS64[k] + z * c;
+        }
+        (r * s, c)
+    }
+
+    #[inline(always)]
+    fn round_split(x: f64) -> (f64, u32) {
+        const MAGIC: f64 = 6_755_399_441_055_744.0;
+        let t = x + MAGIC;
+        (
+            t - MAGIC,
+            (t.to_bits() as u32).wrapping_sub(MAGIC.to_bits() as u32),
+        )
+    }
+
     #[inline(always)]
     fn blend(m: u32, a: f64, b: f64) -> f64 {
         let m = i64::from(m as i32) as u64;
@@ -339,6 +478,35 @@ impl Fast for f64 {
         ((1.0 + em1_r) * scale, scale * em1_r + (scale - 1.0))
     }
 }
+
+/// sin(r)/r = Σ (−1)^k r^2k/(2k + 1)!, k = 0..=10.
+const SIN64: [f64; 11] = [
+    1.0,
+    -0.16666666666666666,
+    0.008333333333333333,
+    -0.0001984126984126984,
+    2.7557319223985893e-06,
+    -2.505210838544172e-08,
+    1.6059043836821613e-10,
+    -7.647163731819816e-13,
+    2.8114572543455206e-15,
+    -8.22063524662433e-18,
+    1.9572941063391263e-20,
+];
+/// cos(r) = Σ (−1)^k r^2k/(2k)!, k = 0..=10.
+const COS64: [f64; 11] = [
+    1.0,
+    -0.5,
+    0.041666666666666664,
+    -0.001388888888888889,
+    2.48015873015873e-05,
+    -2.755731922398589e-07,
+    2.08767569878681e-09,
+    -1.1470745597729725e-11,
+    4.779477332387385e-14,
+    -1.5619206968586225e-16,
+    4.110317623312165e-19,
+];
 
 /// 0!, 1!, …, 12! (f64).
 const FACT64: [f64; 13] = [
@@ -453,6 +621,62 @@ mod tests {
         }
         println!("expm1 f64 on [-40, 0]: worst {worst} ulp");
         assert_eq!(<f64 as Fast>::exp_expm1_nonpos(-800.0).1, -1.0);
+    }
+
+    #[test]
+    fn atan2_and_sin_cos_are_within_a_few_ulp_of_libm() {
+        // atan2 over every direction and scale, the axes and the origin; sin and cos over
+        // [−8π, 8π] (the steps need |x| ≤ π and small angles) and at multiples of π/2. Errors in
+        // ulp of the result (of 1 for sin and cos, whose values cross zero).
+        let (mut w32, mut w64, mut s32, mut s64) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let ulp64 = |a: f64, b: f64| (a - b).abs() / (f64::EPSILON * b.abs().max(f64::MIN_POSITIVE));
+        for k in 0..20_000 {
+            let ang = -std::f64::consts::PI + k as f64 * std::f64::consts::TAU / 20_000.0;
+            for r in [1e-3, 0.7, 39.0, 1e6] {
+                let (x, y) = (r * ang.cos(), r * ang.sin());
+                w64 = w64.max(ulp64(<f64 as Fast>::fast_atan2(y, x), y.atan2(x)));
+                let (x, y) = (x as f32, y as f32);
+                let want = f64::from(y).atan2(f64::from(x)) as f32;
+                w32 = w32.max(ulps32(<f32 as Fast>::fast_atan2(y, x), want));
+            }
+            let x = ang * 8.0 + 1e-4;
+            let (s, c) = <f64 as Fast>::fast_sin_cos(x);
+            s64 = s64.max((s - x.sin()).abs().max((c - x.cos()).abs()) / f64::EPSILON);
+            let xf = x as f32;
+            let (s, c) = <f32 as Fast>::fast_sin_cos(xf);
+            let (ws, wc) = (f64::from(xf).sin(), f64::from(xf).cos());
+            s32 = s32.max((f64::from(s) - ws).abs().max((f64::from(c) - wc).abs()) / f64::from(f32::EPSILON));
+        }
+        println!("atan2 f32 {w32} ulp, f64 {w64} ulp; sin/cos f32 {s32} ulp, f64 {s64} ulp");
+        assert!(w32 <= 3.0 && w64 <= 4.0, "atan2: f32 {w32}, f64 {w64} ulp");
+        assert!(s32 <= 2.0 && s64 <= 2.0, "sin/cos: f32 {s32}, f64 {s64} ulp of 1");
+        // The axes, the origin and the signs of zero, as f64::atan2 takes them.
+        for (y, x) in [
+            (0.0, 0.0),
+            (-0.0, 0.0),
+            (0.0, -0.0),
+            (-0.0, -0.0),
+            (1.0, 0.0),
+            (-1.0, 0.0),
+            (0.0, -1.0),
+            (-0.0, -1.0),
+            (0.0, 1.0),
+            (3.0, 3.0),
+        ] {
+            let (g, w) = (<f64 as Fast>::fast_atan2(y, x), f64::atan2(y, x));
+            assert!(
+                ulp64(g, w) <= 1.0 && g.is_sign_negative() == w.is_sign_negative(),
+                "atan2({y}, {x}): {g} vs {w}"
+            );
+        }
+        for q in -8..=8 {
+            let x = f64::from(q) * std::f64::consts::FRAC_PI_2;
+            let (s, c) = <f64 as Fast>::fast_sin_cos(x);
+            assert!(
+                (s - x.sin()).abs() < 4.0 * f64::EPSILON && (c - x.cos()).abs() < 4.0 * f64::EPSILON,
+                "{q}·π/2"
+            );
+        }
     }
 
     #[test]
