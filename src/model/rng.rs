@@ -28,6 +28,38 @@ pub fn threefry2x32_20(ctr: [u32; 2], key: [u32; 2]) -> [u32; 2] {
     [x0, x1]
 }
 
+/// [`threefry2x32_20`] of one counter under N keys at once, the words of each as arrays (the
+/// lane kernel's form: a loop over the keys LLVM turns into vector instructions). The same bits.
+#[inline(always)]
+pub fn threefry2x32_20_lanes<const N: usize>(
+    ctr: [u32; 2],
+    key0: &[u32; N],
+    key1: &[u32; N],
+) -> ([u32; N], [u32; N]) {
+    let mut ks2 = [0u32; N];
+    let (mut x0, mut x1) = ([0u32; N], [0u32; N]);
+    for l in 0..N {
+        ks2[l] = PARITY ^ key0[l] ^ key1[l];
+        x0[l] = ctr[0].wrapping_add(key0[l]);
+        x1[l] = ctr[1].wrapping_add(key1[l]);
+    }
+    let ks = [key0, key1, &ks2];
+    for r in 0..20 {
+        for l in 0..N {
+            x0[l] = x0[l].wrapping_add(x1[l]);
+            x1[l] = x1[l].rotate_left(ROT[r % 8]) ^ x0[l];
+        }
+        if r % 4 == 3 {
+            let s = r / 4 + 1;
+            for l in 0..N {
+                x0[l] = x0[l].wrapping_add(ks[s % 3][l]);
+                x1[l] = x1[l].wrapping_add(ks[(s + 1) % 3][l]).wrapping_add(s as u32);
+            }
+        }
+    }
+    (x0, x1)
+}
+
 /// Random stream identifiers: each purpose draws from its own key, so adding a new kind of
 /// randomness never shifts the numbers an existing one sees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -164,6 +196,29 @@ mod tests {
                 ([w[0], w[1]], [w[2], w[3]], [w[4], w[5]])
             })
             .collect()
+    }
+
+    #[test]
+    fn the_lane_form_gives_the_scalar_words_for_every_key() {
+        // Known answers under several keys at once, and random counters and keys.
+        let v = kat();
+        for (ctr, _, _) in &v {
+            let k0: [u32; 4] = std::array::from_fn(|l| v[l % v.len()].1[0]);
+            let k1: [u32; 4] = std::array::from_fn(|l| v[l % v.len()].1[1]);
+            let (a, b) = threefry2x32_20_lanes(*ctr, &k0, &k1);
+            for l in 0..4 {
+                assert_eq!([a[l], b[l]], threefry2x32_20(*ctr, [k0[l], k1[l]]));
+            }
+        }
+        for c in 0..200u32 {
+            let k0: [u32; 16] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [1, 2])[0]);
+            let k1: [u32; 16] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [3, 4])[1]);
+            let ctr = [c.wrapping_mul(2_654_435_761), c];
+            let (a, b) = threefry2x32_20_lanes(ctr, &k0, &k1);
+            for l in 0..16 {
+                assert_eq!([a[l], b[l]], threefry2x32_20(ctr, [k0[l], k1[l]]));
+            }
+        }
     }
 
     #[test]

@@ -878,3 +878,54 @@ fn the_lane_wise_bank_to_turn_step_equals_the_plain_one_within_the_lane_toleranc
     println!("bank-to-turn, 6400 random steps: largest |Δ| / tolerance f32 {w32:.3}, f64 {w64:.3}");
     assert!(w32 > 0.0, "the f32 comparison saw no difference at all");
 }
+
+#[test]
+fn lane_wise_gusts_are_each_lanes_plain_gusts_to_rounding() {
+    // 16 lanes' winds over 500 steps of moderate turbulence with one shared field, a partly
+    // shared one and independent gusts: the lane-wise filters (their normals drawn lane-wise in
+    // f64, within a few ulp of the plain step's) against each lane's plain `WindState`. The
+    // filters contract, so rounding does not grow: within 1e-12 m/s in f64 and 1e-5 m/s in f32
+    // (an f32 normal may round the other way: one ulp of a few m/s).
+    use fmc::model::step::wind::{Wind, WindState};
+    use fmc::run::cpu::lanes::step::LaneWind;
+    use fmc::run::cpu::lanes::wide::{Fast, L};
+    fn check<R: Fast>(rho: f64, tol: f64) {
+        let p = plan(&paper(
+            1.0,
+            &format!(
+                "[wind]\nvelocity_mps = [3.0, -2.0, 0.0]\nturbulence = \"moderate\"\ngust_correlation = {rho}\n"
+            ),
+        ));
+        let wind = Wind::<R>::of(&p.config).unwrap();
+        let mut plain: Vec<(WindState<R>, [u32; 2])> = (0..L as u32)
+            .map(|l| {
+                let key = [l * 7 + 1, 99];
+                (WindState::new(&wind, [3.0, -2.0, 0.0], key, p.n), key)
+            })
+            .collect();
+        let mut lanes = LaneWind::new(wind, &plain);
+        let mut worst = 0.0f64;
+        for k in 1..=500u32 {
+            lanes.advance(k);
+            for (l, (ws, _)) in plain.iter_mut().enumerate() {
+                ws.advance(&wind, k);
+                for i in 0..p.n {
+                    for c in 0..3 {
+                        for (a, b) in [
+                            (lanes.now[i][c].0[l], ws.now[i][c]),
+                            (lanes.before[i][c].0[l], ws.before[i][c]),
+                        ] {
+                            worst = worst.max((a.f64() - b.f64()).abs());
+                        }
+                    }
+                }
+            }
+        }
+        println!("{} ρ {rho}: largest |Δ| {worst:.2e} m/s", R::NAME);
+        assert!(worst <= tol, "{} ρ {rho}: {worst}", R::NAME);
+    }
+    for rho in [1.0, 0.5, 0.0] {
+        check::<f64>(rho, 1e-12);
+        check::<f32>(rho, 1e-5);
+    }
+}

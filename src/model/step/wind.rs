@@ -1,6 +1,7 @@
 //! Wind (docs/model.md §12): a steady wind, randomized per rollout, plus Dryden turbulence
 //! discretized exactly for the step, and the vehicle flying in it. Both CPU steps run it (the
-//! lanes keep one [`WindState`] per lane), and both GPU kernels (its twin `shaders/wind.wgsl`).
+//! lane kernel's `LaneWind` steps every lane's [`WindState`] at once), and both GPU kernels (its
+//! twin `shaders/wind.wgsl`).
 //!
 //! Gusts, per UAV, along the nominal course (u), across it (v) and vertical (w), driven by unit
 //! white noise at the nominal airspeed V:

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use self::metrics::LaneAcc;
 use self::step::{
     Derived, LaneDelays, LaneEnv, LaneHeld, LaneHistory, LaneObstacle, LaneOwn, LaneState, LaneVehicle,
-    Scratch,
+    LaneWind, Scratch,
 };
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
@@ -223,14 +223,14 @@ pub fn run_group<R: Fast>(
     let mut vehicle = m.world.as_ref().and_then(|w| {
         (w.wind.is_some() || w.bank.is_some()).then(|| LaneVehicle {
             wind: w.wind.map(|wind| {
-                let lanes = envs
+                let lanes: Vec<_> = envs
                     .iter()
                     .map(|e| {
                         let we = e.world.as_ref().expect("a world's draws");
-                        WindState::new(&wind, we.steady_wind, we.wind_key, n)
+                        (WindState::new(&wind, we.steady_wind, we.wind_key, n), we.wind_key)
                     })
                     .collect();
-                (wind, lanes)
+                LaneWind::new(wind, &lanes)
             }),
             bank: w.bank.map(|b| (b, vec![W::zero(); n])),
         })

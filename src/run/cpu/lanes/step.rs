@@ -9,12 +9,12 @@
 use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
-use crate::model::rng::threefry2x32_20;
+use crate::model::rng::{threefry2x32_20, threefry2x32_20_lanes};
 use crate::model::step::bank::BankToTurn;
 use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
 use crate::model::step::wind::{Wind, WindState};
-use crate::model::step::world::{World, WorldEnv, own_estimate, pick};
+use crate::model::step::world::{World, WorldEnv, pick};
 use crate::model::step::{Params, Real, UavState};
 
 /// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
@@ -241,8 +241,9 @@ impl<R: Real> LaneHeld<R> {
     }
 }
 
-/// The own-state error on the lanes (docs/model.md §11): each lane's draws as the plain step
-/// makes them ([`own_estimate`]), the estimates of the step in `pos` and `vel`.
+/// The own-state error on the lanes (docs/model.md §11): the plain step's draws
+/// ([`crate::model::step::world::own_estimate`]: the same Threefry words, the normals by [`super::wide::normal_pairs`] within
+/// a few ulp of f64) for every lane at once, the estimates of the step in `pos` and `vel`.
 #[derive(Clone, Debug)]
 pub struct LaneOwn<R> {
     /// The run's world (its σ).
@@ -259,30 +260,35 @@ impl<R: Real> LaneOwn<R> {
     /// Draws every lane's estimates of step `step` from the true states `s`.
     #[inline(always)]
     fn estimate(&mut self, step: u32, s: &LaneState<R>) {
+        const LANES: usize = super::wide::L;
+        let key0: [u32; LANES] = std::array::from_fn(|l| self.envs[l].nav_key[0]);
+        let key1: [u32; LANES] = std::array::from_fn(|l| self.envs[l].nav_key[1]);
+        let (sp, sv) = (
+            W::splat(self.world.own_pos_sigma),
+            W::splat(self.world.own_vel_sigma),
+        );
+        let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
         for i in 0..s.pos.len() {
-            for l in 0..super::wide::L {
-                let me = UavState {
-                    pos: s.pos[i].map(|w| w.0[l]),
-                    vel: s.vel[i].map(|w| w.0[l]),
-                };
-                let e = own_estimate(&self.world, &self.envs[l], step, i, me);
-                for c in 0..3 {
-                    self.pos[i][c].0[l] = e.pos[c];
-                    self.vel[i][c].0[l] = e.vel[c];
-                }
-            }
+            // Counter [step, i << 2 | d], d = 0..2: (pos x, y), (pos z, vel x), (vel y, z).
+            let w = ((i as u32) << 2, step);
+            let (a0, a1) = lane_normal_pair([w.1, w.0], &key0, &key1);
+            let (b0, b1) = lane_normal_pair([w.1, w.0 | 1], &key0, &key1);
+            let (c0, c1) = lane_normal_pair([w.1, w.0 | 2], &key0, &key1);
+            let [a0, a1, b0, b1, c0, c1] = [a0, a1, b0, b1, c0, c1].map(to_r);
+            let (p, v) = (s.pos[i], s.vel[i]);
+            self.pos[i] = [p[0] + sp * a0, p[1] + sp * a1, p[2] + sp * b0];
+            self.vel[i] = [v[0] + sv * b1, v[1] + sv * c0, v[2] + sv * c1];
         }
     }
 }
 
-/// The vehicle side of the run's world on the lanes (docs/model.md §12-13): each lane's wind
-/// (the plain step's [`WindState`], one per lane, so the gusts are the plain step's to the bit)
-/// and, for the bank-to-turn vehicle, each lane's bank angles. Both vehicles are stepped
+/// The vehicle side of the run's world on the lanes (docs/model.md §12-13): every lane's wind
+/// ([`LaneWind`]) and, for the bank-to-turn vehicle, each lane's bank angles. Both vehicles are stepped
 /// lane-wise (the bank-to-turn one by [`integrate_bank_lanes`]).
 #[derive(Clone, Debug)]
 pub struct LaneVehicle<R> {
-    /// The wind's constants and each lane's wind.
-    pub wind: Option<(Wind<R>, Vec<WindState<R>>)>,
+    /// Each lane's wind.
+    pub wind: Option<LaneWind<R>>,
     /// The bank-to-turn constants and each UAV's bank angle in every lane.
     pub bank: Option<(BankToTurn<R>, Vec<W<R>>)>,
 }
@@ -301,23 +307,14 @@ impl<R: Real> LaneVehicle<R> {
     ) where
         R: Fast,
     {
-        if let Some((w, lanes)) = self.wind.as_mut() {
-            for ws in lanes.iter_mut() {
-                ws.advance(w, k as u32);
-            }
+        if let Some(w) = self.wind.as_mut() {
+            w.advance(k as u32);
         }
-        let wind_of = |lanes: &Option<(Wind<R>, Vec<WindState<R>>)>, i: usize, now: bool| -> V3<R> {
-            match lanes {
-                None => [W::zero(); 3],
-                Some((_, ws)) => std::array::from_fn(|c| {
-                    W(std::array::from_fn(|l| {
-                        if now { ws[l].now[i][c] } else { ws[l].before[i][c] }
-                    }))
-                }),
-            }
-        };
         for i in 0..s.pos.len() {
-            let (before, now) = (wind_of(&self.wind, i, false), wind_of(&self.wind, i, true));
+            let (before, now) = match self.wind.as_ref() {
+                Some(w) => (w.before[i], w.now[i]),
+                None => ([W::zero(); 3], [W::zero(); 3]),
+            };
             match self.bank.as_mut() {
                 Some((b, banks)) => {
                     effort[i] = integrate_bank_lanes(
@@ -340,6 +337,109 @@ impl<R: Real> LaneVehicle<R> {
                     s.pos[i] = add3(s.pos[i], scale3(s.vel[i], splat(p.dt)));
                 }
             }
+        }
+    }
+}
+
+/// `rng::normal_pair(threefry2x32_20(ctr, key))` of every lane's key, lane-wise. A function,
+/// not a closure: a closure the compiler does not inline is compiled without the group loop's
+/// target features (the first version spent 76% of an own-state-error step in one).
+#[inline(always)]
+fn lane_normal_pair(
+    ctr: [u32; 2],
+    key0: &[u32; super::wide::L],
+    key1: &[u32; super::wide::L],
+) -> (W<f64>, W<f64>) {
+    let (a, b) = threefry2x32_20_lanes(ctr, key0, key1);
+    super::wide::normal_pairs(&a, &b)
+}
+
+/// Every lane's wind (docs/model.md §12) at once: the plain step's [`WindState`] lane-wise, its
+/// per-step draws computed for all lanes together ([`threefry2x32_20_lanes`], then Box–Muller in
+/// f64 by [`super::wide::normal_pairs`]: the plain step's normals to a few ulp of f64), the gust
+/// filters stepped lane-wise. The stationary start is each lane's `WindState::new`.
+#[derive(Clone, Debug)]
+pub struct LaneWind<R> {
+    w: Wind<R>,
+    key0: [u32; super::wide::L],
+    key1: [u32; super::wide::L],
+    steady: V3<R>,
+    /// Per UAV: u, then v's and w's two filter states.
+    gust: Vec<[W<R>; 5]>,
+    /// Per UAV, the wind it feels now (state k).
+    pub now: Vec<V3<R>>,
+    /// The same one step earlier (state k − 1).
+    pub before: Vec<V3<R>>,
+}
+
+impl<R: Fast> LaneWind<R> {
+    /// From each lane's wind at the start and its `Wind` key.
+    pub fn new(w: Wind<R>, lanes: &[(WindState<R>, [u32; 2])]) -> Self {
+        let l_of = |l: usize| &lanes[l.min(lanes.len() - 1)];
+        let n = lanes[0].0.now.len();
+        let lw = |f: &dyn Fn(usize) -> R| W(std::array::from_fn(f));
+        Self {
+            w,
+            key0: std::array::from_fn(|l| l_of(l).1[0]),
+            key1: std::array::from_fn(|l| l_of(l).1[1]),
+            steady: std::array::from_fn(|c| lw(&|l| l_of(l).0.steady[c])),
+            gust: (0..n)
+                .map(|i| std::array::from_fn(|g| lw(&|l| l_of(l).0.gust_state(i)[g])))
+                .collect(),
+            now: (0..n)
+                .map(|i| std::array::from_fn(|c| lw(&|l| l_of(l).0.now[i][c])))
+                .collect(),
+            before: (0..n)
+                .map(|i| std::array::from_fn(|c| lw(&|l| l_of(l).0.before[i][c])))
+                .collect(),
+        }
+    }
+
+    /// The six standard normals of process s in step k of every lane (`wind::normals`).
+    #[inline(always)]
+    fn normals(&self, k: u32, s: u32) -> [W<f64>; 6] {
+        let (a0, a1) = lane_normal_pair([k, s << 3], &self.key0, &self.key1);
+        let (b0, b1) = lane_normal_pair([k, (s << 3) | 1], &self.key0, &self.key1);
+        let (c0, c1) = lane_normal_pair([k, (s << 3) | 2], &self.key0, &self.key1);
+        [a0, a1, b0, b1, c0, c1]
+    }
+
+    /// Advances every UAV's gust by step k's noise (`WindState::advance`, lane-wise).
+    #[inline(always)]
+    pub fn advance(&mut self, k: u32) {
+        let w = self.w;
+        if !w.gusts {
+            return;
+        }
+        std::mem::swap(&mut self.before, &mut self.now);
+        let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
+        let shared = (w.mix[0] != R::zero()).then(|| self.normals(k, 0));
+        for i in 0..self.gust.len() {
+            let z: [W<R>; 6] = match (shared, w.mix[1] != R::zero()) {
+                (Some(sh), false) => sh.map(to_r),
+                (None, _) => self.normals(k, i as u32 + 1).map(to_r),
+                (Some(sh), true) => {
+                    let own = self.normals(k, i as u32 + 1);
+                    std::array::from_fn(|c| splat(w.mix[0]) * to_r(sh[c]) + splat(w.mix[1]) * to_r(own[c]))
+                }
+            };
+            let g = &mut self.gust[i];
+            g[0] = splat(w.u[0]) * g[0] + splat(w.u[1]) * z[0];
+            for (c, t) in w.vw.iter().enumerate() {
+                let (x0, x1) = (g[1 + 2 * c], g[2 + 2 * c]);
+                let (z0, z1) = (z[1 + 2 * c], z[2 + 2 * c]);
+                g[1 + 2 * c] = splat(t[0]) * x0 + splat(t[1]) * x1 + splat(t[4]) * z0;
+                g[2 + 2 * c] = splat(t[2]) * x0 + splat(t[3]) * x1 + splat(t[6]) * z0 + splat(t[7]) * z1;
+            }
+        }
+        for i in 0..self.gust.len() {
+            let g = &self.gust[i];
+            let u = g[0];
+            let v = splat(w.vw[0][12]) * g[1] + splat(w.vw[0][13]) * g[2];
+            let up = splat(w.vw[1][12]) * g[3] + splat(w.vw[1][13]) * g[4];
+            self.now[i] = std::array::from_fn(|c| {
+                self.steady[c] + u * splat(w.axes[0][c]) + v * splat(w.axes[1][c]) + up * splat(w.axes[2][c])
+            });
         }
     }
 }

@@ -479,6 +479,40 @@ impl Fast for f64 {
     }
 }
 
+/// ln x for a normal positive f64, branch-free: x = m·2^e with m ∈ [√½, √2), ln m = 2 atanh s,
+/// s = (m − 1)/(m + 1) (|s| ≤ 0.172), the series to s^23 (remainder below 1e-19 relative).
+#[inline(always)]
+pub fn fast_ln64(x: f64) -> f64 {
+    let bits = x.to_bits();
+    let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    let big = m > std::f64::consts::SQRT_2;
+    let m = f64::blend(mask(big), m * 0.5, m);
+    let e = (e + i64::from(big)) as f64;
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let mut p = 1.0 / 23.0;
+    for k in (0..11).rev() {
+        p = 1.0 / f64::from(2 * k + 1) + z * p;
+    }
+    e * std::f64::consts::LN_2 + 2.0 * s * p
+}
+
+/// [`crate::model::rng::normal_pair`] of every lane's two words (Box–Muller in f64 with
+/// [`fast_ln64`] and [`Fast::fast_sin_cos`]: the same normals to a few ulp of f64).
+#[inline(always)]
+pub fn normal_pairs(w0: &[u32; L], w1: &[u32; L]) -> (W<f64>, W<f64>) {
+    let (mut a, mut b) = ([0.0; L], [0.0; L]);
+    for l in 0..L {
+        let u1 = 1.0 - f64::from(w0[l] >> 8) * (1.0 / 16_777_216.0);
+        let u2 = f64::from(w1[l] >> 8) * (1.0 / 16_777_216.0);
+        let r = (-2.0 * fast_ln64(u1)).sqrt();
+        let (s, c) = f64::fast_sin_cos(std::f64::consts::TAU * u2);
+        (a[l], b[l]) = (r * c, r * s);
+    }
+    (W(a), W(b))
+}
+
 /// sin(r)/r = Σ (−1)^k r^2k/(2k + 1)!, k = 0..=10.
 const SIN64: [f64; 11] = [
     1.0,
@@ -675,6 +709,42 @@ mod tests {
             assert!(
                 (s - x.sin()).abs() < 4.0 * f64::EPSILON && (c - x.cos()).abs() < 4.0 * f64::EPSILON,
                 "{q}·π/2"
+            );
+        }
+    }
+
+    #[test]
+    fn lane_normals_are_the_scalar_normals_to_a_few_ulp() {
+        use crate::model::rng::{normal_pair, threefry2x32_20};
+        let mut worst = 0.0f64;
+        for c in 0..4000u32 {
+            let w0: [u32; L] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [9, 9])[0]);
+            let w1: [u32; L] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [9, 9])[1]);
+            let (a, b) = normal_pairs(&w0, &w1);
+            for l in 0..L {
+                let want = normal_pair([w0[l], w1[l]]);
+                for (g, w) in [(a.0[l], want[0]), (b.0[l], want[1])] {
+                    worst = worst.max((g - w).abs() / (f64::EPSILON * w.abs().max(1.0)));
+                }
+            }
+        }
+        // The extremes: u1 = 1 (r = 0) and the smallest u1 (r ≈ 5.77).
+        let (a, _) = normal_pairs(&[0; L], &[0; L]);
+        assert_eq!(a.0[0], 0.0);
+        let (a, _) = normal_pairs(&[u32::MAX; L], &[0; L]);
+        let want = normal_pair([u32::MAX, 0])[0];
+        assert!(
+            (a.0[0] - want).abs() < 8.0 * f64::EPSILON * want.abs(),
+            "{} vs {want}",
+            a.0[0]
+        );
+        println!("lane normals: worst {worst} ulp of max(|z|, 1)");
+        assert!(worst <= 8.0, "{worst}");
+        for x in [1e-300, 1e-8, 0.3, 0.999_999, 1.0, 1.5, 7.0, 1e12] {
+            let (g, w) = (fast_ln64(x), x.ln());
+            assert!(
+                (g - w).abs() <= 2.0 * f64::EPSILON * w.abs().max(1.0),
+                "ln {x}: {g} vs {w}"
             );
         }
     }
