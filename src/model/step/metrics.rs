@@ -123,6 +123,17 @@ pub struct RolloutAcc<R> {
     pub order: Vec<([i32; 3], u32)>,
     /// Scratch of [`PairMethod::Grid`]: (cell, start, end) runs of `order`.
     pub cells: Vec<([i32; 3], u32, u32)>,
+    /// [`PairMethod::Grid`]'s candidate pairs (i < j): every pair within h + skin of
+    /// each other when the list was built, so every pair within h of each other as long as no
+    /// UAV has moved more than skin/2 from where it was then, relative to the formation's mean
+    /// displacement (pair distances do not change under a common translation).
+    pub near: Vec<(u32, u32)>,
+    /// Each UAV's position when `near` was built.
+    pub near_at: Vec<[f64; 3]>,
+    /// The h `near` serves (−∞: no list), m.
+    pub near_h: f64,
+    /// Its skin, m.
+    pub near_skin: f64,
 }
 
 /// How [`observe`] finds the pairs of its all-pairs metrics (min separation, collision and
@@ -173,6 +184,10 @@ impl<R: Real> RolloutAcc<R> {
             flagged_spare: Vec::new(),
             order: Vec::new(),
             cells: Vec::new(),
+            near: Vec::new(),
+            near_at: Vec::new(),
+            near_h: f64::NEG_INFINITY,
+            near_skin: 0.0,
         }
     }
 
@@ -237,6 +252,37 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     };
     // The margin covers the rounding of a computed distance just under h.
     let h = h * (1.0 + 1e-6) + 1e-9;
+    // The candidate pairs of an earlier sample still hold every pair within h: fold them alone.
+    // (h never grows; once it has shrunk well below the list's, a new list is shorter: the first
+    // sample's h, bounded by any neighbour's distance, can be far larger than any later one.)
+    if h <= acc.near_h && h >= 0.7 * acc.near_h && within_skin(acc, s) {
+        let previously = std::mem::take(&mut acc.flagged);
+        let mut flagged = std::mem::take(&mut acc.flagged_spare);
+        flagged.clear();
+        let near = std::mem::take(&mut acc.near);
+        for &(i, j) in &near {
+            let (i, j) = (i as usize, j as usize);
+            let d = norm(sub(s[i].pos, s[j].pos));
+            let pair = pair_index(n, i, j);
+            fold_pair(acc, p, pair, i, j, d);
+            if acc.pair_flags[pair] != 0 {
+                flagged.push((i as u32, j as u32));
+            }
+        }
+        // Every pair flagged at the last sample was within the thresholds ≤ h of each other
+        // then, so it is in `near` and has just been folded.
+        acc.near = near;
+        acc.flagged = flagged;
+        acc.flagged_spare = previously;
+        return true;
+    }
+    // Otherwise a new list: the grid with cells of h + skin, every pair it meets within that
+    // distance kept.
+    let skin = 0.5 * h;
+    let reach = h + skin;
+    let mut near = std::mem::take(&mut acc.near);
+    near.clear();
+    let h = reach;
     let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
     if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
         return false;
@@ -272,6 +318,9 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
         fold_pair(acc, p, pair, i, j, d);
         if acc.pair_flags[pair] != 0 {
             flagged.push((i as u32, j as u32));
+        }
+        if d.f64() <= reach {
+            near.push((i as u32, j as u32));
         }
     };
     // Each unordered pair of cells once: a cell with itself and with its 13 neighbours that
@@ -315,7 +364,38 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     acc.flagged_spare = previously;
     acc.order = order;
     acc.cells = cells;
+    // In the grid's cell order: pairs of one neighbourhood together (sorting them by index cost
+    // more than it saved).
+    acc.near = near;
+    acc.near_at.clear();
+    acc.near_at.extend(s.iter().map(|u| u.pos.map(|x| x.f64())));
+    acc.near_h = reach - skin;
+    acc.near_skin = skin;
     true
+}
+
+/// Whether no UAV has moved more than (a little less than) half the skin of `acc.near` since it
+/// was built, relative to the formation's mean displacement.
+fn within_skin<R: Real>(acc: &RolloutAcc<R>, s: &[UavState<R>]) -> bool {
+    let n = s.len();
+    if acc.near_at.len() != n {
+        return false;
+    }
+    let mut mean = [0.0f64; 3];
+    for (u, at) in s.iter().zip(&acc.near_at) {
+        for c in 0..3 {
+            mean[c] += u.pos[c].f64() - at[c];
+        }
+    }
+    let mean = mean.map(|x| x / n as f64);
+    // 0.45 rather than 0.5: the f64 arithmetic here and the distances' rounding stay far inside.
+    let limit = (0.45 * acc.near_skin).powi(2);
+    s.iter().zip(&acc.near_at).all(|(u, at)| {
+        (0..3)
+            .map(|c| (u.pos[c].f64() - at[c] - mean[c]).powi(2))
+            .sum::<f64>()
+            <= limit
+    })
 }
 
 /// Sets `bit` in `flags` when `below`; returns true on a not-below → below transition.
@@ -483,6 +563,9 @@ mod tests {
             (150, 30.0, 0.6),
             (400, 40.0, 0.4),
             (600, 2000.0, 1.5),
+            // Small moves: the candidate list of one sample serves the next ones.
+            (150, 30.0, 0.03),
+            (600, 2000.0, 0.1),
         ] {
             let g = Graph::<f64> {
                 n,
@@ -514,21 +597,31 @@ mod tests {
             let mut direct = RolloutAcc::with_pairs(n, 0, PairMethod::Direct);
             let mut grid = RolloutAcc::with_pairs(n, 0, PairMethod::Grid);
             let effort = vec![0.0; n];
+            let mut reused = 0;
             for step in 0..60u64 {
+                let built_at = grid.near_at.clone();
                 observe(&mut direct, &p, &g, &[], &w, step, 0.0, &s, &effort);
                 observe(&mut grid, &p, &g, &[], &w, step, 0.0, &s, &effort);
+                reused += usize::from(step > 0 && grid.near_at == built_at);
                 let mut a = grid.clone();
                 a.pairs = PairMethod::Direct;
                 a.flagged.clear();
                 a.flagged_spare.clear();
                 a.order.clear();
                 a.cells.clear();
+                a.near.clear();
+                a.near_at.clear();
+                (a.near_h, a.near_skin) = (f64::NEG_INFINITY, 0.0);
                 assert_eq!(a, direct, "n {n}, step {step}");
                 for u in &mut s {
                     for c in 0..3 {
                         u.pos[c] += jump * (2.0 * uniform() - 1.0);
                     }
                 }
+            }
+            println!("n {n}, moves ±{jump} m: the candidate list reused in {reused} of 59 samples");
+            if jump < 0.2 {
+                assert!(reused > 30, "n {n}: the list was reused only {reused} times");
             }
             events += direct.collisions + direct.safety_violations;
             assert!(

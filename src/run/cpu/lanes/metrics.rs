@@ -258,10 +258,7 @@ impl<R: Real> LaneAcc<R> {
             },
             obstacle_flags: self.obstacle_flags.iter().map(|f| f[l] as u8).collect(),
             pairs: crate::model::step::metrics::PairMethod::Direct,
-            flagged: Vec::new(),
-            flagged_spare: Vec::new(),
-            order: Vec::new(),
-            cells: Vec::new(),
+            ..RolloutAcc::new(0, 0)
         }
     }
 }
