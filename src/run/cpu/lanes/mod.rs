@@ -477,55 +477,27 @@ mod tests {
             let p = plan(
                 "[randomize.random_obstacles]\ncount = 2\nalong_min_m = 10.0\nalong_max_m = 30.0\ncorridor_radius_m = 5.0\n",
             );
-            for (a, b) in [
-                (
-                    text(&run_group(
-                        &p,
-                        &p.model::<f32>(),
-                        0,
-                        0..L as u32,
-                        PairMethod::Direct,
-                    )),
-                    #[allow(unsafe_code)]
-                    // SAFETY: AVX2 and FMA were detected above.
-                    text(&unsafe {
-                        run_group_avx2(&p, &p.model::<f32>(), 0, 0..L as u32, PairMethod::Direct)
-                    }),
-                ),
-                (
-                    text(&run_group(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid)),
-                    #[allow(unsafe_code)]
-                    // SAFETY: as above.
-                    text(&unsafe { run_group_avx2(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid) }),
-                ),
-            ] {
-                assert_eq!(a, b);
-            }
+            // The builds as `unsafe fn` pointers (a target-feature function coerces to one).
+            type Build<R> = unsafe fn(&Plan, &Model<R>, u32, Range<u32>, PairMethod) -> Vec<RolloutResult>;
+            let mut builds: Vec<(&str, Build<f32>, Build<f64>)> =
+                vec![("avx2", run_group_avx2, run_group_avx2)];
             if avx512 {
-                for (a, b) in [
+                builds.push(("avx512", run_group_avx512, run_group_avx512));
+            }
+            let (m32, m64) = (p.model::<f32>(), p.model::<f64>());
+            let base32 = text(&run_group(&p, &m32, 0, 0..L as u32, PairMethod::Direct));
+            let base64 = text(&run_group(&p, &m64, 0, 5..9, PairMethod::Grid));
+            for (name, b32, b64) in builds {
+                #[allow(unsafe_code)]
+                // SAFETY: the CPU was checked above for every build in the list.
+                let (a, b) = unsafe {
                     (
-                        text(&run_group(
-                            &p,
-                            &p.model::<f32>(),
-                            0,
-                            0..L as u32,
-                            PairMethod::Direct,
-                        )),
-                        #[allow(unsafe_code)]
-                        // SAFETY: AVX-512 was detected above.
-                        text(&unsafe {
-                            run_group_avx512(&p, &p.model::<f32>(), 0, 0..L as u32, PairMethod::Direct)
-                        }),
-                    ),
-                    (
-                        text(&run_group(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid)),
-                        #[allow(unsafe_code)]
-                        // SAFETY: as above.
-                        text(&unsafe { run_group_avx512(&p, &p.model::<f64>(), 0, 5..9, PairMethod::Grid) }),
-                    ),
-                ] {
-                    assert_eq!(a, b);
-                }
+                        text(&b32(&p, &m32, 0, 0..L as u32, PairMethod::Direct)),
+                        text(&b64(&p, &m64, 0, 5..9, PairMethod::Grid)),
+                    )
+                };
+                assert_eq!(a, base32, "{name} f32");
+                assert_eq!(b, base64, "{name} f64");
             }
         }
     }
