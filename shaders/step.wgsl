@@ -55,6 +55,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             }
             var t = pair_terms_from(base, r, i, me, key, k);
             t.vt = a3(v3(t.vt) + obstacle_terms(me, t_prev, r * obstacle_count()));
+            if (world) {
+                // The controller commands from its estimate, drawn once: stage 3 here, its v_cmd
+                // kept in the term's vt until stage 4 below (fuse reads only UAV i's own inputs).
+                t.vt = a3(fuse(me, t));
+            }
             set_term(base, i, t);
         }
         var finite = true;
@@ -66,9 +71,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             var me = state(base, i);
             var a: f32;
             if (world) {
-                // The controller commands from its estimate (the same draws as above); the vehicle
-                // flies the truth, and the history records it.
-                let vcmd = fuse(own_estimate(r, k, i, me), term(base, i));
+                // v_cmd from above; the vehicle flies the truth, and the history records it.
+                let vcmd = v3(term(base, i).vt);
                 a = integrate_world(r, k, i, &me, vcmd, formation_noise);
                 push(r, k, i, me);
             } else {
