@@ -263,7 +263,7 @@ pub struct WorldParams {
 }
 
 impl WorldParams {
-    /// The world of `model` for a graph of `n` UAVs and `edges` edges (all zero without one).
+    /// The world of `model`, laid out for its graph's UAVs and edges (all zero without one).
     pub fn of(model: &crate::model::plan::Model<f32>) -> Self {
         let Some(w) = model.world.as_ref() else {
             return Self::default();
