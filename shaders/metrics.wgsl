@@ -148,6 +148,9 @@ fn finish_rollout(r: u32, step: u32, part: MetricPart) {
     }
     acc.completed = step;
     acc.last_step = step;
+    // From the binding even where the graph is compiled in: a divisor known at compile time lets
+    // a compiler multiply by its rounded reciprocal instead (lavapipe's does), which moves the
+    // formation error by an ULP and parts the specialized kernel's bits from the generic one's.
     let edges_total = graph[uav_count()];
     var fe = 0.0;
     if (edges_total > 0u) {

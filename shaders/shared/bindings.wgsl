@@ -45,16 +45,28 @@ fn obstacle_count() -> u32 {
     return dispatch.m;
 }
 
+// Word w of the graph: from `SPEC_GRAPH` when the kernel was compiled for this formation's edge
+// list (the per-rollout kernel up to LOCAL_UAVS UAVs: then, with the loops over UAVs and edges
+// of constant bounds, every neighbour index is a constant a driver can fold once it unrolls them,
+// and the private state stays in registers), else from the `graph` buffer. SPEC_GRAPH_WORDS and
+// SPEC_GRAPH come from src/run/gpu/layout.rs (graph_constants); 0 words means the buffer.
+fn graph_word(w: u32) -> u32 {
+    if (SPEC_GRAPH_WORDS != 0u) {
+        return SPEC_GRAPH[w];
+    }
+    return graph[w];
+}
+
 fn row_begin(i: u32) -> u32 {
-    return graph[i];
+    return graph_word(i);
 }
 
 fn row_end(i: u32) -> u32 {
-    return graph[i + 1u];
+    return graph_word(i + 1u);
 }
 
 fn edge_src(e: u32) -> u32 {
-    return graph[uav_count() + 1u + e];
+    return graph_word(uav_count() + 1u + e);
 }
 
 fn scratch_stride() -> u32 {

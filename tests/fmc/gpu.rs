@@ -36,6 +36,20 @@ fn every_shader_parses_and_validates_with_naga() {
     for wg in fmc::run::gpu::layout::WG_SIZES {
         module(&fmc::run::gpu::step_source_at(KernelLayout::Workgroup, wg));
     }
+    // With a formation's graph compiled in (three UAVs, a ring: row starts, then senders), and
+    // the largest graph a kernel takes as constants.
+    let ring = [0, 1, 2, 3, 2, 0, 1];
+    module(&fmc::run::gpu::step_source_for(
+        KernelLayout::Rollout,
+        0,
+        Some(&ring),
+    ));
+    let full = vec![0u32; fmc::run::gpu::layout::MAX_GRAPH_CONSTANTS];
+    module(&fmc::run::gpu::step_source_for(
+        KernelLayout::Rollout,
+        0,
+        Some(&full),
+    ));
     module(&fmc::run::gpu::threefry_source());
     module(&fmc::run::gpu::numerics_source());
 }
@@ -1159,6 +1173,9 @@ fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
             );
         }
     }
+    // The per-rollout kernels of the five-UAV cases had the edge list compiled in; the per-UAV
+    // ones read it from the binding.
+    assert_eq!(ctx.kernels_with_graph_constants(), 3);
     let p = wedge(20, 0.4, 4);
     ctx.layout = Some(KernelLayout::Rollout);
     ctx.specialize = false;

@@ -114,6 +114,12 @@ pub fn step_source(layout: KernelLayout) -> String {
 /// [`step_source`] with the per-UAV kernel at workgroup size `wg` (one of
 /// [`layout::WG_SIZES`]; the per-rollout kernel ignores it).
 pub fn step_source_at(layout: KernelLayout, wg: u32) -> String {
+    step_source_for(layout, wg, None)
+}
+
+/// [`step_source_at`] with the formation's graph compiled in as constants
+/// ([`layout::graph_constants`]; `None` reads it from its binding).
+pub fn step_source_for(layout: KernelLayout, wg: u32, graph: Option<&[u32]>) -> String {
     let [state, kernel] = layout.files();
     let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
     parts.push(state);
@@ -123,7 +129,7 @@ pub fn step_source_at(layout: KernelLayout, wg: u32) -> String {
         KernelLayout::Rollout => layout::wgsl_constants(),
         KernelLayout::Workgroup => layout::wgsl_constants_for(wg, layout::uavs_per_invocation(wg)),
     };
-    constants + &concat(&parts)
+    constants + &layout::graph_constants(graph) + &concat(&parts)
 }
 
 /// Source of the Threefry test kernel.

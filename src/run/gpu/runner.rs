@@ -184,8 +184,14 @@ impl GpuContext {
             immediate_size: 0,
         });
         // The generic per-rollout kernel, compiled now so that a broken shader fails here.
-        let generic = (KernelLayout::Rollout, 0, None, true);
-        let first = step_pipeline(&device, &pipeline_layout, generic);
+        let generic = PipelineKey {
+            layout: KernelLayout::Rollout,
+            wg: 0,
+            spec: None,
+            graph: None,
+            bounds_checks: true,
+        };
+        let first = step_pipeline(&device, &pipeline_layout, &generic);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
@@ -225,28 +231,43 @@ impl GpuContext {
         n: usize,
         m: usize,
         world: u32,
+        graph: &[u32],
     ) -> Result<wgpu::ComputePipeline, GpuError> {
         let wg = match layout {
             KernelLayout::Rollout => 0,
             KernelLayout::Workgroup => super::layout::wg_size_for(n),
         };
-        let key: PipelineKey = (
+        // The edge list as constants where they fold into private-array indices: the per-rollout
+        // kernel with the state in private arrays (the per-UAV kernel indexes by invocation).
+        let graph = (self.specialize
+            && layout == KernelLayout::Rollout
+            && n <= LOCAL_UAVS as usize
+            && graph.len() <= super::layout::MAX_GRAPH_CONSTANTS)
+            .then(|| graph.to_vec());
+        let key = PipelineKey {
             layout,
             wg,
-            self.specialize.then_some((n as u32, m as u32, world)),
-            self.bounds_checks,
-        );
+            spec: self.specialize.then_some((n as u32, m as u32, world)),
+            graph,
+            bounds_checks: self.bounds_checks,
+        };
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, p)) = cache.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let p = step_pipeline(&self.device, &self.pipeline_layout, key);
+        let p = step_pipeline(&self.device, &self.pipeline_layout, &key);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
         cache.push((key, p.clone()));
         Ok(p)
+    }
+
+    /// How many of the kernels compiled so far have their formation's graph as constants.
+    pub fn kernels_with_graph_constants(&self) -> usize {
+        let cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
+        cache.iter().filter(|(k, _)| k.graph.is_some()).count()
     }
 
     /// The kernel layout that runs a formation of `n` UAVs.
@@ -532,6 +553,7 @@ impl GpuContext {
             return Err(dev_err(e));
         }
         Ok(DeviceBatch {
+            graph,
             dispatch,
             states,
             racc,
@@ -557,7 +579,13 @@ impl GpuContext {
         mut d: Dispatch,
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
-        let pipeline = self.pipeline(layout, plan.n, plan.obstacles_per_rollout(), host.world.spec())?;
+        let pipeline = self.pipeline(
+            layout,
+            plan.n,
+            plan.obstacles_per_rollout(),
+            host.world.spec(),
+            &dev.graph,
+        )?;
         let pipeline = &pipeline;
         let groups = grid_of(
             match layout {
@@ -941,6 +969,8 @@ struct DeviceBatch {
     /// The per-dispatch count the host reads (`progress` in bindings.wgsl).
     progress: wgpu::Buffer,
     bind: wgpu::BindGroup,
+    /// The `graph` binding's words (row starts, then senders), for a kernel that compiles them in.
+    graph: Vec<u32>,
 }
 
 /// The batch's [`Dispatch`] before its first chunk. The link model is the same for every
@@ -1114,24 +1144,39 @@ pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
 /// Set to compile the step kernels without naga's bounds checks (`FMC_GPU_UNCHECKED=1`).
 pub const UNCHECKED_ENV: &str = "FMC_GPU_UNCHECKED";
 
-/// A compiled kernel: its layout, the per-UAV kernel's workgroup size (0 for the per-rollout
-/// one), the (UAVs, obstacles) it is specialized to (None: the generic kernel), and whether
-/// naga's bounds checks are on.
-/// (layout, workgroup size, specialization to (n, m, `WorldParams::spec`), bounds checks).
-type PipelineKey = (KernelLayout, u32, Option<(u32, u32, u32)>, bool);
+/// A compiled kernel.
+#[derive(Debug, PartialEq, Eq)]
+struct PipelineKey {
+    layout: KernelLayout,
+    /// The per-UAV kernel's workgroup size (0 for the per-rollout one).
+    wg: u32,
+    /// The (UAVs, obstacles, `WorldParams::spec`) it is specialized to (None: the generic kernel).
+    spec: Option<(u32, u32, u32)>,
+    /// The graph it has as constants (None: it reads the `graph` binding).
+    graph: Option<Vec<u32>>,
+    /// Whether naga's bounds checks are on.
+    bounds_checks: bool,
+}
 
 /// The step kernel of `key` on the step bindings: the specialization goes in as the override
 /// constants `SPEC_N`, `SPEC_M` (shared/bindings.wgsl).
 fn step_pipeline(
     device: &wgpu::Device,
     pipeline_layout: &wgpu::PipelineLayout,
-    key: PipelineKey,
+    key: &PipelineKey,
 ) -> wgpu::ComputePipeline {
-    let (layout, wg, spec, bounds_checks) = key;
+    let PipelineKey {
+        layout,
+        wg,
+        spec,
+        ref graph,
+        bounds_checks,
+    } = *key;
     let label = layout.files()[1].0;
+    let source = super::step_source_for(layout, wg.max(32), graph.as_deref());
     let desc = wgpu::ShaderModuleDescriptor {
         label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(super::step_source_at(layout, wg.max(32)).into()),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
     };
     let module = if bounds_checks {
         device.create_shader_module(desc)
