@@ -45,13 +45,15 @@ fn combine(a: MetricPart, b: MetricPart) -> MetricPart {
     );
 }
 
-// Sets or clears `bit` of scratch word `w`; true on a not-below → below transition.
-fn event(w: u32, bit: u32, below: bool) -> bool {
-    let was = (scratch[w] & bit) != 0u;
+// Sets or clears `bit` of rollout r's event-flag slot `s` (`flags`, `set_flags` of the layout's
+// state file); true on a not-below → below transition.
+fn event(r: u32, s: u32, bit: u32, below: bool) -> bool {
+    let old = flags(r, s);
+    let was = (old & bit) != 0u;
     if (below) {
-        scratch[w] = scratch[w] | bit;
+        set_flags(r, s, old | bit);
     } else {
-        scratch[w] = scratch[w] & ~bit;
+        set_flags(r, s, old & ~bit);
     }
     return below && !was;
 }
@@ -84,15 +86,19 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
         if (j > i) {
             pair_sq = min(pair_sq, d2);
             if (mirror) {
-                uacc[slot(base, j)].min_separation = min(uacc[slot(base, j)].min_separation, sqrt(d2));
+                var other = uav_acc(base, j);
+                other.min_separation = min(other.min_separation, sqrt(d2));
+                set_uav_acc(base, j, other);
             }
-            let w = word(r, pair_word(i, j));
-            (*part).collisions += u32(event(w, BELOW_COLLISION, d2 < dispatch.collision_sq));
-            (*part).safety_violations += u32(event(w, BELOW_SAFETY, d2 < dispatch.d_min_sq));
+            let w = pair_word(i, j);
+            (*part).collisions += u32(event(r, w, BELOW_COLLISION, d2 < dispatch.collision_sq));
+            (*part).safety_violations += u32(event(r, w, BELOW_SAFETY, d2 < dispatch.d_min_sq));
         }
     }
     if (own_sq < NO_DISTANCE) {
-        uacc[slot(base, i)].min_separation = min(uacc[slot(base, i)].min_separation, sqrt(own_sq));
+        var mine = uav_acc(base, i);
+        mine.min_separation = min(mine.min_separation, sqrt(own_sq));
+        set_uav_acc(base, i, mine);
     }
     if (pair_sq < NO_DISTANCE) {
         (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
@@ -103,9 +109,9 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
         let o = obstacles[r * m + k];
         let d_o = length(v3(me.pos) - obstacle_center(o, t)) - o.radius;
         (*part).min_clearance = min((*part).min_clearance, d_o);
-        let w = word(r, obase + i * m + k);
-        (*part).obstacle_hits += u32(event(w, INSIDE, d_o <= 0.0));
-        (*part).obstacle_violations += u32(event(w, BELOW_SAFETY, d_o <= params.od_min));
+        let w = obase + i * m + k;
+        (*part).obstacle_hits += u32(event(r, w, INSIDE, d_o <= 0.0));
+        (*part).obstacle_violations += u32(event(r, w, BELOW_SAFETY, d_o <= params.od_min));
     }
     // Neighbour distances (recovery time) and the formation error's terms.
     for (var e = row_begin(i); e < row_end(i); e++) {
@@ -120,19 +126,20 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
 }
 
 // UAV i's terms that need the sample's mean speed; and its effort over the step just taken
-// (‖a‖ left in scratch by the kernel).
+// (‖a‖ left by the kernel, `set_accel`).
 fn finish_uav(r: u32, i: u32, mean_speed: f32) {
     let n = uav_count();
     let base = r * n;
-    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     let dev = abs(length(v3(state(base, i).vel)) - mean_speed);
-    uacc[slot(base, i)].max_speed_deviation = max(uacc[slot(base, i)].max_speed_deviation, dev);
-    uacc[slot(base, i)].effort += bitcast<f32>(scratch[word(r, ebase + i)]) * params.dt;
+    var acc = uav_acc(base, i);
+    acc.max_speed_deviation = max(acc.max_speed_deviation, dev);
+    acc.effort += accel(r, i) * params.dt;
+    set_uav_acc(base, i, acc);
 }
 
 // Folds the sample of step `step` (all UAVs' parts combined) into rollout r's accumulators.
 fn finish_rollout(r: u32, step: u32, part: MetricPart) {
-    var acc = racc[r];
+    var acc = rollout_acc(r);
     if (uav_count() > 1u) {
         acc.min_separation = min(acc.min_separation, part.min_separation);
     }
@@ -166,7 +173,7 @@ fn finish_rollout(r: u32, step: u32, part: MetricPart) {
     if (step >= dispatch.settle_from_step) {
         acc.fe_max = max(acc.fe_max, fe);
     }
-    racc[r] = acc;
+    set_rollout_acc(r, acc);
 }
 
 // The whole sample of rollout r, by one invocation (the per-rollout kernel).

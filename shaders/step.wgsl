@@ -10,16 +10,7 @@ fn record_sample(r: u32, k: u32) {
     for (var i = 0u; i < uav_count(); i++) {
         record_uav(w, i, state(r * uav_count(), i));
     }
-    trace[w + 6u * uav_count()] = racc[r].fe_last;
-}
-
-// Writes the private copy of the state back (see `uses_local`).
-fn store_local(base: u32) {
-    if (uses_local()) {
-        for (var i = 0u; i < uav_count(); i++) {
-            states[slot(base, i)] = local_states[i];
-        }
-    }
+    trace[w + 6u * uav_count()] = rollout_acc(r).fe_last;
 }
 
 @compute @workgroup_size(ROLLOUT_WG_SIZE)
@@ -35,14 +26,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     }
     let n = uav_count();
     let base = r * n;
-    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
-    if (uses_local()) {
-        for (var i = 0u; i < n; i++) {
-            local_states[i] = states[slot(base, i)];
-        }
-    }
+    load_local(r);
     // The world of docs/model.md §11-13 (world.wgsl), when the run has one.
     let world = has_world();
     for (var s = 0u; s < dispatch.steps; s++) {
@@ -80,14 +66,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
                 a = integrate(&me, vcmd);
             }
             set_state(base, i, me);
-            scratch[word(r, ebase + i)] = bitcast<u32>(a);
+            set_accel(r, i, a);
             for (var c = 0u; c < 3u; c++) {
                 finite = finite && is_finite(me.pos[c]) && is_finite(me.vel[c]);
             }
         }
         if (!finite) {
-            racc[r].status = STATUS_NONFINITE;
-            store_local(base);
+            var acc = rollout_acc(r);
+            acc.status = STATUS_NONFINITE;
+            set_rollout_acc(r, acc);
+            store_local(r);
             finished_dispatch();
             return;
         }
@@ -96,6 +84,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             record_sample(r, k);
         }
     }
-    store_local(base);
+    store_local(r);
     finished_dispatch();
 }

@@ -47,7 +47,6 @@ fn main(
     }
     let n = uav_count();
     let base = r * n;
-    let ebase = n * (n - 1u) / 2u + n * obstacle_count();
     // The rollout's link key (rng::rollout_key), once per dispatch.
     let key = threefry2x32_20(vec2<u32>(dispatch.rollout0 + r, 0u), vec2<u32>(dispatch.link_key0, dispatch.link_key1));
     if (uses_shared()) {
@@ -86,7 +85,7 @@ fn main(
             } else {
                 a = integrate(&me, vcmd);
             }
-            scratch[word(r, ebase + i)] = bitcast<u32>(a);
+            set_accel(r, i, a);
             next[q] = me;
             q++;
             for (var c = 0u; c < 3u; c++) {

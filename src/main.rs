@@ -371,6 +371,11 @@ enum Command {
         /// links.delay_s=0.1, wind.turbulence=moderate or uav.model=bank-to-turn.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Instead of timing, count what the GPU kernels execute per agent-step (loads and
+        /// stores by address space, barriers, arithmetic, built-in functions), from their naga
+        /// IR rewritten with counters; one run each, slow (docs/gpu.md).
+        #[arg(long)]
+        op_counts: bool,
     },
     /// Measure the paper's Section V claims under each NSB reading and print them as Markdown.
     #[command(
@@ -697,8 +702,10 @@ fn main() -> ExitCode {
             threads,
             format,
             sets,
+            op_counts,
         } => fmc::analysis::bench::bench(&fmc::analysis::bench::BenchOptions {
             sets,
+            op_counts,
             gpu_layouts: match gpu_kernel {
                 GpuKernelArg::All => fmc::run::gpu::KernelLayout::ALL
                     .iter()

@@ -41,6 +41,42 @@ fn set_state(base: u32, i: u32, s: UavState) {
     }
 }
 
+// Event-flag slot s of rollout r (metrics.wgsl `event`): one scratch word a slot.
+fn flags(r: u32, s: u32) -> u32 {
+    return scratch[word(r, s)];
+}
+
+fn set_flags(r: u32, s: u32, v: u32) {
+    scratch[word(r, s)] = v;
+}
+
+fn uav_acc(base: u32, i: u32) -> UavAcc {
+    return uacc[slot(base, i)];
+}
+
+fn set_uav_acc(base: u32, i: u32, a: UavAcc) {
+    uacc[slot(base, i)] = a;
+}
+
+fn rollout_acc(r: u32) -> RolloutAcc {
+    return racc[r];
+}
+
+fn set_rollout_acc(r: u32, a: RolloutAcc) {
+    racc[r] = a;
+}
+
+// UAV i's ‖a‖ over the step just taken, after the rollout's event flags in scratch.
+fn accel(r: u32, i: u32) -> f32 {
+    let n = uav_count();
+    return bitcast<f32>(scratch[word(r, n * (n - 1u) / 2u + n * obstacle_count() + i)]);
+}
+
+fn set_accel(r: u32, i: u32, a: f32) {
+    let n = uav_count();
+    scratch[word(r, n * (n - 1u) / 2u + n * obstacle_count() + i)] = bitcast<u32>(a);
+}
+
 // Where word w of rollout r's world memory (bindings.wgsl) sits: rollout-major.
 fn world_word(r: u32, w: u32) -> u32 {
     return r * wparams.mem_stride + w;

@@ -46,6 +46,9 @@ pub struct BenchOptions {
     /// `--set KEY=VALUE`: run-file keys set on top of the bench's scenario (for example
     /// `links.delay_s=0.1`), in order.
     pub sets: Vec<String>,
+    /// Instead of timing the GPU kernels, run each once rewritten to count what it executes and
+    /// report operations per agent-step (`src/run/gpu/ops.rs`).
+    pub op_counts: bool,
 }
 
 /// The bench's run file with `sets` applied: each `KEY=VALUE` puts the TOML value (a bare word
@@ -111,6 +114,100 @@ pub fn bench_config(o: &BenchOptions) -> String {
     t
 }
 
+/// `fmc bench --op-counts`: each GPU kernel layout asked for, run once on the bench's batch
+/// rewritten to count what it executes; operations per agent-step, by kind.
+fn op_counts(
+    o: &BenchOptions,
+    study: &crate::model::sweep::Study,
+    unit: Unit,
+    agent_steps: f64,
+) -> Result<String> {
+    let plan = &study.points[0].plan;
+    let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {
+        message: format!("fmc bench --op-counts: {e}"),
+    })?;
+    ex.ctx.count_ops = true;
+    let mut columns: Vec<(String, Vec<(String, u64)>)> = Vec::new();
+    for layout in &o.gpu_layouts {
+        if *layout == Some(KernelLayout::Workgroup) && plan.n > crate::run::gpu::layout::WORKGROUP_MAX_UAVS {
+            continue;
+        }
+        ex.ctx.layout = *layout;
+        ex.ctx.reset_op_counts();
+        ex.execute(study, &[unit], &mut |out| {
+            std::hint::black_box(out);
+            Ok(())
+        })?;
+        let counts = ex.ctx.op_counts().map_err(|e| Error::Gpu {
+            message: format!("fmc bench --op-counts: {e}"),
+        })?;
+        let kernel = ex.ctx.layout_for(plan.n).name();
+        let spec = if ex.ctx.specialize {
+            "specialized"
+        } else {
+            "generic"
+        };
+        columns.push((format!("{kernel} ({spec})"), counts));
+    }
+    // Rows in a reading order: memory, synchronization, arithmetic, built-ins, calls.
+    let rank = |name: &str| {
+        let order = ["load", "store", "atomic", "barrier", "float op", "int/bool op"];
+        match order.iter().position(|p| name.starts_with(p)) {
+            Some(i) => i,
+            None if name == "call" => order.len() + 1,
+            None => order.len(),
+        }
+    };
+    // Operations the kernels have but did not execute here (another world's code) are left out.
+    let mut names: Vec<String> = columns
+        .iter()
+        .flat_map(|(_, c)| c.iter().filter(|(_, v)| *v > 0).map(|(n, _)| n.clone()))
+        .collect();
+    names.sort_by(|a, b| rank(a).cmp(&rank(b)).then(a.cmp(b)));
+    names.dedup();
+    let per_step = |c: &[(String, u64)], name: &str| {
+        c.iter()
+            .find(|(n, _)| n == name)
+            .map_or(0.0, |&(_, v)| v as f64 / agent_steps)
+    };
+    let a = &ex.ctx.adapter;
+    if o.json {
+        let doc = json!({
+            "scenario": { "uavs": plan.n, "edges": plan.edges.len(), "obstacles": plan.obstacles_per_rollout(), "rollouts": o.rollouts, "steps": plan.steps, "set": o.sets },
+            "adapter": a.name,
+            "op_counts_per_agent_step": columns.iter().map(|(k, c)| json!({
+                "kernel": k,
+                "counts": names.iter().map(|n| (n.clone(), json!(per_step(c, n)))).collect::<serde_json::Map<_, _>>(),
+            })).collect::<Vec<_>>(),
+        });
+        return Ok(serde_json::to_string_pretty(&doc).expect("serializable") + "\n");
+    }
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "op counts: {} UAVs, {} edges, {} obstacles, {} rollouts × {} steps on {}; operations of naga's IR executed, per agent-step",
+        plan.n,
+        plan.edges.len(),
+        plan.obstacles_per_rollout(),
+        o.rollouts,
+        plan.steps,
+        a.name
+    );
+    let _ = write!(out, "{:<22}", "operation");
+    for (k, _) in &columns {
+        let _ = write!(out, " {k:>24}");
+    }
+    let _ = writeln!(out);
+    for n in &names {
+        let _ = write!(out, "{n:<22}");
+        for (_, c) in &columns {
+            let _ = write!(out, " {:>24.2}", per_step(c, n));
+        }
+        let _ = writeln!(out);
+    }
+    Ok(out)
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     let n = v.len();
@@ -140,6 +237,12 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
                 message: "must be ≥ 1".into(),
             });
         }
+    }
+    if o.op_counts && !o.gpu {
+        return Err(Error::Flag {
+            flag: "--op-counts",
+            message: "counts the GPU kernels' operations: use it with --backend gpu".into(),
+        });
     }
     let text = with_sets(&bench_config(o), &o.sets)?;
     let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
@@ -199,6 +302,9 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
                 None,
             );
         }
+    }
+    if o.op_counts {
+        return op_counts(o, &study, unit, agent_steps);
     }
     if o.gpu {
         let mut ex = GpuExecutor::open(true, None).map_err(|e| Error::Gpu {

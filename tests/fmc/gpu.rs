@@ -1667,3 +1667,103 @@ fn fmc_verify_and_fmc_run_take_the_whole_world_to_the_gpu() {
     let manifest = std::fs::read_to_string(out.join("manifest.json")).unwrap();
     assert!(manifest.contains("\"gpu\""), "{manifest}");
 }
+
+#[test]
+fn kernels_rewritten_to_count_their_operations_still_validate() {
+    // The op-count rewrite (src/run/gpu/ops.rs) of every step kernel is valid IR, with the
+    // counters every kernel has (loads and stores, arithmetic, calls).
+    let ring = [0, 1, 2, 3, 2, 0, 1];
+    let sources = [
+        fmc::run::gpu::step_source(KernelLayout::Rollout),
+        fmc::run::gpu::step_source_for(KernelLayout::Rollout, 0, Some(&ring)),
+        fmc::run::gpu::step_source(KernelLayout::Workgroup),
+    ];
+    for src in sources {
+        let (m, counters) = fmc::run::gpu::ops::instrument(&src).unwrap();
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&m)
+        .unwrap_or_else(|e| panic!("{e:?}"));
+        for name in [
+            "load storage",
+            "store storage",
+            "float op",
+            "int/bool op",
+            "call",
+            "length",
+        ] {
+            assert!(
+                counters.names.iter().any(|n| n == name),
+                "{name}: {:?}",
+                counters.names
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn counting_operations_changes_no_result_and_counts_what_runs() {
+    require_gpu("op counts");
+    // The counted kernel gives the plain kernel's rollouts bit for bit, and counts known
+    // quantities exactly: the per-rollout kernel on its private path keeps state, accumulators
+    // and event flags in private memory for a dispatch, so in one dispatch it stores to storage
+    // buffers only at its end: per rollout n states, n per-UAV accumulators, one rollout
+    // accumulator and one scratch word per flag slot (n(n − 1)/2 pairs + n·m), and makes one
+    // atomic add (the progress count). The per-UAV kernel stores flags every sample and
+    // synchronizes with workgroup barriers.
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 0.5\nrollouts = 16\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.3\n",
+    );
+    let steps = p.steps;
+    let agent_steps = (16 * 5 * steps) as f64;
+    assert!(p.obstacles_per_rollout() > 0);
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.agent_steps_per_dispatch = 5 * 16 * steps;
+    for layout in LAYOUTS {
+        ctx.layout = Some(layout);
+        ctx.count_ops = false;
+        let plain = ctx.run_batch(&p, 0, 0..16).unwrap();
+        ctx.count_ops = true;
+        ctx.reset_op_counts();
+        let d0 = ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed);
+        let counted = ctx.run_batch(&p, 0, 0..16).unwrap();
+        // All steps in one dispatch.
+        assert_eq!(ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed) - d0, 1);
+        for (a, b) in plain.iter().zip(&counted) {
+            assert_eq!(
+                format!("{:?}", a.rollout),
+                format!("{:?}", b.rollout),
+                "{layout:?}"
+            );
+            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
+        }
+        let counts = ctx.op_counts().unwrap();
+        let per = |name: &str| {
+            counts
+                .iter()
+                .find(|(n, _)| n == name)
+                .map_or(0.0, |&(_, v)| v as f64)
+                / agent_steps
+        };
+        println!("{layout:?}: {counts:?}");
+        assert!(per("float op") > 100.0, "{layout:?}: {counts:?}");
+        let total = |name: &str| counts.iter().find(|(n, _)| n == name).map_or(0, |&(_, v)| v);
+        let (n, m) = (5u64, p.obstacles_per_rollout() as u64);
+        let once = 16 * (2 * n + 1 + n * (n - 1) / 2 + n * m);
+        match layout {
+            KernelLayout::Rollout => {
+                assert_eq!(total("store storage"), once, "{counts:?}");
+                assert_eq!(total("atomic storage"), 16);
+                assert_eq!(total("barrier workgroup"), 0);
+            }
+            KernelLayout::Workgroup => {
+                assert!(total("store storage") > 10 * once, "{counts:?}");
+                assert_eq!(total("store private"), 0);
+                assert!(total("barrier workgroup") > 0);
+            }
+        }
+    }
+}

@@ -13,6 +13,11 @@ pub const ROLLOUT_WG_SIZE: u32 = 64;
 /// Formations up to this many UAVs keep their state and terms in the per-rollout kernel's
 /// private arrays (`shaders/shared/private_state.wgsl`); larger ones use the storage buffers.
 pub const LOCAL_UAVS: u32 = 16;
+
+/// Words of bit-packed event flags (4 bits a pair or (UAV, obstacle), 8 a word) the per-rollout
+/// kernel keeps in private memory for a dispatch: 256 slots, a 16-UAV formation with up to 8
+/// obstacles (shared/private_state.wgsl `uses_local_flags`); beyond, the flags stay in scratch.
+pub const LOCAL_FLAG_WORDS: u32 = 32;
 /// Invocations per workgroup of the per-UAV kernel (`shaders/step_workgroup.wgsl`) as the
 /// shared constants give it to naga's validation; a run compiles the kernel at the size fitted
 /// to its formation ([`wg_size_for`]). Invocation l owns UAVs l, l + WG_SIZE, …
@@ -111,9 +116,10 @@ pub fn wgsl_constants() -> String {
 pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
     use crate::model::step::fuse::NSB_EPS;
     use crate::model::step::metrics::{BELOW_COLLISION, BELOW_SAFETY, INSIDE};
-    let words: [(&str, u32); 33] = [
+    let words: [(&str, u32); 34] = [
         ("ROLLOUT_WG_SIZE", ROLLOUT_WG_SIZE),
         ("LOCAL_UAVS", LOCAL_UAVS),
+        ("LOCAL_FLAG_WORDS", LOCAL_FLAG_WORDS),
         ("WG_SIZE", wg),
         ("UAVS_PER_INVOCATION", per_invocation),
         ("SHARED_UAVS", SHARED_UAVS),

@@ -2,6 +2,7 @@
 //! advances many rollouts by many steps per dispatch, and a wgpu runner.
 
 pub mod layout;
+pub mod ops;
 pub mod runner;
 
 /// Shared WGSL, in the order it is included.

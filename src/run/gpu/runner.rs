@@ -76,6 +76,11 @@ pub struct GpuContext {
     bind_layout: wgpu::BindGroupLayout,
     /// The kernels compiled so far, by (layout, workgroup size, specialization), on first use.
     pipelines: std::sync::Mutex<Vec<(PipelineKey, wgpu::ComputePipeline)>>,
+    /// The counters of `fmc bench --op-counts` ([`GpuContext::count_ops`]).
+    ops: OpCounting,
+    /// Run kernels rewritten to count what they execute ([`super::ops`]; off by default, and
+    /// slow: every counted operation is also an atomic add).
+    pub count_ops: bool,
     pipeline_layout: wgpu::PipelineLayout,
     /// Compile each point's kernels with its UAV and obstacle counts as constants (on by
     /// default; [`GENERIC_ENV`] or tests turn it off for the kernel that reads them from
@@ -190,8 +195,9 @@ impl GpuContext {
             spec: None,
             graph: None,
             bounds_checks: true,
+            count_ops: false,
         };
-        let first = step_pipeline(&device, &pipeline_layout, &generic);
+        let (first, _) = step_pipeline(&device, &pipeline_layout, &generic).map_err(dev_err)?;
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
@@ -199,12 +205,15 @@ impl GpuContext {
         let timestamps = Timestamps::new(&device);
         let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let hardware = !adapter.software;
+        let ops = OpCounting::new(&device, &bind_layout);
         Ok(Self {
             max_binding_bytes,
             device,
             queue,
             bind_layout,
             pipelines: std::sync::Mutex::new(vec![(generic, first)]),
+            ops,
+            count_ops: false,
             pipeline_layout,
             specialize: std::env::var_os(GENERIC_ENV).is_none(),
             bounds_checks: std::env::var_os(UNCHECKED_ENV).is_none(),
@@ -250,18 +259,58 @@ impl GpuContext {
             spec: self.specialize.then_some((n as u32, m as u32, world)),
             graph,
             bounds_checks: self.bounds_checks,
+            count_ops: self.count_ops,
         };
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, p)) = cache.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
         }
         let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let p = step_pipeline(&self.device, &self.pipeline_layout, &key);
+        let pipeline_layout = if key.count_ops {
+            &self.ops.pipeline_layout
+        } else {
+            &self.pipeline_layout
+        };
+        let compiled = step_pipeline(&self.device, pipeline_layout, &key);
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(dev_err(e));
         }
+        let (p, counters) = compiled.map_err(dev_err)?;
+        if let Some(c) = counters {
+            let mut names = self.ops.names.lock().unwrap_or_else(|e| e.into_inner());
+            // One set of names for the counters' buffer: every instrumented kernel of a context
+            // adds to it; a kernel with other slots resets it (one kernel's counts at a time).
+            if *names != c.names {
+                *names = c.names;
+                self.queue
+                    .write_buffer(&self.ops.buffer, 0, &[0u8; 4 * super::ops::MAX_COUNTERS]);
+            }
+        }
         cache.push((key, p.clone()));
         Ok(p)
+    }
+
+    /// Zeroes the operation counters ([`GpuContext::count_ops`]).
+    pub fn reset_op_counts(&self) {
+        self.queue
+            .write_buffer(&self.ops.buffer, 0, &[0u8; 4 * super::ops::MAX_COUNTERS]);
+    }
+
+    /// The operations the instrumented kernels executed since the last reset, by name
+    /// ([`super::ops`]).
+    pub fn op_counts(&self) -> Result<Vec<(String, u64)>, GpuError> {
+        let names = self.ops.names.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let words: Vec<u32> = self.read(&self.ops.buffer, 0, super::ops::MAX_COUNTERS)?;
+        if words.iter().any(|&w| w >= 1 << 31) {
+            return Err(GpuError::Device(
+                "an operation counter is near its 32-bit limit: count fewer rollouts or steps".into(),
+            ));
+        }
+        Ok(names
+            .into_iter()
+            .zip(words)
+            .map(|(n, w)| (n, u64::from(w)))
+            .collect())
     }
 
     /// How many of the kernels compiled so far have their formation's graph as constants.
@@ -622,6 +671,9 @@ impl GpuContext {
                 });
                 pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &dev.bind, &[]);
+                if self.count_ops {
+                    pass.set_bind_group(1, &self.ops.bind, &[]);
+                }
                 pass.dispatch_workgroups(groups.0, groups.1, 1);
             }
             if let Some(t) = &self.timestamps {
@@ -1156,6 +1208,62 @@ struct PipelineKey {
     graph: Option<Vec<u32>>,
     /// Whether naga's bounds checks are on.
     bounds_checks: bool,
+    /// Whether it counts what it executes ([`super::ops`]).
+    count_ops: bool,
+}
+
+/// The operation counters' buffer, its bind group (group 1) and the pipeline layout of the
+/// kernels that write it.
+#[derive(Debug)]
+struct OpCounting {
+    buffer: wgpu::Buffer,
+    bind: wgpu::BindGroup,
+    pipeline_layout: wgpu::PipelineLayout,
+    /// The name of each counter of the kernels run so far.
+    names: std::sync::Mutex<Vec<String>>,
+}
+
+impl OpCounting {
+    fn new(device: &wgpu::Device, step: &wgpu::BindGroupLayout) -> Self {
+        let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("op counters"),
+            size: 4 * super::ops::MAX_COUNTERS as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("op counters"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Storage { read_only: false },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }],
+        });
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("op counters"),
+            layout: &layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: buffer.as_entire_binding(),
+            }],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("step, counted"),
+            bind_group_layouts: &[Some(step), Some(&layout)],
+            immediate_size: 0,
+        });
+        OpCounting {
+            buffer,
+            bind,
+            pipeline_layout,
+            names: std::sync::Mutex::new(Vec::new()),
+        }
+    }
 }
 
 /// The step kernel of `key` on the step bindings: the specialization goes in as the override
@@ -1164,19 +1272,29 @@ fn step_pipeline(
     device: &wgpu::Device,
     pipeline_layout: &wgpu::PipelineLayout,
     key: &PipelineKey,
-) -> wgpu::ComputePipeline {
+) -> Result<(wgpu::ComputePipeline, Option<super::ops::Counters>), super::ops::OpsError> {
     let PipelineKey {
         layout,
         wg,
         spec,
         ref graph,
         bounds_checks,
+        count_ops,
     } = *key;
     let label = layout.files()[1].0;
     let source = super::step_source_for(layout, wg.max(32), graph.as_deref());
+    let (source, counters) = if count_ops {
+        let (module, counters) = super::ops::instrument(&source)?;
+        (
+            wgpu::ShaderSource::Naga(std::borrow::Cow::Owned(module)),
+            Some(counters),
+        )
+    } else {
+        (wgpu::ShaderSource::Wgsl(source.into()), None)
+    };
     let desc = wgpu::ShaderModuleDescriptor {
         label: Some(label),
-        source: wgpu::ShaderSource::Wgsl(source.into()),
+        source,
     };
     let module = if bounds_checks {
         device.create_shader_module(desc)
@@ -1191,7 +1309,7 @@ fn step_pipeline(
         ],
         None => Vec::new(),
     };
-    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: Some(pipeline_layout),
         module: &module,
@@ -1201,7 +1319,8 @@ fn step_pipeline(
             ..Default::default()
         },
         cache: None,
-    })
+    });
+    Ok((pipeline, counters))
 }
 
 /// The step shader without naga's bounds checks (loops stay bounded).
