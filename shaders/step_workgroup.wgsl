@@ -4,11 +4,12 @@
 // src/run/cpu/mod.rs::simulate does: every invocation computes the terms of its UAVs from the
 // previous state and their next state (kept in `next` until every invocation has read the
 // previous state), a barrier, the writes, the non-finite check, then the metrics: each
-// invocation folds its UAVs into a MetricPart and the parts are combined in a fixed tree.
-// Results match step.wgsl's up to the rounding of the tree's sums (formation error, mean speed).
+// invocation folds its UAVs into a MetricPart and the parts are combined (`reduce_parts`: a
+// fixed tree, shared/reduce_tree.wgsl, or subgroup operations, shared/reduce_subgroup.wgsl).
+// Results match step.wgsl's up to the rounding of the sums (formation error, mean speed).
 
-// The metric parts of the invocations, combined in place by a tree (log2 WG_SIZE levels). (Two
-// levels of 8 with one barrier each ran 5-10% slower on llvmpipe.)
+// The metric parts of the invocations, for `reduce_parts` (the tree combines them in place, log2
+// WG_SIZE levels; two levels of 8 with one barrier each ran 5-10% slower on llvmpipe).
 var<workgroup> parts: array<MetricPart, WG_SIZE>;
 // A word broadcast to the workgroup through workgroupUniformLoad (the rollout's status, then
 // whether a step went non-finite).
@@ -28,8 +29,9 @@ fn store_shared(base: u32, lid: u32) {
 fn main(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) groups: vec3<u32>,
-    @builtin(local_invocation_index) lid: u32,
+    lanes: Lanes,
 ) {
+    let lid = lanes.lid;
     // Rollouts beyond 65535 per dispatch take the second dimension.
     let r = wid.x + wid.y * groups.x;
     if (r >= dispatch.rollouts) {
@@ -133,15 +135,7 @@ fn main(
         for (var i = lid; i < n; i += WG_SIZE) {
             observe_uav(&part, r, i, t, 0u, false);
         }
-        parts[lid] = part;
-        workgroupBarrier();
-        for (var w = WG_SIZE / 2u; w > 0u; w = w / 2u) {
-            if (lid < w) {
-                parts[lid] = combine(parts[lid], parts[lid + w]);
-            }
-            workgroupBarrier();
-        }
-        let total = parts[0];
+        let total = reduce_parts(lanes, part);
         let mean = total.speed_sum / f32(n);
         for (var i = lid; i < n; i += WG_SIZE) {
             finish_uav(r, i, mean);

@@ -142,16 +142,28 @@ fn op_counts(
             message: format!("fmc bench --op-counts: {e}"),
         })?;
         let kernel = ex.ctx.layout_for(plan.n).name();
-        let spec = if ex.ctx.specialize {
+        let mut spec = if ex.ctx.specialize {
             "specialized"
         } else {
             "generic"
-        };
+        }
+        .to_string();
+        if ex.ctx.subgroups && kernel == "workgroup" {
+            spec.push_str(", subgroups");
+        }
         columns.push((format!("{kernel} ({spec})"), counts));
     }
     // Rows in a reading order: memory, synchronization, arithmetic, built-ins, calls.
     let rank = |name: &str| {
-        let order = ["load", "store", "atomic", "barrier", "float op", "int/bool op"];
+        let order = [
+            "load",
+            "store",
+            "atomic",
+            "barrier",
+            "subgroup",
+            "float op",
+            "int/bool op",
+        ];
         match order.iter().position(|p| name.starts_with(p)) {
             Some(i) => i,
             None if name == "call" => order.len() + 1,

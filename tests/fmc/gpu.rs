@@ -50,6 +50,15 @@ fn every_shader_parses_and_validates_with_naga() {
         0,
         Some(&full),
     ));
+    // The per-UAV kernel with subgroup reductions, at every workgroup size.
+    for wg in fmc::run::gpu::layout::WG_SIZES {
+        module(&fmc::run::gpu::step_source_with(
+            KernelLayout::Workgroup,
+            wg,
+            None,
+            true,
+        ));
+    }
     module(&fmc::run::gpu::threefry_source());
     module(&fmc::run::gpu::numerics_source());
 }
@@ -1763,6 +1772,64 @@ fn counting_operations_changes_no_result_and_counts_what_runs() {
                 assert!(total("store storage") > 10 * once, "{counts:?}");
                 assert_eq!(total("store private"), 0);
                 assert!(total("barrier workgroup") > 0);
+            }
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn subgroup_reductions_give_the_trees_metrics() {
+    require_gpu("subgroups");
+    // Where the device has subgroup operations the per-UAV kernel combines its metric parts with
+    // them: minima, event counts, recovery and effort equal the tree's exactly; the sums (the
+    // formation error, and the mean speed under each UAV's speed deviation) differ by the
+    // rounding of another order only.
+    let mut ctx = GpuContext::new(true).unwrap();
+    if !ctx.subgroups {
+        println!(
+            "SKIPPED subgroup_reductions_give_the_trees_metrics: the adapter {:?} has no Features::SUBGROUP",
+            ctx.adapter.name
+        );
+        return;
+    }
+    ctx.layout = Some(KernelLayout::Workgroup);
+    for (text, count) in [
+        (
+            "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 12\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.5\n".to_string(),
+            12u32,
+        ),
+        (
+            "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 4\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 70 }\ntopology = { kind = \"ring\" }\nallow_disconnected = true\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 0.5\n".to_string(),
+            4u32,
+        ),
+    ] {
+        let p = plan(&text);
+        ctx.subgroups = false;
+        let tree = ctx.run_batch(&p, 0, 0..count).unwrap();
+        ctx.subgroups = true;
+        let sub = ctx.run_batch(&p, 0, 0..count).unwrap();
+        for (a, b) in tree.iter().zip(&sub) {
+            let (x, y) = (&a.rollout, &b.rollout);
+            assert_eq!(
+                (x.collisions, x.safety_violations, x.obstacle_hits, x.obstacle_violations, x.steps_completed),
+                (y.collisions, y.safety_violations, y.obstacle_hits, y.obstacle_violations, y.steps_completed)
+            );
+            assert_eq!(x.min_separation_m.to_bits(), y.min_separation_m.to_bits());
+            assert_eq!(format!("{:?}", x.recovery_time_s), format!("{:?}", y.recovery_time_s));
+            for (u, v) in a.uavs.iter().zip(&b.uavs) {
+                assert_eq!(u.min_separation_m.to_bits(), v.min_separation_m.to_bits());
+                assert_eq!(u.control_effort.to_bits(), v.control_effort.to_bits());
+                // |speed − mean speed|: the mean is a sum of ≤ 70 speeds near 40 m/s.
+                let tol = 70.0 * f64::from(f32::EPSILON) * 40.0;
+                assert!((u.max_speed_deviation_mps - v.max_speed_deviation_mps).abs() <= tol);
+            }
+            // f32 sums of ≤ 70 terms in another order: relative 70 · 2^-24 at most.
+            for (u, v) in [
+                (x.formation_error_final_m, y.formation_error_final_m),
+                (x.formation_error_rms_m, y.formation_error_rms_m),
+            ] {
+                assert!((u - v).abs() <= 70.0 * f64::from(f32::EPSILON) * u.abs().max(1e-6), "{u} vs {v}");
             }
         }
     }

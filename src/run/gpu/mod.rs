@@ -92,6 +92,16 @@ impl KernelLayout {
     }
 }
 
+/// The per-UAV kernel's reductions of its metric parts: any adapter, and with subgroups.
+const REDUCE_TREE: (&str, &str) = (
+    "shared/reduce_tree.wgsl",
+    include_str!("../../../shaders/shared/reduce_tree.wgsl"),
+);
+const REDUCE_SUBGROUP: (&str, &str) = (
+    "shared/reduce_subgroup.wgsl",
+    include_str!("../../../shaders/shared/reduce_subgroup.wgsl"),
+);
+
 const THREEFRY_KAT: &str = include_str!("../../../shaders/threefry_kat.wgsl");
 const NUMERICS_KAT: &str = include_str!("../../../shaders/numerics_kat.wgsl");
 
@@ -121,10 +131,22 @@ pub fn step_source_at(layout: KernelLayout, wg: u32) -> String {
 /// [`step_source_at`] with the formation's graph compiled in as constants
 /// ([`layout::graph_constants`]; `None` reads it from its binding).
 pub fn step_source_for(layout: KernelLayout, wg: u32, graph: Option<&[u32]>) -> String {
+    step_source_with(layout, wg, graph, false)
+}
+
+/// [`step_source_for`], the per-UAV kernel's metric parts combined with subgroup operations
+/// (`subgroups`: for a device with `Features::SUBGROUP`; naga 30 takes the subgroup built-ins
+/// without WGSL's `enable subgroups;`, which it does not parse yet) or by a tree in workgroup
+/// memory.
+pub fn step_source_with(layout: KernelLayout, wg: u32, graph: Option<&[u32]>, subgroups: bool) -> String {
     let [state, kernel] = layout.files();
     let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
     parts.push(state);
     parts.extend_from_slice(&STAGES);
+    let subgroups = subgroups && layout == KernelLayout::Workgroup;
+    if layout == KernelLayout::Workgroup {
+        parts.push(if subgroups { REDUCE_SUBGROUP } else { REDUCE_TREE });
+    }
     parts.push(kernel);
     let constants = match layout {
         KernelLayout::Rollout => layout::wgsl_constants(),

@@ -270,6 +270,9 @@ impl Ctx<'_> {
                     before.push(counters.slot("barrier workgroup"));
                 }
                 Statement::Call { .. } => before.push(counters.slot("call")),
+                Statement::SubgroupCollectiveOperation { .. }
+                | Statement::SubgroupBallot { .. }
+                | Statement::SubgroupGather { .. } => before.push(counters.slot("subgroup op")),
                 Statement::Block(b) => nested.push(self.plan(b, counters)?),
                 Statement::If { accept, reject, .. } => {
                     nested.push(self.plan(accept, counters)?);

@@ -81,6 +81,10 @@ pub struct GpuContext {
     /// Run kernels rewritten to count what they execute ([`super::ops`]; off by default, and
     /// slow: every counted operation is also an atomic add).
     pub count_ops: bool,
+    /// Combine the per-UAV kernel's metric parts with subgroup operations (on where the device
+    /// has `Features::SUBGROUP` and [`NO_SUBGROUPS_ENV`] is unset; tests turn it either way on
+    /// such a device).
+    pub subgroups: bool,
     pipeline_layout: wgpu::PipelineLayout,
     /// Compile each point's kernels with its UAV and obstacle counts as constants (on by
     /// default; [`GENERIC_ENV`] or tests turn it off for the kernel that reads them from
@@ -169,7 +173,8 @@ pub fn open_device(allow_software: bool) -> Result<(wgpu::Device, wgpu::Queue, A
     let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("fmc"),
         // Timestamps time the kernel alone where the adapter has them (fmc bench, dispatch size).
-        required_features: adapter.features() & wgpu::Features::TIMESTAMP_QUERY,
+        // Subgroup operations combine the per-UAV kernel's metric parts where it has them.
+        required_features: adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SUBGROUP),
         required_limits: adapter.limits(),
         ..Default::default()
     }))
@@ -196,6 +201,7 @@ impl GpuContext {
             graph: None,
             bounds_checks: true,
             count_ops: false,
+            subgroups: false,
         };
         let (first, _) = step_pipeline(&device, &pipeline_layout, &generic).map_err(dev_err)?;
         if let Some(e) = pollster::block_on(scope.pop()) {
@@ -206,6 +212,8 @@ impl GpuContext {
         let max_binding_bytes = limits.max_storage_buffer_binding_size.min(limits.max_buffer_size);
         let hardware = !adapter.software;
         let ops = OpCounting::new(&device, &bind_layout);
+        let subgroups = device.features().contains(wgpu::Features::SUBGROUP)
+            && std::env::var_os(NO_SUBGROUPS_ENV).is_none();
         Ok(Self {
             max_binding_bytes,
             device,
@@ -214,6 +222,7 @@ impl GpuContext {
             pipelines: std::sync::Mutex::new(vec![(generic, first)]),
             ops,
             count_ops: false,
+            subgroups,
             pipeline_layout,
             specialize: std::env::var_os(GENERIC_ENV).is_none(),
             bounds_checks: std::env::var_os(UNCHECKED_ENV).is_none(),
@@ -260,6 +269,7 @@ impl GpuContext {
             graph,
             bounds_checks: self.bounds_checks,
             count_ops: self.count_ops,
+            subgroups: self.subgroups && layout == KernelLayout::Workgroup,
         };
         let mut cache = self.pipelines.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, p)) = cache.iter().find(|(k, _)| *k == key) {
@@ -1193,6 +1203,10 @@ fn step_bind_layout(device: &wgpu::Device) -> wgpu::BindGroupLayout {
 /// comparison with the specialized ones.
 pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
 
+/// Set to combine the per-UAV kernel's metric parts by the tree even where the adapter has
+/// subgroup operations (`FMC_GPU_NO_SUBGROUPS=1`).
+pub const NO_SUBGROUPS_ENV: &str = "FMC_GPU_NO_SUBGROUPS";
+
 /// Set to compile the step kernels without naga's bounds checks (`FMC_GPU_UNCHECKED=1`).
 pub const UNCHECKED_ENV: &str = "FMC_GPU_UNCHECKED";
 
@@ -1210,6 +1224,8 @@ struct PipelineKey {
     bounds_checks: bool,
     /// Whether it counts what it executes ([`super::ops`]).
     count_ops: bool,
+    /// Whether the per-UAV kernel reduces with subgroup operations.
+    subgroups: bool,
 }
 
 /// The operation counters' buffer, its bind group (group 1) and the pipeline layout of the
@@ -1280,9 +1296,10 @@ fn step_pipeline(
         ref graph,
         bounds_checks,
         count_ops,
+        subgroups,
     } = *key;
     let label = layout.files()[1].0;
-    let source = super::step_source_for(layout, wg.max(32), graph.as_deref());
+    let source = super::step_source_with(layout, wg.max(32), graph.as_deref(), subgroups);
     let (source, counters) = if count_ops {
         let (module, counters) = super::ops::instrument(&source)?;
         (
