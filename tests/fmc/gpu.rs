@@ -1204,9 +1204,10 @@ fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
 fn kernels_without_bounds_checks_give_the_checked_kernels_bits() {
     require_gpu("unchecked");
-    // FMC_GPU_UNCHECKED compiles the step kernels without naga's clamps: on every path (private,
-    // workgroup memory, storage; obstacles, link draws, traces across dispatches) the same rows,
-    // bit for bit, as with them.
+    // The step kernels without naga's clamps (the default; FMC_GPU_CHECKED keeps them): on every
+    // path (private, workgroup memory, storage; obstacles, link draws, traces across dispatches,
+    // the world with its history, held messages, gusts and bank angles) the same rows, bit for
+    // bit, as with them.
     let mut ctx = GpuContext::new(true).unwrap();
     ctx.agent_steps_per_dispatch = 5 * 8 * 7;
     for (text, layout) in [
@@ -1218,7 +1219,14 @@ fn kernels_without_bounds_checks_give_the_checked_kernels_bits() {
             "name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"paper-obstacles\"\n[randomize]\ninitial_position_sigma_m = 0.3\n[output]\ntrace_rollouts = 2\ntrace_every_steps = 3\n".to_string(),
             KernelLayout::Workgroup,
         ),
-    ] {
+    ]
+    .into_iter()
+    .chain([1, 5].into_iter().flat_map(|w| {
+        // Per-edge delays with jitter and held messages; bank-to-turn in wind with a delay.
+        let world = WORLDS[w].1.replace("[randomize]\n", "[randomize]\ninitial_position_sigma_m = 0.3\n");
+        let text = format!("name = \"t\"\n[run]\nduration_s = 1.0\nrollouts = 8\n[formation]\npreset = \"paper\"\n{world}");
+        [(text.clone(), KernelLayout::Rollout), (text, KernelLayout::Workgroup)]
+    })) {
         let p = plan(&text);
         ctx.layout = Some(layout);
         ctx.bounds_checks = true;

@@ -90,8 +90,9 @@ pub struct GpuContext {
     /// default; [`GENERIC_ENV`] or tests turn it off for the kernel that reads them from
     /// `dispatch`).
     pub specialize: bool,
-    /// Keep naga's bounds checks on every array access (on by default; [`UNCHECKED_ENV`] or
-    /// tests turn them off).
+    /// Keep naga's bounds checks on every array access (off by default, where the host has
+    /// proven every index in bounds, [`unchecked_module`]; [`CHECKED_ENV`] or tests turn them
+    /// on).
     pub bounds_checks: bool,
     /// The kernel layout to run (None: [`auto_layout`] of the formation size).
     pub layout: Option<KernelLayout>,
@@ -225,7 +226,7 @@ impl GpuContext {
             subgroups,
             pipeline_layout,
             specialize: std::env::var_os(GENERIC_ENV).is_none(),
-            bounds_checks: std::env::var_os(UNCHECKED_ENV).is_none(),
+            bounds_checks: std::env::var_os(CHECKED_ENV).is_some(),
             layout: None,
             adapter,
             agent_steps_per_dispatch: AGENT_STEPS_PER_DISPATCH,
@@ -1207,8 +1208,9 @@ pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
 /// subgroup operations (`FMC_GPU_NO_SUBGROUPS=1`).
 pub const NO_SUBGROUPS_ENV: &str = "FMC_GPU_NO_SUBGROUPS";
 
-/// Set to compile the step kernels without naga's bounds checks (`FMC_GPU_UNCHECKED=1`).
-pub const UNCHECKED_ENV: &str = "FMC_GPU_UNCHECKED";
+/// Set to compile the step kernels with naga's bounds checks (`FMC_GPU_CHECKED=1`), for
+/// debugging a kernel change: the kernels run without them by default.
+pub const CHECKED_ENV: &str = "FMC_GPU_CHECKED";
 
 /// A compiled kernel.
 #[derive(Debug, PartialEq, Eq)]
@@ -1349,9 +1351,15 @@ fn step_pipeline(
 /// < n); obstacles `r · m + k`, k < m; scratch `r · stride + w` with w < stride; trace slots are
 /// sized by the chunking for every sample of a dispatch; private arrays are indexed below their
 /// size by the kernels' own guards (`uses_local`, `uses_shared`, at most `UAVS_PER_INVOCATION`
-/// UAVs an invocation, enforced by `check_layout`). Off by default: a test runs both and compares
-/// bits, but the gain (estimated at 5–15% of kernel time on a card) is to be measured on a
-/// card before it becomes the default.
+/// UAVs an invocation, enforced by `check_layout`); the rollout kernel's accumulators and
+/// bit-packed flags below `LOCAL_FLAG_WORDS` by `uses_local_flags`, its compiled-in graph read
+/// only at the words it was built from; the per-UAV kernel's `parts` at invocation or subgroup
+/// indices below its workgroup size. The world's memory is `r · stride + w` (or `w · rollouts +
+/// r`) with w below the stride the host sized it for (`WorldParams`: history slots
+/// `(q mod H) · n + j` and the start block at `H · n`, held messages at `held_base + e ·
+/// HELD_WORDS` below it, its draws at `WORLD_ENV_HEAD + e` below `env_stride`). The default
+/// ([`CHECKED_ENV`] turns the checks back on); a test runs both on every path, the world's
+/// included, and compares bits (on lavapipe about 10% faster; on a card to be measured).
 #[allow(unsafe_code)]
 fn unchecked_module(device: &wgpu::Device, desc: wgpu::ShaderModuleDescriptor) -> wgpu::ShaderModule {
     let checks = wgpu::ShaderRuntimeChecks {
