@@ -109,16 +109,20 @@ pub struct RolloutAcc<R> {
     pub fe_last: R,
     /// Per-UAV accumulators.
     pub uav: Vec<UavAcc<R>>,
-    /// Event flags per unordered pair (i < j), row-major over the upper triangle.
+    /// Event flags per unordered pair (i < j), row-major over the upper triangle, with
+    /// [`PairMethod::Direct`]; empty with [`PairMethod::Grid`], which keeps only the pairs with
+    /// a flag set (`flagged`, and `near_flags` beside its candidates): n(n − 1)/2 bytes would be
+    /// 2 MB a rollout at 2048 UAVs. [`RolloutAcc::pair_flags_dense`] gives them for either.
     pub pair_flags: Vec<u8>,
     /// Event flags per (UAV, obstacle).
     pub obstacle_flags: Vec<u8>,
     /// How the all-pairs metrics find their pairs.
     pub pairs: PairMethod,
-    /// Pairs (i < j) with a flag set after the last sample (kept by [`PairMethod::Grid`]).
-    pub flagged: Vec<(u32, u32)>,
+    /// Pairs (i < j) with a flag set after the last sample, and their flags, sorted by pair
+    /// (kept by [`PairMethod::Grid`]).
+    pub flagged: Vec<(u32, u32, u8)>,
     /// The other buffer of `flagged` (the grid swaps them each sample, allocating nothing).
-    pub flagged_spare: Vec<(u32, u32)>,
+    pub flagged_spare: Vec<(u32, u32, u8)>,
     /// Scratch of [`PairMethod::Grid`]: (cell, UAV) sorted by cell.
     pub order: Vec<([i32; 3], u32)>,
     /// Scratch of [`PairMethod::Grid`]: (cell, start, end) runs of `order`.
@@ -128,6 +132,8 @@ pub struct RolloutAcc<R> {
     /// UAV has moved more than skin/2 from where it was then, relative to the formation's mean
     /// displacement (pair distances do not change under a common translation).
     pub near: Vec<(u32, u32)>,
+    /// The event flags of each pair of `near` (every flagged pair is in it).
+    pub near_flags: Vec<u8>,
     /// Each UAV's position when `near` was built.
     pub near_at: Vec<[f64; 3]>,
     /// The h `near` serves (−∞: no list), m.
@@ -173,7 +179,11 @@ impl<R: Real> RolloutAcc<R> {
             fe_max: R::zero(),
             fe_last: R::zero(),
             uav: vec![UavAcc::default(); n],
-            pair_flags: vec![0; n * n.saturating_sub(1) / 2],
+            pair_flags: if n > GRID_ABOVE_UAVS {
+                Vec::new()
+            } else {
+                vec![0; n * n.saturating_sub(1) / 2]
+            },
             obstacle_flags: vec![0; n * m],
             pairs: if n > GRID_ABOVE_UAVS {
                 PairMethod::Grid
@@ -185,6 +195,7 @@ impl<R: Real> RolloutAcc<R> {
             order: Vec::new(),
             cells: Vec::new(),
             near: Vec::new(),
+            near_flags: Vec::new(),
             near_at: Vec::new(),
             near_h: f64::NEG_INFINITY,
             near_skin: 0.0,
@@ -203,9 +214,28 @@ impl<R: Real> RolloutAcc<R> {
 
     /// Fresh accumulators that find pairs with `method`.
     pub fn with_pairs(n: usize, m: usize, method: PairMethod) -> Self {
-        Self {
-            pairs: method,
-            ..Self::new(n, m)
+        let mut acc = Self::new(n, m);
+        acc.pairs = method;
+        acc.pair_flags = match method {
+            PairMethod::Direct => vec![0; n * n.saturating_sub(1) / 2],
+            PairMethod::Grid => Vec::new(),
+        };
+        acc
+    }
+
+    /// The event flags of every unordered pair (i < j), row-major over the upper triangle, as
+    /// [`PairMethod::Direct`] keeps them.
+    pub fn pair_flags_dense(&self) -> Vec<u8> {
+        match self.pairs {
+            PairMethod::Direct => self.pair_flags.clone(),
+            PairMethod::Grid => {
+                let n = self.uav.len();
+                let mut dense = vec![0; n * n.saturating_sub(1) / 2];
+                for &(i, j, f) in &self.flagged {
+                    dense[pair_index(n, i as usize, j as usize)] = f;
+                }
+                dense
+            }
         }
     }
 }
@@ -216,15 +246,17 @@ fn pair_index(n: usize, i: usize, j: usize) -> usize {
     i * (2 * n - i - 1) / 2 + (j - i - 1)
 }
 
-/// Folds pair (i, j), i < j, at distance d into the accumulators.
+/// Folds pair (i, j), i < j, at distance d with event flags `flags` into the accumulators;
+/// returns its new flags.
 #[inline(always)]
-fn fold_pair<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, pair: usize, i: usize, j: usize, d: R) {
+fn fold_pair<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, flags: u8, i: usize, j: usize, d: R) -> u8 {
     acc.min_separation = acc.min_separation.min(d);
     acc.uav[i].min_separation = acc.uav[i].min_separation.min(d);
     acc.uav[j].min_separation = acc.uav[j].min_separation.min(d);
-    let f = &mut acc.pair_flags[pair];
-    acc.collisions += u32::from(event(f, BELOW_COLLISION, d < p.collision_distance));
-    acc.safety_violations += u32::from(event(f, BELOW_SAFETY, d < p.d_min));
+    let mut f = flags;
+    acc.collisions += u32::from(event(&mut f, BELOW_COLLISION, d < p.collision_distance));
+    acc.safety_violations += u32::from(event(&mut f, BELOW_SAFETY, d < p.d_min));
+    f
 }
 
 /// The all-pairs metrics through a uniform grid of cell size h (see [`PairMethod::Grid`]).
@@ -241,13 +273,26 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
         thresholds.max(running)
     } else {
         // First sample: no running minimum yet. Any other UAV bounds a UAV's nearest
-        // neighbour distance; the next one in index order will do.
+        // neighbour distance; the nearest of its neighbours in the orders along x, y and z does
+        // it tightly enough (a wedge's arm is monotone along one axis). The index order, used
+        // first, put a wedge's two arms side by side: h of the formation's width, and a first
+        // candidate list of nearly every pair (17 MB a lane at 2048 UAVs).
         let d = |i: usize, j: usize| {
             (0..3)
                 .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
                 .sum::<f64>()
         };
-        let bound = (0..n).map(|i| d(i, (i + 1) % n)).fold(0.0, f64::max).sqrt();
+        let mut nearest = vec![f64::INFINITY; n];
+        let mut by_axis: Vec<usize> = (0..n).collect();
+        for c in 0..3 {
+            by_axis.sort_by(|&a, &b| s[a].pos[c].f64().total_cmp(&s[b].pos[c].f64()));
+            for w in by_axis.windows(2) {
+                let dd = d(w[0], w[1]);
+                nearest[w[0]] = nearest[w[0]].min(dd);
+                nearest[w[1]] = nearest[w[1]].min(dd);
+            }
+        }
+        let bound = nearest.into_iter().fold(0.0, f64::max).sqrt();
         thresholds.max(bound)
     };
     // The margin covers the rounding of a computed distance just under h.
@@ -260,15 +305,17 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
         let mut flagged = std::mem::take(&mut acc.flagged_spare);
         flagged.clear();
         let near = std::mem::take(&mut acc.near);
-        for &(i, j) in &near {
+        let mut near_flags = std::mem::take(&mut acc.near_flags);
+        for (&(i, j), f) in near.iter().zip(near_flags.iter_mut()) {
             let (i, j) = (i as usize, j as usize);
             let d = norm(sub(s[i].pos, s[j].pos));
-            let pair = pair_index(n, i, j);
-            fold_pair(acc, p, pair, i, j, d);
-            if acc.pair_flags[pair] != 0 {
-                flagged.push((i as u32, j as u32));
+            *f = fold_pair(acc, p, *f, i, j, d);
+            if *f != 0 {
+                flagged.push((i as u32, j as u32, *f));
             }
         }
+        flagged.sort_unstable();
+        acc.near_flags = near_flags;
         // Every pair flagged at the last sample was within the thresholds ≤ h of each other
         // then, so it is in `near` and has just been folded.
         acc.near = near;
@@ -282,6 +329,8 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     let reach = h + skin;
     let mut near = std::mem::take(&mut acc.near);
     near.clear();
+    let mut near_flags = std::mem::take(&mut acc.near_flags);
+    near_flags.clear();
     let h = reach;
     let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
     if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
@@ -314,13 +363,18 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
             (ib as usize, ia as usize)
         };
         let d = norm(sub(s[i].pos, s[j].pos));
-        let pair = pair_index(n, i, j);
-        fold_pair(acc, p, pair, i, j, d);
-        if acc.pair_flags[pair] != 0 {
-            flagged.push((i as u32, j as u32));
+        let key = (i as u32, j as u32);
+        let before = previously
+            .binary_search_by_key(&key, |&(a, b, _)| (a, b))
+            .map_or(0, |k| previously[k].2);
+        let f = fold_pair(acc, p, before, i, j, d);
+        if f != 0 {
+            flagged.push((key.0, key.1, f));
         }
+        // A flagged pair is below a threshold ≤ h < reach: in the list.
         if d.f64() <= reach {
-            near.push((i as u32, j as u32));
+            near.push(key);
+            near_flags.push(f);
         }
     };
     // Each unordered pair of cells once: a cell with itself and with its 13 neighbours that
@@ -353,20 +407,23 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
             }
         }
     }
-    // A pair flagged before and not met now is at d ≥ h: below no threshold. Folding it again
-    // is idempotent for a pair that was met, so refold them all.
-    for &(i, j) in &previously {
-        let (i, j) = (i as usize, j as usize);
-        let d = norm(sub(s[i].pos, s[j].pos));
-        fold_pair(acc, p, pair_index(n, i, j), i, j, d);
-    }
+    // A pair flagged before and not met now is at d ≥ reach > h: below no threshold, so its
+    // flags are clear (it is left out) and folding it would change no minimum (h is at least
+    // every running minimum).
+    flagged.sort_unstable();
     acc.flagged = flagged;
     acc.flagged_spare = previously;
     acc.order = order;
     acc.cells = cells;
     // In the grid's cell order: pairs of one neighbourhood together (sorting them by index cost
     // more than it saved).
+    // A list far shorter than an earlier one gives the memory back.
+    if near.capacity() > 4 * near.len() + 1024 {
+        near.shrink_to(2 * near.len());
+        near_flags.shrink_to(2 * near.len());
+    }
     acc.near = near;
+    acc.near_flags = near_flags;
     acc.near_at.clear();
     acc.near_at.extend(s.iter().map(|u| u.pos.map(|x| x.f64())));
     acc.near_h = reach - skin;
@@ -437,20 +494,35 @@ pub fn observe_pairs<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavSt
     if acc.pairs == PairMethod::Grid && pairs_by_grid(acc, p, s) {
         return;
     }
-    let mut pair = 0;
+    // Every pair (the grid's fallback too: a position not finite, or beyond its coordinates),
+    // on dense flags; the grid's are expanded for it and its candidate list dropped.
+    let grid = acc.pairs == PairMethod::Grid;
+    let mut flags = if grid {
+        acc.pair_flags_dense()
+    } else {
+        std::mem::take(&mut acc.pair_flags)
+    };
     let mut flagged = std::mem::take(&mut acc.flagged);
     flagged.clear();
+    let mut pair = 0;
     for i in 0..n {
         for j in i + 1..n {
             let d = norm(sub(s[i].pos, s[j].pos));
-            fold_pair(acc, p, pair, i, j, d);
-            if acc.pair_flags[pair] != 0 && acc.pairs == PairMethod::Grid {
-                flagged.push((i as u32, j as u32));
+            flags[pair] = fold_pair(acc, p, flags[pair], i, j, d);
+            if grid && flags[pair] != 0 {
+                flagged.push((i as u32, j as u32, flags[pair]));
             }
             pair += 1;
         }
     }
     acc.flagged = flagged;
+    if grid {
+        acc.near.clear();
+        acc.near_flags.clear();
+        acc.near_h = f64::NEG_INFINITY;
+    } else {
+        acc.pair_flags = flags;
+    }
 }
 
 /// Stage 5: folds the sample of `step` (time t) into the accumulators.
@@ -609,7 +681,9 @@ mod tests {
                 a.flagged_spare.clear();
                 a.order.clear();
                 a.cells.clear();
+                a.pair_flags = grid.pair_flags_dense();
                 a.near.clear();
+                a.near_flags.clear();
                 a.near_at.clear();
                 (a.near_h, a.near_skin) = (f64::NEG_INFINITY, 0.0);
                 assert_eq!(a, direct, "n {n}, step {step}");

@@ -956,7 +956,7 @@ impl HostBatch {
                 gpu_acc.status = STATUS_NONFINITE;
             }
             let mut scratch: Vec<u32> = acc
-                .pair_flags
+                .pair_flags_dense()
                 .iter()
                 .chain(&acc.obstacle_flags)
                 .map(|&f| u32::from(f))

@@ -253,7 +253,7 @@ impl<R: Real> LaneAcc<R> {
                 })
                 .collect(),
             pair_flags: match grid {
-                Some(g) => g.pair_flags.clone(),
+                Some(g) => g.pair_flags_dense(),
                 None => self.pair_flags.iter().map(|f| f[l] as u8).collect(),
             },
             obstacle_flags: self.obstacle_flags.iter().map(|f| f[l] as u8).collect(),
