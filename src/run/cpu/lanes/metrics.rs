@@ -252,12 +252,18 @@ impl<R: Real> LaneAcc<R> {
                     max_speed_deviation: u.max_speed_deviation.0[l],
                 })
                 .collect(),
+            // The grid's flags stay sparse (a dense copy is 2 MB a rollout at 2048 UAVs).
             pair_flags: match grid {
-                Some(g) => g.pair_flags_dense(),
+                Some(_) => Vec::new(),
                 None => self.pair_flags.iter().map(|f| f[l] as u8).collect(),
             },
+            flagged: grid.map_or_else(Vec::new, |g| g.flagged.clone()),
             obstacle_flags: self.obstacle_flags.iter().map(|f| f[l] as u8).collect(),
-            pairs: crate::model::step::metrics::PairMethod::Direct,
+            pairs: if grid.is_some() {
+                crate::model::step::metrics::PairMethod::Grid
+            } else {
+                crate::model::step::metrics::PairMethod::Direct
+            },
             ..RolloutAcc::new(0, 0)
         }
     }
@@ -524,7 +530,12 @@ mod tests {
                         &states[l],
                         &e,
                     );
-                    assert_eq!(lanes.lane(l), plain[l], "{method:?}, step {step}, lane {l}");
+                    // The grid's flags, sparse, expanded to the direct loop's.
+                    let mut lane = lanes.lane(l);
+                    lane.pair_flags = lane.pair_flags_dense();
+                    lane.pairs = PairMethod::Direct;
+                    lane.flagged.clear();
+                    assert_eq!(lane, plain[l], "{method:?}, step {step}, lane {l}");
                 }
                 for u in &mut pos {
                     for x in u.iter_mut() {
