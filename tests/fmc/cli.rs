@@ -487,6 +487,10 @@ fn fmc_bench_reports_rates_for_each_backend_it_ran() {
     let o = fmc(&["bench", "--uavs", "1"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--uavs"));
+    // Operation counts are the GPU kernels': asked of the CPU alone, a flag error.
+    let o = fmc(&["bench", "--backend", "cpu", "--op-counts"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--op-counts"));
     // --set puts run-file keys on the scenario; what only the plain step has runs there, the
     // lane kernel is skipped (or refused when asked for alone), and a bad key is refused.
     let small = [

@@ -1512,6 +1512,33 @@ fn fmc_bench_measures_both_gpu_kernels() {
             .output()
             .unwrap()
     };
+    // --op-counts: a column per kernel, operations per agent-step (the exact counts are the
+    // library test's, counting_operations_changes_no_result_and_counts_what_runs).
+    let o = Command::new(env!("CARGO_BIN_EXE_fmc"))
+        .args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--gpu-kernel",
+            "all",
+            "--op-counts",
+            "--rollouts",
+            "4",
+            "--steps",
+            "5",
+            "--format",
+            "json",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let cols = d["op_counts_per_agent_step"].as_array().unwrap();
+    assert_eq!(cols.len(), 2, "{d}");
+    for (col, kernel) in cols.iter().zip(["rollout", "workgroup"]) {
+        assert!(col["kernel"].as_str().unwrap().starts_with(kernel), "{col}");
+        assert!(col["counts"]["float op"].as_f64().unwrap() > 100.0, "{col}");
+    }
     let o = run("20");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let d: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
