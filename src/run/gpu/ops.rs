@@ -67,26 +67,8 @@ pub fn instrument(source: &str) -> Result<(Module, Counters), OpsError> {
     )
     .validate(&module)
     .map_err(|e| OpsError::Invalid(e.emit_to_string(source)))?;
-    let atomic = module.types.insert(
-        naga::Type {
-            name: None,
-            inner: TypeInner::Atomic(Scalar::U32),
-        },
-        Span::UNDEFINED,
-    );
-    let array = module.types.insert(
-        naga::Type {
-            name: None,
-            inner: TypeInner::Array {
-                base: atomic,
-                size: naga::ArraySize::Constant(
-                    std::num::NonZeroU32::new(MAX_COUNTERS as u32).expect("nonzero"),
-                ),
-                stride: 4,
-            },
-        },
-        Span::UNDEFINED,
-    );
+    // The counters every invocation adds to (group 1, binding 0), and its private tally.
+    let shared = counter_array(&mut module, TypeInner::Atomic(Scalar::U32));
     let counters_var = module.global_variables.append(
         naga::GlobalVariable {
             name: Some("fmc_op_counters".into()),
@@ -94,43 +76,23 @@ pub fn instrument(source: &str) -> Result<(Module, Counters), OpsError> {
                 access: naga::StorageAccess::LOAD | naga::StorageAccess::STORE,
             },
             binding: Some(naga::ResourceBinding { group: 1, binding: 0 }),
-            ty: array,
+            ty: shared,
             init: None,
             memory_decorations: Default::default(),
         },
         Span::UNDEFINED,
     );
-    let word = module.types.insert(
-        naga::Type {
-            name: None,
-            inner: TypeInner::Scalar(Scalar::U32),
-        },
-        Span::UNDEFINED,
-    );
-    let plain = module.types.insert(
-        naga::Type {
-            name: None,
-            inner: TypeInner::Array {
-                base: word,
-                size: naga::ArraySize::Constant(
-                    std::num::NonZeroU32::new(MAX_COUNTERS as u32).expect("nonzero"),
-                ),
-                stride: 4,
-            },
-        },
-        Span::UNDEFINED,
-    );
+    let plain = counter_array(&mut module, TypeInner::Scalar(Scalar::U32));
+    let zero = module
+        .global_expressions
+        .append(Expression::ZeroValue(plain), Span::UNDEFINED);
     let local_var = module.global_variables.append(
         naga::GlobalVariable {
             name: Some("fmc_op_local".into()),
             space: AddressSpace::Private,
             binding: None,
             ty: plain,
-            init: Some(
-                module
-                    .global_expressions
-                    .append(Expression::ZeroValue(plain), Span::UNDEFINED),
-            ),
+            init: Some(zero),
             memory_decorations: Default::default(),
         },
         Span::UNDEFINED,
@@ -140,7 +102,6 @@ pub fn instrument(source: &str) -> Result<(Module, Counters), OpsError> {
         local: local_var,
     };
     let mut counters = Counters::default();
-    // Argument spaces of every function (a pointer argument's loads count in its space).
     let handles: Vec<Handle<Function>> = module.functions.iter().map(|(h, _)| h).collect();
     for h in handles {
         let fun_info = &info[h];
@@ -175,6 +136,29 @@ pub fn instrument(source: &str) -> Result<(Module, Counters), OpsError> {
         return Err(OpsError::TooMany);
     }
     Ok((module, counters))
+}
+
+/// The type `array<element, MAX_COUNTERS>` of 4-byte elements, in `module`.
+fn counter_array(module: &mut Module, element: TypeInner) -> Handle<naga::Type> {
+    let base = module.types.insert(
+        naga::Type {
+            name: None,
+            inner: element,
+        },
+        Span::UNDEFINED,
+    );
+    let size = std::num::NonZeroU32::new(MAX_COUNTERS as u32).expect("nonzero");
+    module.types.insert(
+        naga::Type {
+            name: None,
+            inner: TypeInner::Array {
+                base,
+                size: naga::ArraySize::Constant(size),
+                stride: 4,
+            },
+        },
+        Span::UNDEFINED,
+    )
 }
 
 /// The counter slots to increment before and after each statement of a block, and the plans of
