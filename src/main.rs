@@ -210,7 +210,8 @@ enum Command {
         /// No progress output on stderr.
         #[arg(long, short)]
         quiet: bool,
-        /// Rollouts per part file [default: 1024]; a resumed dataset keeps its own.
+        /// Rollouts per part file [default: 1024, more for very short rollouts, up to 16384:
+        /// docs/dataset.md]; a resumed dataset keeps its own.
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         chunk_rollouts: Option<u32>,
     },

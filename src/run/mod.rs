@@ -27,7 +27,7 @@ use crate::error::{Error, Result};
 use crate::model::Precision;
 use crate::model::sweep::Study;
 use crate::run::executor::{CpuExecutor, Executor, Fallback, GpuExecutor, UnitOutput};
-use crate::run::plan::{BackendChoice, CHUNK_ROLLOUTS, Joined, shard_units, units};
+use crate::run::plan::{BackendChoice, Joined, default_chunk, shard_units, units};
 use crate::run::progress::Progress;
 use crate::run::summary::Tally;
 use crate::run::writer::{ChunkWriter, unit_finished};
@@ -187,7 +187,7 @@ fn open_dataset(plan: &RunPlan, existing: &Existing, precision: Precision) -> Re
         chunk_rollouts: joined
             .chunk_rollouts
             .or(plan.chunk_rollouts)
-            .unwrap_or(CHUNK_ROLLOUTS),
+            .unwrap_or_else(|| default_chunk(&plan.study)),
         created_utc: utc_stamp(),
     };
     let dataset = opening.claim(&identity, &plan.manifest_name())?;
@@ -217,7 +217,7 @@ impl Work {
         let chunk = joined
             .chunk_rollouts
             .or(plan.chunk_rollouts)
-            .unwrap_or(CHUNK_ROLLOUTS);
+            .unwrap_or_else(|| default_chunk(&plan.study));
         let mine = shard_units(&units(&plan.study, chunk), plan.shard);
         let joining = plan.output == OpenMode::Join;
         let mut todo = Vec::with_capacity(mine.len());

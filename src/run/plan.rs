@@ -13,8 +13,35 @@ use crate::model::sweep::{self, Study};
 use crate::run::cpu::CpuKernel;
 use crate::run::gpu::KernelLayout;
 
-/// Rollouts per part file: bounds memory and what an interrupted run can lose.
+/// Rollouts per part file, at least: bounds memory and what an interrupted run can lose.
 pub const CHUNK_ROLLOUTS: u32 = 1024;
+
+/// Rollouts per part file at most, by default ([`default_chunk`]).
+pub const CHUNK_MAX_ROLLOUTS: u32 = 16384;
+
+/// Agent-steps a default part file holds at least, where short rollouts allow (2^22: about
+/// 0.06 s of the lane kernel on two cores).
+pub const CHUNK_AGENT_STEPS: u64 = 1 << 22;
+
+/// Rollouts per part file when `--chunk-rollouts` does not say: [`CHUNK_ROLLOUTS`] unless the
+/// study's heaviest rollout (UAVs × steps over its points) is so short that a file of them
+/// would hold fewer than [`CHUNK_AGENT_STEPS`] agent-steps; then as many more as reach that, in
+/// multiples of 1024, up to [`CHUNK_MAX_ROLLOUTS`]. Per-file costs (creating and renaming the
+/// file, a compression context per column chunk, the footer) were most of a run of a million
+/// one-second paper rollouts in files of 1024 (docs/performance.md). Every shard of a run
+/// computes the same from the same run file; a resumed dataset keeps its own.
+pub fn default_chunk(study: &Study) -> u32 {
+    let heaviest = study
+        .points
+        .iter()
+        .map(|p| p.plan.n as u64 * p.plan.steps.max(1))
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let want = CHUNK_AGENT_STEPS / heaviest;
+    let rounded = want / u64::from(CHUNK_ROLLOUTS) * u64::from(CHUNK_ROLLOUTS);
+    rounded.clamp(u64::from(CHUNK_ROLLOUTS), u64::from(CHUNK_MAX_ROLLOUTS)) as u32
+}
 
 /// Which backend `fmc run` uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -497,6 +524,26 @@ pub fn shard_units(all: &[Unit], shard: Option<Shard>) -> Vec<Unit> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn default_part_files_grow_only_for_very_short_rollouts() {
+        let study = |duration: f64, extra: &str| {
+            let text = format!(
+                "name = \"t\"\n[run]\nduration_s = {duration}\nrollouts = 1000000\n[formation]\npreset = \"paper\"\n{extra}"
+            );
+            sweep::parse(&text, "t.toml", Default::default()).unwrap()
+        };
+        // One second of the paper (5 UAVs × 50 steps = 250 agent-steps): 2^22 / 250 = 16777,
+        // in multiples of 1024: 16384. Five seconds: 3355 → 3072. The paper's 800 s: 1024.
+        assert_eq!(default_chunk(&study(1.0, "")), 16384);
+        assert_eq!(default_chunk(&study(5.0, "")), 3072);
+        assert_eq!(default_chunk(&study(800.0, "")), CHUNK_ROLLOUTS);
+        // A sweep is sized by its heaviest point.
+        assert_eq!(
+            default_chunk(&study(1.0, "[sweep]\n\"run.duration_s\" = [1.0, 20.0]\n")),
+            CHUNK_ROLLOUTS
+        );
+    }
 
     #[test]
     fn shards_parse_from_flags_and_engines() {
