@@ -63,6 +63,18 @@ fn every_shader_parses_and_validates_with_naga() {
     module(&fmc::run::gpu::numerics_source());
 }
 
+/// Two runs' rows (rollouts and their UAVs) are the same, bit for bit.
+fn assert_same_rows(
+    a: &[fmc::data::records::RolloutResult],
+    b: &[fmc::data::records::RolloutResult],
+    what: &str,
+) {
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(format!("{:?}", x.rollout), format!("{:?}", y.rollout), "{what}");
+        assert_eq!(format!("{:?}", x.uavs), format!("{:?}", y.uavs), "{what}");
+    }
+}
+
 /// Every `.wgsl` file under `shaders/`, with its text.
 fn shader_files() -> Vec<(std::path::PathBuf, String)> {
     fn walk(dir: &std::path::Path, out: &mut Vec<(std::path::PathBuf, String)>) {
@@ -1132,14 +1144,7 @@ fn a_two_dimensional_grid_of_workgroups_gives_the_rollouts_of_a_row() {
         ctx.workgroups_per_dimension = 3;
         let grid = ctx.run_batch(&p, 0, 0..300).unwrap();
         assert_eq!(row.len(), 300);
-        for (a, b) in row.iter().zip(&grid) {
-            assert_eq!(
-                format!("{:?}", a.rollout),
-                format!("{:?}", b.rollout),
-                "{layout:?}"
-            );
-            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
-        }
+        assert_same_rows(&row, &grid, &format!("{layout:?}"));
     }
 }
 
@@ -1169,18 +1174,7 @@ fn kernels_specialized_to_the_formation_give_the_generic_kernels_bits() {
         let generic = ctx.run_batch(&p, 0, 0..8).unwrap();
         ctx.specialize = true;
         let special = ctx.run_batch(&p, 0, 0..8).unwrap();
-        for (a, b) in generic.iter().zip(&special) {
-            assert_eq!(
-                format!("{:?}", a.rollout),
-                format!("{:?}", b.rollout),
-                "{preset} {layout:?}"
-            );
-            assert_eq!(
-                format!("{:?}", a.uavs),
-                format!("{:?}", b.uavs),
-                "{preset} {layout:?}"
-            );
-        }
+        assert_same_rows(&generic, &special, &format!("{preset} {layout:?}"));
     }
     // The per-rollout kernels of the five-UAV cases had the edge list compiled in; the per-UAV
     // ones read it from the binding.
@@ -1435,14 +1429,7 @@ fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
         assert_eq!(ctx.rollouts_per_batch(&p).unwrap(), 3);
         let split = ctx.run_batch(&p, 0, 0..8).unwrap();
         assert_eq!(whole.len(), split.len());
-        for (a, b) in whole.iter().zip(&split) {
-            assert_eq!(
-                format!("{:?}", a.rollout),
-                format!("{:?}", b.rollout),
-                "{layout:?}"
-            );
-            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
-        }
+        assert_same_rows(&whole, &split, &format!("{layout:?}"));
         // One rollout that cannot fit is an error (the run then finishes on the CPU).
         ctx.max_binding_bytes = 100;
         assert!(ctx.run_batch(&p, 0, 0..1).is_err());
@@ -1776,14 +1763,7 @@ fn counting_operations_changes_no_result_and_counts_what_runs() {
         let counted = ctx.run_batch(&p, 0, 0..16).unwrap();
         // All steps in one dispatch.
         assert_eq!(ctx.dispatches.load(std::sync::atomic::Ordering::Relaxed) - d0, 1);
-        for (a, b) in plain.iter().zip(&counted) {
-            assert_eq!(
-                format!("{:?}", a.rollout),
-                format!("{:?}", b.rollout),
-                "{layout:?}"
-            );
-            assert_eq!(format!("{:?}", a.uavs), format!("{:?}", b.uavs), "{layout:?}");
-        }
+        assert_same_rows(&plain, &counted, &format!("{layout:?}"));
         let counts = ctx.op_counts().unwrap();
         let per = |name: &str| {
             counts

@@ -351,14 +351,19 @@ fn rewrite(block: Block, plan: Plan, f: &mut Function, counters: Vars, flush_slo
     out
 }
 
-/// `fmc_op_local[slot] += 1u` at the end of `out`.
-fn increment(out: &mut Block, f: &mut Function, counters: Vars, slot: u32) {
+/// A pointer to element `slot` of counter array `var` (to be emitted: the last expression
+/// appended).
+fn element(f: &mut Function, var: Handle<naga::GlobalVariable>, slot: u32) -> Handle<Expression> {
     let base = f
         .expressions
-        .append(Expression::GlobalVariable(counters.local), Span::UNDEFINED);
-    let pointer = f
-        .expressions
-        .append(Expression::AccessIndex { base, index: slot }, Span::UNDEFINED);
+        .append(Expression::GlobalVariable(var), Span::UNDEFINED);
+    f.expressions
+        .append(Expression::AccessIndex { base, index: slot }, Span::UNDEFINED)
+}
+
+/// `fmc_op_local[slot] += 1u` at the end of `out`.
+fn increment(out: &mut Block, f: &mut Function, counters: Vars, slot: u32) {
+    let pointer = element(f, counters.local, slot);
     let old = f
         .expressions
         .append(Expression::Load { pointer }, Span::UNDEFINED);
@@ -388,29 +393,11 @@ fn increment(out: &mut Block, f: &mut Function, counters: Vars, slot: u32) {
 /// `atomicAdd(&fmc_op_counters[k], fmc_op_local[k])` for each counter in use, at the end of `out`.
 fn flush(out: &mut Block, f: &mut Function, counters: Vars, used: u32) {
     for slot in 0..used {
-        let local = f
-            .expressions
-            .append(Expression::GlobalVariable(counters.local), Span::UNDEFINED);
-        let from = f.expressions.append(
-            Expression::AccessIndex {
-                base: local,
-                index: slot,
-            },
-            Span::UNDEFINED,
-        );
+        let from = element(f, counters.local, slot);
         let value = f
             .expressions
             .append(Expression::Load { pointer: from }, Span::UNDEFINED);
-        let shared = f
-            .expressions
-            .append(Expression::GlobalVariable(counters.shared), Span::UNDEFINED);
-        let pointer = f.expressions.append(
-            Expression::AccessIndex {
-                base: shared,
-                index: slot,
-            },
-            Span::UNDEFINED,
-        );
+        let pointer = element(f, counters.shared, slot);
         out.push(
             Statement::Emit(naga::Range::new_from_bounds(from, value)),
             Span::UNDEFINED,
