@@ -64,11 +64,20 @@ fn pair_word(i: u32, j: u32) -> u32 {
     return i * n - i * (i + 1u) / 2u + (j - i - 1u);
 }
 
-// UAV i's terms of the sample at time t. Pairs (i, j) with j ≥ j0, j ≠ i: every one lowers
-// UAV i's minimum; those with j > i also count events and lower the rollout's minimum, and with
-// `mirror` lower UAV j's minimum too (the per-rollout kernel passes j0 = i + 1 and `mirror`;
-// the per-UAV kernel, where UAV j belongs to another invocation, passes j0 = 0).
+// UAV i's terms of the sample at time t: its pairs (`observe_pairs`), then the rest
+// (`observe_own`).
 fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32, mirror: bool) {
+    observe_pairs(part, r, i, j0, mirror);
+    observe_own(part, r, i, t);
+}
+
+// UAV i's pairs (i, j) with j ≥ j0, j ≠ i (the CPU's `observe_pairs` folds every UAV's at once,
+// by every pair or its grid for large n): every one lowers UAV i's minimum; those with j > i
+// also count events and lower the rollout's minimum, and with `mirror` lower UAV j's minimum
+// too (the per-rollout kernel passes j0 = i + 1 and `mirror`; the per-UAV kernel, where UAV j
+// belongs to another invocation, passes j0 = 0, or finds the pairs that matter by its sweep,
+// shared/pair_sweep.wgsl).
+fn observe_pairs(part: ptr<function, MetricPart>, r: u32, i: u32, j0: u32, mirror: bool) {
     let n = uav_count();
     let base = r * n;
     let me = state(base, i);
@@ -103,6 +112,13 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
     if (pair_sq < NO_DISTANCE) {
         (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
     }
+}
+
+// UAV i's obstacle terms, neighbour distances, formation-error terms and speed.
+fn observe_own(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32) {
+    let n = uav_count();
+    let base = r * n;
+    let me = state(base, i);
     let obase = n * (n - 1u) / 2u;
     let m = obstacle_count();
     for (var k = 0u; k < m; k++) {

@@ -4,7 +4,8 @@
 // src/run/cpu/mod.rs::simulate does: every invocation computes the terms of its UAVs from the
 // previous state and their next state (kept in `next` until every invocation has read the
 // previous state), a barrier, the writes, the non-finite check, then the metrics: each
-// invocation folds its UAVs into a MetricPart and the parts are combined (`reduce_parts`: a
+// invocation folds its UAVs into a MetricPart (their pairs found by the sweep of
+// shared/pair_sweep.wgsl in large formations) and the parts are combined (`reduce_parts`: a
 // fixed tree, shared/reduce_tree.wgsl, or subgroup operations, shared/reduce_subgroup.wgsl).
 // Results match step.wgsl's up to the rounding of the sums (formation error, mean speed).
 
@@ -40,6 +41,7 @@ fn main(
     if (lid == 0u) {
         wg_word = racc[r].status;
         atomicStore(&wg_bad, 0u);
+        atomicStore(&sweep_extent, 0u);
     }
     if (workgroupUniformLoad(&wg_word) == STATUS_NONFINITE) {
         if (lid == 0u) {
@@ -132,10 +134,24 @@ fn main(
         // Metrics of the new state.
         let t = f32(k) * params.dt;
         var part = empty_part();
-        for (var i = lid; i < n; i += WG_SIZE) {
-            observe_uav(&part, r, i, t, 0u, false);
+        // Large formations find their pairs by the sweep (shared/pair_sweep.wgsl), the others
+        // by every pair; sweeps() reads the uniform `dispatch`, so the sort's barriers are in
+        // uniform control flow.
+        if (sweeps()) {
+            sort_uavs(base, lid);
+            q = 0u;
+            for (var i = lid; i < n; i += WG_SIZE) {
+                observe_pairs_swept(&part, r, i, q, k);
+                observe_own(&part, r, i, t);
+                q++;
+            }
+        } else {
+            for (var i = lid; i < n; i += WG_SIZE) {
+                observe_uav(&part, r, i, t, 0u, false);
+            }
         }
         let total = reduce_parts(lanes, part);
+        sweep_done(lid);
         let mean = total.speed_sum / f32(n);
         for (var i = lid; i < n; i += WG_SIZE) {
             finish_uav(r, i, mean);

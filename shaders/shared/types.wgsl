@@ -69,8 +69,8 @@ struct Dispatch {
     collision_sq: f32,
     d_min_sq: f32,
     r1_sq: f32,
-    pad0: u32,
-    pad1: u32,
+    sweep_dir: u32,
+    sweep_norm: f32,
 }
 
 // The world's constants and memory layout (GPU only; src/run/gpu/layout.rs WorldParams).

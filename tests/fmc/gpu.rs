@@ -50,13 +50,23 @@ fn every_shader_parses_and_validates_with_naga() {
         0,
         Some(&full),
     ));
-    // The per-UAV kernel with subgroup reductions, at every workgroup size.
+    // The per-UAV kernel with subgroup reductions, at every workgroup size; and without room
+    // for the sweep's sort (an adapter with little workgroup memory).
     for wg in fmc::run::gpu::layout::WG_SIZES {
+        let slots = fmc::run::gpu::layout::sweep_slots(wg);
         module(&fmc::run::gpu::step_source_with(
             KernelLayout::Workgroup,
             wg,
             None,
             true,
+            slots,
+        ));
+        module(&fmc::run::gpu::step_source_with(
+            KernelLayout::Workgroup,
+            wg,
+            None,
+            false,
+            1,
         ));
     }
     module(&fmc::run::gpu::threefry_source());
@@ -139,7 +149,7 @@ fn every_constant_shared_with_wgsl_is_defined_in_rust_only_and_used() {
 }
 
 /// Public functions of the CPU stage files with no WGSL function of the same name, and why.
-const CPU_ONLY: [(&str, &str); 9] = [
+const CPU_ONLY: [(&str, &str); 8] = [
     (
         "wind::transverse_autocorrelation",
         "the continuous Dryden model, a test reference",
@@ -160,10 +170,6 @@ const CPU_ONLY: [(&str, &str); 9] = [
     (
         "metrics::formation_error",
         "the GPU folds each edge's term into observe_uav",
-    ),
-    (
-        "metrics::observe_pairs",
-        "the CPU's all-pairs pass (uniform grid for large n); the GPU's is in observe_uav",
     ),
     (
         "potential::g_naive",
@@ -337,8 +343,8 @@ fn repr_c_structs_match_their_wgsl_twins() {
             collision_sq,
             d_min_sq,
             r1_sq,
-            pad0,
-            pad1
+            sweep_dir,
+            sweep_norm
         ]
     );
     check_layout!(
@@ -1383,6 +1389,79 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
         println!(
             "{layout:?} n {n}: one step max |gpu − cpu f32| {:.2e}",
             c.max_vs_f32
+        );
+    }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn the_workgroup_kernels_sweep_finds_the_metrics_of_every_pair_bit_for_bit() {
+    require_gpu("sweep");
+    // Above 32 UAVs the per-UAV kernel sorts the UAVs along one axis each sample and compares
+    // each only with those within its reach along it (shared/pair_sweep.wgsl). Grids whose
+    // spacing (3 m) sits just above the collision distance (2.95 m), with spread speeds (σ 8 and
+    // 3 m/s) and headings: pairs fall below it and climb above it all the time, some leaving the
+    // sweep's reach with their flags set in one step and coming back (each of these cases fails
+    // if the flags' stamps are ignored, a reach 1% short, or the reach without the running
+    // minima, or a sort stage left out: tried). A line abreast with the collision
+    // distance at 1 m: each UAV's reach is its own running minimum instead. Short dispatches
+    // carry the flags' step stamps across dispatch ends. The rows must be those of every pair,
+    // bit for bit: in workgroup memory (40 UAVs) and in the storage buffers (300), along the
+    // direction the host chose and along each axis and two diagonals.
+    use std::sync::atomic::Ordering::Relaxed;
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.layout = Some(KernelLayout::Workgroup);
+    ctx.grow_dispatches = false;
+    for (shape, n, rollouts, seconds, collision, speed, noise) in [
+        ("grid", 40usize, 16u32, 3.0, 2.95, 8.0, 0.0),
+        ("grid", 40, 8, 3.0, 2.95, 3.0, 0.0),
+        ("line", 40, 8, 3.0, 1.0, 0.0, 0.0),
+        ("grid", 300, 3, 0.3, 2.95, 8.0, 1.0),
+    ] {
+        let p = plan(&format!(
+            "name = \"t\"\n[run]\nduration_s = {seconds}\nrollouts = {rollouts}\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\n\
+             initial_speed_mps = 35.0\nshape = {{ kind = \"{shape}\", count = {n}, spacing_m = 3.0 }}\n\
+             topology = {{ kind = \"k-nearest\", k = 4 }}\n[iapf]\nk = \"auto\"\n[metrics]\ncollision_distance_m = {collision}\n\
+             [randomize]\ninitial_position_sigma_m = 0.05\ninitial_heading_sigma_deg = 5.0\ninitial_speed_sigma_mps = {speed}\n\
+             neighbour_position_sigma_m = {noise}\nmin_initial_separation_m = 0.0\n"
+        ));
+        let n_label = format!("{n}-UAV {shape}, collisions below {collision} m");
+        ctx.agent_steps_per_dispatch = (7 * n * rollouts as usize) as u64;
+        assert!(ctx.sweeps(&p, KernelLayout::Workgroup), "{n_label}: no sweep");
+        ctx.sweep = false;
+        let before = ctx.swept_dispatches.load(Relaxed);
+        let every = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
+        assert_eq!(
+            ctx.swept_dispatches.load(Relaxed),
+            before,
+            "{n_label}: swept with the sweep off"
+        );
+        ctx.sweep = true;
+        let swept = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
+        let dispatches = ctx.swept_dispatches.load(Relaxed) - before;
+        assert!(
+            dispatches >= p.steps / 7,
+            "{n_label}: {dispatches} dispatches swept"
+        );
+        assert_same_rows(&every, &swept, &n_label);
+        // Along each axis (along z, across the formations' plane, every UAV is within reach of
+        // many: more work, the same rows) and two diagonals.
+        for d in [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, -1, 0], [1, 1, -1]] {
+            ctx.sweep_dir = Some(fmc::run::gpu::layout::sweep_direction_code(d));
+            let along = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
+            assert_same_rows(&every, &along, &format!("{n_label}, along {d:?}"));
+        }
+        ctx.sweep_dir = None;
+        // (`collisions` counts the events after the start.)
+        let events: u32 = swept.iter().map(|r| r.rollout.collisions).sum();
+
+        let at_start: u32 = swept.iter().map(|r| r.rollout.at_start.collisions).sum();
+        println!(
+            "{n_label}: {events} collisions after the start in {rollouts} rollouts ({at_start} at it), {dispatches} dispatches swept"
+        );
+        assert!(
+            collision < 2.0 || events >= 10 * rollouts,
+            "{n_label}: too few events after the start to test the flags ({events})"
         );
     }
 }

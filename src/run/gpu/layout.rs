@@ -49,6 +49,64 @@ pub const SHARED_UAVS: u32 = 256;
 /// The most UAVs the per-UAV kernel runs.
 pub const WORKGROUP_MAX_UAVS: usize = (WG_SIZE * UAVS_PER_INVOCATION) as usize;
 
+/// Formations above this many UAVs find their all-pairs metrics by the per-UAV kernel's sweep
+/// (`shaders/shared/pair_sweep.wgsl`: the UAVs sorted along one axis each sample, each UAV
+/// comparing only the UAVs within its reach along it) rather than by every pair; below, a row
+/// of n distances costs less than the sort's barriers (docs/gpu.md).
+pub const SWEEP_ABOVE_UAVS: usize = 32;
+/// Steps below this bound keep the sweep's event flags exact: a pair's scratch word holds the
+/// step it was last written at above its 4 flag bits (`pair_events` in pair_sweep.wgsl).
+pub const SWEEP_MAX_STEPS: u64 = 1 << 28;
+
+/// The directions the sweep may sort along: the axes, the face and the body diagonals (their
+/// components 0 or ±1, so a UAV's coordinate along one is a sum of its own, with two roundings).
+/// Along an axis alone, a wedge flying at 45° (an arm along x, one along y) puts a whole arm
+/// within reach of each other: the diagonals take such shapes apart.
+pub const SWEEP_DIRECTIONS: [[i32; 3]; 13] = [
+    [1, 0, 0],
+    [0, 1, 0],
+    [0, 0, 1],
+    [1, 1, 0],
+    [1, -1, 0],
+    [1, 0, 1],
+    [1, 0, -1],
+    [0, 1, 1],
+    [0, 1, -1],
+    [1, 1, 1],
+    [1, 1, -1],
+    [1, -1, 1],
+    [1, -1, -1],
+];
+
+/// A sweep direction as `Dispatch::sweep_dir` holds it: 2 bits a component (0: 0, 1: +1, 2: −1).
+pub fn sweep_direction_code(d: [i32; 3]) -> u32 {
+    d.iter().enumerate().fold(0, |code, (c, &s)| {
+        code | (match s.signum() {
+            1 => 1,
+            -1 => 2,
+            _ => 0,
+        } << (2 * c))
+    })
+}
+
+/// Sort slots of the per-UAV kernel at workgroup size `wg`: the power of two at or above the
+/// most UAVs that size runs ([`wg_size_for`]).
+pub fn sweep_slots(wg: u32) -> u32 {
+    if wg < 256 {
+        wg
+    } else {
+        (WORKGROUP_MAX_UAVS as u32).next_power_of_two()
+    }
+}
+
+/// Workgroup memory of the per-UAV kernel at workgroup size `wg` with `slots` sort slots, bytes:
+/// the shared states, the metric parts, the sort's keys and UAV indices, three words.
+pub fn workgroup_bytes(wg: u32, slots: u32) -> u64 {
+    let state = 24 * u64::from(SHARED_UAVS);
+    let parts = 36 * u64::from(wg);
+    state + parts + 8 * u64::from(slots) + 12
+}
+
 /// Switch bits of `Dispatch::switches`.
 pub const SW_IAPF: u32 = 1;
 /// Auxiliary obstacle term.
@@ -67,6 +125,8 @@ pub const SW_LINK: u32 = 32;
 pub const SW_WORLD: u32 = 64;
 /// Past states are kept (a delay): the per-UAV kernel orders their writes with `storageBarrier`.
 pub const SW_HISTORY: u32 = 128;
+/// The per-UAV kernel finds its all-pairs metrics by the sweep ([`SWEEP_ABOVE_UAVS`]).
+pub const SW_SWEEP: u32 = 256;
 /// `WorldParams::flags`: dead reckoning of received positions.
 pub const W_EXTRAPOLATE: u32 = 1;
 /// A lost message is replaced by the last one held.
@@ -109,20 +169,22 @@ pub const STATUS_NONFINITE: u32 = 1;
 /// source: [`super::step_source`] puts these lines before the shaders, which use the names and
 /// define none of them (a test holds that).
 pub fn wgsl_constants() -> String {
-    wgsl_constants_for(WG_SIZE, UAVS_PER_INVOCATION)
+    wgsl_constants_for(WG_SIZE, UAVS_PER_INVOCATION, sweep_slots(WG_SIZE))
 }
 
-/// [`wgsl_constants`] with the per-UAV kernel's workgroup size `wg` and UAVs per invocation.
-pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
+/// [`wgsl_constants`] with the per-UAV kernel's workgroup size `wg`, UAVs per invocation and sort
+/// slots (1 where the adapter's workgroup memory cannot hold [`sweep_slots`]: no sweep).
+pub fn wgsl_constants_for(wg: u32, per_invocation: u32, slots: u32) -> String {
     use crate::model::step::fuse::NSB_EPS;
     use crate::model::step::metrics::{BELOW_COLLISION, BELOW_SAFETY, INSIDE};
-    let words: [(&str, u32); 34] = [
+    let words: [(&str, u32); 36] = [
         ("ROLLOUT_WG_SIZE", ROLLOUT_WG_SIZE),
         ("LOCAL_UAVS", LOCAL_UAVS),
         ("LOCAL_FLAG_WORDS", LOCAL_FLAG_WORDS),
         ("WG_SIZE", wg),
         ("UAVS_PER_INVOCATION", per_invocation),
         ("SHARED_UAVS", SHARED_UAVS),
+        ("SWEEP_SLOTS", slots),
         ("SW_IAPF", SW_IAPF),
         ("SW_AUX", SW_AUX),
         ("SW_NSB", SW_NSB),
@@ -131,6 +193,7 @@ pub fn wgsl_constants_for(wg: u32, per_invocation: u32) -> String {
         ("SW_LINK", SW_LINK),
         ("SW_WORLD", SW_WORLD),
         ("SW_HISTORY", SW_HISTORY),
+        ("SW_SWEEP", SW_SWEEP),
         ("W_EXTRAPOLATE", W_EXTRAPOLATE),
         ("W_HOLD", W_HOLD),
         ("W_OWN", W_OWN),
@@ -242,10 +305,13 @@ pub struct Dispatch {
     pub d_min_sq: f32,
     /// d ≤ r1 (recovery).
     pub r1_sq: f32,
-    /// Padding to a multiple of 16 bytes (uniform layout).
-    pub pad0: u32,
-    /// Padding.
-    pub pad1: u32,
+    /// The direction the sweep sorts along (`SW_SWEEP`), one of [`SWEEP_DIRECTIONS`] as
+    /// [`sweep_direction_code`] packs it: the one with the fewest UAVs within reach of each other
+    /// along it in the batch's first rollout at its start (`runner::sweep_direction`). It decides
+    /// what the sweep costs, never what it finds.
+    pub sweep_dir: u32,
+    /// Its length, √(non-zero components).
+    pub sweep_norm: f32,
 }
 
 /// The world's constants (docs/model.md §11-13) and the layout of its per-rollout memory, the
@@ -543,5 +609,13 @@ mod tests {
         assert_eq!(wg_size_for(70), 128);
         assert_eq!(wg_size_for(1000), 256);
         assert_eq!(uavs_per_invocation(256), 4);
+        // The sort holds every UAV a size runs.
+        for n in 1..=WORKGROUP_MAX_UAVS {
+            assert!(sweep_slots(wg_size_for(n)) as usize >= n, "n {n}");
+        }
+        // With the sort, the largest size needs more than WebGPU's default 16 KiB (NVIDIA's
+        // Vulkan drivers offer 48 KiB): where an adapter has less, that size scans all pairs.
+        assert!(workgroup_bytes(128, sweep_slots(128)) <= 16384);
+        assert_eq!(workgroup_bytes(256, sweep_slots(256)), 6144 + 9216 + 8192 + 12);
     }
 }

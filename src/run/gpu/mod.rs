@@ -101,6 +101,11 @@ const REDUCE_SUBGROUP: (&str, &str) = (
     "shared/reduce_subgroup.wgsl",
     include_str!("../../../shaders/shared/reduce_subgroup.wgsl"),
 );
+/// The per-UAV kernel's sort-and-sweep for the all-pairs metrics of large formations.
+const PAIR_SWEEP: (&str, &str) = (
+    "shared/pair_sweep.wgsl",
+    include_str!("../../../shaders/shared/pair_sweep.wgsl"),
+);
 
 const THREEFRY_KAT: &str = include_str!("../../../shaders/threefry_kat.wgsl");
 const NUMERICS_KAT: &str = include_str!("../../../shaders/numerics_kat.wgsl");
@@ -131,26 +136,36 @@ pub fn step_source_at(layout: KernelLayout, wg: u32) -> String {
 /// [`step_source_at`] with the formation's graph compiled in as constants
 /// ([`layout::graph_constants`]; `None` reads it from its binding).
 pub fn step_source_for(layout: KernelLayout, wg: u32, graph: Option<&[u32]>) -> String {
-    step_source_with(layout, wg, graph, false)
+    step_source_with(layout, wg, graph, false, layout::sweep_slots(wg))
 }
 
 /// [`step_source_for`], the per-UAV kernel's metric parts combined with subgroup operations
 /// (`subgroups`: for a device with `Features::SUBGROUP`; naga 30 takes the subgroup built-ins
 /// without WGSL's `enable subgroups;`, which it does not parse yet) or by a tree in workgroup
-/// memory.
-pub fn step_source_with(layout: KernelLayout, wg: u32, graph: Option<&[u32]>, subgroups: bool) -> String {
+/// memory; the per-UAV kernel's sweep with `sweep_slots` sort slots ([`layout::sweep_slots`], or
+/// 1 where the adapter's workgroup memory is too small for them: no sweep).
+pub fn step_source_with(
+    layout: KernelLayout,
+    wg: u32,
+    graph: Option<&[u32]>,
+    subgroups: bool,
+    sweep_slots: u32,
+) -> String {
     let [state, kernel] = layout.files();
     let mut parts: Vec<(&str, &str)> = SHARED.to_vec();
     parts.push(state);
     parts.extend_from_slice(&STAGES);
     let subgroups = subgroups && layout == KernelLayout::Workgroup;
     if layout == KernelLayout::Workgroup {
+        parts.push(PAIR_SWEEP);
         parts.push(if subgroups { REDUCE_SUBGROUP } else { REDUCE_TREE });
     }
     parts.push(kernel);
     let constants = match layout {
         KernelLayout::Rollout => layout::wgsl_constants(),
-        KernelLayout::Workgroup => layout::wgsl_constants_for(wg, layout::uavs_per_invocation(wg)),
+        KernelLayout::Workgroup => {
+            layout::wgsl_constants_for(wg, layout::uavs_per_invocation(wg), sweep_slots)
+        }
     };
     constants + &layout::graph_constants(graph) + &concat(&parts)
 }

@@ -10,8 +10,8 @@ use wgpu::util::DeviceExt;
 
 use super::KernelLayout;
 use super::layout::{
-    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_HISTORY, SW_LINK, SW_WORLD,
-    WORKGROUP_MAX_UAVS, WorldParams, switch_bits, trace_words,
+    Dispatch, LOCAL_UAVS, ROLLOUT_WG_SIZE, RolloutAcc, STATUS_NONFINITE, SW_HISTORY, SW_LINK, SW_SWEEP,
+    SW_WORLD, SWEEP_ABOVE_UAVS, SWEEP_MAX_STEPS, WORKGROUP_MAX_UAVS, WorldParams, switch_bits, trace_words,
 };
 use crate::data::records::Backend;
 use crate::data::records::{RolloutResult, Status, Trace};
@@ -109,10 +109,20 @@ pub struct GpuContext {
     /// Largest buffer one binding may hold, bytes (the adapter's limit; tests lower it to see
     /// batches split).
     pub max_binding_bytes: u64,
-    /// Dispatches submitted so far (for `fmc bench`).
     /// Workgroups a dispatch may have in one dimension (the device's limit; tests lower it to
     /// exercise the 2-D grid).
     pub workgroups_per_dimension: u32,
+    /// Let the per-UAV kernel find large formations' pairs by its sweep (on by default;
+    /// [`ALL_PAIRS_ENV`] or tests turn it off, to compare with every pair).
+    pub sweep: bool,
+    /// The direction the sweep sorts along, as `layout::sweep_direction_code` packs it (None:
+    /// [`sweep_direction`] chooses; tests force one).
+    pub sweep_dir: Option<u32>,
+    /// The device's workgroup memory, bytes (the sweep's sort needs room: `layout::workgroup_bytes`).
+    pub workgroup_bytes: u64,
+    /// Dispatches whose metrics the sweep found (tests hold that it ran).
+    pub swept_dispatches: std::sync::atomic::AtomicU64,
+    /// Dispatches submitted so far (for `fmc bench`).
     pub dispatches: std::sync::atomic::AtomicU64,
     /// Bytes copied back from the device (tests hold the bytes read per dispatch constant).
     pub bytes_read: std::sync::atomic::AtomicU64,
@@ -198,6 +208,7 @@ impl GpuContext {
         let generic = PipelineKey {
             layout: KernelLayout::Rollout,
             wg: 0,
+            sweep_slots: 1,
             spec: None,
             graph: None,
             bounds_checks: true,
@@ -233,6 +244,10 @@ impl GpuContext {
             grow_dispatches: hardware,
             software_step_cap: true,
             workgroups_per_dimension: limits.max_compute_workgroups_per_dimension,
+            sweep: std::env::var_os(ALL_PAIRS_ENV).is_none(),
+            sweep_dir: None,
+            workgroup_bytes: u64::from(limits.max_compute_workgroup_storage_size),
+            swept_dispatches: std::sync::atomic::AtomicU64::new(0),
             timestamps,
             kernel_ns: std::sync::atomic::AtomicU64::new(0),
             dispatches: std::sync::atomic::AtomicU64::new(0),
@@ -266,6 +281,7 @@ impl GpuContext {
         let key = PipelineKey {
             layout,
             wg,
+            sweep_slots: self.sweep_slots(wg),
             spec: self.specialize.then_some((n as u32, m as u32, world)),
             graph,
             bounds_checks: self.bounds_checks,
@@ -299,6 +315,28 @@ impl GpuContext {
         }
         cache.push((key, p.clone()));
         Ok(p)
+    }
+
+    /// The per-UAV kernel's sort slots at workgroup size `wg`: [`super::layout::sweep_slots`]
+    /// where the device's workgroup memory holds them with the rest, else 1 (no sweep).
+    fn sweep_slots(&self, wg: u32) -> u32 {
+        let slots = super::layout::sweep_slots(wg.max(32));
+        if super::layout::workgroup_bytes(wg.max(32), slots) <= self.workgroup_bytes {
+            slots
+        } else {
+            1
+        }
+    }
+
+    /// Whether a batch of `plan` in `layout` finds its pairs by the sweep: the per-UAV kernel
+    /// above [`SWEEP_ABOVE_UAVS`] UAVs, with room for the sort and fewer than
+    /// [`SWEEP_MAX_STEPS`] steps (its flags' step stamps); otherwise every pair.
+    pub fn sweeps(&self, plan: &Plan, layout: KernelLayout) -> bool {
+        layout == KernelLayout::Workgroup
+            && self.sweep
+            && plan.n > SWEEP_ABOVE_UAVS
+            && plan.steps < SWEEP_MAX_STEPS
+            && self.sweep_slots(super::layout::wg_size_for(plan.n)) as usize >= plan.n
     }
 
     /// Zeroes the operation counters ([`GpuContext::count_ops`]).
@@ -479,7 +517,12 @@ impl GpuContext {
         let mut host = HostBatch::prepare(plan, &model, point, range, init);
         let chunking = self.chunking(plan, host.rollouts.len(), host.traced, layout);
         let dev = self.upload(&model, &host, layout, &chunking)?;
-        let template = dispatch_template(plan, &model, point, &host, &chunking);
+        let sweep = self.sweeps(plan, layout);
+        let mut template = dispatch_template(plan, &model, point, &host, &chunking, sweep);
+        if let Some(code) = self.sweep_dir {
+            template.sweep_dir = code;
+            template.sweep_norm = (((0..3).filter(|c| (code >> (2 * c)) & 3 != 0).count()) as f32).sqrt();
+        }
         self.step_to_horizon(plan, point, &mut host, &dev, layout, chunking, template)?;
         let (out, finals) = self.results(plan, point, host, &dev, layout, init.is_some())?;
         let finals = match layout {
@@ -498,7 +541,13 @@ impl GpuContext {
         let words = trace_words(n);
         let mut cap = plan.steps.max(1);
         if self.adapter.software && self.software_step_cap {
-            cap = cap.min(software_step_cap(plan, plan.obstacles_per_rollout(), layout));
+            let sweep = self.sweeps(plan, layout);
+            cap = cap.min(software_step_cap(
+                plan,
+                plan.obstacles_per_rollout(),
+                layout,
+                sweep,
+            ));
         }
         if traced > 0 {
             let max_samples =
@@ -692,6 +741,10 @@ impl GpuContext {
             }
             self.queue.submit([enc.finish()]);
             self.dispatches.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if d.switches & SW_SWEEP != 0 {
+                self.swept_dispatches
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
             let last = k + steps - 1;
             // 8 bytes decide whether to go on: the accumulators stay on the device until the end.
             let done: Vec<u32> = self.read(&dev.progress, 0, 2)?;
@@ -1045,8 +1098,16 @@ fn dispatch_template(
     point: u32,
     host: &HostBatch,
     c: &Chunking,
+    sweep: bool,
 ) -> Dispatch {
     let link = plan.rollout_env::<f32>(point, 0).link;
+    let first = plan.n.min(host.states.len());
+    let reach = model.params.collision_distance.max(model.params.d_min);
+    let dir = if sweep {
+        sweep_direction(&host.states[..first], &host.uacc[..first], reach)
+    } else {
+        (0, 0.0)
+    };
     let link_key =
         crate::model::rng::stream_key(plan.config.run.seed, point, crate::model::rng::Stream::Link);
     Dispatch {
@@ -1058,7 +1119,8 @@ fn dispatch_template(
         switches: switch_bits(&model.switches)
             | if link.active { SW_LINK } else { 0 }
             | if host.world.active() { SW_WORLD } else { 0 }
-            | if host.world.hist_len > 1 { SW_HISTORY } else { 0 },
+            | if host.world.hist_len > 1 { SW_HISTORY } else { 0 }
+            | if sweep { SW_SWEEP } else { 0 },
         final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
         settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
         traced: host.traced as u32,
@@ -1071,9 +1133,44 @@ fn dispatch_template(
         collision_sq: crate::run::cpu::lanes::metrics::sq_below(model.params.collision_distance),
         d_min_sq: crate::run::cpu::lanes::metrics::sq_below(model.params.d_min),
         r1_sq: crate::run::cpu::lanes::metrics::sq_at_most(model.params.r1),
-        pad0: 0,
-        pad1: 0,
+        sweep_dir: dir.0,
+        sweep_norm: dir.1,
     }
+}
+
+/// The direction the sweep sorts along, of `layout::SWEEP_DIRECTIONS`, packed, and its length:
+/// the one along which the fewest pairs of `states` lie within a reach of each other, a UAV's
+/// reach being its minimum separation so far (`mins`) or the largest event threshold
+/// (`threshold`), what the kernel's scan takes. The batch's first rollout at its start stands for
+/// all: the direction decides what the sweep costs, never what it finds.
+fn sweep_direction(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32) -> (u32, f32) {
+    use super::layout::{SWEEP_DIRECTIONS, sweep_direction_code};
+    let mut best = (u64::MAX, SWEEP_DIRECTIONS[0]);
+    for d in SWEEP_DIRECTIONS {
+        let norm = (d.iter().filter(|&&c| c != 0).count() as f64).sqrt();
+        let key = |u: &UavState<f32>| (0..3).map(|c| f64::from(d[c]) * f64::from(u.pos[c])).sum::<f64>();
+        let mut keys: Vec<f64> = states.iter().map(key).filter(|k| k.is_finite()).collect();
+        keys.sort_by(f64::total_cmp);
+        let pairs: u64 = states
+            .iter()
+            .zip(mins)
+            .map(|(u, a)| {
+                let (k, reach) = (key(u), norm * f64::from(a.min_separation.max(threshold)));
+                if !k.is_finite() || !reach.is_finite() {
+                    return keys.len() as u64;
+                }
+                let lo = keys.partition_point(|&x| x < k - reach);
+                let hi = keys.partition_point(|&x| x <= k + reach);
+                (hi - lo) as u64
+            })
+            .sum();
+        if pairs < best.0 {
+            best = (pairs, d);
+        }
+    }
+    let d = best.1;
+    let norm = (d.iter().filter(|&&c| c != 0).count() as f32).sqrt();
+    (sweep_direction_code(d), norm)
 }
 
 /// Every rollout of a dispatch that ends at step `last` took all its steps or went non-finite.
@@ -1129,7 +1226,7 @@ const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
 /// the paper scenario, 210 with two obstacles; the estimate gives 230 and 310). In the
 /// per-UAV kernel an invocation loops over its own UAVs' edges, obstacles and all-pairs row,
 /// and the reduction tree. Every dispatch is also checked after the fact.
-fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
+fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, sweep: bool) -> u64 {
     let n = plan.n as u64;
     let edges = plan.edges.len() as u64;
     // The world's stage 0 and vehicle loop over nothing more (their state words are written
@@ -1152,7 +1249,18 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout) -> u64 {
                     incoming[e.to] += 1;
                 }
                 let max_in = incoming.into_iter().max().unwrap_or(0);
-                8 * (own * (n + 2 * max_in + m as u64 + 1) + 8) + 30
+                // The sweep's sort: its fill, one loop a stage over the invocation's
+                // compare-exchanges, and each own UAV's binary search.
+                let sort = if sweep {
+                    let slots = n.next_power_of_two();
+                    let levels = u64::from(slots.trailing_zeros());
+                    let wg = u64::from(super::layout::wg_size_for(plan.n));
+                    let stages = levels * (levels + 1) / 2;
+                    levels + slots.div_ceil(wg) + stages * ((slots / 2).div_ceil(wg) + 1) + own * (levels + 2)
+                } else {
+                    0
+                };
+                8 * (own * (n + 2 * max_in + m as u64 + 1) + sort + 8) + 30
             }
         };
     (SOFTWARE_LOOP_BUDGET / per_step).max(1)
@@ -1208,6 +1316,10 @@ pub const GENERIC_ENV: &str = "FMC_GPU_GENERIC";
 /// subgroup operations (`FMC_GPU_NO_SUBGROUPS=1`).
 pub const NO_SUBGROUPS_ENV: &str = "FMC_GPU_NO_SUBGROUPS";
 
+/// Set to find the per-UAV kernel's all-pairs metrics from every pair even in large formations
+/// (`FMC_GPU_ALL_PAIRS=1`), for comparison with its sweep: the same results, more work.
+pub const ALL_PAIRS_ENV: &str = "FMC_GPU_ALL_PAIRS";
+
 /// Set to compile the step kernels with naga's bounds checks (`FMC_GPU_CHECKED=1`), for
 /// debugging a kernel change: the kernels run without them by default.
 pub const CHECKED_ENV: &str = "FMC_GPU_CHECKED";
@@ -1218,6 +1330,8 @@ struct PipelineKey {
     layout: KernelLayout,
     /// The per-UAV kernel's workgroup size (0 for the per-rollout one).
     wg: u32,
+    /// Its sort slots (`GpuContext::sweep_slots`).
+    sweep_slots: u32,
     /// The (UAVs, obstacles, `WorldParams::spec`) it is specialized to (None: the generic kernel).
     spec: Option<(u32, u32, u32)>,
     /// The graph it has as constants (None: it reads the `graph` binding).
@@ -1294,6 +1408,7 @@ fn step_pipeline(
     let PipelineKey {
         layout,
         wg,
+        sweep_slots,
         spec,
         ref graph,
         bounds_checks,
@@ -1301,7 +1416,7 @@ fn step_pipeline(
         subgroups,
     } = *key;
     let label = layout.files()[1].0;
-    let source = super::step_source_with(layout, wg.max(32), graph.as_deref(), subgroups);
+    let source = super::step_source_with(layout, wg.max(32), graph.as_deref(), subgroups, sweep_slots);
     let (source, counters) = if count_ops {
         let (module, counters) = super::ops::instrument(&source)?;
         (
@@ -1354,10 +1469,13 @@ fn step_pipeline(
 /// UAVs an invocation, enforced by `check_layout`); the rollout kernel's accumulators and
 /// bit-packed flags below `LOCAL_FLAG_WORDS` by `uses_local_flags`, its compiled-in graph read
 /// only at the words it was built from; the per-UAV kernel's `parts` at invocation or subgroup
-/// indices below its workgroup size. The world's memory is `r · stride + w` (or `w · rollouts +
-/// r`) with w below the stride the host sized it for (`WorldParams`: history slots
-/// `(q mod H) · n + j` and the start block at `H · n`, held messages at `held_base + e ·
-/// HELD_WORDS` below it, its draws at `WORLD_ENV_HEAD + e` below `env_stride`). The default
+/// indices below its workgroup size; its sweep's sort slots below the next power of two of n,
+/// which `SWEEP_SLOTS` (a power of two) is at least wherever the host sets `SW_SWEEP`
+/// ([`GpuContext::sweeps`]), and its scans and searches below n. The world's memory is
+/// `r · stride + w` (or `w · rollouts + r`) with w below the stride the host sized it for
+/// (`WorldParams`: history slots `(q mod H) · n + j` and the start block at `H · n`, held
+/// messages at `held_base + e · HELD_WORDS` below it, its draws at `WORLD_ENV_HEAD + e` below
+/// `env_stride`). The default
 /// ([`CHECKED_ENV`] turns the checks back on); a test runs both on every path, the world's
 /// included, and compares bits (on lavapipe about 10% faster; on a card to be measured).
 #[allow(unsafe_code)]
@@ -1502,6 +1620,48 @@ mod tests {
         let t = transpose(&v, 3, 4);
         assert_eq!(t, vec![0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]);
         assert_eq!(transpose(&t, 4, 3), v);
+    }
+
+    #[test]
+    fn the_sweep_sorts_a_wedge_at_45_degrees_along_a_diagonal() {
+        use crate::run::gpu::layout::sweep_direction_code;
+        // The paper's wedge flying at 45°: one arm along −x, one along −y (6√2 m apart). Along
+        // either axis a whole arm would be within reach of each other; along x − y every UAV
+        // has one or two within its reach (8.49 m · √2) on each side.
+        let n = 101usize;
+        let states: Vec<UavState<f32>> = (0..n)
+            .map(|k| {
+                let row = k.div_ceil(2) as f32 * 8.485_281;
+                let pos = match k % 2 {
+                    _ if k == 0 => [0.0, 0.0, 1000.0],
+                    1 => [-row, 0.0, 1000.0],
+                    _ => [0.0, -row, 1000.0],
+                };
+                UavState { pos, vel: [0.0; 3] }
+            })
+            .collect();
+        let mins = vec![
+            UavAcc {
+                min_separation: 8.485_281,
+                ..Default::default()
+            };
+            n
+        ];
+        let (code, norm) = sweep_direction(&states, &mins, 2.0);
+        assert_eq!(code, sweep_direction_code([1, -1, 0]));
+        assert_eq!(norm, 2f32.sqrt());
+        // A line abreast along y: along y.
+        let line: Vec<UavState<f32>> = (0..n)
+            .map(|k| UavState {
+                pos: [0.0, 6.0 * k as f32, 1000.0],
+                vel: [0.0; 3],
+            })
+            .collect();
+        assert_eq!(
+            sweep_direction(&line, &mins, 2.0),
+            (sweep_direction_code([0, 1, 0]), 1.0)
+        );
+        assert_eq!(sweep_direction_code([1, 0, -1]), 1 | 2 << 4);
     }
 
     #[test]
