@@ -1869,6 +1869,24 @@ fn counting_operations_changes_no_result_and_counts_what_runs() {
             }
         }
     }
+    // The per-UAV kernel's sweep (40 UAVs in a tight jittered grid, collision events all the
+    // time): the same rows counted, and every pair it visits counted.
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 0.5\nrollouts = 4\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\n\
+         initial_speed_mps = 35.0\nshape = { kind = \"grid\", count = 40, spacing_m = 3.0 }\n\
+         topology = { kind = \"k-nearest\", k = 4 }\n[iapf]\nk = \"auto\"\n[metrics]\ncollision_distance_m = 2.95\n\
+         [randomize]\ninitial_position_sigma_m = 0.05\ninitial_speed_sigma_mps = 8.0\nmin_initial_separation_m = 0.0\n",
+    );
+    ctx.layout = Some(KernelLayout::Workgroup);
+    assert!(ctx.sweeps(&p, KernelLayout::Workgroup));
+    ctx.count_ops = false;
+    let plain = ctx.run_batch(&p, 0, 0..4).unwrap();
+    ctx.count_ops = true;
+    ctx.reset_op_counts();
+    let counted = ctx.run_batch(&p, 0, 0..4).unwrap();
+    assert_same_rows(&plain, &counted, "sweep");
+    let counts = ctx.op_counts().unwrap();
+    println!("sweep: {counts:?}");
 }
 
 #[test]
