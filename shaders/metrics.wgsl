@@ -104,6 +104,12 @@ fn observe_pairs(part: ptr<function, MetricPart>, r: u32, i: u32, j0: u32, mirro
             (*part).safety_violations += u32(event(r, w, BELOW_SAFETY, d2 < dispatch.d_min_sq));
         }
     }
+    fold_minima(part, base, i, own_sq, pair_sq);
+}
+
+// UAV i's nearest squared distance (own_sq) and that of its pairs with j > i (pair_sq) into its
+// minimum and the part's, one root each (NO_DISTANCE: none).
+fn fold_minima(part: ptr<function, MetricPart>, base: u32, i: u32, own_sq: f32, pair_sq: f32) {
     if (own_sq < NO_DISTANCE) {
         var mine = uav_acc(base, i);
         mine.min_separation = min(mine.min_separation, sqrt(own_sq));

@@ -170,8 +170,7 @@ fn observe_pairs_swept(part: ptr<function, MetricPart>, r: u32, i: u32, own: u32
     let me = state(base, i);
     let key = sweep_own_keys[own];
     let at = sorted_slot(key, i);
-    var mine = uav_acc(base, i);
-    let m = mine.min_separation;
+    let m = uav_acc(base, i).min_separation;
     // +∞ (no minimum yet) reaches every UAV.
     let reach = sqrt(max(m * m, max(dispatch.collision_sq, dispatch.d_min_sq)));
     let extent = bitcast<f32>(atomicLoad(&sweep_extent));
@@ -191,13 +190,7 @@ fn observe_pairs_swept(part: ptr<function, MetricPart>, r: u32, i: u32, own: u32
         }
         sweep_pair(part, &own_sq, &pair_sq, r, i, sweep_ids[q], me, k);
     }
-    if (own_sq < NO_DISTANCE) {
-        mine.min_separation = min(m, sqrt(own_sq));
-        set_uav_acc(base, i, mine);
-    }
-    if (pair_sq < NO_DISTANCE) {
-        (*part).min_separation = min((*part).min_separation, sqrt(pair_sq));
-    }
+    fold_minima(part, base, i, own_sq, pair_sq);
 }
 
 // After a sample's scans (past the barrier of `reduce_parts`): the extent is taken afresh at the
