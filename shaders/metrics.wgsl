@@ -4,7 +4,8 @@
 // folds UAV i's pair, obstacle, edge and speed terms into a `MetricPart` (and its own event
 // flags and per-UAV minimum), `finish_uav` adds what needs the mean speed, and
 // `finish_rollout` folds the combined part into the rollout's accumulators. The per-rollout
-// kernel (step.wgsl) runs the passes over all UAVs in order, which sums in the CPU's order; the
+// kernel (step.wgsl, `observe`) runs the passes over all UAVs in order, which sums in the CPU's
+// order; the
 // per-UAV kernel (step_workgroup.wgsl) runs them over each invocation's UAVs and combines the
 // parts in a fixed tree, so its sums differ from the CPU's by rounding only.
 //
@@ -75,8 +76,8 @@ fn observe_uav(part: ptr<function, MetricPart>, r: u32, i: u32, t: f32, j0: u32,
 // by every pair or its grid for large n): every one lowers UAV i's minimum; those with j > i
 // also count events and lower the rollout's minimum, and with `mirror` lower UAV j's minimum
 // too (the per-rollout kernel passes j0 = i + 1 and `mirror`; the per-UAV kernel, where UAV j
-// belongs to another invocation, passes j0 = 0, or finds the pairs that matter by its sweep,
-// shared/pair_sweep.wgsl).
+// belongs to another invocation, passes j0 = 0; above SWEEP_ABOVE_UAVS both find the pairs that
+// matter by the sweep instead, shared/pair_sweep.wgsl).
 fn observe_pairs(part: ptr<function, MetricPart>, r: u32, i: u32, j0: u32, mirror: bool) {
     let n = uav_count();
     let base = r * n;
@@ -196,18 +197,4 @@ fn finish_rollout(r: u32, step: u32, part: MetricPart) {
         acc.fe_max = max(acc.fe_max, fe);
     }
     set_rollout_acc(r, acc);
-}
-
-// The whole sample of rollout r, by one invocation (the per-rollout kernel).
-fn observe(r: u32, step: u32, t: f32) {
-    let n = uav_count();
-    var part = empty_part();
-    for (var i = 0u; i < n; i++) {
-        observe_uav(&part, r, i, t, i + 1u, true);
-    }
-    let mean = part.speed_sum / f32(n);
-    for (var i = 0u; i < n; i++) {
-        finish_uav(r, i, mean);
-    }
-    finish_rollout(r, step, part);
 }

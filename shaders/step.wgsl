@@ -5,6 +5,29 @@
 // each it reads the `progress` count (and the trace samples of traced rollouts), and the
 // accumulators once, after the last.
 
+// The whole sample of rollout r, by one invocation: its pairs by every pair or, in large
+// formations, by the sweep (shared/pair_sweep_rollout.wgsl), then each UAV's own terms in order
+// (the sums in the CPU's order either way: the pairs add only minima and counts).
+fn observe(r: u32, step: u32, t: f32) {
+    let n = uav_count();
+    var part = empty_part();
+    if (sweeps()) {
+        observe_pairs_sorted(&part, r, step);
+        for (var i = 0u; i < n; i++) {
+            observe_own(&part, r, i, t);
+        }
+    } else {
+        for (var i = 0u; i < n; i++) {
+            observe_uav(&part, r, i, t, i + 1u, true);
+        }
+    }
+    let mean = part.speed_sum / f32(n);
+    for (var i = 0u; i < n; i++) {
+        finish_uav(r, i, mean);
+    }
+    finish_rollout(r, step, part);
+}
+
 fn record_sample(r: u32, k: u32) {
     let w = trace_base(r, k);
     for (var i = 0u; i < uav_count(); i++) {

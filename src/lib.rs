@@ -14,3 +14,12 @@ pub mod run;
 pub mod statistics;
 
 pub use error::{Error, Result};
+
+/// Says loudly that a test (or part of one) did not run and why: written to the process's
+/// stderr directly, which the test harness does not capture (`println!` in a passing test is
+/// shown only with `--nocapture`), so the line stands in every `cargo test` log.
+#[doc(hidden)]
+pub fn skipped(what: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "SKIPPED {what}");
+}

@@ -16,7 +16,8 @@
 @group(0) @binding(7) var<storage, read_write> racc: array<RolloutAcc>;
 @group(0) @binding(8) var<storage, read_write> uacc: array<UavAcc>;
 // Per rollout: one event-flag word per unordered pair, then one per (UAV, obstacle), then each
-// UAV's ‖a‖ of the last step (as f32 bits).
+// UAV's ‖a‖ of the last step (as f32 bits), then the per-rollout kernel's sweep order: n UAVs,
+// then their n keys (shared/pair_sweep_rollout.wgsl; the per-UAV kernel leaves them alone).
 @group(0) @binding(9) var<storage, read_write> scratch: array<u32>;
 
 // The formation's sizes as pipeline-overridable constants: a run compiles the kernels with its
@@ -71,7 +72,7 @@ fn edge_src(e: u32) -> u32 {
 
 fn scratch_stride() -> u32 {
     let n = uav_count();
-    return n * (n - 1u) / 2u + n * obstacle_count() + n;
+    return n * (n - 1u) / 2u + n * obstacle_count() + 3u * n;
 }
 
 // Trace samples of rollouts 0..dispatch.traced taken during this dispatch: for sample number
@@ -81,12 +82,24 @@ fn scratch_stride() -> u32 {
 
 // What the host reads after every dispatch, instead of the accumulators: [0] counts the
 // rollouts whose invocation(s) reached the end of the dispatch (every step taken, or stopped
-// as non-finite). An adapter that ends an invocation early (llvmpipe does after ~65535 loop
-// iterations) leaves it short of `dispatch.rollouts`, and the host fails loudly.
+// as non-finite) with their loops intact; [1] is the number of laps of the check below (the
+// host writes it: a value no compiler can fold). An adapter that ends an invocation's loops
+// early leaves the count short of `dispatch.rollouts`, and the host fails loudly.
 @group(0) @binding(11) var<storage, read_write> progress: array<atomic<u32>, 2>;
 
+// llvmpipe ends every loop of an invocation once it has run 65535 iterations in all, silently,
+// and the code after the loops still runs: the dispatch "ends" with a sample's pairs half
+// compared. So the count is taken only if a loop of progress[1] (2) laps still runs them all:
+// past that limit it runs one (docs/gpu.md, "Failure and fallback").
 fn finished_dispatch() {
-    atomicAdd(&progress[0], 1u);
+    let want = atomicLoad(&progress[1]);
+    var laps = 0u;
+    for (var c = 0u; c < want; c++) {
+        laps++;
+    }
+    if (laps == want) {
+        atomicAdd(&progress[0], 1u);
+    }
 }
 
 // First word of rollout r's sample at step k (a multiple of trace_every) in `trace`.

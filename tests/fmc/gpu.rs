@@ -1395,29 +1395,34 @@ fn every_state_layout_of_both_kernels_matches_the_cpu() {
 
 #[test]
 #[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
-fn the_workgroup_kernels_sweep_finds_the_metrics_of_every_pair_bit_for_bit() {
+fn both_kernels_sweeps_find_the_metrics_of_every_pair_bit_for_bit() {
     require_gpu("sweep");
-    // Above 32 UAVs the per-UAV kernel sorts the UAVs along one axis each sample and compares
-    // each only with those within its reach along it (shared/pair_sweep.wgsl). Grids whose
+    // Above 32 UAVs both kernels sort the UAVs along one direction each sample and compare each
+    // only with those within its reach along it (shared/pair_sweep.wgsl): the per-UAV kernel
+    // sorts in workgroup memory, the per-rollout kernel repairs an order kept in its scratch by
+    // insertion (shared/pair_sweep_rollout.wgsl). Grids whose
     // spacing (3 m) sits just above the collision distance (2.95 m), with spread speeds (σ 8 and
     // 3 m/s) and headings: pairs fall below it and climb above it all the time, some leaving the
     // sweep's reach with their flags set in one step and coming back (each of these cases fails
     // if the flags' stamps are ignored, a reach 1% short, or the reach without the running
     // minima, or a sort stage left out: tried). A line abreast with the collision
     // distance at 1 m: each UAV's reach is its own running minimum instead. Short dispatches
-    // carry the flags' step stamps across dispatch ends. The rows must be those of every pair,
-    // bit for bit: in workgroup memory (40 UAVs) and in the storage buffers (300), along the
-    // direction the host chose and along each axis and two diagonals.
+    // carry the flags' step stamps across dispatch ends (and the per-rollout kernel's order).
+    // The rows must be those of every pair, bit for bit, in each kernel: in workgroup memory (40
+    // UAVs) and in the storage buffers (300), along the direction the host chose and along each
+    // axis and two diagonals.
     use std::sync::atomic::Ordering::Relaxed;
     let mut ctx = GpuContext::new(true).unwrap();
-    ctx.layout = Some(KernelLayout::Workgroup);
     ctx.grow_dispatches = false;
-    for (shape, n, rollouts, seconds, collision, speed, noise) in [
+    let cases = [
         ("grid", 40usize, 16u32, 3.0, 2.95, 8.0, 0.0),
         ("grid", 40, 8, 3.0, 2.95, 3.0, 0.0),
         ("line", 40, 8, 3.0, 1.0, 0.0, 0.0),
         ("grid", 300, 3, 0.3, 2.95, 8.0, 1.0),
-    ] {
+    ];
+    let runs = LAYOUTS.into_iter().flat_map(|l| cases.map(|case| (l, case)));
+    for (layout, (shape, n, rollouts, seconds, collision, speed, noise)) in runs {
+        ctx.layout = Some(layout);
         let p = plan(&format!(
             "name = \"t\"\n[run]\nduration_s = {seconds}\nrollouts = {rollouts}\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\n\
              initial_speed_mps = 35.0\nshape = {{ kind = \"{shape}\", count = {n}, spacing_m = 3.0 }}\n\
@@ -1425,9 +1430,9 @@ fn the_workgroup_kernels_sweep_finds_the_metrics_of_every_pair_bit_for_bit() {
              [randomize]\ninitial_position_sigma_m = 0.05\ninitial_heading_sigma_deg = 5.0\ninitial_speed_sigma_mps = {speed}\n\
              neighbour_position_sigma_m = {noise}\nmin_initial_separation_m = 0.0\n"
         ));
-        let n_label = format!("{n}-UAV {shape}, collisions below {collision} m");
+        let n_label = format!("{layout:?} kernel, {n}-UAV {shape}, collisions below {collision} m");
         ctx.agent_steps_per_dispatch = (7 * n * rollouts as usize) as u64;
-        assert!(ctx.sweeps(&p, KernelLayout::Workgroup), "{n_label}: no sweep");
+        assert!(ctx.sweeps(&p, layout), "{n_label}: no sweep");
         ctx.sweep = false;
         let before = ctx.swept_dispatches.load(Relaxed);
         let every = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
@@ -1445,8 +1450,13 @@ fn the_workgroup_kernels_sweep_finds_the_metrics_of_every_pair_bit_for_bit() {
         );
         assert_same_rows(&every, &swept, &n_label);
         // Along each axis (along z, across the formations' plane, every UAV is within reach of
-        // many: more work, the same rows) and two diagonals.
+        // many: more work, the same rows) and two diagonals. (Not along z for the per-rollout
+        // kernel's 300 UAVs: one invocation would scan all 90,000 pairs, beyond llvmpipe's
+        // loop limit, docs/gpu.md.)
         for d in [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, -1, 0], [1, 1, -1]] {
+            if layout == KernelLayout::Rollout && n > 100 && d == [0, 0, 1] {
+                continue;
+            }
             ctx.sweep_dir = Some(fmc::run::gpu::layout::sweep_direction_code(d));
             let along = ctx.run_batch(&p, 0, 0..rollouts).unwrap();
             assert_same_rows(&every, &along, &format!("{n_label}, along {d:?}"));
@@ -1464,6 +1474,67 @@ fn the_workgroup_kernels_sweep_finds_the_metrics_of_every_pair_bit_for_bit() {
             "{n_label}: too few events after the start to test the flags ({events})"
         );
     }
+}
+
+#[test]
+#[ignore = "needs a GPU adapter: run with --include-ignored (lavapipe: scripts/install-test-deps)"]
+fn loops_cut_short_by_the_adapter_are_an_error_not_wrong_metrics() {
+    require_gpu("loop_check");
+    // llvmpipe ends an invocation's loops after 65,535 iterations in all and runs the code after
+    // them. The per-rollout kernel on a 1000-UAV grid (3 m spacing, collisions below 2.95 m)
+    // compares 499,500 pairs a step by every pair, and its sweep's scans visit about 100 UAVs
+    // per UAV: both used to end "complete" with part of the pairs compared (over 20 steps, 43
+    // and 661 collision events where the CPU counts 779, measured; with the check below
+    // removed this test sees 34 where the CPU counts 605). The kernel's last loop
+    // (`finished_dispatch`) now shows the cut, the batch is an error, and `fmc run` finishes it
+    // on the CPU. A hardware GPU has no such limit: there the batch must run. `auto` gives
+    // 1000 UAVs the per-UAV kernel on a software adapter; it must count what the CPU counts.
+    let p = plan(
+        "name = \"t\"\n[run]\nduration_s = 0.1\nrollouts = 1\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\n\
+         initial_speed_mps = 35.0\nshape = { kind = \"grid\", count = 1000, spacing_m = 3.0 }\n\
+         topology = { kind = \"k-nearest\", k = 4 }\n[iapf]\nk = \"auto\"\n[metrics]\ncollision_distance_m = 2.95\n\
+         [randomize]\ninitial_position_sigma_m = 0.05\ninitial_heading_sigma_deg = 5.0\ninitial_speed_sigma_mps = 8.0\n\
+         min_initial_separation_m = 0.0\n",
+    );
+    let mut ctx = GpuContext::new(true).unwrap();
+    ctx.layout = Some(KernelLayout::Rollout);
+    for sweep in [false, true] {
+        ctx.sweep = sweep;
+        let got = ctx.run_batch(&p, 0, 0..1);
+        if ctx.adapter.software {
+            let e = match got {
+                Ok(rows) => panic!(
+                    "sweep {sweep}: a cut dispatch passed as complete ({} collisions after the start)",
+                    rows[0].rollout.collisions
+                ),
+                Err(e) => e.to_string(),
+            };
+            assert!(e.contains("did not reach the end"), "{e}");
+            println!("{} (sweep {sweep}): {e}", ctx.adapter.name);
+        } else {
+            got.unwrap();
+        }
+    }
+    ctx.layout = None;
+    ctx.sweep = true;
+    assert_eq!(ctx.layout_for(1000), KernelLayout::Workgroup);
+    let gpu = ctx.run_batch(&p, 0, 0..1).unwrap();
+    let cpu = cpu::run_batch(&p, fmc::model::step::Precision::F32, 0, 0..1);
+    let (g, c) = (&gpu[0].rollout, &cpu[0].rollout);
+    println!(
+        "1000-UAV grid, per-UAV kernel: {} collisions, {} safety violations after the start (CPU f32: {}, {})",
+        g.collisions, g.safety_violations, c.collisions, c.safety_violations
+    );
+    // The twins' states differ by rounding, so a pair within an ULP of a threshold may count
+    // once on one side only: 1% allows that, a cut (or a missed pair) is far beyond it.
+    assert!(c.collisions > 100, "too few events to test: {}", c.collisions);
+    for (what, a, b) in [
+        ("collisions", g.collisions, c.collisions),
+        ("safety violations", g.safety_violations, c.safety_violations),
+    ] {
+        assert!(a.abs_diff(b) * 100 <= b, "{what}: GPU {a}, CPU {b}");
+    }
+    assert!((g.min_separation_m - c.min_separation_m).abs() < 1e-4);
 }
 
 /// The first `count` rollouts' initial states of point 0, in f32, rollout after rollout.
@@ -1504,7 +1575,7 @@ fn both_kernel_layouts_step_the_same_states_and_split_batches_change_nothing() {
         ctx.layout = Some(layout);
         ctx.max_binding_bytes = u64::MAX;
         let whole = ctx.run_batch(&p, 0, 0..8).unwrap();
-        ctx.max_binding_bytes = 3 * 4 * (24 * 23 / 2 + 24 + 24) + 100;
+        ctx.max_binding_bytes = 3 * 4 * (24 * 23 / 2 + 24 + 3 * 24) + 100;
         assert_eq!(ctx.rollouts_per_batch(&p).unwrap(), 3);
         let split = ctx.run_batch(&p, 0, 0..8).unwrap();
         assert_eq!(whole.len(), split.len());
@@ -1899,10 +1970,10 @@ fn subgroup_reductions_give_the_trees_metrics() {
     // rounding of another order only.
     let mut ctx = GpuContext::new(true).unwrap();
     if !ctx.subgroups {
-        println!(
-            "SKIPPED subgroup_reductions_give_the_trees_metrics: the adapter {:?} has no Features::SUBGROUP",
+        fmc::skipped(&format!(
+            "subgroup_reductions_give_the_trees_metrics: the adapter {:?} has no Features::SUBGROUP",
             ctx.adapter.name
-        );
+        ));
         return;
     }
     ctx.layout = Some(KernelLayout::Workgroup);

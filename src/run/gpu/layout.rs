@@ -49,10 +49,12 @@ pub const SHARED_UAVS: u32 = 256;
 /// The most UAVs the per-UAV kernel runs.
 pub const WORKGROUP_MAX_UAVS: usize = (WG_SIZE * UAVS_PER_INVOCATION) as usize;
 
-/// Formations above this many UAVs find their all-pairs metrics by the per-UAV kernel's sweep
-/// (`shaders/shared/pair_sweep.wgsl`: the UAVs sorted along one axis each sample, each UAV
-/// comparing only the UAVs within its reach along it) rather than by every pair; below, a row
-/// of n distances costs less than the sort's barriers (docs/gpu.md).
+/// Formations above this many UAVs find their all-pairs metrics by the sweep, in both kernels
+/// (`shaders/shared/pair_sweep.wgsl`: the UAVs in order along one direction each sample, each
+/// UAV comparing only the UAVs within its reach along it) rather than by every pair; below, a
+/// row of n distances costs less than the per-UAV kernel's sort barriers (docs/gpu.md). The
+/// per-rollout kernel's sweep already wins at 33 on lavapipe (1.5×), and that kernel sweeps only
+/// above its private arrays' 16 UAVs anyway.
 pub const SWEEP_ABOVE_UAVS: usize = 32;
 /// Steps below this bound keep the sweep's event flags exact: a pair's scratch word holds the
 /// step it was last written at above its 4 flag bits (`pair_events` in pair_sweep.wgsl).

@@ -101,10 +101,19 @@ const REDUCE_SUBGROUP: (&str, &str) = (
     "shared/reduce_subgroup.wgsl",
     include_str!("../../../shaders/shared/reduce_subgroup.wgsl"),
 );
-/// The per-UAV kernel's sort-and-sweep for the all-pairs metrics of large formations.
+/// The sort-and-sweep for the all-pairs metrics of large formations: what both kernels share,
+/// then how each keeps its order (a sort in workgroup memory, an order kept in scratch).
 const PAIR_SWEEP: (&str, &str) = (
     "shared/pair_sweep.wgsl",
     include_str!("../../../shaders/shared/pair_sweep.wgsl"),
+);
+const PAIR_SWEEP_WORKGROUP: (&str, &str) = (
+    "shared/pair_sweep_workgroup.wgsl",
+    include_str!("../../../shaders/shared/pair_sweep_workgroup.wgsl"),
+);
+const PAIR_SWEEP_ROLLOUT: (&str, &str) = (
+    "shared/pair_sweep_rollout.wgsl",
+    include_str!("../../../shaders/shared/pair_sweep_rollout.wgsl"),
 );
 
 const THREEFRY_KAT: &str = include_str!("../../../shaders/threefry_kat.wgsl");
@@ -156,9 +165,12 @@ pub fn step_source_with(
     parts.push(state);
     parts.extend_from_slice(&STAGES);
     let subgroups = subgroups && layout == KernelLayout::Workgroup;
+    parts.push(PAIR_SWEEP);
     if layout == KernelLayout::Workgroup {
-        parts.push(PAIR_SWEEP);
+        parts.push(PAIR_SWEEP_WORKGROUP);
         parts.push(if subgroups { REDUCE_SUBGROUP } else { REDUCE_TREE });
+    } else {
+        parts.push(PAIR_SWEEP_ROLLOUT);
     }
     parts.push(kernel);
     let constants = match layout {

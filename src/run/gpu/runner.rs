@@ -328,15 +328,16 @@ impl GpuContext {
         }
     }
 
-    /// Whether a batch of `plan` in `layout` finds its pairs by the sweep: the per-UAV kernel
-    /// above [`SWEEP_ABOVE_UAVS`] UAVs, with room for the sort and fewer than
-    /// [`SWEEP_MAX_STEPS`] steps (its flags' step stamps); otherwise every pair.
+    /// Whether a batch of `plan` in `layout` finds its pairs by the sweep: above
+    /// [`SWEEP_ABOVE_UAVS`] UAVs with fewer than [`SWEEP_MAX_STEPS`] steps (its flags' step
+    /// stamps), in the per-UAV kernel where the workgroup memory has room for the sort; otherwise
+    /// every pair.
     pub fn sweeps(&self, plan: &Plan, layout: KernelLayout) -> bool {
-        layout == KernelLayout::Workgroup
-            && self.sweep
+        self.sweep
             && plan.n > SWEEP_ABOVE_UAVS
             && plan.steps < SWEEP_MAX_STEPS
-            && self.sweep_slots(super::layout::wg_size_for(plan.n)) as usize >= plan.n
+            && (layout == KernelLayout::Rollout
+                || self.sweep_slots(super::layout::wg_size_for(plan.n)) as usize >= plan.n)
     }
 
     /// Zeroes the operation counters ([`GpuContext::count_ops`]).
@@ -455,12 +456,12 @@ impl GpuContext {
     }
 
     /// Most rollouts of `plan` one batch may hold: every buffer of a batch (the largest per
-    /// rollout is the event-flag scratch, n(n−1)/2 + n·m + n words) must fit the adapter's
+    /// rollout is the event-flag scratch, n(n−1)/2 + n·m + 3n words) must fit the adapter's
     /// largest storage binding ([`GpuContext::max_binding_bytes`]).
     pub fn rollouts_per_batch(&self, plan: &Plan) -> Result<u32, GpuError> {
         let n = plan.n as u64;
         let m = plan.obstacles_per_rollout() as u64;
-        let scratch = 4 * (n * n.saturating_sub(1) / 2 + n * m + n);
+        let scratch = 4 * scratch_stride(plan.n, plan.obstacles_per_rollout()) as u64;
         let world = WorldParams::of(&plan.model::<f32>());
         let per_rollout = [
             scratch,
@@ -515,14 +516,25 @@ impl GpuContext {
         let model = plan.model::<f32>();
         let layout = self.layout_for(plan.n);
         let mut host = HostBatch::prepare(plan, &model, point, range, init);
-        let chunking = self.chunking(plan, host.rollouts.len(), host.traced, layout);
-        let dev = self.upload(&model, &host, layout, &chunking)?;
-        let sweep = self.sweeps(plan, layout);
-        let mut template = dispatch_template(plan, &model, point, &host, &chunking, sweep);
-        if let Some(code) = self.sweep_dir {
-            template.sweep_dir = code;
-            template.sweep_norm = (((0..3).filter(|c| (code >> (2 * c)) & 3 != 0).count()) as f32).sqrt();
+        // The sweep's direction (docs/gpu.md): chosen from the batch's first rollout at its
+        // start, unless a test forces one; what its scans visit there bounds the per-rollout
+        // kernel's dispatches on a software adapter.
+        let first = plan.n.min(host.states.len());
+        let (states0, mins0) = (&host.states[..first], &host.uacc[..first]);
+        let reach = model.params.collision_distance.max(model.params.d_min);
+        let sweep = self.sweeps(plan, layout).then(|| {
+            let code = self
+                .sweep_dir
+                .unwrap_or_else(|| sweep_direction(states0, mins0, reach).0);
+            (code, sweep_norm(code))
+        });
+        let visits = sweep.map(|(code, _)| within_reach_along(states0, mins0, reach, code));
+        let chunking = self.chunking(plan, host.rollouts.len(), host.traced, layout, visits);
+        let template = dispatch_template(plan, &model, point, &host, &chunking, sweep);
+        if let (Some((code, _)), KernelLayout::Rollout) = (sweep, layout) {
+            host.presort(plan, code);
         }
+        let dev = self.upload(&model, &host, layout, &chunking)?;
         self.step_to_horizon(plan, point, &mut host, &dev, layout, chunking, template)?;
         let (out, finals) = self.results(plan, point, host, &dev, layout, init.is_some())?;
         let finals = match layout {
@@ -535,18 +547,24 @@ impl GpuContext {
     /// How the batch's steps are cut into dispatches: the first from the work per dispatch,
     /// never beyond the software loop budget, the trace buffer or the horizon; growing on a
     /// hardware adapter ([`GpuContext::step_to_horizon`]).
-    fn chunking(&self, plan: &Plan, count: usize, traced: usize, layout: KernelLayout) -> Chunking {
+    fn chunking(
+        &self,
+        plan: &Plan,
+        count: usize,
+        traced: usize,
+        layout: KernelLayout,
+        visits: Option<u64>,
+    ) -> Chunking {
         let n = plan.n;
         let every = u64::from(plan.config.output.trace_every_steps).max(1);
         let words = trace_words(n);
         let mut cap = plan.steps.max(1);
         if self.adapter.software && self.software_step_cap {
-            let sweep = self.sweeps(plan, layout);
             cap = cap.min(software_step_cap(
                 plan,
                 plan.obstacles_per_rollout(),
                 layout,
-                sweep,
+                visits,
             ));
         }
         if traced > 0 {
@@ -714,7 +732,7 @@ impl GpuContext {
             d.trace_slot0 = k.div_ceil(every) as u32;
             self.queue.write_buffer(&dev.dispatch, 0, bytemuck::bytes_of(&d));
             self.queue
-                .write_buffer(&dev.progress, 0, bytemuck::bytes_of(&[0u32; 2]));
+                .write_buffer(&dev.progress, 0, bytemuck::bytes_of(&[0u32, LOOP_CHECK_LAPS]));
             let began = std::time::Instant::now();
             let mut enc = self.device.create_command_encoder(&Default::default());
             {
@@ -948,7 +966,7 @@ impl HostBatch {
         let m = plan.obstacles_per_rollout();
         let rollouts: Vec<u32> = range.collect();
         let count = rollouts.len();
-        let stride = n * n.saturating_sub(1) / 2 + n * m + n;
+        let stride = scratch_stride(n, m);
         let mut b = HostBatch {
             states: Vec::with_capacity(count * n),
             racc: Vec::with_capacity(count),
@@ -1014,6 +1032,10 @@ impl HostBatch {
                 .chain(&acc.obstacle_flags)
                 .map(|&f| u32::from(f))
                 .collect();
+            // Each UAV's ‖a‖, then the per-rollout kernel's sweep order (as numbered until
+            // `presort`) and its keys.
+            scratch.extend(std::iter::repeat_n(0u32, n));
+            scratch.extend(0..n as u32);
             scratch.extend(std::iter::repeat_n(0u32, n));
             let world = match env.world.as_ref() {
                 Some(we) if world.active() => world.rollout_words(model, we, &s),
@@ -1092,22 +1114,51 @@ struct DeviceBatch {
 /// The batch's [`Dispatch`] before its first chunk. The link model is the same for every
 /// rollout but its key, which the kernel derives from the point's key and the rollout index as
 /// `rng::rollout_key` does.
+/// Words of one rollout's scratch (shared/bindings.wgsl): an event-flag word per pair and per
+/// (UAV, obstacle), each UAV's ‖a‖, the per-rollout kernel's sweep order and its keys.
+fn scratch_stride(n: usize, m: usize) -> usize {
+    n * n.saturating_sub(1) / 2 + n * m + 3 * n
+}
+
+impl HostBatch {
+    /// Puts each rollout's sweep order (shared/pair_sweep_rollout.wgsl) in order along the
+    /// direction `dir` (`layout::sweep_direction_code`) at its start, with the kernel's keys and
+    /// tie-break, so that its first sample's insertion sort has little to do.
+    fn presort(&mut self, plan: &Plan, dir: u32) {
+        let n = plan.n;
+        let stride = scratch_stride(n, plan.obstacles_per_rollout());
+        let order = stride - 2 * n;
+        let sign = |c: usize| match (dir >> (2 * c)) & 3 {
+            1 => 1.0f32,
+            2 => -1.0,
+            _ => 0.0,
+        };
+        let u = [sign(0), sign(1), sign(2)];
+        for (states, scratch) in self.states.chunks(n).zip(self.scratch.chunks_mut(stride)) {
+            let key = |i: usize| {
+                let p = states[i].pos;
+                p[0] * u[0] + p[1] * u[1] + p[2] * u[2]
+            };
+            let mut ids: Vec<u32> = (0..n as u32).collect();
+            ids.sort_by(|&a, &b| key(a as usize).total_cmp(&key(b as usize)).then(a.cmp(&b)));
+            for (q, &i) in ids.iter().enumerate() {
+                scratch[order + q] = i;
+                scratch[order + n + q] = key(i as usize).to_bits();
+            }
+        }
+    }
+}
+
 fn dispatch_template(
     plan: &Plan,
     model: &Model<f32>,
     point: u32,
     host: &HostBatch,
     c: &Chunking,
-    sweep: bool,
+    sweep: Option<(u32, f32)>,
 ) -> Dispatch {
     let link = plan.rollout_env::<f32>(point, 0).link;
-    let first = plan.n.min(host.states.len());
-    let reach = model.params.collision_distance.max(model.params.d_min);
-    let dir = if sweep {
-        sweep_direction(&host.states[..first], &host.uacc[..first], reach)
-    } else {
-        (0, 0.0)
-    };
+    let dir = sweep.unwrap_or((0, 0.0));
     let link_key =
         crate::model::rng::stream_key(plan.config.run.seed, point, crate::model::rng::Stream::Link);
     Dispatch {
@@ -1120,7 +1171,7 @@ fn dispatch_template(
             | if link.active { SW_LINK } else { 0 }
             | if host.world.active() { SW_WORLD } else { 0 }
             | if host.world.hist_len > 1 { SW_HISTORY } else { 0 }
-            | if sweep { SW_SWEEP } else { 0 },
+            | if sweep.is_some() { SW_SWEEP } else { 0 },
         final_from_step: plan.windows.final_from_step.min(u64::from(u32::MAX)) as u32,
         settle_from_step: plan.windows.settle_from_step.min(u64::from(u32::MAX)) as u32,
         traced: host.traced as u32,
@@ -1145,32 +1196,44 @@ fn dispatch_template(
 /// all: the direction decides what the sweep costs, never what it finds.
 fn sweep_direction(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32) -> (u32, f32) {
     use super::layout::{SWEEP_DIRECTIONS, sweep_direction_code};
-    let mut best = (u64::MAX, SWEEP_DIRECTIONS[0]);
-    for d in SWEEP_DIRECTIONS {
-        let norm = (d.iter().filter(|&&c| c != 0).count() as f64).sqrt();
-        let key = |u: &UavState<f32>| (0..3).map(|c| f64::from(d[c]) * f64::from(u.pos[c])).sum::<f64>();
-        let mut keys: Vec<f64> = states.iter().map(key).filter(|k| k.is_finite()).collect();
-        keys.sort_by(f64::total_cmp);
-        let pairs: u64 = states
-            .iter()
-            .zip(mins)
-            .map(|(u, a)| {
-                let (k, reach) = (key(u), norm * f64::from(a.min_separation.max(threshold)));
-                if !k.is_finite() || !reach.is_finite() {
-                    return keys.len() as u64;
-                }
-                let lo = keys.partition_point(|&x| x < k - reach);
-                let hi = keys.partition_point(|&x| x <= k + reach);
-                (hi - lo) as u64
-            })
-            .sum();
-        if pairs < best.0 {
-            best = (pairs, d);
-        }
-    }
-    let d = best.1;
-    let norm = (d.iter().filter(|&&c| c != 0).count() as f32).sqrt();
-    (sweep_direction_code(d), norm)
+    let code = SWEEP_DIRECTIONS
+        .into_iter()
+        .map(sweep_direction_code)
+        .min_by_key(|&code| within_reach_along(states, mins, threshold, code))
+        .unwrap_or(1);
+    (code, sweep_norm(code))
+}
+
+/// |u| of the direction packed as `code`.
+fn sweep_norm(code: u32) -> f32 {
+    ((0..3).filter(|c| (code >> (2 * c)) & 3 != 0).count() as f32).sqrt()
+}
+
+/// How many UAVs of `states` lie within each one's reach along the direction packed as `code`
+/// (itself included), summed: about what the sweep's scans visit (`sweep_direction`'s reach).
+fn within_reach_along(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32, code: u32) -> u64 {
+    let sign = |c: usize| match (code >> (2 * c)) & 3 {
+        1 => 1.0,
+        2 => -1.0,
+        _ => 0.0,
+    };
+    let norm = f64::from(sweep_norm(code));
+    let key = |u: &UavState<f32>| (0..3).map(|c| sign(c) * f64::from(u.pos[c])).sum::<f64>();
+    let mut keys: Vec<f64> = states.iter().map(key).filter(|k| k.is_finite()).collect();
+    keys.sort_by(f64::total_cmp);
+    states
+        .iter()
+        .zip(mins)
+        .map(|(u, a)| {
+            let (k, reach) = (key(u), norm * f64::from(a.min_separation.max(threshold)));
+            if !k.is_finite() || !reach.is_finite() {
+                return keys.len() as u64;
+            }
+            let lo = keys.partition_point(|&x| x < k - reach);
+            let hi = keys.partition_point(|&x| x <= k + reach);
+            (hi - lo) as u64
+        })
+        .sum()
 }
 
 /// Every rollout of a dispatch that ends at step `last` took all its steps or went non-finite.
@@ -1217,6 +1280,10 @@ fn batches(range: Range<u32>, per: u32) -> impl Iterator<Item = Range<u32>> {
         .map(move |s| s..s.saturating_add(per).min(range.end))
 }
 
+/// Laps of the loop each invocation runs last to show that its loops were not cut short
+/// (`finished_dispatch` in shared/bindings.wgsl).
+const LOOP_CHECK_LAPS: u32 = 2;
+
 /// Loop iterations one invocation may run on a software adapter: half of llvmpipe's limit
 /// (gallivm ends an invocation's loops after 65535 iterations in all, silently).
 const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
@@ -1226,7 +1293,7 @@ const SOFTWARE_LOOP_BUDGET: u64 = 32_768;
 /// the paper scenario, 210 with two obstacles; the estimate gives 230 and 310). In the
 /// per-UAV kernel an invocation loops over its own UAVs' edges, obstacles and all-pairs row,
 /// and the reduction tree. Every dispatch is also checked after the fact.
-fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, sweep: bool) -> u64 {
+fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, visits: Option<u64>) -> u64 {
     let n = plan.n as u64;
     let edges = plan.edges.len() as u64;
     // The world's stage 0 and vehicle loop over nothing more (their state words are written
@@ -1239,7 +1306,13 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, sweep: bool) -
     let per_step = world
         + match layout {
             KernelLayout::Rollout => {
-                let pairs = n * n.saturating_sub(1) / 2;
+                // Every pair, or the sweep: its keys, the insertion sort's pass (a few moves)
+                // and its scans, which visit about `visits` UAVs at the start (a formation that
+                // closes up visits more: the factor 8 leaves room for it).
+                let pairs = match visits {
+                    Some(v) => 3 * n + v,
+                    None => n * n.saturating_sub(1) / 2,
+                };
                 8 * (n + edges + pairs + n * m as u64) + 30
             }
             KernelLayout::Workgroup => {
@@ -1251,7 +1324,7 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, sweep: bool) -
                 let max_in = incoming.into_iter().max().unwrap_or(0);
                 // The sweep's sort: its fill, one loop a stage over the invocation's
                 // compare-exchanges, and each own UAV's binary search.
-                let sort = if sweep {
+                let sort = if visits.is_some() {
                     let slots = n.next_power_of_two();
                     let levels = u64::from(slots.trailing_zeros());
                     let wg = u64::from(super::layout::wg_size_for(plan.n));
@@ -1266,14 +1339,25 @@ fn software_step_cap(plan: &Plan, m: usize, layout: KernelLayout, sweep: bool) -
     (SOFTWARE_LOOP_BUDGET / per_step).max(1)
 }
 
+/// The most UAVs `auto` gives the per-rollout kernel on a software adapter: one invocation then
+/// compares at most 32,640 pairs a step, so even with every pair within reach (or every pair
+/// compared) a step stays inside llvmpipe's 65,535 loop iterations an invocation.
+pub const SOFTWARE_ROLLOUT_MAX_UAVS: usize = 256;
+
 /// The layout `auto` picks for `n` UAVs. On a hardware GPU: the per-rollout kernel up to its
 /// private arrays' [`LOCAL_UAVS`], the per-UAV kernel up to [`WORKGROUP_MAX_UAVS`] (a batch of 1024
 /// rollouts is then 65,536 invocations rather than 1024), the per-rollout kernel (on the storage
-/// buffers) above. On a software adapter (lavapipe), always the per-rollout kernel: its lanes are
-/// already full with one rollout each, and it measured 2.4-4.8× faster there for 20-100 UAVs
-/// (docs/gpu.md).
+/// buffers) above. On a software adapter (lavapipe), the per-rollout kernel up to
+/// [`SOFTWARE_ROLLOUT_MAX_UAVS`]: its lanes are already full with one rollout each, and it
+/// measured 2.4-4.8× faster there for 20-100 UAVs (docs/gpu.md); above, where one invocation's
+/// step could pass llvmpipe's loop limit, the per-UAV kernel, which spreads a step over 256.
 pub fn auto_layout(n: usize, software: bool) -> KernelLayout {
-    if software || n <= LOCAL_UAVS as usize || n > WORKGROUP_MAX_UAVS {
+    let rollout = if software {
+        n <= SOFTWARE_ROLLOUT_MAX_UAVS
+    } else {
+        n <= LOCAL_UAVS as usize
+    };
+    if rollout || n > WORKGROUP_MAX_UAVS {
         KernelLayout::Rollout
     } else {
         KernelLayout::Workgroup
