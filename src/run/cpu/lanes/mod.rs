@@ -465,13 +465,15 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         {
             if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
-                println!("SKIPPED: this CPU has no AVX2/FMA, so there is only the baseline build to run");
+                crate::skipped(
+                    "the AVX2 and AVX-512 builds' bits: this CPU has no AVX2/FMA, so there is only the baseline build to run",
+                );
                 return;
             }
             let avx512 = Isa::detect() == Isa::Avx512;
             if !avx512 {
-                println!(
-                    "SKIPPED (in part): this CPU has no AVX-512 (F, VL, DQ, BW), so only the AVX2 build is compared with the baseline"
+                crate::skipped(
+                    "in part, the AVX-512 build's bits: this CPU has no AVX-512 (F, VL, DQ, BW), so only the AVX2 build is compared with the baseline",
                 );
             }
             let p = plan(
