@@ -7,9 +7,10 @@ use std::sync::Arc;
 use arrow_array::{ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 
 use super::dataset::write_atomic;
 use crate::data::records::{RolloutRecord, Status, Trace, UavRecord};
@@ -222,7 +223,7 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
         path: path.to_path_buf(),
         message: e.to_string(),
     };
-    let props = WriterProperties::builder()
+    let mut props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(
             ZstdLevel::try_new(3).expect("valid zstd level"),
         ))
@@ -231,8 +232,19 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
                 .iter()
                 .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
                 .collect(),
-        ))
-        .build();
+        ));
+    // Measured values are all but unique: a dictionary of them is hashed value by value and
+    // ends larger than the values. Their bytes split into planes (sign and exponent apart from
+    // the mantissa) are what zstd can shorten.
+    for field in batch.schema().fields() {
+        if matches!(field.data_type(), DataType::Float32 | DataType::Float64) {
+            let col = ColumnPath::from(field.name().as_str());
+            props = props
+                .set_column_dictionary_enabled(col.clone(), false)
+                .set_column_encoding(col, Encoding::BYTE_STREAM_SPLIT);
+        }
+    }
+    let props = props.build();
     write_atomic(path, |f| {
         let mut w = ArrowWriter::try_new(f, batch.schema(), Some(props)).map_err(werr)?;
         w.write(batch).map_err(werr)?;
@@ -309,4 +321,57 @@ pub fn parquet_rows(path: &Path) -> Option<i64> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let r = SerializedFileReader::new(std::fs::File::open(path).ok()?).ok()?;
     Some(r.metadata().file_metadata().num_rows())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    #[test]
+    fn float_columns_are_byte_stream_split_without_a_dictionary_and_read_back_exactly() {
+        let dir = std::env::temp_dir().join(format!("fmc-parquet-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.parquet");
+        let values: Vec<f64> = (0..5000).map(|i| (f64::from(i) * 0.37).sin() * 1e3).collect();
+        let schema = Schema::new(vec![
+            Field::new("x", DataType::Float64, false),
+            Field::new("point", DataType::UInt32, false),
+        ]);
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(Float64Array::from(values.clone())),
+            Arc::new(UInt32Array::from(vec![7u32; values.len()])),
+        ];
+        let batch = RecordBatch::try_new(Arc::new(schema), cols).unwrap();
+        write_parquet(&path, &batch, &[]).unwrap();
+        let reader = SerializedFileReader::new(std::fs::File::open(&path).unwrap()).unwrap();
+        let group = reader.metadata().row_group(0);
+        let (x, point) = (group.column(0), group.column(1));
+        assert!(
+            x.encodings().any(|e| e == Encoding::BYTE_STREAM_SPLIT),
+            "{:?}",
+            x.encodings().collect::<Vec<_>>()
+        );
+        assert_eq!(x.dictionary_page_offset(), None);
+        assert!(
+            point.dictionary_page_offset().is_some(),
+            "the other columns keep their dictionary"
+        );
+        let back = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&path).unwrap())
+            .unwrap()
+            .build()
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        let got = back.column(0).as_any().downcast_ref::<Float64Array>().unwrap();
+        assert!(
+            got.values()
+                .iter()
+                .zip(&values)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
