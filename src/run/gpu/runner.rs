@@ -525,7 +525,7 @@ impl GpuContext {
         let sweep = self.sweeps(plan, layout).then(|| {
             let code = self
                 .sweep_dir
-                .unwrap_or_else(|| sweep_direction(states0, mins0, reach).0);
+                .unwrap_or_else(|| sweep_direction(states0, mins0, reach));
             (code, sweep_norm(code))
         });
         let visits = sweep.map(|(code, _)| within_reach_along(states0, mins0, reach, code));
@@ -1111,9 +1111,6 @@ struct DeviceBatch {
     graph: Vec<u32>,
 }
 
-/// The batch's [`Dispatch`] before its first chunk. The link model is the same for every
-/// rollout but its key, which the kernel derives from the point's key and the rollout index as
-/// `rng::rollout_key` does.
 /// Words of one rollout's scratch (shared/bindings.wgsl): an event-flag word per pair and per
 /// (UAV, obstacle), each UAV's ‖a‖, the per-rollout kernel's sweep order and its keys.
 fn scratch_stride(n: usize, m: usize) -> usize {
@@ -1128,12 +1125,7 @@ impl HostBatch {
         let n = plan.n;
         let stride = scratch_stride(n, plan.obstacles_per_rollout());
         let order = stride - 2 * n;
-        let sign = |c: usize| match (dir >> (2 * c)) & 3 {
-            1 => 1.0f32,
-            2 => -1.0,
-            _ => 0.0,
-        };
-        let u = [sign(0), sign(1), sign(2)];
+        let u = sweep_signs(dir);
         for (states, scratch) in self.states.chunks(n).zip(self.scratch.chunks_mut(stride)) {
             let key = |i: usize| {
                 let p = states[i].pos;
@@ -1149,6 +1141,9 @@ impl HostBatch {
     }
 }
 
+/// The batch's [`Dispatch`] before its first chunk. The link model is the same for every
+/// rollout but its key, which the kernel derives from the point's key and the rollout index as
+/// `rng::rollout_key` does.
 fn dispatch_template(
     plan: &Plan,
     model: &Model<f32>,
@@ -1194,31 +1189,35 @@ fn dispatch_template(
 /// reach being its minimum separation so far (`mins`) or the largest event threshold
 /// (`threshold`), what the kernel's scan takes. The batch's first rollout at its start stands for
 /// all: the direction decides what the sweep costs, never what it finds.
-fn sweep_direction(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32) -> (u32, f32) {
+fn sweep_direction(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32) -> u32 {
     use super::layout::{SWEEP_DIRECTIONS, sweep_direction_code};
-    let code = SWEEP_DIRECTIONS
+    SWEEP_DIRECTIONS
         .into_iter()
         .map(sweep_direction_code)
         .min_by_key(|&code| within_reach_along(states, mins, threshold, code))
-        .unwrap_or(1);
-    (code, sweep_norm(code))
+        .unwrap_or(1)
+}
+
+/// The components (0 or ±1) of the direction packed as `code` (`layout::sweep_direction_code`).
+fn sweep_signs(code: u32) -> [f32; 3] {
+    [0, 1, 2].map(|c| match (code >> (2 * c)) & 3 {
+        1 => 1.0,
+        2 => -1.0,
+        _ => 0.0,
+    })
 }
 
 /// |u| of the direction packed as `code`.
 fn sweep_norm(code: u32) -> f32 {
-    ((0..3).filter(|c| (code >> (2 * c)) & 3 != 0).count() as f32).sqrt()
+    sweep_signs(code).iter().map(|c| c * c).sum::<f32>().sqrt()
 }
 
 /// How many UAVs of `states` lie within each one's reach along the direction packed as `code`
 /// (itself included), summed: about what the sweep's scans visit (`sweep_direction`'s reach).
 fn within_reach_along(states: &[UavState<f32>], mins: &[UavAcc<f32>], threshold: f32, code: u32) -> u64 {
-    let sign = |c: usize| match (code >> (2 * c)) & 3 {
-        1 => 1.0,
-        2 => -1.0,
-        _ => 0.0,
-    };
+    let sign = sweep_signs(code).map(f64::from);
     let norm = f64::from(sweep_norm(code));
-    let key = |u: &UavState<f32>| (0..3).map(|c| sign(c) * f64::from(u.pos[c])).sum::<f64>();
+    let key = |u: &UavState<f32>| (0..3).map(|c| sign[c] * f64::from(u.pos[c])).sum::<f64>();
     let mut keys: Vec<f64> = states.iter().map(key).filter(|k| k.is_finite()).collect();
     keys.sort_by(f64::total_cmp);
     states
@@ -1731,9 +1730,9 @@ mod tests {
             };
             n
         ];
-        let (code, norm) = sweep_direction(&states, &mins, 2.0);
+        let code = sweep_direction(&states, &mins, 2.0);
         assert_eq!(code, sweep_direction_code([1, -1, 0]));
-        assert_eq!(norm, 2f32.sqrt());
+        assert_eq!(sweep_norm(code), 2f32.sqrt());
         // A line abreast along y: along y.
         let line: Vec<UavState<f32>> = (0..n)
             .map(|k| UavState {
@@ -1743,8 +1742,9 @@ mod tests {
             .collect();
         assert_eq!(
             sweep_direction(&line, &mins, 2.0),
-            (sweep_direction_code([0, 1, 0]), 1.0)
+            sweep_direction_code([0, 1, 0])
         );
+        assert_eq!(sweep_norm(sweep_direction_code([1, 1, -1])), 3f32.sqrt());
         assert_eq!(sweep_direction_code([1, 0, -1]), 1 | 2 << 4);
     }
 
