@@ -66,8 +66,8 @@ impl CpuKernelArg {
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum GpuKernelArg {
-    /// One invocation per rollout up to 16 UAVs, one workgroup per rollout up to 1024, the
-    /// first again above.
+    /// One invocation per rollout up to 16 UAVs (256 on a software adapter such as lavapipe),
+    /// one workgroup per rollout up to 1024, the first again above.
     Auto,
     /// One invocation per rollout (shaders/step.wgsl).
     Rollout,
@@ -190,7 +190,7 @@ enum Command {
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
         /// GPU kernel layout: per rollout, per UAV (a workgroup per rollout), or auto
-        /// (per rollout up to 16 UAVs, per UAV up to 1024).
+        /// (per rollout up to 16 UAVs, 256 on a software adapter; per UAV up to 1024).
         #[arg(long, value_enum, default_value = "auto")]
         gpu_kernel: GpuKernelArg,
         /// Worker threads [default: all cores].
