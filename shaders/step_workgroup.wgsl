@@ -44,9 +44,8 @@ fn main(
         atomicStore(&sweep_extent, 0u);
     }
     if (workgroupUniformLoad(&wg_word) == STATUS_NONFINITE) {
-        if (lid == 0u) {
-            finished_dispatch();
-        }
+        // Each invocation reports its own end: llvmpipe cuts each SIMD batch's loops on its own.
+        finished_dispatch();
         return;
     }
     let n = uav_count();
@@ -126,8 +125,8 @@ fn main(
         if (workgroupUniformLoad(&wg_word) != 0u) {
             if (lid == 0u) {
                 racc[r].status = STATUS_NONFINITE;
-                finished_dispatch();
             }
+            finished_dispatch();
             store_shared(base, lid);
             return;
         }
@@ -170,7 +169,5 @@ fn main(
         }
     }
     store_shared(base, lid);
-    if (lid == 0u) {
-        finished_dispatch();
-    }
+    finished_dispatch();
 }

@@ -81,10 +81,11 @@ fn scratch_stride() -> u32 {
 @group(0) @binding(10) var<storage, read_write> trace: array<f32>;
 
 // What the host reads after every dispatch, instead of the accumulators: [0] counts the
-// rollouts whose invocation(s) reached the end of the dispatch (every step taken, or stopped
-// as non-finite) with their loops intact; [1] is the number of laps of the check below (the
+// invocations that reached the end of the dispatch (every step taken, or stopped as
+// non-finite) with their loops intact, one a rollout in the per-rollout kernel, every one of
+// a rollout's workgroup in the per-UAV kernel; [1] is the number of laps of the check below (the
 // host writes it: a value no compiler can fold). An adapter that ends an invocation's loops
-// early leaves the count short of `dispatch.rollouts`, and the host fails loudly.
+// early leaves the count short, and the host fails loudly.
 @group(0) @binding(11) var<storage, read_write> progress: array<atomic<u32>, 2>;
 
 // llvmpipe ends every loop of an invocation once it has run 65535 iterations in all, silently,

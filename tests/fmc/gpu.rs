@@ -1515,6 +1515,35 @@ fn loops_cut_short_by_the_adapter_are_an_error_not_wrong_metrics() {
             got.unwrap();
         }
     }
+    // The per-UAV kernel: every invocation reports its own end (llvmpipe cuts each SIMD batch
+    // of a workgroup on its own). One dispatch of 4000 steps of a 40-UAV grid, without the
+    // software cap on dispatch length, passes the limit.
+    if ctx.adapter.software {
+        ctx.layout = Some(KernelLayout::Workgroup);
+        ctx.software_step_cap = false;
+        ctx.grow_dispatches = false;
+        ctx.agent_steps_per_dispatch = u64::MAX;
+        let long = plan(
+            "name = \"t\"\n[run]\nduration_s = 80.0\nrollouts = 1\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\n\
+             initial_speed_mps = 35.0\nshape = { kind = \"grid\", count = 40, spacing_m = 3.0 }\n\
+             topology = { kind = \"k-nearest\", k = 4 }\n[iapf]\nk = \"auto\"\n",
+        );
+        let e = match ctx.run_batch(&long, 0, 0..1) {
+            Ok(_) => panic!("a 4000-step dispatch of the per-UAV kernel passed as complete"),
+            Err(e) => e.to_string(),
+        };
+        // (Cut before its last step, the rollout's own step count says so first.)
+        assert!(
+            e.contains("did not reach the end") || e.contains("stopped rollout 0 at step"),
+            "{e}"
+        );
+        println!(
+            "{} (per-UAV kernel, one 4000-step dispatch): {e}",
+            ctx.adapter.name
+        );
+        ctx.software_step_cap = true;
+        ctx.agent_steps_per_dispatch = GpuContext::new(true).unwrap().agent_steps_per_dispatch;
+    }
     ctx.layout = None;
     ctx.sweep = true;
     assert_eq!(ctx.layout_for(1000), KernelLayout::Workgroup);

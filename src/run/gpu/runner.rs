@@ -706,6 +706,13 @@ impl GpuContext {
         mut d: Dispatch,
     ) -> Result<(), GpuError> {
         let count = host.rollouts.len() as u32;
+        // Every invocation reports its own end (`finished_dispatch`): one a rollout in the
+        // per-rollout kernel, a workgroup's worth in the per-UAV kernel.
+        let reports = count
+            * match layout {
+                KernelLayout::Rollout => 1,
+                KernelLayout::Workgroup => super::layout::wg_size_for(plan.n),
+            };
         let pipeline = self.pipeline(
             layout,
             plan.n,
@@ -786,14 +793,14 @@ impl GpuContext {
                 let want = (steps as f64 * DISPATCH_TARGET_S / secs) as u64;
                 chunk = want.clamp(chunk, chunk.saturating_mul(8)).min(chunking.cap);
             }
-            if done[0] != count {
+            if done[0] != reports {
                 // Which rollout: the accumulators say (read only on this failure).
                 let accs: Vec<RolloutAcc> = self.read(&dev.racc, 0, count as usize)?;
                 check_completed(&host.rollouts, &accs, last)?;
                 return Err(GpuError::Device(format!(
-                    "{} of {count} rollouts did not reach the end of a dispatch that ends at step {last}; \
-                     the batch's results are discarded",
-                    count - done[0].min(count)
+                    "{} of {reports} invocations ({count} rollouts) did not reach the end of a dispatch \
+                     that ends at step {last}; the batch's results are discarded",
+                    reports - done[0].min(reports)
                 )));
             }
             self.take_samples(plan, point, host, dev, &chunking, k, last)?;
