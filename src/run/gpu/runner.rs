@@ -1561,7 +1561,10 @@ fn step_pipeline(
 /// only at the words it was built from; the per-UAV kernel's `parts` at invocation or subgroup
 /// indices below its workgroup size; its sweep's sort slots below the next power of two of n,
 /// which `SWEEP_SLOTS` (a power of two) is at least wherever the host sets `SW_SWEEP`
-/// ([`GpuContext::sweeps`]), and its scans and searches below n. The world's memory is
+/// ([`GpuContext::sweeps`]), and its scans and searches below n; the per-rollout kernel's sweep
+/// reads UAV numbers from its scratch, which hold a permutation of 0..n (written by the host,
+/// [`HostBatch::presort`] or in order, and only ever permuted by the insertion pass), at places
+/// below n. The world's memory is
 /// `r · stride + w` (or `w · rollouts + r`) with w below the stride the host sized it for
 /// (`WorldParams`: history slots `(q mod H) · n + j` and the start block at `H · n`, held
 /// messages at `held_base + e · HELD_WORDS` below it, its draws at `WORLD_ENV_HEAD + e` below
