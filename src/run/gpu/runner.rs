@@ -1126,8 +1126,9 @@ fn scratch_stride(n: usize, m: usize) -> usize {
 
 impl HostBatch {
     /// Puts each rollout's sweep order (shared/pair_sweep_rollout.wgsl) in order along the
-    /// direction `dir` (`layout::sweep_direction_code`) at its start, with the kernel's keys and
-    /// tie-break, so that its first sample's insertion sort has little to do.
+    /// direction `dir` (`layout::sweep_direction_code`) at its start, by the kernel's keys and
+    /// tie-break, so that its first sample's insertion sort has little to do. (The key words
+    /// stay zero: the kernel takes every key afresh before it reads one.)
     fn presort(&mut self, plan: &Plan, dir: u32) {
         let n = plan.n;
         let stride = scratch_stride(n, plan.obstacles_per_rollout());
@@ -1140,10 +1141,7 @@ impl HostBatch {
             };
             let mut ids: Vec<u32> = (0..n as u32).collect();
             ids.sort_by(|&a, &b| key(a as usize).total_cmp(&key(b as usize)).then(a.cmp(&b)));
-            for (q, &i) in ids.iter().enumerate() {
-                scratch[order + q] = i;
-                scratch[order + n + q] = key(i as usize).to_bits();
-            }
+            scratch[order..order + n].copy_from_slice(&ids);
         }
     }
 }
