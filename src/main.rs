@@ -377,6 +377,12 @@ enum Command {
         /// IR rewritten with counters; one run each, slow (docs/gpu.md).
         #[arg(long)]
         op_counts: bool,
+        /// Instead of timing, write the bench's scenario resolved to what the step reads
+        /// (parameters, graph, the first 8 rollouts' starts and obstacles) with fmc's f64
+        /// metrics of those rollouts, as JSON, for a port of the step to fly and check
+        /// (scripts/jax-bench; docs/performance.md, "Ports of the step").
+        #[arg(long, value_name = "FILE", conflicts_with = "op_counts")]
+        export: Option<PathBuf>,
     },
     /// Measure the paper's Section V claims under each NSB reading and print them as Markdown.
     #[command(
@@ -704,9 +710,11 @@ fn main() -> ExitCode {
             format,
             sets,
             op_counts,
+            export,
         } => fmc::analysis::bench::bench(&fmc::analysis::bench::BenchOptions {
             sets,
             op_counts,
+            export,
             gpu_layouts: match gpu_kernel {
                 GpuKernelArg::All => fmc::run::gpu::KernelLayout::ALL
                     .iter()

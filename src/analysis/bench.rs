@@ -49,6 +49,9 @@ pub struct BenchOptions {
     /// Instead of timing the GPU kernels, run each once rewritten to count what it executes and
     /// report operations per agent-step (`src/run/gpu/ops.rs`).
     pub op_counts: bool,
+    /// Instead of timing, write the scenario and fmc's f64 reference metrics of its first
+    /// rollouts to this file ([`crate::analysis::export`]).
+    pub export: Option<std::path::PathBuf>,
 }
 
 /// The bench's run file with `sets` applied: each `KEY=VALUE` puts the TOML value (a bare word
@@ -259,6 +262,16 @@ pub fn bench(o: &BenchOptions) -> Result<String> {
     let text = with_sets(&bench_config(o), &o.sets)?;
     let study = crate::model::sweep::parse(&text, "<fmc bench --set>", Default::default())?;
     let plan = &study.points[0].plan;
+    if let Some(path) = &o.export {
+        crate::analysis::export::export(plan, o.rollouts, path)?;
+        return Ok(format!(
+            "wrote {}: {} UAVs, {} steps, {} rollouts with fmc's f64 metrics\n",
+            path.display(),
+            plan.n,
+            plan.steps,
+            o.rollouts.min(crate::analysis::export::MAX_EXPORTED_ROLLOUTS)
+        ));
+    }
     // What was asked for and not measured, and why (in the table and the JSON).
     let mut skipped: Vec<String> = Vec::new();
     let agent_steps = plan.agent_steps();

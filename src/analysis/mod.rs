@@ -8,6 +8,7 @@ pub mod bench;
 pub mod check;
 pub mod claims;
 pub mod exceedance;
+pub mod export;
 pub mod plot;
 pub mod report;
 pub mod stats;
