@@ -1218,3 +1218,84 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
         assert!(so.contains("lanes kernel"), "{so}");
     }
 }
+
+#[test]
+#[ignore = "needs python3 with jax: run with --include-ignored (scripts/install-test-deps)"]
+fn the_jax_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
+    // scripts/jax-bench is the port the speed comparison of docs/performance.md times; it
+    // reports a rate only after it has flown the export's rollouts to fmc's f64 metrics. Here:
+    // it agrees on the paper scenario and on a 12-UAV k-nearest wedge, it refuses a scenario
+    // whose γ was moved by 1e-4 (so the check can fail), and the export refuses what the port
+    // does not model.
+    let ok = Command::new("python3")
+        .args(["-c", "import jax"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "python3 with jax is missing: scripts/install-test-deps installs it (or run the tests \
+         without --include-ignored to leave this test out)"
+    );
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/jax-bench");
+    let port = |file: &Path| {
+        Command::new("python3")
+            .args([
+                script.to_str().unwrap(),
+                file.to_str().unwrap(),
+                "--check-only",
+                "--format",
+                "json",
+            ])
+            .output()
+            .unwrap()
+    };
+    for (name, extra) in [
+        ("paper", &["--steps", "300"][..]),
+        (
+            "wedge",
+            &["--uavs", "12", "--topology", "k-nearest", "--steps", "150"][..],
+        ),
+    ] {
+        let file = tmp.path().join(format!("{name}.json"));
+        let mut args = vec!["bench", "--rollouts", "16", "--export", file.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        let o = fmc(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("8 rollouts with fmc's f64 metrics"));
+        let p = port(&file);
+        let err = String::from_utf8_lossy(&p.stderr);
+        assert!(p.status.success(), "{name}: {err}");
+        let d: serde_json::Value = serde_json::from_slice(&p.stdout).unwrap();
+        assert_eq!(d["check"]["rollouts"], 8, "{d}");
+        assert_eq!(d["check"]["agrees"], true, "{d}");
+        let worst = d["check"]["largest_relative_difference"].as_f64().unwrap();
+        assert!(worst < 1e-9, "{name}: {worst}");
+        eprintln!("{name}: the JAX port agrees with fmc, largest relative difference {worst:.1e}");
+        // The same scenario with γ moved by 1e-4 (relative): the port must see it.
+        let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+        let g = doc["params"]["gamma"].as_f64().unwrap();
+        doc["params"]["gamma"] = serde_json::json!(g * (1.0 + 1e-4));
+        let moved = tmp.path().join(format!("{name}-moved.json"));
+        std::fs::write(&moved, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let p = port(&moved);
+        let err = String::from_utf8_lossy(&p.stderr);
+        assert_eq!(p.status.code(), Some(1), "{name}: a moved γ passed: {err}");
+        assert!(err.contains("disagrees with fmc"), "{err}");
+    }
+    let file = tmp.path().join("wind.json");
+    let o = fmc(&[
+        "bench",
+        "--set",
+        "wind.turbulence=moderate",
+        "--export",
+        file.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--export") && err.contains("wind.turbulence"),
+        "{err}"
+    );
+    assert!(!file.exists(), "nothing half-written");
+}
