@@ -151,8 +151,8 @@ pub enum PairMethod {
     /// A uniform grid (`docs/performance.md`): only pairs closer than h, where h is the largest
     /// of the event thresholds and every UAV's running min separation, can change an
     /// accumulator, and all of them lie in the same or neighbouring cells of size h. At the
-    /// first sample, where the running minima are still +∞, h is bounded by each UAV's
-    /// distance to the next UAV.
+    /// first sample, where the running minima are still +∞, h is the largest nearest-neighbour
+    /// distance ([`nearest_bound`]).
     Grid,
 }
 
@@ -272,27 +272,9 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     let h = if running.is_finite() {
         thresholds.max(running)
     } else {
-        // First sample: no running minimum yet. Any other UAV bounds a UAV's nearest
-        // neighbour distance; the nearest of its neighbours in the orders along x, y and z does
-        // it tightly enough (a wedge's arm is monotone along one axis). The index order, used
-        // first, put a wedge's two arms side by side: h of the formation's width, and a first
-        // candidate list of nearly every pair (17 MB a lane at 2048 UAVs).
-        let d = |i: usize, j: usize| {
-            (0..3)
-                .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
-                .sum::<f64>()
-        };
-        let mut nearest = vec![f64::INFINITY; n];
-        let mut by_axis: Vec<usize> = (0..n).collect();
-        for c in 0..3 {
-            by_axis.sort_by(|&a, &b| s[a].pos[c].f64().total_cmp(&s[b].pos[c].f64()));
-            for w in by_axis.windows(2) {
-                let dd = d(w[0], w[1]);
-                nearest[w[0]] = nearest[w[0]].min(dd);
-                nearest[w[1]] = nearest[w[1]].min(dd);
-            }
-        }
-        let bound = nearest.into_iter().fold(0.0, f64::max).sqrt();
+        let (mut order, mut cells) = (std::mem::take(&mut acc.order), std::mem::take(&mut acc.cells));
+        let bound = nearest_bound(s, thresholds, &mut order, &mut cells);
+        (acc.order, acc.cells) = (order, cells);
         thresholds.max(bound)
     };
     // The margin covers the rounding of a computed distance just under h.
@@ -331,37 +313,17 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     near.clear();
     let mut near_flags = std::mem::take(&mut acc.near_flags);
     near_flags.clear();
-    let h = reach;
-    let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
-    if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
-        return false;
-    }
-    // UAVs sorted by cell (x, y, z): a column (x, y) is a run, its cells consecutive in z.
     let mut order = std::mem::take(&mut acc.order);
-    order.clear();
-    order.extend(s.iter().enumerate().map(|(i, u)| {
-        let c = cell_of(u);
-        ([c[0] as i32, c[1] as i32, c[2] as i32], i as u32)
-    }));
-    order.sort_by_key(|a| a.0);
     let mut cells = std::mem::take(&mut acc.cells);
-    cells.clear();
-    for (k, (c, _)) in order.iter().enumerate() {
-        match cells.last_mut() {
-            Some(last) if last.0 == *c => last.2 = k as u32 + 1,
-            _ => cells.push((*c, k as u32, k as u32 + 1)),
-        }
+    if !grid_cells(s, reach, &mut order, &mut cells) {
+        acc.order = order;
+        acc.cells = cells;
+        return false;
     }
     let previously = std::mem::take(&mut acc.flagged);
     let mut flagged = std::mem::take(&mut acc.flagged_spare);
     flagged.clear();
-    let mut visit = |acc: &mut RolloutAcc<R>, a: u32, b: u32| {
-        let (ia, ib) = (order[a as usize].1, order[b as usize].1);
-        let (i, j) = if ia < ib {
-            (ia as usize, ib as usize)
-        } else {
-            (ib as usize, ia as usize)
-        };
+    each_near_pair(&order, &cells, |i, j| {
         let d = norm(sub(s[i].pos, s[j].pos));
         let key = (i as u32, j as u32);
         let before = previously
@@ -376,37 +338,7 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
             near.push(key);
             near_flags.push(f);
         }
-    };
-    // Each unordered pair of cells once: a cell with itself and with its 13 neighbours that
-    // come after it in (x, y, z) order, found as runs of the columns (x, y + 1), (x + 1, y − 1),
-    // (x + 1, y), (x + 1, y + 1) and the cell (x, y, z + 1).
-    for &(c, start, end) in &cells {
-        for a in start..end {
-            for b in a + 1..end {
-                visit(acc, a, b);
-            }
-        }
-        let forward: [([i32; 3], i32); 5] = [
-            ([c[0], c[1], c[2] + 1], 1),
-            ([c[0], c[1] + 1, c[2] - 1], 3),
-            ([c[0] + 1, c[1] - 1, c[2] - 1], 3),
-            ([c[0] + 1, c[1], c[2] - 1], 3),
-            ([c[0] + 1, c[1] + 1, c[2] - 1], 3),
-        ];
-        for (first, span) in forward {
-            let mut k = cells.partition_point(|x| x.0 < first);
-            let last = [first[0], first[1], first[2] + span - 1];
-            while k < cells.len() && cells[k].0 <= last {
-                let (_, ns, ne) = cells[k];
-                for a in start..end {
-                    for b in ns..ne {
-                        visit(acc, a, b);
-                    }
-                }
-                k += 1;
-            }
-        }
-    }
+    });
     // A pair flagged before and not met now is at d ≥ reach > h: below no threshold, so its
     // flags are clear (it is left out) and folding it would change no minimum (h is at least
     // every running minimum).
@@ -429,6 +361,145 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     acc.near_h = reach - skin;
     acc.near_skin = skin;
     true
+}
+
+/// The first sample's bound on every UAV's nearest-neighbour distance (no running minimum
+/// yet), m: the largest nearest-neighbour distance itself, found by the grid of [`grid_cells`]
+/// with cells of `start`, doubled until every UAV has a neighbour within one cell size (then
+/// its nearest is among the pairs [`each_near_pair`] visits). Positions that are not finite, or
+/// too far apart for 32-bit cells, take [`axis_bound`] instead. The lane kernel's candidate list
+/// (`run::cpu::lanes::metrics`) takes it per lane.
+pub(crate) fn nearest_bound<R: Real>(
+    s: &[UavState<R>],
+    start: f64,
+    order: &mut Vec<([i32; 3], u32)>,
+    cells: &mut Vec<([i32; 3], u32, u32)>,
+) -> f64 {
+    let n = s.len();
+    if n < 2 || !s.iter().all(|u| is_finite3(u.pos)) {
+        return axis_bound(s);
+    }
+    let d2 = |i: usize, j: usize| {
+        (0..3)
+            .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
+            .sum::<f64>()
+    };
+    let mut nearest = vec![f64::INFINITY; n];
+    let mut h = start.max(1e-3);
+    for _ in 0..64 {
+        if !grid_cells(s, h, order, cells) {
+            break;
+        }
+        nearest.fill(f64::INFINITY);
+        each_near_pair(order, cells, |i, j| {
+            let d = d2(i, j);
+            if d <= h * h {
+                nearest[i] = nearest[i].min(d);
+                nearest[j] = nearest[j].min(d);
+            }
+        });
+        if nearest.iter().all(|x| x.is_finite()) {
+            return nearest.into_iter().fold(0.0, f64::max).sqrt();
+        }
+        h *= 2.0;
+    }
+    axis_bound(s)
+}
+
+/// A looser bound of [`nearest_bound`]'s, for any positions: any other UAV bounds a UAV's
+/// nearest-neighbour distance, and the nearest of its neighbours in the orders along x, y and z
+/// does it (on a wedge of 1000 UAVs, though, it is the formation's width: an arm's neighbour in
+/// one order is often on the other arm). NaN distances are left out.
+fn axis_bound<R: Real>(s: &[UavState<R>]) -> f64 {
+    let n = s.len();
+    let d = |i: usize, j: usize| {
+        (0..3)
+            .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
+            .sum::<f64>()
+    };
+    let mut nearest = vec![f64::INFINITY; n];
+    let mut by_axis: Vec<usize> = (0..n).collect();
+    for c in 0..3 {
+        by_axis.sort_by(|&a, &b| s[a].pos[c].f64().total_cmp(&s[b].pos[c].f64()));
+        for w in by_axis.windows(2) {
+            let dd = d(w[0], w[1]);
+            nearest[w[0]] = nearest[w[0]].min(dd);
+            nearest[w[1]] = nearest[w[1]].min(dd);
+        }
+    }
+    nearest.into_iter().fold(0.0, f64::max).sqrt()
+}
+
+/// Sorts the UAVs of `s` by their cell of size `h` into `order` ((cell, UAV), by cell x, y, z: a
+/// column (x, y) is a run, its cells consecutive in z) and lists the cells' runs in `cells`
+/// ((cell, first, end) into `order`). False, with nothing decided, when a cell coordinate would
+/// pass ±1e9 (32-bit cells).
+pub(crate) fn grid_cells<R: Real>(
+    s: &[UavState<R>],
+    h: f64,
+    order: &mut Vec<([i32; 3], u32)>,
+    cells: &mut Vec<([i32; 3], u32, u32)>,
+) -> bool {
+    let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
+    if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
+        return false;
+    }
+    order.clear();
+    order.extend(s.iter().enumerate().map(|(i, u)| {
+        let c = cell_of(u);
+        ([c[0] as i32, c[1] as i32, c[2] as i32], i as u32)
+    }));
+    order.sort_by_key(|a| a.0);
+    cells.clear();
+    for (k, (c, _)) in order.iter().enumerate() {
+        match cells.last_mut() {
+            Some(last) if last.0 == *c => last.2 = k as u32 + 1,
+            _ => cells.push((*c, k as u32, k as u32 + 1)),
+        }
+    }
+    true
+}
+
+/// Calls `visit(i, j)`, i < j, once for every pair of UAVs in the same or neighbouring cells of
+/// [`grid_cells`]: each unordered pair of cells once, a cell with itself and with its 13
+/// neighbours that come after it in (x, y, z) order, found as runs of the columns (x, y + 1),
+/// (x + 1, y − 1), (x + 1, y), (x + 1, y + 1) and the cell (x, y, z + 1).
+pub(crate) fn each_near_pair(
+    order: &[([i32; 3], u32)],
+    cells: &[([i32; 3], u32, u32)],
+    mut visit: impl FnMut(usize, usize),
+) {
+    let mut pair = |a: u32, b: u32| {
+        let (ia, ib) = (order[a as usize].1 as usize, order[b as usize].1 as usize);
+        if ia < ib { visit(ia, ib) } else { visit(ib, ia) }
+    };
+    for &(c, start, end) in cells {
+        for a in start..end {
+            for b in a + 1..end {
+                pair(a, b);
+            }
+        }
+        let forward: [([i32; 3], i32); 5] = [
+            ([c[0], c[1], c[2] + 1], 1),
+            ([c[0], c[1] + 1, c[2] - 1], 3),
+            ([c[0] + 1, c[1] - 1, c[2] - 1], 3),
+            ([c[0] + 1, c[1], c[2] - 1], 3),
+            ([c[0] + 1, c[1] + 1, c[2] - 1], 3),
+        ];
+        for (first, span) in forward {
+            let mut k = cells.partition_point(|x| x.0 < first);
+            let last = [first[0], first[1], first[2] + span - 1];
+            while k < cells.len() && cells[k].0 <= last {
+                let (_, ns, ne) = cells[k];
+                for a in start..end {
+                    for b in ns..ne {
+                        pair(a, b);
+                    }
+                }
+                k += 1;
+            }
+        }
+    }
 }
 
 /// Whether no UAV has moved more than (a little less than) half the skin of `acc.near` since it

@@ -3,19 +3,20 @@
 //!
 //! The all-pairs metrics (separations, collision and safety events) are lane-wise for small
 //! formations ([`pair_method`]): n(n − 1)/2 distances per sample, vectorized. Above that they
-//! run per lane through the plain path's uniform grid ([`observe_pairs`]), which visits only the
-//! pairs that can change an accumulator, so that a sample costs O(n) instead of O(n²); the
-//! grid gives the direct method's accumulators bit for bit (tests here and in
+//! fold, still lane-wise, only the pairs of a candidate list ([`LaneNear`]): the union over the
+//! group's lanes of the pairs the plain path's uniform grid finds within reach, rebuilt when a
+//! lane has moved too far or its bound shrunk, so that a sample costs O(n) instead of O(n²); it
+//! gives the direct method's accumulators bit for bit (tests here and in
 //! `crate::model::step::metrics`).
 
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
 use crate::model::step::metrics::{
-    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, observe_pairs,
+    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, each_near_pair, grid_cells, nearest_bound,
 };
 use crate::model::step::{Graph, Params, Real, UavState};
 
-/// f32 formations above this many UAVs take their all-pairs metrics per lane through the grid:
+/// f32 formations above this many UAVs take their all-pairs metrics from a candidate list:
 /// the measured crossover of lane-wise and grid (docs/performance.md, "The table": the lane
 /// kernel's all-pairs metrics).
 pub const GRID_ABOVE_UAVS_F32: usize = 450;
@@ -142,14 +143,221 @@ pub struct LaneAcc<R> {
     /// Lane-wise pair flags (empty where the pairs go by grid).
     pair_flags: Vec<[u32; L]>,
     obstacle_flags: Vec<[u32; L]>,
-    /// With [`PairMethod::Grid`]: one plain accumulator per lane, of which only the
-    /// all-pairs fields are used ([`observe_pairs`]); empty otherwise.
-    by_grid: Vec<RolloutAcc<R>>,
-    /// Scratch of the grid: one lane's states.
-    lane_states: Vec<UavState<R>>,
-    /// Lanes whose pairs the grid still folds: not a spare lane of a short group, not ended.
-    /// (The lane-wise metrics fold every lane; the caller ignores what it no longer needs.)
+    /// With [`PairMethod::Grid`]: the candidate pairs; None otherwise.
+    near: Option<LaneNear<R>>,
+    /// Lanes whose positions decide the candidate list: not a spare lane of a short group, not
+    /// ended. (The metrics fold every lane; the caller ignores what it no longer needs.)
     pub active: [bool; L],
+}
+
+/// The candidate pairs of a large formation's all-pairs metrics, for every lane of a group at
+/// once. With h at least the event thresholds and every lane's every running minimum separation
+/// (or, at the first sample, [`nearest_bound`]), only pairs within h can change an accumulator.
+/// The list holds, sorted, every pair within h + skin (skin = [`SKIN`] h) in *some* active lane when it
+/// was built (the plain path's grid, lane by lane, united), so it still holds every pair within h
+/// in each lane while no UAV of any active lane has moved more than 0.45 skin from where it was
+/// then, relative to its lane's mean displacement, and h has not grown (it cannot) nor shrunk
+/// below 0.7 of the list's (then a new list is shorter). A pair left out is beyond every
+/// threshold: its flags are clear, and folding it would change no minimum. The folds are those of
+/// the lane-wise direct loop, on fewer pairs, so the accumulators are the direct method's bit
+/// for bit.
+#[derive(Clone, Debug)]
+struct LaneNear<R> {
+    /// The candidate pairs (i < j), sorted.
+    pairs: Vec<(u32, u32)>,
+    /// Their flags, lane-wise.
+    flags: Vec<[u32; L]>,
+    /// Positions when the list was built: per UAV, x, y, z lane-wise, in f64.
+    at: Vec<[[f64; L]; 3]>,
+    /// Their centroid, lane-wise.
+    at_mean: [[f64; L]; 3],
+    /// The h the list was built for (−∞: none yet), m.
+    h: f64,
+    /// Its skin, m.
+    skin: f64,
+    /// Lists built so far.
+    builds: u64,
+    /// Scratch of a rebuild: one lane's states, the grid, the united pairs, their flags.
+    states: Vec<UavState<R>>,
+    order: Vec<([i32; 3], u32)>,
+    cells: Vec<([i32; 3], u32, u32)>,
+    union: Vec<(u32, u32)>,
+    union_flags: Vec<[u32; L]>,
+}
+
+/// The skin of [`LaneNear`] as a multiple of h. Any of the group's lanes failing the skin test
+/// rebuilds the list, so it is wider than the plain path's (h/2): at 1000 UAVs (k-nearest wedge,
+/// instructions an agent-step by callgrind over steps 100-200) 0.5 h: 751, h: 523, 2 h: 435,
+/// 3 h: 418, 5 h: 381; the list's length grows with the reach, by its cube in a dense cluster.
+const SKIN: f64 = 2.0;
+
+impl<R: Real> LaneNear<R> {
+    fn new(n: usize) -> Self {
+        Self {
+            pairs: Vec::new(),
+            flags: Vec::new(),
+            at: Vec::new(),
+            at_mean: [[0.0; L]; 3],
+            h: f64::NEG_INFINITY,
+            skin: 0.0,
+            builds: 0,
+            states: vec![UavState::default(); n],
+            order: Vec::new(),
+            cells: Vec::new(),
+            union: Vec::new(),
+            union_flags: Vec::new(),
+        }
+    }
+
+    /// Lane l's positions into `states`.
+    fn take_lane(&mut self, s: &LaneState<R>, l: usize) {
+        for (u, p) in self.states.iter_mut().zip(&s.pos) {
+            u.pos = p.map(|w| w.0[l]);
+        }
+    }
+
+    /// Whether every UAV of every active lane is within 0.45 skin of where a rigid motion of its
+    /// lane's positions at the build puts it: the translation of the centroid and the turn about
+    /// the vertical through it that fits best (2-D Procrustes, in closed form). Distances do not
+    /// change under a rigid motion, so a pair then is at most 0.9 skin closer than at the build,
+    /// and a formation that turns as a whole (3 km wide at 1000 UAVs: a turn of 0.1° moves its
+    /// ends by 2.6 m) keeps its list.
+    fn within_skin(&self, s: &LaneState<R>, active: &[bool; L]) -> bool {
+        let n = s.pos.len();
+        if self.at.len() != n {
+            return false;
+        }
+        let inv = 1.0 / n as f64;
+        let mut now = [[0.0f64; L]; 3];
+        for p in &s.pos {
+            for c in 0..3 {
+                for l in 0..L {
+                    now[c][l] += p[c].0[l].f64();
+                }
+            }
+        }
+        for m in &mut now {
+            for x in m.iter_mut() {
+                *x *= inv;
+            }
+        }
+        let was = &self.at_mean;
+        // The turn: cos and sin of the angle that best maps the build's centred xy onto now's.
+        let (mut dot, mut cross) = ([0.0f64; L], [0.0f64; L]);
+        for (p, at) in s.pos.iter().zip(&self.at) {
+            for l in 0..L {
+                let (ax, ay) = (at[0][l] - was[0][l], at[1][l] - was[1][l]);
+                let (bx, by) = (p[0].0[l].f64() - now[0][l], p[1].0[l].f64() - now[1][l]);
+                dot[l] += ax * bx + ay * by;
+                cross[l] += ax * by - ay * bx;
+            }
+        }
+        let mut cos = [1.0f64; L];
+        let mut sin = [0.0f64; L];
+        for l in 0..L {
+            let r = dot[l].hypot(cross[l]);
+            if r > 0.0 && r.is_finite() {
+                cos[l] = dot[l] / r;
+                sin[l] = cross[l] / r;
+            }
+        }
+        let mut worst = [0.0f64; L];
+        for (p, at) in s.pos.iter().zip(&self.at) {
+            for l in 0..L {
+                let (ax, ay, az) = (at[0][l] - was[0][l], at[1][l] - was[1][l], at[2][l] - was[2][l]);
+                let ex = p[0].0[l].f64() - now[0][l] - (cos[l] * ax - sin[l] * ay);
+                let ey = p[1].0[l].f64() - now[1][l] - (sin[l] * ax + cos[l] * ay);
+                let ez = p[2].0[l].f64() - now[2][l] - az;
+                let d2 = ex * ex + ey * ey + ez * ez;
+                // A NaN (an ended lane's) makes its lane's worst NaN.
+                worst[l] = if d2 > worst[l] || d2.is_nan() {
+                    d2
+                } else {
+                    worst[l]
+                };
+            }
+        }
+        let limit = (0.45 * self.skin).powi(2);
+        (0..L).all(|l| !active[l] || worst[l] <= limit)
+    }
+
+    /// A new list for `h`: each active lane's pairs within h + skin, united and sorted, with the
+    /// flags of the pairs that were in the old list (the others' are clear: they were beyond every
+    /// threshold in every lane).
+    fn rebuild(&mut self, s: &LaneState<R>, active: &[bool; L], h: f64) {
+        let skin = SKIN * h;
+        let reach = h + skin;
+        self.union.clear();
+        for l in 0..L {
+            if !active[l] {
+                continue;
+            }
+            self.take_lane(s, l);
+            // Cells of at least `reach`, large enough that every cell coordinate fits.
+            let far = self
+                .states
+                .iter()
+                .flat_map(|u| u.pos.map(|x| x.f64().abs()))
+                .fold(0.0, f64::max);
+            let cell = reach.max(far / 1e8);
+            let fits = grid_cells(&self.states, cell, &mut self.order, &mut self.cells);
+            debug_assert!(fits, "cells of {cell} m for coordinates up to {far} m");
+            let (states, union) = (&self.states, &mut self.union);
+            each_near_pair(&self.order, &self.cells, |i, j| {
+                let d2: f64 = (0..3)
+                    .map(|c| (states[i].pos[c].f64() - states[j].pos[c].f64()).powi(2))
+                    .sum();
+                if d2 <= reach * reach {
+                    union.push((i as u32, j as u32));
+                }
+            });
+        }
+        self.union.sort_unstable();
+        self.union.dedup();
+        // The old flags of the pairs kept, by a merge of the two sorted lists.
+        self.union_flags.clear();
+        let mut k = 0;
+        for &pair in &self.union {
+            while k < self.pairs.len() && self.pairs[k] < pair {
+                k += 1;
+            }
+            let kept = k < self.pairs.len() && self.pairs[k] == pair;
+            self.union_flags.push(if kept { self.flags[k] } else { [0; L] });
+        }
+        std::mem::swap(&mut self.pairs, &mut self.union);
+        std::mem::swap(&mut self.flags, &mut self.union_flags);
+        // A list far shorter than an earlier one gives the memory back.
+        for v in [&mut self.union, &mut self.pairs] {
+            if v.capacity() > 4 * v.len() + 1024 {
+                v.shrink_to(2 * v.len());
+            }
+        }
+        for v in [&mut self.union_flags, &mut self.flags] {
+            if v.capacity() > 4 * v.len() + 1024 {
+                v.shrink_to(2 * v.len());
+            }
+        }
+        self.at.clear();
+        self.at
+            .extend(s.pos.iter().map(|p| p.map(|w| w.0.map(|x| x.f64()))));
+        self.at_mean = [[0.0; L]; 3];
+        for p in &self.at {
+            for c in 0..3 {
+                for l in 0..L {
+                    self.at_mean[c][l] += p[c][l];
+                }
+            }
+        }
+        let inv = 1.0 / self.at.len().max(1) as f64;
+        for m in &mut self.at_mean {
+            for x in m.iter_mut() {
+                *x *= inv;
+            }
+        }
+        self.h = h;
+        self.skin = skin;
+        self.builds += 1;
+    }
 }
 
 impl<R: Real> LaneAcc<R> {
@@ -195,28 +403,16 @@ impl<R: Real> LaneAcc<R> {
             ],
             pair_flags: if grid { Vec::new() } else { vec![[0; L]; pairs] },
             obstacle_flags: vec![[0; L]; n * m],
-            by_grid: if grid {
-                (0..L)
-                    .map(|_| RolloutAcc::with_pairs(n, 0, PairMethod::Grid))
-                    .collect()
-            } else {
-                Vec::new()
-            },
-            lane_states: if grid {
-                vec![UavState::default(); n]
-            } else {
-                Vec::new()
-            },
+            near: grid.then(|| LaneNear::new(n)),
             active: [true; L],
         }
     }
 
     /// Lane `l`'s event counts so far.
     fn events(&self, l: usize) -> EventCounts {
-        let grid = self.by_grid.get(l);
         EventCounts {
-            collisions: grid.map_or(self.collisions[l], |g| g.collisions),
-            safety_violations: grid.map_or(self.safety_violations[l], |g| g.safety_violations),
+            collisions: self.collisions[l],
+            safety_violations: self.safety_violations[l],
             obstacle_hits: self.obstacle_hits[l],
             obstacle_violations: self.obstacle_violations[l],
         }
@@ -224,10 +420,10 @@ impl<R: Real> LaneAcc<R> {
 
     /// The accumulators of lane `l`, as the plain path keeps them.
     pub fn lane(&self, l: usize) -> RolloutAcc<R> {
-        let grid = self.by_grid.get(l);
+        let grid = self.near.as_ref();
         let events = self.events(l);
         RolloutAcc {
-            min_separation: grid.map_or(self.min_separation_sq.0[l].sqrt(), |g| g.min_separation),
+            min_separation: self.min_separation_sq.0[l].sqrt(),
             collisions: events.collisions,
             safety_violations: events.safety_violations,
             min_clearance: self.min_clearance.0[l],
@@ -245,9 +441,8 @@ impl<R: Real> LaneAcc<R> {
             uav: self
                 .uav
                 .iter()
-                .enumerate()
-                .map(|(i, u)| UavAcc {
-                    min_separation: grid.map_or(u.min_separation_sq.0[l].sqrt(), |g| g.uav[i].min_separation),
+                .map(|u| UavAcc {
+                    min_separation: u.min_separation_sq.0[l].sqrt(),
                     effort: u.effort.0[l],
                     max_speed_deviation: u.max_speed_deviation.0[l],
                 })
@@ -257,7 +452,14 @@ impl<R: Real> LaneAcc<R> {
                 Some(_) => Vec::new(),
                 None => self.pair_flags.iter().map(|f| f[l] as u8).collect(),
             },
-            flagged: grid.map_or_else(Vec::new, |g| g.flagged.clone()),
+            flagged: grid.map_or_else(Vec::new, |g| {
+                g.pairs
+                    .iter()
+                    .zip(&g.flags)
+                    .filter(|(_, f)| f[l] != 0)
+                    .map(|(&(i, j), f)| (i, j, f[l] as u8))
+                    .collect()
+            }),
             obstacle_flags: self.obstacle_flags.iter().map(|f| f[l] as u8).collect(),
             pairs: if grid.is_some() {
                 crate::model::step::metrics::PairMethod::Grid
@@ -284,6 +486,49 @@ fn events(flags: &mut [u32; L], a: (u32, Mask, &mut [u32; L]), b: (u32, Mask, &m
     }
 }
 
+/// Folds pair (i, j), i < j, with flags `f` into every lane's all-pairs accumulators. Squared
+/// distances: min and the event thresholds commute with the root (`Squares`).
+#[inline(always)]
+fn fold_pair<R: Real>(acc: &mut LaneAcc<R>, s: &LaneState<R>, i: usize, j: usize, f: &mut [u32; L]) {
+    let sq = acc.squares;
+    let rel = sub3(s.pos[i], s.pos[j]);
+    let x = dot3(rel, rel);
+    acc.min_separation_sq = acc.min_separation_sq.min(x);
+    acc.uav[i].min_separation_sq = acc.uav[i].min_separation_sq.min(x);
+    acc.uav[j].min_separation_sq = acc.uav[j].min_separation_sq.min(x);
+    events(
+        f,
+        (BELOW_COLLISION, x.lt(W::splat(sq.collision)), &mut acc.collisions),
+        (BELOW_SAFETY, x.lt(W::splat(sq.d_min)), &mut acc.safety_violations),
+    );
+}
+
+/// The h of [`LaneNear`] for this sample, m: the largest of the event thresholds and, over the
+/// active lanes, every running minimum separation (at a lane's first sample, where one is
+/// still +∞, [`nearest_bound`] of its positions), with a margin for the rounding of a distance
+/// just under it.
+fn near_bound<R: Real>(acc: &LaneAcc<R>, p: &Params<R>, s: &LaneState<R>, near: &mut LaneNear<R>) -> f64 {
+    let mut running = W::splat(R::zero());
+    for u in &acc.uav {
+        running = running.max(u.min_separation_sq);
+    }
+    let mut h = p.collision_distance.f64().max(p.d_min.f64());
+    for l in 0..L {
+        if !acc.active[l] {
+            continue;
+        }
+        let x = running.0[l].f64();
+        h = h.max(if x.is_finite() {
+            x.sqrt()
+        } else {
+            near.take_lane(s, l);
+            let t = p.collision_distance.f64().max(p.d_min.f64());
+            nearest_bound(&near.states, t, &mut near.order, &mut near.cells)
+        });
+    }
+    h * (1.0 + 1e-6) + 1e-9
+}
+
 /// Folds the sample of `step` into the accumulators of every lane (the obstacles' `now` at its
 /// time).
 #[inline(always)]
@@ -299,35 +544,27 @@ pub fn observe<R: Real>(
 ) {
     let n = s.pos.len();
     let sq = acc.squares;
-    if acc.by_grid.is_empty() {
-        // Squared distances: min and the event thresholds commute with the root (`Squares`).
-        let (coll, dmin) = (W::splat(sq.collision), W::splat(sq.d_min));
-        let mut pair = 0;
-        for i in 0..n {
-            for j in i + 1..n {
-                let rel = sub3(s.pos[i], s.pos[j]);
-                let x = dot3(rel, rel);
-                acc.min_separation_sq = acc.min_separation_sq.min(x);
-                acc.uav[i].min_separation_sq = acc.uav[i].min_separation_sq.min(x);
-                acc.uav[j].min_separation_sq = acc.uav[j].min_separation_sq.min(x);
-                let f = &mut acc.pair_flags[pair];
-                events(
-                    f,
-                    (BELOW_COLLISION, x.lt(coll), &mut acc.collisions),
-                    (BELOW_SAFETY, x.lt(dmin), &mut acc.safety_violations),
-                );
-                pair += 1;
+    match acc.near.take() {
+        None => {
+            let mut flags = std::mem::take(&mut acc.pair_flags);
+            let mut k = 0;
+            for i in 0..n {
+                for j in i + 1..n {
+                    fold_pair(acc, s, i, j, &mut flags[k]);
+                    k += 1;
+                }
             }
+            acc.pair_flags = flags;
         }
-    } else {
-        for l in 0..L {
-            if !acc.active[l] {
-                continue;
+        Some(mut near) => {
+            let h = near_bound(acc, p, s, &mut near);
+            if !(h <= near.h && h >= 0.7 * near.h && near.within_skin(s, &acc.active)) {
+                near.rebuild(s, &acc.active, h);
             }
-            for (i, u) in acc.lane_states.iter_mut().enumerate() {
-                u.pos = s.pos[i].map(|w| w.0[l]);
+            for (&(i, j), f) in near.pairs.iter().zip(near.flags.iter_mut()) {
+                fold_pair(acc, s, i as usize, j as usize, f);
             }
-            observe_pairs(&mut acc.by_grid[l], p, &acc.lane_states);
+            acc.near = Some(near);
         }
     }
     // Obstacles, squared as the pairs (`obstacle_squares`): fl(√x − r) does not decrease with
@@ -491,17 +728,44 @@ mod tests {
             .map(|i| std::array::from_fn(|_| [R::of(2.0 * i as f64), uniform() * R::of(6.0), R::zero()]))
             .collect();
         let mut events = 0;
-        for method in [PairMethod::Direct, PairMethod::Grid] {
+        // The candidate list twice: with large moves, and with small ones, a common drift, one UAV
+        // flying past all the others 0.2-0.8 m to the side (so pairs left out of a list come
+        // within reach, crossing the collision distance and d_min) and three ended lanes whose
+        // positions are NaN (the list decided by the active lanes alone).
+        for (method, stride, ended) in [
+            (PairMethod::Direct, 1.5, 0),
+            (PairMethod::Grid, 1.5, 0),
+            (PairMethod::Grid, 0.05, 3),
+        ] {
             let mut lanes = LaneAcc::new(n, &lane_obstacles, method, &p);
+            for l in L - ended..L {
+                lanes.active[l] = false;
+            }
             let mut plain: Vec<RolloutAcc<R>> = (0..L)
                 .map(|_| RolloutAcc::with_pairs(n, 2, PairMethod::Direct))
                 .collect();
+            let (mut reused, mut built) = (0, 0);
+            if stride < 1.0 {
+                for (i, u) in pos.iter_mut().enumerate() {
+                    for x in u.iter_mut() {
+                        *x = if i + 1 < n {
+                            [R::of(3.0 * i as f64), uniform() * R::of(0.2), R::zero()]
+                        } else {
+                            [
+                                R::of(3.0 * n as f64),
+                                R::of(0.2) + uniform() * R::of(0.6),
+                                R::zero(),
+                            ]
+                        };
+                    }
+                }
+            }
             for step in 0..120u64 {
                 let states: Vec<Vec<UavState<R>>> = (0..L)
                     .map(|l| {
                         (0..n)
                             .map(|i| UavState {
-                                pos: pos[i][l],
+                                pos: if l >= L - ended { [R::nan(); 3] } else { pos[i][l] },
                                 vel: [R::of(30.0) + uniform(), uniform(), R::zero()],
                             })
                             .collect()
@@ -509,8 +773,16 @@ mod tests {
                     .collect();
                 let s = LaneState::pack(&std::array::from_fn(|l| states[l].clone()));
                 let effort: Vec<W<R>> = (0..n).map(|_| W(std::array::from_fn(|_| uniform()))).collect();
+                let before = lanes.near.as_ref().map(|g| g.builds);
                 observe(&mut lanes, &p, &g, &lane_obstacles, &w, step, &s, &effort);
-                for l in 0..L {
+                if let (Some(b), Some(g)) = (before, lanes.near.as_ref()) {
+                    if b == g.builds {
+                        reused += 1;
+                    } else {
+                        built += 1;
+                    }
+                }
+                for l in 0..L - ended {
                     let obstacles: Vec<Obstacle<R>> = (0..2)
                         .map(|k| Obstacle {
                             center: center(k),
@@ -537,11 +809,20 @@ mod tests {
                     lane.flagged.clear();
                     assert_eq!(lane, plain[l], "{method:?}, step {step}, lane {l}");
                 }
-                for u in &mut pos {
+                let drift = R::of(if stride < 1.0 { 0.7 } else { 0.0 });
+                for (i, u) in pos.iter_mut().enumerate() {
+                    let pass = R::of(if stride < 1.0 && i + 1 == n { -0.25 } else { 0.0 });
                     for x in u.iter_mut() {
-                        x[0] = x[0] + (uniform() - R::of(0.5)) * R::of(1.5);
-                        x[1] = x[1] + (uniform() - R::of(0.5)) * R::of(1.5);
+                        x[0] = x[0] + (uniform() - R::of(0.5)) * R::of(stride) + drift + pass;
+                        x[1] = x[1] + (uniform() - R::of(0.5)) * R::of(stride);
                     }
+                }
+            }
+            if method == PairMethod::Grid {
+                eprintln!("candidate list, moves of {stride} m: {built} built, {reused} reused");
+                assert!(built >= 1, "never built");
+                if stride < 1.0 {
+                    assert!(reused > 60, "reused only {reused} times of 119");
                 }
             }
             events += plain

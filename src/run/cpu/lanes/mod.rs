@@ -37,10 +37,10 @@ use crate::model::step::{Real, UavState, states_in_range, to_precision};
 use crate::run::record::{Outcome, finish, sample};
 
 /// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
-/// metrics of large formations through the same uniform grid (the lane path per lane, above
-/// [`metrics::GRID_ABOVE_UAVS_F32`]); the lane path's lead shrinks with n as the grid's share of
-/// a step grows. Set from the measured crossover (docs/performance.md, "The table": the lane
-/// kernel's all-pairs metrics).
+/// metrics of large formations through the same uniform grid (the lane path for a candidate
+/// list it folds lane-wise, above [`metrics::GRID_ABOVE_UAVS_F32`]). Set from the crossover
+/// measured when the lane path ran the grid per lane (docs/performance.md, "The table": the
+/// lane kernel's all-pairs metrics); the lane-wise list since has not been measured beyond it.
 pub const MAX_UAVS_F32: usize = 2048;
 /// The same for f64.
 pub const MAX_UAVS_F64: usize = 2048;
@@ -508,8 +508,9 @@ mod tests {
     fn the_grid_gives_the_lane_wise_pairs_records_bit_for_bit() {
         // 40 UAVs 2 m apart with 1 m of jitter: pairs cross the collision distance and d_min both
         // ways. Every record (separations, per-UAV minima, events) is the same whether the
-        // all-pairs metrics go lane-wise or per lane by grid, in a full group and in a short one
-        // (whose spare lanes the grid skips), in both precisions.
+        // all-pairs metrics go lane-wise over every pair or over the grid's candidate list, in a
+        // full group and in a short one (whose spare lanes the list leaves out), in both
+        // precisions.
         let p = Plan::new(
             crate::model::config::parse(
                 "name = \"t\"\n[run]\nduration_s = 2.0\nrollouts = 20\n[formation]\nreference_m = [0.0, 0.0, 1000.0]\ninitial_speed_mps = 35.0\nshape = { kind = \"wedge\", count = 40, spacing_m = 2.0 }\ntopology = { kind = \"k-nearest\", k = 3 }\n[iapf]\nk = \"auto\"\n[randomize]\ninitial_position_sigma_m = 1.0\nmin_initial_separation_m = 0.0\n",
