@@ -35,17 +35,22 @@ fn sweep_dataset(dir: &Path) -> std::path::PathBuf {
     out
 }
 
-/// Fails the test, saying what to do, when python3 lacks the readers it compares with.
-pub(crate) fn require_python_readers() {
+/// Fails the test, saying what to do, when python3 cannot import `modules` (comma-separated).
+pub(crate) fn require_python(modules: &str) {
     let ok = Command::new("python3")
-        .args(["-c", "import duckdb, pyarrow, polars"])
+        .args(["-c", &format!("import {modules}")])
         .status()
         .is_ok_and(|s| s.success());
     assert!(
         ok,
-        "python3 with duckdb, pyarrow and polars is missing: scripts/install-test-deps installs them \
+        "python3 with {modules} is missing: scripts/install-test-deps installs it \
          (or run the tests without --include-ignored to leave this test out)"
     );
+}
+
+/// Fails the test, saying what to do, when python3 lacks the readers it compares with.
+pub(crate) fn require_python_readers() {
+    require_python("duckdb, pyarrow, polars");
 }
 
 #[test]

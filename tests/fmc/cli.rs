@@ -1227,15 +1227,7 @@ fn the_jax_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
     // it agrees on the paper scenario and on a 12-UAV k-nearest wedge, it refuses a scenario
     // whose γ was moved by 1e-4 (so the check can fail), and the export refuses what the port
     // does not model.
-    let ok = Command::new("python3")
-        .args(["-c", "import jax"])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(
-        ok,
-        "python3 with jax is missing: scripts/install-test-deps installs it (or run the tests \
-         without --include-ignored to leave this test out)"
-    );
+    crate::analytics::require_python("jax");
     let tmp = crate::tempdir::tempdir().unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/jax-bench");
     let port = |file: &Path| {

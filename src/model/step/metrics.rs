@@ -379,11 +379,6 @@ pub(crate) fn nearest_bound<R: Real>(
     if n < 2 || !s.iter().all(|u| is_finite3(u.pos)) {
         return axis_bound(s);
     }
-    let d2 = |i: usize, j: usize| {
-        (0..3)
-            .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
-            .sum::<f64>()
-    };
     let mut nearest = vec![f64::INFINITY; n];
     let mut h = start.max(1e-3);
     for _ in 0..64 {
@@ -392,7 +387,7 @@ pub(crate) fn nearest_bound<R: Real>(
         }
         nearest.fill(f64::INFINITY);
         each_near_pair(order, cells, |i, j| {
-            let d = d2(i, j);
+            let d = dist2(s, i, j);
             if d <= h * h {
                 nearest[i] = nearest[i].min(d);
                 nearest[j] = nearest[j].min(d);
@@ -412,22 +407,25 @@ pub(crate) fn nearest_bound<R: Real>(
 /// one order is often on the other arm). NaN distances are left out.
 fn axis_bound<R: Real>(s: &[UavState<R>]) -> f64 {
     let n = s.len();
-    let d = |i: usize, j: usize| {
-        (0..3)
-            .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
-            .sum::<f64>()
-    };
     let mut nearest = vec![f64::INFINITY; n];
     let mut by_axis: Vec<usize> = (0..n).collect();
     for c in 0..3 {
         by_axis.sort_by(|&a, &b| s[a].pos[c].f64().total_cmp(&s[b].pos[c].f64()));
         for w in by_axis.windows(2) {
-            let dd = d(w[0], w[1]);
+            let dd = dist2(s, w[0], w[1]);
             nearest[w[0]] = nearest[w[0]].min(dd);
             nearest[w[1]] = nearest[w[1]].min(dd);
         }
     }
     nearest.into_iter().fold(0.0, f64::max).sqrt()
+}
+
+/// ‖p_i − p_j‖² of UAVs i and j of `s`, in f64.
+#[inline(always)]
+pub(crate) fn dist2<R: Real>(s: &[UavState<R>], i: usize, j: usize) -> f64 {
+    (0..3)
+        .map(|c| (s[i].pos[c].f64() - s[j].pos[c].f64()).powi(2))
+        .sum()
 }
 
 /// Sorts the UAVs of `s` by their cell of size `h` into `order` ((cell, UAV), by cell x, y, z: a

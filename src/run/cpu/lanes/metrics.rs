@@ -12,7 +12,8 @@
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
 use crate::model::step::metrics::{
-    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, each_near_pair, grid_cells, nearest_bound,
+    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, dist2, each_near_pair, grid_cells,
+    nearest_bound,
 };
 use crate::model::step::{Graph, Params, Real, UavState};
 
@@ -155,9 +156,9 @@ pub struct LaneAcc<R> {
 /// (or, at the first sample, [`nearest_bound`]), only pairs within h can change an accumulator.
 /// The list holds, sorted, every pair within h + skin (skin = [`SKIN`] h) in *some* active lane when it
 /// was built (the plain path's grid, lane by lane, united), so it still holds every pair within h
-/// in each lane while no UAV of any active lane has moved more than 0.45 skin from where it was
-/// then, relative to its lane's mean displacement, and h has not grown (it cannot) nor shrunk
-/// below 0.7 of the list's (then a new list is shorter). A pair left out is beyond every
+/// in each lane while no UAV of any active lane is more than 0.45 skin from where a rigid motion
+/// of its lane's build positions puts it ([`LaneNear::within_skin`]), and h has not grown (it
+/// cannot) nor shrunk below 0.7 of the list's (then a new list is shorter). A pair left out is beyond every
 /// threshold: its flags are clear, and folding it would change no minimum. The folds are those of
 /// the lane-wise direct loop, on fewer pairs, so the accumulators are the direct method's bit
 /// for bit.
@@ -304,10 +305,7 @@ impl<R: Real> LaneNear<R> {
             debug_assert!(fits, "cells of {cell} m for coordinates up to {far} m");
             let (states, union) = (&self.states, &mut self.union);
             each_near_pair(&self.order, &self.cells, |i, j| {
-                let d2: f64 = (0..3)
-                    .map(|c| (states[i].pos[c].f64() - states[j].pos[c].f64()).powi(2))
-                    .sum();
-                if d2 <= reach * reach {
+                if dist2(states, i, j) <= reach * reach {
                     union.push((i as u32, j as u32));
                 }
             });
