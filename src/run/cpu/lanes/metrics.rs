@@ -726,14 +726,16 @@ mod tests {
             .map(|i| std::array::from_fn(|_| [R::of(2.0 * i as f64), uniform() * R::of(6.0), R::zero()]))
             .collect();
         let mut events = 0;
-        // The candidate list twice: with large moves, and with small ones, a common drift, one UAV
-        // flying past all the others 0.2-0.8 m to the side (so pairs left out of a list come
-        // within reach, crossing the collision distance and d_min) and three ended lanes whose
-        // positions are NaN (the list decided by the active lanes alone).
-        for (method, stride, ended) in [
-            (PairMethod::Direct, 1.5, 0),
-            (PairMethod::Grid, 1.5, 0),
-            (PairMethod::Grid, 0.05, 3),
+        // The candidate list three times: with large moves, and twice with small ones, a common
+        // drift, one UAV flying past the others 0.2-0.8 m to the side (so pairs left out of a list
+        // come within reach, crossing the collision distance and d_min), from the same start in
+        // every lane or from one that differs by lane, and three ended lanes whose positions are
+        // NaN (the list decided by the active lanes alone).
+        for (method, stride, ended, stagger) in [
+            (PairMethod::Direct, 1.5, 0, 0.0),
+            (PairMethod::Grid, 1.5, 0, 0.0),
+            (PairMethod::Grid, 0.05, 3, 0.0),
+            (PairMethod::Grid, 0.05, 3, 1.5),
         ] {
             let mut lanes = LaneAcc::new(n, &lane_obstacles, method, &p);
             for l in L - ended..L {
@@ -745,12 +747,15 @@ mod tests {
             let (mut reused, mut built) = (0, 0);
             if stride < 1.0 {
                 for (i, u) in pos.iter_mut().enumerate() {
-                    for x in u.iter_mut() {
+                    for (l, x) in u.iter_mut().enumerate() {
+                        // Staggered, the passer starts further back in each lane, so that the
+                        // lanes' lists differ (the list must be their union); in step, a stale
+                        // list misses its pairs in every lane (the skin test must catch it).
                         *x = if i + 1 < n {
                             [R::of(3.0 * i as f64), uniform() * R::of(0.2), R::zero()]
                         } else {
                             [
-                                R::of(3.0 * n as f64),
+                                R::of(3.0 * n as f64 + stagger * l as f64),
                                 R::of(0.2) + uniform() * R::of(0.6),
                                 R::zero(),
                             ]
@@ -817,7 +822,9 @@ mod tests {
                 }
             }
             if method == PairMethod::Grid {
-                eprintln!("candidate list, moves of {stride} m: {built} built, {reused} reused");
+                eprintln!(
+                    "candidate list, moves of {stride} m, stagger {stagger} m: {built} built, {reused} reused"
+                );
                 assert!(built >= 1, "never built");
                 if stride < 1.0 {
                     assert!(reused > 60, "reused only {reused} times of 119");
