@@ -123,10 +123,8 @@ pub struct RolloutAcc<R> {
     pub flagged: Vec<(u32, u32, u8)>,
     /// The other buffer of `flagged` (the grid swaps them each sample, allocating nothing).
     pub flagged_spare: Vec<(u32, u32, u8)>,
-    /// Scratch of [`PairMethod::Grid`]: (cell, UAV) sorted by cell.
-    pub order: Vec<([i32; 3], u32)>,
-    /// Scratch of [`PairMethod::Grid`]: (cell, start, end) runs of `order`.
-    pub cells: Vec<([i32; 3], u32, u32)>,
+    /// Scratch of [`PairMethod::Grid`]: the UAVs sorted into cells.
+    pub grid: CellGrid,
     /// [`PairMethod::Grid`]'s candidate pairs (i < j): every pair within h + skin of
     /// each other when the list was built, so every pair within h of each other as long as no
     /// UAV has moved more than skin/2 from where it was then, relative to the formation's mean
@@ -192,8 +190,7 @@ impl<R: Real> RolloutAcc<R> {
             },
             flagged: Vec::new(),
             flagged_spare: Vec::new(),
-            order: Vec::new(),
-            cells: Vec::new(),
+            grid: CellGrid::default(),
             near: Vec::new(),
             near_flags: Vec::new(),
             near_at: Vec::new(),
@@ -272,10 +269,7 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     let h = if running.is_finite() {
         thresholds.max(running)
     } else {
-        let (mut order, mut cells) = (std::mem::take(&mut acc.order), std::mem::take(&mut acc.cells));
-        let bound = nearest_bound(s, thresholds, &mut order, &mut cells);
-        (acc.order, acc.cells) = (order, cells);
-        thresholds.max(bound)
+        thresholds.max(nearest_bound(s, thresholds, &mut acc.grid))
     };
     // The margin covers the rounding of a computed distance just under h.
     let h = h * (1.0 + 1e-6) + 1e-9;
@@ -313,17 +307,15 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     near.clear();
     let mut near_flags = std::mem::take(&mut acc.near_flags);
     near_flags.clear();
-    let mut order = std::mem::take(&mut acc.order);
-    let mut cells = std::mem::take(&mut acc.cells);
-    if !grid_cells(s, reach, &mut order, &mut cells) {
-        acc.order = order;
-        acc.cells = cells;
+    let mut grid = std::mem::take(&mut acc.grid);
+    if !grid.build(s, reach) {
+        acc.grid = grid;
         return false;
     }
     let previously = std::mem::take(&mut acc.flagged);
     let mut flagged = std::mem::take(&mut acc.flagged_spare);
     flagged.clear();
-    each_near_pair(&order, &cells, |i, j| {
+    grid.each_near_pair(|i, j| {
         let d = norm(sub(s[i].pos, s[j].pos));
         let key = (i as u32, j as u32);
         let before = previously
@@ -345,8 +337,7 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
     flagged.sort_unstable();
     acc.flagged = flagged;
     acc.flagged_spare = previously;
-    acc.order = order;
-    acc.cells = cells;
+    acc.grid = grid;
     // In the grid's cell order: pairs of one neighbourhood together (sorting them by index cost
     // more than it saved).
     // A list far shorter than an earlier one gives the memory back.
@@ -364,17 +355,12 @@ fn pairs_by_grid<R: Real>(acc: &mut RolloutAcc<R>, p: &Params<R>, s: &[UavState<
 }
 
 /// The first sample's bound on every UAV's nearest-neighbour distance (no running minimum
-/// yet), m: the largest nearest-neighbour distance itself, found by the grid of [`grid_cells`]
-/// with cells of `start`, doubled until every UAV has a neighbour within one cell size (then
-/// its nearest is among the pairs [`each_near_pair`] visits). Positions that are not finite, or
+/// yet), m: the largest nearest-neighbour distance itself, found by a [`CellGrid`] with cells
+/// of `start`, doubled until every UAV has a neighbour within one cell size (then its nearest is
+/// among the pairs [`CellGrid::each_near_pair`] visits). Positions that are not finite, or
 /// too far apart for 32-bit cells, take [`axis_bound`] instead. The lane kernel's candidate list
 /// (`run::cpu::lanes::metrics`) takes it per lane.
-pub(crate) fn nearest_bound<R: Real>(
-    s: &[UavState<R>],
-    start: f64,
-    order: &mut Vec<([i32; 3], u32)>,
-    cells: &mut Vec<([i32; 3], u32, u32)>,
-) -> f64 {
+pub(crate) fn nearest_bound<R: Real>(s: &[UavState<R>], start: f64, grid: &mut CellGrid) -> f64 {
     let n = s.len();
     if n < 2 || !s.iter().all(|u| is_finite3(u.pos)) {
         return axis_bound(s);
@@ -382,11 +368,11 @@ pub(crate) fn nearest_bound<R: Real>(
     let mut nearest = vec![f64::INFINITY; n];
     let mut h = start.max(1e-3);
     for _ in 0..64 {
-        if !grid_cells(s, h, order, cells) {
+        if !grid.build(s, h) {
             break;
         }
         nearest.fill(f64::INFINITY);
-        each_near_pair(order, cells, |i, j| {
+        grid.each_near_pair(|i, j| {
             let d = dist2(s, i, j);
             if d <= h * h {
                 nearest[i] = nearest[i].min(d);
@@ -428,73 +414,83 @@ pub(crate) fn dist2<R: Real>(s: &[UavState<R>], i: usize, j: usize) -> f64 {
         .sum()
 }
 
-/// Sorts the UAVs of `s` by their cell of size `h` into `order` ((cell, UAV), by cell x, y, z: a
-/// column (x, y) is a run, its cells consecutive in z) and lists the cells' runs in `cells`
-/// ((cell, first, end) into `order`). False, with nothing decided, when a cell coordinate would
-/// pass ±1e9 (32-bit cells).
-pub(crate) fn grid_cells<R: Real>(
-    s: &[UavState<R>],
-    h: f64,
-    order: &mut Vec<([i32; 3], u32)>,
-    cells: &mut Vec<([i32; 3], u32, u32)>,
-) -> bool {
-    let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
-    if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
-        return false;
-    }
-    order.clear();
-    order.extend(s.iter().enumerate().map(|(i, u)| {
-        let c = cell_of(u);
-        ([c[0] as i32, c[1] as i32, c[2] as i32], i as u32)
-    }));
-    order.sort_by_key(|a| a.0);
-    cells.clear();
-    for (k, (c, _)) in order.iter().enumerate() {
-        match cells.last_mut() {
-            Some(last) if last.0 == *c => last.2 = k as u32 + 1,
-            _ => cells.push((*c, k as u32, k as u32 + 1)),
-        }
-    }
-    true
+/// UAVs sorted into the cells of a uniform grid: only the pairs of the same or neighbouring cells
+/// can be closer than a cell's size. The plain grid ([`PairMethod::Grid`]), [`nearest_bound`]
+/// and the lane kernel's candidate list (`run::cpu::lanes::metrics`) use it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CellGrid {
+    /// (cell, UAV), sorted by cell x, y, z: a column (x, y) is a run, its cells consecutive in z.
+    order: Vec<([i32; 3], u32)>,
+    /// (cell, first, end) runs of `order`.
+    cells: Vec<([i32; 3], u32, u32)>,
 }
 
-/// Calls `visit(i, j)`, i < j, once for every pair of UAVs in the same or neighbouring cells of
-/// [`grid_cells`]: each unordered pair of cells once, a cell with itself and with its 13
-/// neighbours that come after it in (x, y, z) order, found as runs of the columns (x, y + 1),
-/// (x + 1, y − 1), (x + 1, y), (x + 1, y + 1) and the cell (x, y, z + 1).
-pub(crate) fn each_near_pair(
-    order: &[([i32; 3], u32)],
-    cells: &[([i32; 3], u32, u32)],
-    mut visit: impl FnMut(usize, usize),
-) {
-    let mut pair = |a: u32, b: u32| {
-        let (ia, ib) = (order[a as usize].1 as usize, order[b as usize].1 as usize);
-        if ia < ib { visit(ia, ib) } else { visit(ib, ia) }
-    };
-    for &(c, start, end) in cells {
-        for a in start..end {
-            for b in a + 1..end {
-                pair(a, b);
+impl CellGrid {
+    /// Sorts the UAVs of `s` into cells of size `h`. False, with nothing decided, when a cell
+    /// coordinate would pass ±1e9 (32-bit cells).
+    pub(crate) fn build<R: Real>(&mut self, s: &[UavState<R>], h: f64) -> bool {
+        let cell_of = |u: &UavState<R>| u.pos.map(|x| (x.f64() / h).floor());
+        if s.iter().any(|u| cell_of(u).iter().any(|c| c.abs() > 1e9)) {
+            return false;
+        }
+        let (order, cells) = (&mut self.order, &mut self.cells);
+        order.clear();
+        order.extend(s.iter().enumerate().map(|(i, u)| {
+            let c = cell_of(u);
+            ([c[0] as i32, c[1] as i32, c[2] as i32], i as u32)
+        }));
+        order.sort_by_key(|a| a.0);
+        cells.clear();
+        for (k, (c, _)) in order.iter().enumerate() {
+            match cells.last_mut() {
+                Some(last) if last.0 == *c => last.2 = k as u32 + 1,
+                _ => cells.push((*c, k as u32, k as u32 + 1)),
             }
         }
-        let forward: [([i32; 3], i32); 5] = [
-            ([c[0], c[1], c[2] + 1], 1),
-            ([c[0], c[1] + 1, c[2] - 1], 3),
-            ([c[0] + 1, c[1] - 1, c[2] - 1], 3),
-            ([c[0] + 1, c[1], c[2] - 1], 3),
-            ([c[0] + 1, c[1] + 1, c[2] - 1], 3),
-        ];
-        for (first, span) in forward {
-            let mut k = cells.partition_point(|x| x.0 < first);
-            let last = [first[0], first[1], first[2] + span - 1];
-            while k < cells.len() && cells[k].0 <= last {
-                let (_, ns, ne) = cells[k];
-                for a in start..end {
-                    for b in ns..ne {
-                        pair(a, b);
-                    }
+        true
+    }
+
+    /// Forgets the last build (keeping the memory).
+    pub fn clear(&mut self) {
+        self.order.clear();
+        self.cells.clear();
+    }
+
+    /// Calls `visit(i, j)`, i < j, once for every pair of UAVs in the same or neighbouring cells
+    /// of the last [`CellGrid::build`]: each unordered pair of cells once, a cell with itself and
+    /// with its 13 neighbours that come after it in (x, y, z) order, found as runs of the columns
+    /// (x, y + 1), (x + 1, y − 1), (x + 1, y), (x + 1, y + 1) and the cell (x, y, z + 1).
+    pub(crate) fn each_near_pair(&self, mut visit: impl FnMut(usize, usize)) {
+        let (order, cells) = (&self.order, &self.cells);
+        let mut pair = |a: u32, b: u32| {
+            let (ia, ib) = (order[a as usize].1 as usize, order[b as usize].1 as usize);
+            if ia < ib { visit(ia, ib) } else { visit(ib, ia) }
+        };
+        for &(c, start, end) in cells {
+            for a in start..end {
+                for b in a + 1..end {
+                    pair(a, b);
                 }
-                k += 1;
+            }
+            let forward: [([i32; 3], i32); 5] = [
+                ([c[0], c[1], c[2] + 1], 1),
+                ([c[0], c[1] + 1, c[2] - 1], 3),
+                ([c[0] + 1, c[1] - 1, c[2] - 1], 3),
+                ([c[0] + 1, c[1], c[2] - 1], 3),
+                ([c[0] + 1, c[1] + 1, c[2] - 1], 3),
+            ];
+            for (first, span) in forward {
+                let mut k = cells.partition_point(|x| x.0 < first);
+                let last = [first[0], first[1], first[2] + span - 1];
+                while k < cells.len() && cells[k].0 <= last {
+                    let (_, ns, ne) = cells[k];
+                    for a in start..end {
+                        for b in ns..ne {
+                            pair(a, b);
+                        }
+                    }
+                    k += 1;
+                }
             }
         }
     }
@@ -748,8 +744,7 @@ mod tests {
                 a.pairs = PairMethod::Direct;
                 a.flagged.clear();
                 a.flagged_spare.clear();
-                a.order.clear();
-                a.cells.clear();
+                a.grid.clear();
                 a.pair_flags = grid.pair_flags_dense();
                 a.near.clear();
                 a.near_flags.clear();

@@ -12,8 +12,7 @@
 use super::step::{LaneObstacle, LaneState};
 use super::wide::{L, Mask, W, dot3, norm3, sub3};
 use crate::model::step::metrics::{
-    self, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, dist2, each_near_pair, grid_cells,
-    nearest_bound,
+    self, CellGrid, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, dist2, nearest_bound,
 };
 use crate::model::step::{Graph, Params, Real, UavState};
 
@@ -180,10 +179,23 @@ struct LaneNear<R> {
     builds: u64,
     /// Scratch of a rebuild: one lane's states, the grid, the united pairs, their flags.
     states: Vec<UavState<R>>,
-    order: Vec<([i32; 3], u32)>,
-    cells: Vec<([i32; 3], u32, u32)>,
+    grid: CellGrid,
     union: Vec<(u32, u32)>,
     union_flags: Vec<[u32; L]>,
+}
+
+/// Each lane's centroid of the positions of `s`, in f64.
+fn centroid<R: Real>(s: &LaneState<R>) -> [[f64; L]; 3] {
+    let mut m = [[0.0f64; L]; 3];
+    for p in &s.pos {
+        for c in 0..3 {
+            for l in 0..L {
+                m[c][l] += p[c].0[l].f64();
+            }
+        }
+    }
+    let inv = 1.0 / s.pos.len().max(1) as f64;
+    m.map(|c| c.map(|x| x * inv))
 }
 
 /// The skin of [`LaneNear`] as a multiple of h. Any of the group's lanes failing the skin test
@@ -203,8 +215,7 @@ impl<R: Real> LaneNear<R> {
             skin: 0.0,
             builds: 0,
             states: vec![UavState::default(); n],
-            order: Vec::new(),
-            cells: Vec::new(),
+            grid: CellGrid::default(),
             union: Vec::new(),
             union_flags: Vec::new(),
         }
@@ -228,20 +239,7 @@ impl<R: Real> LaneNear<R> {
         if self.at.len() != n {
             return false;
         }
-        let inv = 1.0 / n as f64;
-        let mut now = [[0.0f64; L]; 3];
-        for p in &s.pos {
-            for c in 0..3 {
-                for l in 0..L {
-                    now[c][l] += p[c].0[l].f64();
-                }
-            }
-        }
-        for m in &mut now {
-            for x in m.iter_mut() {
-                *x *= inv;
-            }
-        }
+        let now = centroid(s);
         let was = &self.at_mean;
         // The turn: cos and sin of the angle that best maps the build's centred xy onto now's.
         let (mut dot, mut cross) = ([0.0f64; L], [0.0f64; L]);
@@ -301,10 +299,10 @@ impl<R: Real> LaneNear<R> {
                 .flat_map(|u| u.pos.map(|x| x.f64().abs()))
                 .fold(0.0, f64::max);
             let cell = reach.max(far / 1e8);
-            let fits = grid_cells(&self.states, cell, &mut self.order, &mut self.cells);
+            let fits = self.grid.build(&self.states, cell);
             debug_assert!(fits, "cells of {cell} m for coordinates up to {far} m");
             let (states, union) = (&self.states, &mut self.union);
-            each_near_pair(&self.order, &self.cells, |i, j| {
+            self.grid.each_near_pair(|i, j| {
                 if dist2(states, i, j) <= reach * reach {
                     union.push((i as u32, j as u32));
                 }
@@ -338,20 +336,7 @@ impl<R: Real> LaneNear<R> {
         self.at.clear();
         self.at
             .extend(s.pos.iter().map(|p| p.map(|w| w.0.map(|x| x.f64()))));
-        self.at_mean = [[0.0; L]; 3];
-        for p in &self.at {
-            for c in 0..3 {
-                for l in 0..L {
-                    self.at_mean[c][l] += p[c][l];
-                }
-            }
-        }
-        let inv = 1.0 / self.at.len().max(1) as f64;
-        for m in &mut self.at_mean {
-            for x in m.iter_mut() {
-                *x *= inv;
-            }
-        }
+        self.at_mean = centroid(s);
         self.h = h;
         self.skin = skin;
         self.builds += 1;
@@ -521,7 +506,7 @@ fn near_bound<R: Real>(acc: &LaneAcc<R>, p: &Params<R>, s: &LaneState<R>, near: 
         } else {
             near.take_lane(s, l);
             let t = p.collision_distance.f64().max(p.d_min.f64());
-            nearest_bound(&near.states, t, &mut near.order, &mut near.cells)
+            nearest_bound(&near.states, t, &mut near.grid)
         });
     }
     h * (1.0 + 1e-6) + 1e-9
