@@ -4,32 +4,58 @@
 //! words bit for bit. How keys and counters are laid out (docs/model.md §10) is written down in
 //! `docs/model.md`, "Random numbers"; the constants below are that layout.
 
-/// Rotation constants of Threefry2x32 (Random123 `R_32x2_*`).
-const ROT: [u32; 8] = [13, 15, 26, 6, 17, 29, 16, 24];
 /// Key-schedule parity constant (Threefish `C240`, 32-bit).
 const PARITY: u32 = 0x1BD1_1BDA;
 
 /// Threefry2x32 with 20 rounds: a keyed bijection of the 64-bit counter `ctr`.
 #[inline]
 pub fn threefry2x32_20(ctr: [u32; 2], key: [u32; 2]) -> [u32; 2] {
-    let ks = [key[0], key[1], PARITY ^ key[0] ^ key[1]];
-    let mut x0 = ctr[0].wrapping_add(ks[0]);
-    let mut x1 = ctr[1].wrapping_add(ks[1]);
-    for r in 0..20 {
-        x0 = x0.wrapping_add(x1);
-        x1 = x1.rotate_left(ROT[r % 8]);
-        x1 ^= x0;
-        if r % 4 == 3 {
-            let s = r / 4 + 1;
-            x0 = x0.wrapping_add(ks[s % 3]);
-            x1 = x1.wrapping_add(ks[(s + 1) % 3]).wrapping_add(s as u32);
-        }
+    let (x0, x1) = threefry2x32_20_lanes(ctr, &[key[0]], &[key[1]]);
+    [x0[0], x1[0]]
+}
+
+/// One Threefry round on every lane: x0 += x1, x1 = (x1 <<< ROT) ^ x0. The rotation is a
+/// constant so that the lanes' rotates compile to immediate vector shifts (a rotation read from
+/// a table in a rolled loop compiled to a scalar `rol` per lane).
+#[inline(always)]
+fn round<const ROT: u32, const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
+    for l in 0..N {
+        x0[l] = x0[l].wrapping_add(x1[l]);
+        x1[l] = x1[l].rotate_left(ROT) ^ x0[l];
     }
-    [x0, x1]
+}
+
+/// Rounds 8j + 0..4, rotations 13, 15, 26, 6 (Random123 `R_32x2_0..3`).
+#[inline(always)]
+fn rounds_even<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
+    round::<13, N>(x0, x1);
+    round::<15, N>(x0, x1);
+    round::<26, N>(x0, x1);
+    round::<6, N>(x0, x1);
+}
+
+/// Rounds 8j + 4..8, rotations 17, 29, 16, 24 (Random123 `R_32x2_4..7`).
+#[inline(always)]
+fn rounds_odd<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
+    round::<17, N>(x0, x1);
+    round::<29, N>(x0, x1);
+    round::<16, N>(x0, x1);
+    round::<24, N>(x0, x1);
+}
+
+/// The key injection after every fourth round: schedule words `a`, `b` and the injection count.
+#[inline(always)]
+fn inject<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N], a: &[u32; N], b: &[u32; N], s: u32) {
+    for l in 0..N {
+        x0[l] = x0[l].wrapping_add(a[l]);
+        x1[l] = x1[l].wrapping_add(b[l]).wrapping_add(s);
+    }
 }
 
 /// [`threefry2x32_20`] of one counter under N keys at once, the words of each as arrays (the
 /// lane kernel's form: a loop over the keys LLVM turns into vector instructions). The same bits.
+/// The 20 rounds are written out: the eight rotations in turn, and after rounds 4s − 1 (s =
+/// 1..=5) the key-schedule words s mod 3 and (s + 1) mod 3 with s added to x1.
 #[inline(always)]
 pub fn threefry2x32_20_lanes<const N: usize>(
     ctr: [u32; 2],
@@ -43,20 +69,17 @@ pub fn threefry2x32_20_lanes<const N: usize>(
         x0[l] = ctr[0].wrapping_add(key0[l]);
         x1[l] = ctr[1].wrapping_add(key1[l]);
     }
-    let ks = [key0, key1, &ks2];
-    for r in 0..20 {
-        for l in 0..N {
-            x0[l] = x0[l].wrapping_add(x1[l]);
-            x1[l] = x1[l].rotate_left(ROT[r % 8]) ^ x0[l];
-        }
-        if r % 4 == 3 {
-            let s = r / 4 + 1;
-            for l in 0..N {
-                x0[l] = x0[l].wrapping_add(ks[s % 3][l]);
-                x1[l] = x1[l].wrapping_add(ks[(s + 1) % 3][l]).wrapping_add(s as u32);
-            }
-        }
-    }
+    let (x, y) = (&mut x0, &mut x1);
+    rounds_even(x, y);
+    inject(x, y, key1, &ks2, 1);
+    rounds_odd(x, y);
+    inject(x, y, &ks2, key0, 2);
+    rounds_even(x, y);
+    inject(x, y, key0, key1, 3);
+    rounds_odd(x, y);
+    inject(x, y, key1, &ks2, 4);
+    rounds_even(x, y);
+    inject(x, y, &ks2, key0, 5);
     (x0, x1)
 }
 

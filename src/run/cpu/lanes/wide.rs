@@ -292,10 +292,14 @@ pub trait Fast: Real {
         let (ax, ay) = (x.abs(), y.abs());
         let (hi, lo) = (ax.max(ay), ax.min(ay));
         let zero = Self::zero();
-        // t ∈ [0, 1]; above tan(π/8) reduced by atan t = π/4 + atan((t − 1)/(t + 1)).
-        let t = Self::blend(mask(hi > zero), lo / hi, zero);
-        let big = t > Self::of(0.414_213_562_373_095_05);
-        let r = Self::blend(mask(big), (t - Self::one()) / (t + Self::one()), t);
+        // t = lo/hi ∈ [0, 1]; above tan(π/8) reduced by atan t = π/4 + atan((t − 1)/(t + 1)),
+        // that is (lo − hi)/(lo + hi): one division either way.
+        let big = lo > Self::of(0.414_213_562_373_095_05) * hi;
+        let (num, den) = (
+            Self::blend(mask(big), lo - hi, lo),
+            Self::blend(mask(big), lo + hi, hi),
+        );
+        let r = Self::blend(mask(hi > zero), num / den, zero);
         let a = Self::atan_kernel(r);
         let a = Self::blend(mask(big), Self::of(std::f64::consts::FRAC_PI_4) + a, a);
         // The octant, then the quadrant, then the sign of y (atan2(±0, x < 0) = ±π).
@@ -343,18 +347,16 @@ impl Fast for f32 {
 
     #[inline(always)]
     fn sin_cos_kernel(r: f32) -> (f32, f32) {
-        // Taylor to r^11/11! and r^12/12! (|r| ≤ π/4: remainders below 1e-10).
+        // Cephes sinf and cosf on |r| ≤ π/4: r + r³ S(r²) and 1 − r²/2 + r⁴ C(r²), each of
+        // degree 2 (a Taylor series needs degree 5 and 6 for the same error).
         let z = r * r;
-        let s = 1.0
-            + z * (-1.0 / 6.0
-                + z * (1.0 / 120.0
-                    + z * (-1.0 / 5040.0 + z * (1.0 / 362_880.0 + z * (-1.0 / 39_916_800.0)))));
-        let c = 1.0
-            + z * (-0.5
-                + z * (1.0 / 24.0
-                    + z * (-1.0 / 720.0
-                        + z * (1.0 / 40_320.0 + z * (-1.0 / 3_628_800.0 + z * (1.0 / 479_001_600.0))))));
-        (r * s, c)
+        let s = ((-1.951_529_589_1e-4 * z + 8.332_160_873_6e-3) * z - 1.666_665_461_1e-1) * z * r + r;
+        let c = ((2.443_315_711_809_948e-5 * z - 1.388_731_625_493_765e-3) * z + 4.166_664_568_298_827e-2)
+            * z
+            * z
+            - 0.5 * z
+            + 1.0;
+        (s, c)
     }
 
     #[inline(always)]
@@ -431,14 +433,28 @@ impl Fast for f64 {
 
     #[inline(always)]
     fn sin_cos_kernel(r: f64) -> (f64, f64) {
-        // Taylor to r^21/21! and r^20/20! (|r| ≤ π/4: remainders below 1e-23).
+        // fdlibm's __kernel_sin and __kernel_cos (minimax on |r| ≤ π/4, errors below 2^−58):
+        // r + r³ S(r²) and 1 − r²/2 + r⁴ C(r²), each of degree 5 (a Taylor series needed 10).
+        const S: [f64; 6] = [
+            -1.666_666_666_666_663_243_48e-1,
+            8.333_333_333_322_489_461_24e-3,
+            -1.984_126_982_985_794_931_34e-4,
+            2.755_731_370_707_006_767_89e-6,
+            -2.505_076_025_340_686_341_95e-8,
+            1.589_690_995_211_550_102_21e-10,
+        ];
+        const C: [f64; 6] = [
+            4.166_666_666_666_660_190_37e-2,
+            -1.388_888_888_887_410_957_49e-3,
+            2.480_158_728_947_672_941_78e-5,
+            -2.755_731_435_139_066_330_35e-7,
+            2.087_572_321_298_174_827_90e-9,
+            -1.135_964_755_778_819_482_65e-11,
+        ];
         let z = r * r;
-        let (mut s, mut c) = (SIN64[10], COS64[10]);
-        for k in (0..10).rev() {
-            s = SIN64[k] + z * s;
-            c = COS64[k] + z * c;
-        }
-        (r * s, c)
+        let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * S[5]))));
+        let pc = C[0] + z * (C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * C[5]))));
+        (r + r * z * ps, 1.0 - 0.5 * z + z * z * pc)
     }
 
     #[inline(always)]
@@ -480,7 +496,8 @@ impl Fast for f64 {
 }
 
 /// ln x for a normal positive f64, branch-free: x = m·2^e with m ∈ [√½, √2), ln m = 2 atanh s,
-/// s = (m − 1)/(m + 1) (|s| ≤ 0.172), the series to s^23 (remainder below 1e-19 relative).
+/// s = (m − 1)/(m + 1) (|s| ≤ 0.172), by fdlibm's minimax polynomial (below).
+#[allow(clippy::excessive_precision)]
 #[inline(always)]
 pub fn fast_ln64(x: f64) -> f64 {
     let bits = x.to_bits();
@@ -489,13 +506,21 @@ pub fn fast_ln64(x: f64) -> f64 {
     let big = m > std::f64::consts::SQRT_2;
     let m = f64::blend(mask(big), m * 0.5, m);
     let e = (e + i64::from(big)) as f64;
+    // ln m = 2 atanh s = 2s + s R(s²), s = (m − 1)/(m + 1) ∈ [−0.172, 0.172]; R is fdlibm's
+    // minimax polynomial of degree 7 (error below 2^−58; the atanh series needed 11 terms).
+    const LG: [f64; 7] = [
+        6.666_666_666_666_735_130e-1,
+        3.999_999_999_940_941_908e-1,
+        2.857_142_874_366_239_149e-1,
+        2.222_219_843_214_978_396e-1,
+        1.818_357_216_161_805_012e-1,
+        1.531_383_769_920_937_332e-1,
+        1.479_819_860_511_658_591e-1,
+    ];
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
-    let mut p = 1.0 / 23.0;
-    for k in (0..11).rev() {
-        p = 1.0 / f64::from(2 * k + 1) + z * p;
-    }
-    e * std::f64::consts::LN_2 + 2.0 * s * p
+    let r = z * (LG[0] + z * (LG[1] + z * (LG[2] + z * (LG[3] + z * (LG[4] + z * (LG[5] + z * LG[6]))))));
+    e * std::f64::consts::LN_2 + (2.0 * s + s * r)
 }
 
 /// [`crate::model::rng::normal_pair`] of every lane's two words (Box–Muller in f64 with
@@ -512,35 +537,6 @@ pub fn normal_pairs(w0: &[u32; L], w1: &[u32; L]) -> (W<f64>, W<f64>) {
     }
     (W(a), W(b))
 }
-
-/// sin(r)/r = Σ (−1)^k r^2k/(2k + 1)!, k = 0..=10.
-const SIN64: [f64; 11] = [
-    1.0,
-    -0.16666666666666666,
-    0.008333333333333333,
-    -0.0001984126984126984,
-    2.7557319223985893e-06,
-    -2.505210838544172e-08,
-    1.6059043836821613e-10,
-    -7.647163731819816e-13,
-    2.8114572543455206e-15,
-    -8.22063524662433e-18,
-    1.9572941063391263e-20,
-];
-/// cos(r) = Σ (−1)^k r^2k/(2k)!, k = 0..=10.
-const COS64: [f64; 11] = [
-    1.0,
-    -0.5,
-    0.041666666666666664,
-    -0.001388888888888889,
-    2.48015873015873e-05,
-    -2.755731922398589e-07,
-    2.08767569878681e-09,
-    -1.1470745597729725e-11,
-    4.779477332387385e-14,
-    -1.5619206968586225e-16,
-    4.110317623312165e-19,
-];
 
 /// 0!, 1!, …, 12! (f64).
 const FACT64: [f64; 13] = [
