@@ -414,7 +414,16 @@ impl<R: Fast> LaneWind<R> {
         std::mem::swap(&mut self.before, &mut self.now);
         let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
         let shared = (w.mix[0] != R::zero()).then(|| self.normals(k, 0));
-        for i in 0..self.gust.len() {
+        // One shared field and no own noise: every UAV's filter starts from the same state and
+        // takes the same noise, so UAV 0's gust is every UAV's (the same arithmetic, the same
+        // bits) and is stepped once.
+        let uniform = w.mix[1] == R::zero();
+        let n = if uniform {
+            self.gust.len().min(1)
+        } else {
+            self.gust.len()
+        };
+        for i in 0..n {
             let z: [W<R>; 6] = match (shared, w.mix[1] != R::zero()) {
                 (Some(sh), false) => sh.map(to_r),
                 (None, _) => self.normals(k, i as u32 + 1).map(to_r),
@@ -432,7 +441,7 @@ impl<R: Fast> LaneWind<R> {
                 g[2 + 2 * c] = splat(t[2]) * x0 + splat(t[3]) * x1 + splat(t[6]) * z0 + splat(t[7]) * z1;
             }
         }
-        for i in 0..self.gust.len() {
+        for i in 0..n {
             let g = &self.gust[i];
             let u = g[0];
             let v = splat(w.vw[0][12]) * g[1] + splat(w.vw[0][13]) * g[2];
@@ -440,6 +449,9 @@ impl<R: Fast> LaneWind<R> {
             self.now[i] = std::array::from_fn(|c| {
                 self.steady[c] + u * splat(w.axes[0][c]) + v * splat(w.axes[1][c]) + up * splat(w.axes[2][c])
             });
+        }
+        if uniform && let Some((first, rest)) = self.now.split_first_mut() {
+            rest.fill(*first);
         }
     }
 }
@@ -463,8 +475,6 @@ pub fn integrate_bank_lanes<R: Fast>(
     now: V3<R>,
 ) -> W<R> {
     let (zero, one) = (W::zero(), splat(R::one()));
-    let lanes = |f: &dyn Fn(R, R) -> R, y: W<R>, x: W<R>| y.zip(x, f);
-    let atan2 = |y: W<R>, x: W<R>| lanes(&|y, x| R::fast_atan2(y, x), y, x);
     let clamp = |x: W<R>, lo: R, hi: R| x.max(splat(lo)).min(splat(hi));
     let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.max(lo).min(hi);
     let dt = p.dt;
@@ -478,14 +488,14 @@ pub fn integrate_bank_lanes<R: Fast>(
     let has_h = h.gt(zero);
     let hx = select(has_h, air[0] / h, one);
     let hy = select(has_h, air[1] / h, zero);
-    let gamma = atan2(air[2], h);
+    let gamma = air[2].atan2(h);
     // 1. Orders.
     let speed_c = clamp(norm3(c), p.v_min, p.v_max);
     let ch = (c[0] * c[0] + c[1] * c[1]).sqrt();
     let has_ch = ch.gt(zero);
     let cx = select(has_ch, c[0] / ch, hx);
     let cy = select(has_ch, c[1] / ch, hy);
-    let gamma_c = clamp(atan2(c[2], ch), -p.theta_max, p.theta_max);
+    let gamma_c = clamp(c[2].atan2(ch), -p.theta_max, p.theta_max);
     // 2. Airspeed.
     let v = clamp(
         speed + clamp((speed_c - speed) / splat(p.tau), -p.a_t_max, p.a_t_max) * splat(dt),
@@ -500,9 +510,9 @@ pub fn integrate_bank_lanes<R: Fast>(
         p.theta_max,
     );
     // 4. Roll towards the bank that turns at the rate asked for: the heading error in (−π, π].
-    let turn = atan2(hx * cy - hy * cx, hx * cx + hy * cy);
+    let turn = (hx * cy - hy * cx).atan2(hx * cx + hy * cy);
     let rate = turn / splat(b.tau_heading);
-    let bank_c = clamp(atan2(v * rate / splat(b.g), one), -b.bank_max, b.bank_max);
+    let bank_c = clamp((v * rate / splat(b.g)).atan2(one), -b.bank_max, b.bank_max);
     let roll = clamp(
         (bank_c - *bank) / splat(b.tau_roll),
         -b.roll_rate_max,
@@ -510,18 +520,11 @@ pub fn integrate_bank_lanes<R: Fast>(
     );
     *bank = clamp(*bank + roll * splat(dt), -b.bank_max, b.bank_max);
     // 5. Coordinated turn: the heading vector rotated by (g/V) tan φ · dt.
-    let sc = |x: W<R>| {
-        let (mut s, mut c) = (x.0, x.0);
-        for l in 0..super::wide::L {
-            (s[l], c[l]) = R::fast_sin_cos(x.0[l]);
-        }
-        (W(s), W(c))
-    };
-    let (sb, cb) = sc(*bank);
-    let (sd, cd) = sc(splat(b.g) / v * (sb / cb) * splat(dt));
+    let (sb, cb) = bank.sin_cos();
+    let (sd, cd) = (splat(b.g) / v * (sb / cb) * splat(dt)).sin_cos();
     let (hx, hy) = (hx * cd - hy * sd, hx * sd + hy * cd);
     // 6. Air velocity, then over the ground.
-    let (sg, cg) = sc(gamma);
+    let (sg, cg) = gamma.sin_cos();
     let new_air = [v * cg * hx, v * cg * hy, v * sg];
     let a = scale3(sub3(new_air, air), one / splat(dt));
     let ground = add3(new_air, now);

@@ -304,7 +304,8 @@ pub trait Fast: Real {
         let a = Self::blend(mask(big), Self::of(std::f64::consts::FRAC_PI_4) + a, a);
         // The octant, then the quadrant, then the sign of y (atan2(±0, x < 0) = ±π).
         let a = Self::blend(mask(ay > ax), Self::of(std::f64::consts::FRAC_PI_2) - a, a);
-        let left = x < zero || (x == zero && x.is_sign_negative());
+        // Bitwise, not short-circuit: a branch per lane keeps LLVM from vectorizing the lanes.
+        let left = (x < zero) | ((x == zero) & x.is_sign_negative());
         let a = Self::blend(mask(left), Self::of(std::f64::consts::PI) - a, a);
         Self::blend(mask(y.is_sign_negative()), -a, a)
     }
@@ -569,6 +570,24 @@ impl<R: Fast> W<R> {
             (e[l], m[l]) = R::exp_expm1_nonpos(self.0[l]);
         }
         (W(e), W(m))
+    }
+    /// atan2(self, x) per lane ([`Fast::fast_atan2`]).
+    #[inline(always)]
+    pub fn atan2(self, x: Self) -> Self {
+        let mut o = self.0;
+        for l in 0..L {
+            o[l] = R::fast_atan2(self.0[l], x.0[l]);
+        }
+        W(o)
+    }
+    /// (sin x, cos x) per lane ([`Fast::fast_sin_cos`]).
+    #[inline(always)]
+    pub fn sin_cos(self) -> (Self, Self) {
+        let (mut s, mut c) = (self.0, self.0);
+        for l in 0..L {
+            (s[l], c[l]) = R::fast_sin_cos(self.0[l]);
+        }
+        (W(s), W(c))
     }
 }
 
