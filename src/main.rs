@@ -38,7 +38,7 @@ impl From<PrecisionArg> for Precision {
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum CpuKernelArg {
-    /// The vectorized step up to 2048 UAVs, the plain step above.
+    /// The vectorized step (at every formation size up to the limit of 4096 UAVs).
     Auto,
     /// The vectorized step: rollouts in SIMD lanes.
     Lanes,
@@ -186,7 +186,7 @@ enum Command {
         /// GPU and f64 (the reference) on the CPU]; f64 runs on the CPU.
         #[arg(long, value_enum)]
         precision: Option<PrecisionArg>,
-        /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes up to 2048 UAVs).
+        /// CPU step: the vectorized one (lanes), the plain one, or auto (lanes, at every size).
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
         /// GPU kernel layout: per rollout, per UAV (a workgroup per rollout), or auto
@@ -356,7 +356,7 @@ enum Command {
         /// Precision of the CPU path.
         #[arg(long, value_enum, default_value = "f32")]
         precision: PrecisionArg,
-        /// CPU step: auto (lanes up to 2048 UAVs), lanes, plain, or all.
+        /// CPU step: auto (lanes, at every size), lanes, plain, or all.
         #[arg(long, value_enum, default_value = "auto")]
         cpu_kernel: CpuKernelArg,
         /// GPU kernel layout: auto, rollout, workgroup, or all (both).

@@ -71,7 +71,7 @@ pub struct RunOptions {
     /// Float precision of the rows; None: the dataset's when continuing one, else f32 on a GPU
     /// and f64 on the CPU.
     pub precision: Option<Precision>,
-    /// Which CPU step (default: the vectorized one up to 2048 UAVs).
+    /// Which CPU step (default: the vectorized one, at every formation size).
     pub cpu_kernel: CpuKernel,
     /// Which GPU kernel layout (None: by formation size, `gpu::runner::auto_layout`).
     pub gpu_kernel: Option<KernelLayout>,

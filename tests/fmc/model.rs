@@ -378,8 +378,8 @@ fn lane_and_plain_kernels_give_indistinguishable_statistics_over_a_long_horizon(
 fn lane_and_plain_kernels_agree_on_a_large_formation() {
     use fmc::analysis::verify::probe_states;
     use fmc::run::cpu::CpuKernel;
-    // `auto` runs the lane kernel up to 2048 UAVs in f32 and f64 (its all-pairs metrics
-    // lane-wise up to 450 UAVs in f32 and 250 in f64, then per lane by the plain kernel's grid;
+    // `auto` runs the lane kernel at every formation size in f32 and f64 (its all-pairs metrics
+    // lane-wise up to 450 UAVs in f32 and 250 in f64, then over the group's candidate list;
     // the plain kernel's are a grid above 32): a 260-UAV wedge with an obstacle ahead (lane-wise
     // pairs in f32, the grid in f64), one step from probe states within the derived tolerance,
     // and 1 s of 16 jittered rollouts with the same separations and formation errors (to 5 mm)
@@ -389,9 +389,9 @@ fn lane_and_plain_kernels_agree_on_a_large_formation() {
     assert_eq!(CpuKernel::Auto.resolve(&p, Precision::F32), CpuKernel::Lanes);
     assert_eq!(CpuKernel::Auto.resolve(&p, Precision::F64), CpuKernel::Lanes);
     let mut big = p.clone();
-    big.n = 2049; // only the size decides here
-    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F64), CpuKernel::Plain);
-    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F32), CpuKernel::Plain);
+    big.n = fmc::model::config::MAX_UAVS; // only the size decides here: the largest formation
+    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F64), CpuKernel::Lanes);
+    assert_eq!(CpuKernel::Auto.resolve(&big, Precision::F32), CpuKernel::Lanes);
     let one = fmc::analysis::verify::with_steps(&p, 1);
     let states: Vec<Vec<UavState<f32>>> = probe_states(&one, 16).chunks(p.n).map(<[_]>::to_vec).collect();
     let w32 = lanes_match_plain::<f32>(&one, &states);

@@ -25,8 +25,8 @@ use crate::model::step::{Real, Terms, UavState};
 /// Which CPU step runs the rollouts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum CpuKernel {
-    /// [`CpuKernel::Lanes`] up to [`lanes::max_uavs`] UAVs (2048),
-    /// [`CpuKernel::Plain`] above.
+    /// [`CpuKernel::Lanes`] up to [`lanes::max_uavs`] UAVs (every formation a run file may
+    /// have), [`CpuKernel::Plain`] above.
     #[default]
     Auto,
     /// The vectorized step, rollouts in SIMD lanes ([`lanes`]).

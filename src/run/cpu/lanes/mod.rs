@@ -36,21 +36,13 @@ use crate::model::step::wind::WindState;
 use crate::model::step::{Real, UavState, states_in_range, to_precision};
 use crate::run::record::{Outcome, finish, sample};
 
-/// Formations above this many UAVs take the plain path in f32. Both paths find the all-pairs
-/// metrics of large formations through the same uniform grid (the lane path for a candidate
-/// list it folds lane-wise, above [`metrics::GRID_ABOVE_UAVS_F32`]). Set from the crossover
-/// measured when the lane path ran the grid per lane (docs/performance.md, "The table": the
-/// lane kernel's all-pairs metrics); the lane-wise list since has not been measured beyond it.
-pub const MAX_UAVS_F32: usize = 2048;
-/// The same for f64.
-pub const MAX_UAVS_F64: usize = 2048;
-
-/// The largest formation the lane path runs by default at `precision`.
-pub fn max_uavs(precision: crate::model::step::Precision) -> usize {
-    match precision {
-        crate::model::step::Precision::F32 => MAX_UAVS_F32,
-        crate::model::step::Precision::F64 => MAX_UAVS_F64,
-    }
+/// The largest formation the lane path runs by default, in either precision: every formation
+/// a run file may have ([`crate::model::config::MAX_UAVS`]). With the candidate list folded
+/// lane-wise (above [`metrics::GRID_ABOVE_UAVS_F32`]) the lanes lead the plain step 3-5× at
+/// 2048-4096 UAVs (docs/performance.md, "Where `auto` switches"); until then `auto` took the
+/// plain step above 2048.
+pub fn max_uavs(_precision: crate::model::step::Precision) -> usize {
+    crate::model::config::MAX_UAVS
 }
 
 /// Runs rollouts `range` of sweep point `point` in groups of `L`, in parallel.
