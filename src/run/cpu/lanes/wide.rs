@@ -484,13 +484,33 @@ impl Fast for f64 {
         let n = t - MAGIC;
         let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
         let r = xc - n * LN2_HI - n * LN2_LO;
-        // Taylor series to r^13/13! (|r| ≤ 0.347, remainder < 4e-18) without its leading 1:
-        // e^r − 1 = r · (1 + r/2! + … + r^12/13!).
-        let mut p = 1.0 / 6_227_020_800.0;
-        for k in (1..13).rev() {
-            p = 1.0 / FACT64[k] + r * p;
-        }
-        let em1_r = r * p;
+        // e^r − 1 = r · P(r), P of degree 10 near-minimax for (e^r − 1)/r on |r| ≤ ln2/2
+        // (Chebyshev fit, relative error 2.4e-17 with the coefficients rounded to f64; the
+        // Taylor series needed degree 12 for the same).
+        const P: [f64; 10] = [
+            0.500_000_000_000_000_6,
+            0.166_666_666_666_666_7,
+            0.041_666_666_666_573_066,
+            0.008_333_333_333_326_136,
+            0.001_388_888_893_251_478,
+            0.000_198_412_698_748_206_27,
+            2.480_150_431_378_554e-5,
+            2.755_725_540_020_642_2e-6,
+            2.762_637_106_569_635_4e-7,
+            2.510_521_700_472_074_5e-8,
+        ];
+        // Estrin's scheme (pairs, then r², r⁴, r⁸ levels): the chain is 5 deep, not 11.
+        let (r2, r4) = (r * r, r * r * (r * r));
+        let r8 = r4 * r4;
+        let q0 = 1.0 + P[0] * r;
+        let q1 = P[1] + P[2] * r;
+        let q2 = P[3] + P[4] * r;
+        let q3 = P[5] + P[6] * r;
+        let q4 = P[7] + P[8] * r;
+        let s0 = q0 + q1 * r2;
+        let s1 = q2 + q3 * r2;
+        let s2 = q4 + P[9] * r2;
+        let em1_r = r * ((s0 + s1 * r4) + s2 * r8);
         let scale = f64::from_bits(((ni + 1023).max(0) as u64) << 52);
         ((1.0 + em1_r) * scale, scale * em1_r + (scale - 1.0))
     }
@@ -538,23 +558,6 @@ pub fn normal_pairs(w0: &[u32; L], w1: &[u32; L]) -> (W<f64>, W<f64>) {
     }
     (W(a), W(b))
 }
-
-/// 0!, 1!, …, 12! (f64).
-const FACT64: [f64; 13] = [
-    1.0,
-    1.0,
-    2.0,
-    6.0,
-    24.0,
-    120.0,
-    720.0,
-    5040.0,
-    40_320.0,
-    362_880.0,
-    3_628_800.0,
-    39_916_800.0,
-    479_001_600.0,
-];
 
 impl<R: Fast> W<R> {
     /// e^x per lane for x ≤ 0 ([`Fast::fast_exp_nonpos`]).
