@@ -568,29 +568,26 @@ impl<R: Fast> W<R> {
     /// (e^x, e^x − 1) per lane for x ≤ 0 ([`Fast::exp_expm1_nonpos`]).
     #[inline(always)]
     pub fn exp_expm1_nonpos(self) -> (Self, Self) {
-        let (mut e, mut m) = (self.0, self.0);
-        for l in 0..L {
-            (e[l], m[l]) = R::exp_expm1_nonpos(self.0[l]);
-        }
-        (W(e), W(m))
+        self.map2(R::exp_expm1_nonpos)
     }
     /// atan2(self, x) per lane ([`Fast::fast_atan2`]).
     #[inline(always)]
     pub fn atan2(self, x: Self) -> Self {
-        let mut o = self.0;
-        for l in 0..L {
-            o[l] = R::fast_atan2(self.0[l], x.0[l]);
-        }
-        W(o)
+        self.zip(x, R::fast_atan2)
     }
     /// (sin x, cos x) per lane ([`Fast::fast_sin_cos`]).
     #[inline(always)]
     pub fn sin_cos(self) -> (Self, Self) {
-        let (mut s, mut c) = (self.0, self.0);
+        self.map2(R::fast_sin_cos)
+    }
+    /// Element-wise map to two results.
+    #[inline(always)]
+    fn map2(self, f: impl Fn(R) -> (R, R)) -> (Self, Self) {
+        let (mut a, mut b) = (self.0, self.0);
         for l in 0..L {
-            (s[l], c[l]) = R::fast_sin_cos(self.0[l]);
+            (a[l], b[l]) = f(self.0[l]);
         }
-        (W(s), W(c))
+        (W(a), W(b))
     }
 }
 
