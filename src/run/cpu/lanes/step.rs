@@ -424,7 +424,7 @@ impl<R: Fast> LaneWind<R> {
             self.gust.len()
         };
         for i in 0..n {
-            let z: [W<R>; 6] = match (shared, w.mix[1] != R::zero()) {
+            let z: [W<R>; 6] = match (shared, !uniform) {
                 (Some(sh), false) => sh.map(to_r),
                 (None, _) => self.normals(k, i as u32 + 1).map(to_r),
                 (Some(sh), true) => {
