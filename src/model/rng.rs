@@ -25,22 +25,17 @@ fn round<const ROT: u32, const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
     }
 }
 
-/// Rounds 8j + 0..4, rotations 13, 15, 26, 6 (Random123 `R_32x2_0..3`).
+/// Four rounds with rotations A, B, C, D: 13, 15, 26, 6 for rounds 8j + 0..4 and 17, 29, 16,
+/// 24 for rounds 8j + 4..8 (Random123 `R_32x2_0..7`).
 #[inline(always)]
-fn rounds_even<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
-    round::<13, N>(x0, x1);
-    round::<15, N>(x0, x1);
-    round::<26, N>(x0, x1);
-    round::<6, N>(x0, x1);
-}
-
-/// Rounds 8j + 4..8, rotations 17, 29, 16, 24 (Random123 `R_32x2_4..7`).
-#[inline(always)]
-fn rounds_odd<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N]) {
-    round::<17, N>(x0, x1);
-    round::<29, N>(x0, x1);
-    round::<16, N>(x0, x1);
-    round::<24, N>(x0, x1);
+fn four_rounds<const A: u32, const B: u32, const C: u32, const D: u32, const N: usize>(
+    x0: &mut [u32; N],
+    x1: &mut [u32; N],
+) {
+    round::<A, N>(x0, x1);
+    round::<B, N>(x0, x1);
+    round::<C, N>(x0, x1);
+    round::<D, N>(x0, x1);
 }
 
 /// The key injection after every fourth round: schedule words `a`, `b` and the injection count.
@@ -70,15 +65,15 @@ pub fn threefry2x32_20_lanes<const N: usize>(
         x1[l] = ctr[1].wrapping_add(key1[l]);
     }
     let (x, y) = (&mut x0, &mut x1);
-    rounds_even(x, y);
+    four_rounds::<13, 15, 26, 6, N>(x, y);
     inject(x, y, key1, &ks2, 1);
-    rounds_odd(x, y);
+    four_rounds::<17, 29, 16, 24, N>(x, y);
     inject(x, y, &ks2, key0, 2);
-    rounds_even(x, y);
+    four_rounds::<13, 15, 26, 6, N>(x, y);
     inject(x, y, key0, key1, 3);
-    rounds_odd(x, y);
+    four_rounds::<17, 29, 16, 24, N>(x, y);
     inject(x, y, key1, &ks2, 4);
-    rounds_even(x, y);
+    four_rounds::<13, 15, 26, 6, N>(x, y);
     inject(x, y, &ks2, key0, 5);
     (x0, x1)
 }
