@@ -73,8 +73,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         }
         var finite = true;
         var formation_noise = Six(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        if (world && world_on(W_GUSTS)) {
-            formation_noise = wind_shared(r, k);
+        var formation = Winds(vec3<f32>(0.0), vec3<f32>(0.0));
+        if (world && world_on(W_WIND)) {
+            if (world_on(W_GUSTS)) {
+                formation_noise = wind_shared(r, k);
+            }
+            formation = formation_winds(r, 0u, k, formation_noise);
         }
         for (var i = 0u; i < n; i++) {
             var me = state(base, i);
@@ -82,7 +86,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             if (world) {
                 // v_cmd from above; the vehicle flies the truth, and the history records it.
                 let vcmd = v3(term(base, i).vt);
-                a = integrate_world(r, k, i, &me, vcmd, formation_noise);
+                let winds = uav_winds(formation, r, i, k, formation_noise);
+                a = integrate_world(r, i, &me, vcmd, winds);
                 push(r, k, i, me);
             } else {
                 let vcmd = fuse(me, term(base, i));

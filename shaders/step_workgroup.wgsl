@@ -70,8 +70,15 @@ fn main(
         var finite = true;
         var q = 0u;
         var formation_noise = Six(0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-        if (world && world_on(W_GUSTS)) {
-            formation_noise = wind_shared(r, k);
+        var formation = Winds(vec3<f32>(0.0), vec3<f32>(0.0));
+        if (world && world_on(W_WIND)) {
+            if (world_on(W_GUSTS)) {
+                formation_noise = wind_shared(r, k);
+            }
+            // A uniform wind is stepped once an invocation, by the gust words of its first UAV.
+            if (lid < n) {
+                formation = formation_winds(r, lid, k, formation_noise);
+            }
         }
         for (var i = lid; i < n; i += WG_SIZE) {
             var me = state(base, i);
@@ -84,7 +91,7 @@ fn main(
             let vcmd = fuse(est, t);
             var a: f32;
             if (world) {
-                a = integrate_world(r, k, i, &me, vcmd, formation_noise);
+                a = integrate_world(r, i, &me, vcmd, uav_winds(formation, r, i, k, formation_noise));
             } else {
                 a = integrate(&me, vcmd);
             }

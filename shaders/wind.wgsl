@@ -3,7 +3,9 @@
 // σ√(1 − φ²); v, w: Φ, the factor of Q_d and C, 14 words each), and stage 4 flying in the air
 // mass. Draws: stream Wind, counter [k, s << 3 | d], s = 0 the formation's shared noise, s = i + 1
 // UAV i's own, d = 0..2 three Box-Muller pairs. The stationary start is drawn on the host
-// (WindState::new) and uploaded.
+// (WindState::new) and uploaded. With one shared field the kernels step one UAV's gust words a
+// step (`formation_winds`) and the other UAVs' stay at the start (the host never reads them
+// back).
 
 alias Six = array<f32, 6>;
 
@@ -94,6 +96,46 @@ fn wind_now(r: u32, i: u32) -> vec3<f32> {
     let v = wparams.gust_vw[12] * mem_f32(r, w + 1u) + wparams.gust_vw[13] * mem_f32(r, w + 2u);
     let up = wparams.gust_vw[26] * mem_f32(r, w + 3u) + wparams.gust_vw[27] * mem_f32(r, w + 4u);
     return steady + u * gust_axis(0u) + v * gust_axis(1u) + up * gust_axis(2u);
+}
+
+// The wind a UAV feels before and after a step, ground frame, m/s.
+struct Winds {
+    before: vec3<f32>,
+    now: vec3<f32>,
+}
+
+// UAV i's wind before and after step k, its gust advanced by step k's noise.
+fn wind_step(r: u32, i: u32, k: u32, formation_noise: Six) -> Winds {
+    let before = wind_now(r, i);
+    if (!world_on(W_GUSTS)) {
+        return Winds(before, before);
+    }
+    advance_gust(r, i, k, formation_noise);
+    return Winds(before, wind_now(r, i));
+}
+
+// Whether every UAV feels the same wind: a steady wind, or one shared gust field (no UAV draws
+// its own noise, and every UAV's filters start from the same state, WindState::new), so that
+// one UAV's gust step is every UAV's (WindState::advance steps the first UAV's and copies it).
+fn wind_uniform() -> bool {
+    return world_on(W_WIND) && !world_on(W_OWN_GUSTS);
+}
+
+// Step k's wind of the formation, stepped once by UAV i's gust words, when it is uniform;
+// zero otherwise (and in still air).
+fn formation_winds(r: u32, i: u32, k: u32, formation_noise: Six) -> Winds {
+    if (!wind_uniform()) {
+        return Winds(vec3<f32>(0.0), vec3<f32>(0.0));
+    }
+    return wind_step(r, i, k, formation_noise);
+}
+
+// UAV i's wind in step k: the formation's when it is uniform, else its own gust's step.
+fn uav_winds(formation: Winds, r: u32, i: u32, k: u32, formation_noise: Six) -> Winds {
+    if (!world_on(W_WIND) || wind_uniform()) {
+        return formation;
+    }
+    return wind_step(r, i, k, formation_noise);
 }
 
 // Stage 4 in wind: the limits act on the air velocity v − w_before (the command becomes

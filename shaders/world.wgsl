@@ -126,29 +126,19 @@ fn own_estimate(r: u32, step: u32, i: u32, me: UavState) -> UavState {
     return perturbed(me, wparams.own_pos_sigma, wparams.own_vel_sigma, a, b, c);
 }
 
-// Stage 4 in the world: the wind UAV i feels before and after the step (its gust advanced by
-// step k's noise, `formation_noise` the formation's part), then the vehicle: bank-to-turn, kinematic in
-// wind, or the plain stage 4.
-fn integrate_world(r: u32, k: u32, i: u32, me: ptr<function, UavState>, vcmd: vec3<f32>, formation_noise: Six) -> f32 {
-    var before = vec3<f32>(0.0);
-    var now = vec3<f32>(0.0);
-    if (world_on(W_WIND)) {
-        before = wind_now(r, i);
-        now = before;
-        if (world_on(W_GUSTS)) {
-            advance_gust(r, i, k, formation_noise);
-            now = wind_now(r, i);
-        }
-    }
+// Stage 4 in the world: the vehicle flies the winds UAV i feels before and after the step
+// (wind.wgsl `uav_winds`: its gust advanced by step k's noise; zero in still air), bank-to-turn,
+// kinematic in wind, or the plain stage 4.
+fn integrate_world(r: u32, i: u32, me: ptr<function, UavState>, vcmd: vec3<f32>, winds: Winds) -> f32 {
     if (world_on(W_BANK)) {
         let w = wparams.vehicle_base + i * VEHICLE_WORDS + 5u;
         var bank = mem_f32(r, w);
-        let a = integrate_bank(me, &bank, vcmd, before, now);
+        let a = integrate_bank(me, &bank, vcmd, winds.before, winds.now);
         set_mem_f32(r, w, bank);
         return a;
     }
     if (world_on(W_WIND)) {
-        return integrate_in_wind(me, vcmd, before, now);
+        return integrate_in_wind(me, vcmd, winds.before, winds.now);
     }
     return integrate(me, vcmd);
 }

@@ -122,6 +122,13 @@ pub struct Wind<R> {
 }
 
 impl<R: Real> Wind<R> {
+    /// One shared gust field: no UAV draws noise of its own (ρ = 1), so every UAV's filters
+    /// start from the same draw, take the same noise and stay equal; the steps advance the
+    /// first UAV's and give every UAV its wind.
+    pub fn shared_only(&self) -> bool {
+        self.mix[1] == R::zero()
+    }
+
     /// The wind of a run file, or None in still air.
     pub fn of(c: &crate::model::config::RunConfig) -> Option<Self> {
         let w = &c.wind;
@@ -248,7 +255,14 @@ impl<R: Real> WindState<R> {
         } else {
             normals(self.key, k, 0)
         };
-        for i in 0..self.gust.len() {
+        // One shared field: the first UAV's step is every UAV's (`Wind::shared_only`).
+        let uniform = w.shared_only();
+        let stepped = if uniform {
+            self.gust.len().min(1)
+        } else {
+            self.gust.len()
+        };
+        for i in 0..stepped {
             let z = mixed(w, &shared, self.key, k, i as u32 + 1);
             let g = &mut self.gust[i];
             g[0] = w.u[0] * g[0] + w.u[1] * z[0];
@@ -258,6 +272,9 @@ impl<R: Real> WindState<R> {
                 g[1 + 2 * c] = t[0] * x0 + t[1] * x1 + t[4] * z0;
                 g[2 + 2 * c] = t[2] * x0 + t[3] * x1 + t[6] * z0 + t[7] * z1;
             }
+        }
+        if uniform && let Some((first, rest)) = self.gust.split_first_mut() {
+            rest.fill(*first);
         }
         self.update_now(w);
     }
@@ -287,7 +304,7 @@ impl<R: Real> WindState<R> {
 /// √ρ z_shared + √(1 − ρ) z_own of process `s` in step k, in R (a part whose weight is 0 is not
 /// drawn: with one shared field, ρ = 1, no UAV draws its own noise).
 fn mixed<R: Real>(w: &Wind<R>, shared: &[f64; 6], key: [u32; 2], k: u32, s: u32) -> [R; 6] {
-    if w.mix[1] == R::zero() {
+    if w.shared_only() {
         return shared.map(R::of);
     }
     let own = normals(key, k, s);

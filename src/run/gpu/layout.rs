@@ -398,7 +398,7 @@ impl WorldParams {
             flags |= W_WIND
                 | bit(wind.gusts, W_GUSTS)
                 | bit(wind.mix[0] != 0.0, W_SHARED_GUSTS)
-                | bit(wind.mix[1] != 0.0, W_OWN_GUSTS);
+                | bit(!wind.shared_only(), W_OWN_GUSTS);
             p.gust_u = wind.u;
             for c in 0..2 {
                 p.gust_vw[14 * c..14 * (c + 1)].copy_from_slice(&wind.vw[c]);

@@ -414,10 +414,9 @@ impl<R: Fast> LaneWind<R> {
         std::mem::swap(&mut self.before, &mut self.now);
         let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
         let shared = (w.mix[0] != R::zero()).then(|| self.normals(k, 0));
-        // One shared field and no own noise: every UAV's filter starts from the same state and
-        // takes the same noise, so UAV 0's gust is every UAV's (the same arithmetic, the same
-        // bits) and is stepped once.
-        let uniform = w.mix[1] == R::zero();
+        // One shared field (`Wind::shared_only`): UAV 0's gust is every UAV's (the same
+        // arithmetic, the same bits) and is stepped once.
+        let uniform = w.shared_only();
         let n = if uniform {
             self.gust.len().min(1)
         } else {
