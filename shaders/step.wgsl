@@ -47,6 +47,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         finished_dispatch();
         return;
     }
+    load_world_params();
     let n = uav_count();
     let base = r * n;
     // The rollout's link key (rng::rollout_key), once per dispatch.

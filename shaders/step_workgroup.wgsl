@@ -48,6 +48,7 @@ fn main(
         finished_dispatch();
         return;
     }
+    load_world_params();
     let n = uav_count();
     let base = r * n;
     // The rollout's link key (rng::rollout_key), once per dispatch.

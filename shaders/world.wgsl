@@ -11,6 +11,14 @@ fn has_world() -> bool {
     return (dispatch.switches & SW_WORLD) != 0u;
 }
 
+// Copies the world's constants into the private `wparams` once a dispatch, before any read, when
+// the kernel flies a world.
+fn load_world_params() {
+    if (has_world()) {
+        wparams = world_params;
+    }
+}
+
 fn world_on(bit: u32) -> bool {
     if (SPEC_WORLD != SPEC_WORLD_GENERIC) {
         return (SPEC_WORLD & bit) != 0u;

@@ -121,8 +121,11 @@ fn record_uav(w: u32, i: u32, s: UavState) {
 // rollout's draws (`world_env`, rollout-major: the Delay, Navigation and Wind keys, the steady
 // wind, each edge's fixed delay) and its memory (`world_mem`: history, held messages, gusts and
 // bank angles; where word w of rollout r sits is `world_word` of the layout). layout.rs
-// WorldParams gives the words.
-@group(0) @binding(12) var<storage, read> wparams: WorldParams;
+// WorldParams gives the words. The kernels read the constants from `wparams`, a private copy
+// taken once a dispatch (world.wgsl `load_world_params`): the steps then read registers, not
+// the storage buffer (the compiler cannot hoist those loads past the stores to `world_mem`).
+@group(0) @binding(12) var<storage, read> world_params: WorldParams;
+var<private> wparams: WorldParams;
 @group(0) @binding(13) var<storage, read> world_env: array<u32>;
 @group(0) @binding(14) var<storage, read_write> world_mem: array<u32>;
 
