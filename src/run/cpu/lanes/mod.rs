@@ -592,6 +592,57 @@ mod tests {
     }
 
     #[test]
+    fn messages_that_all_arrive_take_the_direct_path_and_its_numbers_are_the_general_paths() {
+        // Without a link model or held messages, and with every lane's messages equally old,
+        // the step reads the senders' states straight from the state or the history's slot
+        // (`terms_arrived`); the general path (`terms`, taken when some lane has a link model)
+        // must give the same bits. A link model whose lanes are all inactive delivers every
+        // message as sent, so switching `link_active` on forces the general path alone.
+        let p = plan("");
+        let m = p.model::<f32>();
+        let states: [Vec<UavState<f32>>; L] =
+            std::array::from_fn(|l| to_precision::<f32>(&p.initial_states(0, l as u32)));
+        let mut env = lane_env(&std::array::from_fn(|l| p.rollout_env::<f32>(0, l as u32)));
+        assert!(!env.link_active && env.links.iter().all(|l| !l.active));
+        env.move_obstacles(0.0);
+        let dv = Derived::new(&m.params);
+        for delay in [None, Some(false), Some(true)] {
+            let mut out = Vec::new();
+            for general in [false, true] {
+                env.link_active = general;
+                let mut s = LaneState::pack(&states);
+                let mut hist =
+                    delay.map(|extrapolate| LaneHistory::new(&s, 5, 5, m.params.dt, extrapolate, None));
+                let mut scratch = Scratch::new(&m);
+                scratch.share_pairs = false;
+                let mut effort = vec![W::zero(); p.n];
+                for k in 1..=30 {
+                    step::step(
+                        &m,
+                        &dv,
+                        &env,
+                        k,
+                        &mut s,
+                        &mut scratch,
+                        &mut effort,
+                        hist.as_ref(),
+                        None,
+                        None,
+                        None,
+                    );
+                    if let Some(h) = hist.as_mut() {
+                        h.push(k, &s);
+                    }
+                }
+                out.push((s, effort));
+            }
+            assert_eq!(out[0].0.pos, out[1].0.pos, "delay {delay:?}");
+            assert_eq!(out[0].0.vel, out[1].0.vel, "delay {delay:?}");
+            assert_eq!(out[0].1, out[1].1, "delay {delay:?}");
+        }
+    }
+
+    #[test]
     fn a_lane_that_goes_non_finite_stops_there_and_leaves_the_others_alone() {
         // Positions of order 5e37 m overflow f32 sums of position errors in some rollouts: their
         // commands leave the finite range and they turn NaN in step 1; the others fly on.

@@ -15,7 +15,7 @@ use crate::model::step::fuse::NSB_EPS;
 use crate::model::step::link::{Link, receive};
 use crate::model::step::wind::{Wind, WindState};
 use crate::model::step::world::{World, WorldEnv, pick};
-use crate::model::step::{Params, Real, UavState};
+use crate::model::step::{EdgeParams, Params, Real, UavState};
 
 /// A group's obstacle k: one sphere per lane (rollouts jitter and draw their own).
 #[derive(Clone, Copy, Debug)]
@@ -797,13 +797,12 @@ fn terms<R: Fast>(
 ) -> LaneTerms<R> {
     // Neighbours as sent d steps ago, dead-reckoned over d·dt, with a delay; UAV i as its
     // controller believes it, with an own-state error.
-    let (p, sw, gr) = (&m.params, &m.switches, &m.graph);
+    let gr = &m.graph;
     let (me_p, me_v) = match own {
         Some(o) => (o.pos[i], o.vel[i]),
         None => (s.pos[i], s.vel[i]),
     };
     let mut t = LaneTerms::default();
-    let one = splat(R::one());
     for e in gr.row(i) {
         let j = gr.src[e] as usize;
         let ep = gr.edge[e];
@@ -827,26 +826,83 @@ fn terms<R: Fast>(
             Some(a) => add3(op, scale3(ov, a)),
             None => op,
         };
-        let rel = sub3(me_p, op);
-        let d = norm3(rel);
-        let zs = if i < j { R::one() } else { -R::one() };
-        let u = select3(
-            d.gt(W::zero()),
-            scale3(rel, one / d),
-            [W::zero(), W::zero(), splat(zs)],
-        );
-        if sw.iapf {
-            let vt = add3(t.vt, scale3(u, iapf_magnitude(d, p, dv, ep.k, ep.weight)));
-            t.vt = select3(ok, vt, t.vt);
-        }
-        let pj = add3(t.p, scale3(u, splat(ep.weight)));
-        t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
-        let off = ep.rel_offset.map(splat);
-        let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
-        t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
+        edge_terms(m, dv, &mut t, (me_p, me_v), (op, ov), ok, (i, j), ep);
     }
     obstacle_terms(m, dv, env, me_p, me_v, &mut t);
     t
+}
+
+/// [`terms`] where every message arrives (no link model, no held messages) and every lane's
+/// messages are equally old (no delay, or one uniform delay): the senders' states read straight
+/// from `sent` (the state itself, or the history's slot), dead-reckoned over `age`. The same
+/// numbers as [`terms`]; without its per-lane paths, whose joins made LLVM split the messages'
+/// vectors into lanes (docs/performance.md).
+#[inline(always)]
+fn terms_arrived<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    env: &LaneEnv<R>,
+    sent: &LaneState<R>,
+    age: Option<W<R>>,
+    (me_p, me_v): (V3<R>, V3<R>),
+    i: usize,
+) -> LaneTerms<R> {
+    let gr = &m.graph;
+    let mut t = LaneTerms::default();
+    for e in gr.row(i) {
+        let j = gr.src[e] as usize;
+        let (sp, ov) = (sent.pos[j], sent.vel[j]);
+        let op = match age {
+            Some(a) => add3(sp, scale3(ov, a)),
+            None => sp,
+        };
+        edge_terms(
+            m,
+            dv,
+            &mut t,
+            (me_p, me_v),
+            (op, ov),
+            Mask::splat(true),
+            (i, j),
+            gr.edge[e],
+        );
+    }
+    obstacle_terms(m, dv, env, me_p, me_v, &mut t);
+    t
+}
+
+/// Stage 1's terms of an edge from j to UAV i (at `me`) into `t`, in the lanes in `ok`: the
+/// sender's position and velocity as UAV i uses them (received, held and dead-reckoned).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn edge_terms<R: Fast>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    t: &mut LaneTerms<R>,
+    (me_p, me_v): (V3<R>, V3<R>),
+    (op, ov): (V3<R>, V3<R>),
+    ok: Mask,
+    (i, j): (usize, usize),
+    ep: EdgeParams<R>,
+) {
+    let (p, sw) = (&m.params, &m.switches);
+    let rel = sub3(me_p, op);
+    let d = norm3(rel);
+    let zs = if i < j { R::one() } else { -R::one() };
+    let u = select3(
+        d.gt(W::zero()),
+        scale3(rel, splat(R::one()) / d),
+        [W::zero(), W::zero(), splat(zs)],
+    );
+    if sw.iapf {
+        let vt = add3(t.vt, scale3(u, iapf_magnitude(d, p, dv, ep.k, ep.weight)));
+        t.vt = select3(ok, vt, t.vt);
+    }
+    let pj = add3(t.p, scale3(u, splat(ep.weight)));
+    t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
+    let off = ep.rel_offset.map(splat);
+    let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
+    t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
 }
 
 /// Stage 2 for UAV i at (me_p, me_v): [`crate::model::step::obstacle_terms::obstacle_terms`] into `t`.
@@ -1104,6 +1160,14 @@ pub fn step<R: Fast>(
         for i in 0..s.pos.len() {
             let t = terms_shared(m, dv, env, s, scratch, i);
             scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
+        }
+    } else if !env.link_active && held.is_none() && delayed.is_none_or(|h| h.varying.is_none()) {
+        let sent = delayed.map_or(&*s, |h| h.sent(k));
+        let age = delayed.and_then(|h| h.extrapolate.then_some(W::splat(h.age)));
+        for i in 0..s.pos.len() {
+            let me = own.map_or((s.pos[i], s.vel[i]), |o| (o.pos[i], o.vel[i]));
+            let t = terms_arrived(m, dv, env, sent, age, me, i);
+            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, me.1, &t);
         }
     } else {
         for i in 0..s.pos.len() {
