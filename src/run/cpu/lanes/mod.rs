@@ -534,6 +534,42 @@ mod tests {
         assert_eq!(metrics::pair_method::<f64>(251), PairMethod::Grid);
     }
 
+    /// The states and efforts after `steps` lane steps of `m` from `states`, pairs shared or not,
+    /// with a delay's history when given (pushed after each step, as `run_group` does).
+    fn fly(
+        m: &Model<f32>,
+        dv: &Derived<f32>,
+        env: &LaneEnv<f32>,
+        states: &[Vec<UavState<f32>>; L],
+        share_pairs: bool,
+        mut hist: Option<LaneHistory<f32>>,
+        steps: u64,
+    ) -> (LaneState<f32>, Vec<W<f32>>) {
+        let mut s = LaneState::pack(states);
+        let mut scratch = Scratch::new(m);
+        scratch.share_pairs = share_pairs;
+        let mut effort = vec![W::zero(); s.pos.len()];
+        for k in 1..=steps {
+            step::step(
+                m,
+                dv,
+                env,
+                k,
+                &mut s,
+                &mut scratch,
+                &mut effort,
+                hist.as_ref(),
+                None,
+                None,
+                None,
+            );
+            if let Some(h) = hist.as_mut() {
+                h.push(k, &s);
+            }
+        }
+        (s, effort)
+    }
+
     #[test]
     fn sharing_a_pairs_geometry_between_its_two_edges_changes_no_number() {
         // Without a link model the step computes d, u and g once per pair of UAVs; per edge, as
@@ -562,29 +598,10 @@ mod tests {
             assert!(!env.link_active);
             env.move_obstacles(0.0);
             let dv = Derived::new(&m.params);
-            let mut out = Vec::new();
-            for share in [true, false] {
-                let mut s = LaneState::pack(&states);
-                let mut scratch = Scratch::new(&m);
-                scratch.share_pairs = share;
-                let mut effort = vec![W::zero(); p.n];
-                for k in 1..=20 {
-                    step::step(
-                        &m,
-                        &dv,
-                        &env,
-                        k,
-                        &mut s,
-                        &mut scratch,
-                        &mut effort,
-                        None,
-                        None,
-                        None,
-                        None,
-                    );
-                }
-                out.push((s, effort));
-            }
+            let out: Vec<_> = [true, false]
+                .into_iter()
+                .map(|share| fly(&m, &dv, &env, &states, share, None, 20))
+                .collect();
             assert_eq!(out[0].0.pos, out[1].0.pos, "{extra}");
             assert_eq!(out[0].0.vel, out[1].0.vel, "{extra}");
             assert_eq!(out[0].1, out[1].1, "{extra}");
@@ -610,31 +627,10 @@ mod tests {
             let mut out = Vec::new();
             for general in [false, true] {
                 env.link_active = general;
-                let mut s = LaneState::pack(&states);
-                let mut hist =
-                    delay.map(|extrapolate| LaneHistory::new(&s, 5, 5, m.params.dt, extrapolate, None));
-                let mut scratch = Scratch::new(&m);
-                scratch.share_pairs = false;
-                let mut effort = vec![W::zero(); p.n];
-                for k in 1..=30 {
-                    step::step(
-                        &m,
-                        &dv,
-                        &env,
-                        k,
-                        &mut s,
-                        &mut scratch,
-                        &mut effort,
-                        hist.as_ref(),
-                        None,
-                        None,
-                        None,
-                    );
-                    if let Some(h) = hist.as_mut() {
-                        h.push(k, &s);
-                    }
-                }
-                out.push((s, effort));
+                let s0 = LaneState::pack(&states);
+                let hist =
+                    delay.map(|extrapolate| LaneHistory::new(&s0, 5, 5, m.params.dt, extrapolate, None));
+                out.push(fly(&m, &dv, &env, &states, false, hist, 30));
             }
             assert_eq!(out[0].0.pos, out[1].0.pos, "delay {delay:?}");
             assert_eq!(out[0].0.vel, out[1].0.vel, "delay {delay:?}");
