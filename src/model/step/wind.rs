@@ -129,6 +129,12 @@ impl<R: Real> Wind<R> {
         self.mix[1] == R::zero()
     }
 
+    /// How many of `uavs` UAVs' gust filters a step advances: the first only with one shared
+    /// field ([`Self::shared_only`]; the others take its gust), else every one.
+    pub fn stepped_gusts(&self, uavs: usize) -> usize {
+        if self.shared_only() { uavs.min(1) } else { uavs }
+    }
+
     /// The wind of a run file, or None in still air.
     pub fn of(c: &crate::model::config::RunConfig) -> Option<Self> {
         let w = &c.wind;
@@ -257,12 +263,7 @@ impl<R: Real> WindState<R> {
         };
         // One shared field: the first UAV's step is every UAV's (`Wind::shared_only`).
         let uniform = w.shared_only();
-        let stepped = if uniform {
-            self.gust.len().min(1)
-        } else {
-            self.gust.len()
-        };
-        for i in 0..stepped {
+        for i in 0..w.stepped_gusts(self.gust.len()) {
             let z = mixed(w, &shared, self.key, k, i as u32 + 1);
             let g = &mut self.gust[i];
             g[0] = w.u[0] * g[0] + w.u[1] * z[0];

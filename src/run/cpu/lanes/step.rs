@@ -417,11 +417,7 @@ impl<R: Fast> LaneWind<R> {
         // One shared field (`Wind::shared_only`): UAV 0's gust is every UAV's (the same
         // arithmetic, the same bits) and is stepped once.
         let uniform = w.shared_only();
-        let n = if uniform {
-            self.gust.len().min(1)
-        } else {
-            self.gust.len()
-        };
+        let n = w.stepped_gusts(self.gust.len());
         for i in 0..n {
             let z: [W<R>; 6] = match (shared, !uniform) {
                 (Some(sh), false) => sh.map(to_r),
