@@ -294,7 +294,7 @@ pub trait Fast: Real {
         let zero = Self::zero();
         // t = lo/hi ∈ [0, 1]; above tan(π/8) reduced by atan t = π/4 + atan((t − 1)/(t + 1)),
         // that is (lo − hi)/(lo + hi): one division either way.
-        let big = lo > Self::of(0.414_213_562_373_095_05) * hi;
+        let big = lo > Self::of(TAN_PI_8) * hi;
         let (num, den) = (
             Self::blend(mask(big), lo - hi, lo),
             Self::blend(mask(big), lo + hi, hi),
@@ -327,6 +327,9 @@ pub trait Fast: Real {
         )
     }
 }
+
+/// tan(π/8): where [`Fast::fast_atan2`] switches to atan t = π/4 + atan((t − 1)/(t + 1)).
+const TAN_PI_8: f64 = 0.414_213_562_373_095_05;
 
 /// A mask word (all ones or all zeros) of a condition.
 #[inline(always)]
@@ -570,15 +573,38 @@ impl<R: Fast> W<R> {
     pub fn exp_expm1_nonpos(self) -> (Self, Self) {
         self.map2(R::exp_expm1_nonpos)
     }
-    /// atan2(self, x) per lane ([`Fast::fast_atan2`]).
+    /// atan2(self, x) per lane ([`Fast::fast_atan2`]). Where every lane's (x, y) lies within
+    /// π/8 of the positive x axis (x > 0, |y| ≤ tan(π/8)·x, as `fast_atan2` decides it), the
+    /// octant and quadrant fix-ups all pass their input through, so only the kernel on |y|/x and
+    /// the sign of y are computed: the same operations on the same values, the same bits (a
+    /// test holds both paths to each other). A bank-to-turn step's flight path and heading error
+    /// are there most of the time.
     #[inline(always)]
     pub fn atan2(self, x: Self) -> Self {
-        self.zip(x, R::fast_atan2)
+        let ay = self.abs();
+        let near = x.gt(Self::zero()).and(ay.le(x * Self::splat(R::of(TAN_PI_8))));
+        if near.all() {
+            self.zip(ay / x, |y, r| {
+                let a = R::atan_kernel(r);
+                R::blend(mask(y.is_sign_negative()), -a, a)
+            })
+        } else {
+            self.zip(x, R::fast_atan2)
+        }
     }
-    /// (sin x, cos x) per lane ([`Fast::fast_sin_cos`]).
+    /// (sin x, cos x) per lane ([`Fast::fast_sin_cos`]). Where every lane's quadrant is 0
+    /// (|x·2/π| ≤ 0.5, which the reduction's round-to-nearest-even maps to q = 0), the reduction
+    /// is x itself and the quadrant's swaps and signs pass the kernel's values through, so the
+    /// kernel alone gives the same bits (a test holds both paths to each other). A bank-to-turn
+    /// step's bank, flight path and heading change are there whenever the limits are below 45°.
     #[inline(always)]
     pub fn sin_cos(self) -> (Self, Self) {
-        self.map2(R::fast_sin_cos)
+        let v = self * Self::splat(R::of(std::f64::consts::FRAC_2_PI));
+        if v.abs().le(Self::splat(R::of(0.5))).all() {
+            self.map2(R::sin_cos_kernel)
+        } else {
+            self.map2(R::fast_sin_cos)
+        }
     }
     /// Element-wise map to two results.
     #[inline(always)]
@@ -726,6 +752,92 @@ mod tests {
                 "{q}·π/2"
             );
         }
+    }
+
+    /// `W::atan2` and `W::sin_cos` take their short paths when every lane allows it; those must
+    /// give the general paths' bits. Each value is put in every lane (the short path where it
+    /// qualifies) and compared with the per-lane function, at and around the boundaries.
+    fn short_paths_give_the_general_bits<R: Fast>(bits: fn(R) -> u64) {
+        let of = R::of;
+        let mut xs = vec![
+            of(0.0),
+            of(-0.0),
+            of(1e-30),
+            of(-0.3),
+            of(0.7),
+            R::nan(),
+            R::infinity(),
+            -R::infinity(),
+        ];
+        for b in [std::f64::consts::FRAC_PI_4, -std::f64::consts::FRAC_PI_4] {
+            let (mut lo, mut hi) = (of(b), of(b));
+            for _ in 0..6 {
+                xs.extend([lo, hi]);
+                (lo, hi) = (lo.next_down(), hi.next_up());
+            }
+        }
+        let mut short = 0;
+        for &x in &xs {
+            let (s, c) = W::splat(x).sin_cos();
+            let (ws, wc) = R::fast_sin_cos(x);
+            assert_eq!(
+                (bits(s.0[3]), bits(c.0[3])),
+                (bits(ws), bits(wc)),
+                "sin_cos({x:?})"
+            );
+            short += usize::from((x * of(std::f64::consts::FRAC_2_PI)).abs() <= of(0.5));
+        }
+        assert!(short >= 12, "the short sin_cos path ran for {short} values");
+        let t = of(TAN_PI_8);
+        let mut pairs = vec![];
+        for x in [
+            of(1.0),
+            of(39.0),
+            of(1e-30),
+            R::infinity(),
+            of(0.0),
+            of(-0.0),
+            of(-1.0),
+            R::nan(),
+        ] {
+            let (mut lo, mut hi) = (t, t);
+            for _ in 0..6 {
+                for y in [lo * x, hi * x, -(lo * x), -(hi * x)] {
+                    pairs.push((y, x));
+                }
+                (lo, hi) = (lo.next_down(), hi.next_up());
+            }
+            pairs.extend([
+                (of(0.0), x),
+                (of(-0.0), x),
+                (R::nan(), x),
+                (R::infinity(), x),
+                (x, x),
+            ]);
+        }
+        let mut short = 0;
+        for &(y, x) in &pairs {
+            let a = W::splat(y).atan2(W::splat(x));
+            let w = R::fast_atan2(y, x);
+            assert_eq!(bits(a.0[5]), bits(w), "atan2({y:?}, {x:?})");
+            short += usize::from(x > R::zero() && y.abs() <= x * t);
+        }
+        assert!(short >= 40, "the short atan2 path ran for {short} pairs");
+        // Lanes that differ: one lane off the short path sends all of them the general way.
+        let mut ys = W::splat(of(0.1));
+        ys.0[7] = of(2.0);
+        let a = ys.atan2(W::splat(of(1.0)));
+        let (s, _) = (ys * W::splat(of(4.0))).sin_cos();
+        for l in 0..L {
+            assert_eq!(bits(a.0[l]), bits(R::fast_atan2(ys.0[l], of(1.0))));
+            assert_eq!(bits(s.0[l]), bits(R::fast_sin_cos(ys.0[l] * of(4.0)).0));
+        }
+    }
+
+    #[test]
+    fn atan2_and_sin_cos_short_paths_give_the_general_paths_bits() {
+        short_paths_give_the_general_bits::<f32>(|x| u64::from(x.to_bits()));
+        short_paths_give_the_general_bits::<f64>(f64::to_bits);
     }
 
     #[test]
