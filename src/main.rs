@@ -380,7 +380,7 @@ enum Command {
         /// Instead of timing, write the bench's scenario resolved to what the step reads
         /// (parameters, graph, the first 8 rollouts' starts and obstacles) with fmc's f64
         /// metrics of those rollouts, as JSON, for a port of the step to fly and check
-        /// (scripts/jax-bench; docs/performance.md, "Ports of the step").
+        /// (scripts/jax-bench, scripts/c-bench; docs/performance.md, "Ports of the step").
         #[arg(long, value_name = "FILE", conflicts_with = "op_counts")]
         export: Option<PathBuf>,
     },

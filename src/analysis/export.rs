@@ -1,8 +1,9 @@
 //! `fmc bench --export FILE`: the bench's scenario resolved to exactly what the step reads (the
 //! parameters, switches and graph of docs/model.md §2-9, each exported rollout's start and
 //! obstacles), with what fmc's plain CPU step in f64 measures on those rollouts. A port of the
-//! step in another language (`scripts/jax-bench`) flies the file and checks its metrics against
-//! these before it reports a rate, so a comparison of speeds is a comparison of the same work.
+//! step in another language (`scripts/jax-bench`, `scripts/c-bench`) flies the file and checks
+//! its metrics against these before it reports a rate, so a comparison of speeds is a
+//! comparison of the same work.
 //! The format is in docs/performance.md ("Ports of the step").
 
 use std::io::Write as _;
