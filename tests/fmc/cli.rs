@@ -1219,26 +1219,23 @@ fn delays_are_checked_explained_by_fmc_check_and_run_on_the_cpu() {
     }
 }
 
-#[test]
-#[ignore = "needs python3 and a C compiler with OpenMP: run with --include-ignored (scripts/install-test-deps)"]
-fn the_c_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
-    // scripts/c-bench compiles the C port of the step (scripts/c-port/step.c) with the machine's
-    // C compiler (the one Rust links with) and, like the JAX port, reports a rate only after it
-    // has flown the export's rollouts to fmc's f64 metrics. Here: it agrees on the paper scenario
-    // and on a 12-UAV k-nearest wedge, it refuses a scenario whose γ was moved by 1e-4 (so the
-    // check can fail), and a short timed run reports a positive rate.
-    let tmp = crate::tempdir::tempdir().unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/c-bench");
-    let port = |file: &Path, extra: &[&str]| {
-        let mut args = vec![
-            script.to_str().unwrap(),
-            file.to_str().unwrap(),
-            "--format",
-            "json",
-        ];
-        args.extend_from_slice(extra);
-        Command::new("python3").args(&args).output().unwrap()
-    };
+/// Runs a port of the step (`scripts/<script>`, python3) on `file` with `extra` arguments.
+fn run_port(script: &str, file: &Path, extra: &[&str]) -> std::process::Output {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join(script);
+    let mut args = vec![
+        script.to_str().unwrap(),
+        file.to_str().unwrap(),
+        "--format",
+        "json",
+    ];
+    args.extend_from_slice(extra);
+    Command::new("python3").args(&args).output().unwrap()
+}
+
+/// What both ports must do before they report a rate: fly the exports of the paper scenario and
+/// of a 12-UAV k-nearest wedge to fmc's own f64 metrics, and refuse a scenario whose γ was moved
+/// by 1e-4 (so the check can fail). Returns the paper scenario's export.
+fn port_agrees_with_fmc_and_sees_a_moved_gamma(script: &str, tmp: &Path) -> std::path::PathBuf {
     for (name, extra) in [
         ("paper", &["--steps", "300"][..]),
         (
@@ -1246,33 +1243,51 @@ fn the_c_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
             &["--uavs", "12", "--topology", "k-nearest", "--steps", "150"][..],
         ),
     ] {
-        let file = tmp.path().join(format!("{name}.json"));
+        let file = tmp.join(format!("{name}.json"));
         let mut args = vec!["bench", "--rollouts", "16", "--export", file.to_str().unwrap()];
         args.extend_from_slice(extra);
         let o = fmc(&args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let p = port(&file, &["--check-only"]);
+        assert!(String::from_utf8_lossy(&o.stdout).contains("8 rollouts with fmc's f64 metrics"));
+        let p = run_port(script, &file, &["--check-only"]);
         let err = String::from_utf8_lossy(&p.stderr);
-        assert!(p.status.success(), "{name}: {err}");
+        assert!(p.status.success(), "{script} {name}: {err}");
         let d: serde_json::Value = serde_json::from_slice(&p.stdout).unwrap();
         assert_eq!(d["check"]["rollouts"], 8, "{d}");
         assert_eq!(d["check"]["agrees"], true, "{d}");
         let worst = d["check"]["largest_relative_difference"].as_f64().unwrap();
-        assert!(worst < 1e-9, "{name}: {worst}");
-        eprintln!("{name}: the C port agrees with fmc, largest relative difference {worst:.1e}");
+        assert!(worst < 1e-9, "{script} {name}: {worst}");
+        eprintln!("{name}: {script} agrees with fmc, largest relative difference {worst:.1e}");
+        // The same scenario with γ moved by 1e-4 (relative): the port must see it.
         let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
         let g = doc["params"]["gamma"].as_f64().unwrap();
         doc["params"]["gamma"] = serde_json::json!(g * (1.0 + 1e-4));
-        let moved = tmp.path().join(format!("{name}-moved.json"));
+        let moved = tmp.join(format!("{name}-moved.json"));
         std::fs::write(&moved, serde_json::to_vec(&doc).unwrap()).unwrap();
-        let p = port(&moved, &["--check-only"]);
+        let p = run_port(script, &moved, &["--check-only"]);
         let err = String::from_utf8_lossy(&p.stderr);
-        assert_eq!(p.status.code(), Some(1), "{name}: a moved γ passed: {err}");
+        assert_eq!(
+            p.status.code(),
+            Some(1),
+            "{script} {name}: a moved γ passed: {err}"
+        );
         assert!(err.contains("disagrees with fmc"), "{err}");
     }
-    let file = tmp.path().join("paper.json");
-    let p = port(
-        &file,
+    tmp.join("paper.json")
+}
+
+#[test]
+#[ignore = "needs python3 and a C compiler with OpenMP: run with --include-ignored (scripts/install-test-deps)"]
+fn the_c_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
+    // scripts/c-bench compiles the C port of the step (scripts/c-port/step.c) with the machine's
+    // C compiler (the one Rust links with) and, like the JAX port, reports a rate only after it
+    // has flown the export's rollouts to fmc's f64 metrics; then a short timed run reports a
+    // positive rate.
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let paper = port_agrees_with_fmc_and_sees_a_moved_gamma("c-bench", tmp.path());
+    let p = run_port(
+        "c-bench",
+        &paper,
         &["--precision", "f32", "--rollouts", "32", "--repeats", "1"],
     );
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
@@ -1289,57 +1304,10 @@ fn the_c_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
 fn the_jax_port_flies_fmc_bench_exports_to_fmc_s_own_metrics() {
     // scripts/jax-bench is the port the speed comparison of docs/performance.md times; it
     // reports a rate only after it has flown the export's rollouts to fmc's f64 metrics. Here:
-    // it agrees on the paper scenario and on a 12-UAV k-nearest wedge, it refuses a scenario
-    // whose γ was moved by 1e-4 (so the check can fail), and the export refuses what the port
-    // does not model.
+    // it agrees and sees a moved γ, and the export refuses what the ports do not model.
     crate::analytics::require_python("jax");
     let tmp = crate::tempdir::tempdir().unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/jax-bench");
-    let port = |file: &Path| {
-        Command::new("python3")
-            .args([
-                script.to_str().unwrap(),
-                file.to_str().unwrap(),
-                "--check-only",
-                "--format",
-                "json",
-            ])
-            .output()
-            .unwrap()
-    };
-    for (name, extra) in [
-        ("paper", &["--steps", "300"][..]),
-        (
-            "wedge",
-            &["--uavs", "12", "--topology", "k-nearest", "--steps", "150"][..],
-        ),
-    ] {
-        let file = tmp.path().join(format!("{name}.json"));
-        let mut args = vec!["bench", "--rollouts", "16", "--export", file.to_str().unwrap()];
-        args.extend_from_slice(extra);
-        let o = fmc(&args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        assert!(String::from_utf8_lossy(&o.stdout).contains("8 rollouts with fmc's f64 metrics"));
-        let p = port(&file);
-        let err = String::from_utf8_lossy(&p.stderr);
-        assert!(p.status.success(), "{name}: {err}");
-        let d: serde_json::Value = serde_json::from_slice(&p.stdout).unwrap();
-        assert_eq!(d["check"]["rollouts"], 8, "{d}");
-        assert_eq!(d["check"]["agrees"], true, "{d}");
-        let worst = d["check"]["largest_relative_difference"].as_f64().unwrap();
-        assert!(worst < 1e-9, "{name}: {worst}");
-        eprintln!("{name}: the JAX port agrees with fmc, largest relative difference {worst:.1e}");
-        // The same scenario with γ moved by 1e-4 (relative): the port must see it.
-        let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
-        let g = doc["params"]["gamma"].as_f64().unwrap();
-        doc["params"]["gamma"] = serde_json::json!(g * (1.0 + 1e-4));
-        let moved = tmp.path().join(format!("{name}-moved.json"));
-        std::fs::write(&moved, serde_json::to_vec(&doc).unwrap()).unwrap();
-        let p = port(&moved);
-        let err = String::from_utf8_lossy(&p.stderr);
-        assert_eq!(p.status.code(), Some(1), "{name}: a moved γ passed: {err}");
-        assert!(err.contains("disagrees with fmc"), "{err}");
-    }
+    port_agrees_with_fmc_and_sees_a_moved_gamma("jax-bench", tmp.path());
     let file = tmp.path().join("wind.json");
     let o = fmc(&[
         "bench",
