@@ -111,6 +111,8 @@ pub struct LaneUavAcc<R> {
     min_separation_sq: W<R>,
     effort: W<R>,
     max_speed_deviation: W<R>,
+    /// This sample's speed ‖v‖, taken once for the mean and the deviation.
+    speed: W<R>,
 }
 
 /// Per-rollout accumulators of a group, one lane each ([`RolloutAcc`] lane-wise).
@@ -381,6 +383,7 @@ impl<R: Real> LaneAcc<R> {
                     min_separation_sq: inf,
                     effort: W::zero(),
                     max_speed_deviation: W::zero(),
+                    speed: W::zero(),
                 };
                 n
             ],
@@ -608,13 +611,14 @@ pub fn observe<R: Real>(
         acc.fe_max = acc.fe_max.max(fe);
     }
     let mut mean = W::zero();
-    for v in &s.vel {
-        mean += norm3(*v);
+    for (u, v) in acc.uav.iter_mut().zip(&s.vel) {
+        u.speed = norm3(*v);
+        mean += u.speed;
     }
     mean = mean / R::of(n as f64);
     for i in 0..n {
         let u = &mut acc.uav[i];
-        u.max_speed_deviation = u.max_speed_deviation.max((norm3(s.vel[i]) - mean).abs());
+        u.max_speed_deviation = u.max_speed_deviation.max((u.speed - mean).abs());
         u.effort += effort[i] * p.dt;
     }
     if step == 0 {

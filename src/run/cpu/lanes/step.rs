@@ -6,6 +6,7 @@
 //! (32) are computed without atan2/sin/cos (the clamped pitch and heading written as ratios of
 //! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
 
+use super::metrics::{sq_at_most, sq_below};
 use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
@@ -667,6 +668,18 @@ pub struct Derived<R> {
     tan_theta: R,
     sin_theta: R,
     cos_theta: R,
+    /// Tests on a norm taken on its square, to the same decision: √x ≤ c ⟺ x ≤ sq_at_most(c)
+    /// and c ≤ √x ⟺ x ≥ sq_below(c) ([`super::metrics::sq_at_most`], `sq_below`).
+    v_sat_sq: R,
+    a_n_max_sq: R,
+    v_max_sq: R,
+    v_min_sq: R,
+    /// tan² θ_max, for the pitch limit of the orders' common case ([`orders`]).
+    tan2_theta: R,
+    /// The orders' common case takes ‖v_cmd‖² within [n2_lo, n2_hi]: normal, and small enough
+    /// that every component is within the model's finite range.
+    n2_lo: R,
+    n2_hi: R,
 }
 
 impl<R: Real> Derived<R> {
@@ -682,6 +695,19 @@ impl<R: Real> Derived<R> {
             tan_theta: p.theta_max.tan(),
             sin_theta: s,
             cos_theta: c,
+            v_sat_sq: sq_at_most(p.v_sat),
+            a_n_max_sq: sq_at_most(p.a_n_max),
+            v_max_sq: sq_at_most(p.v_max),
+            v_min_sq: sq_below(p.v_min),
+            tan2_theta: p.theta_max.tan() * p.theta_max.tan(),
+            // 2^60 above the smallest normal: the squares of the components that matter are
+            // normal. A quarter of lim² (or of the largest finite number, where lim² is not
+            // finite): each component is below lim.
+            n2_lo: R::min_positive_value() * R::of(2f64.powi(60)),
+            n2_hi: {
+                let lim = R::of(crate::model::step::FINITE_LIMIT);
+                (lim * lim).min(R::max_value()) * R::of(0.25)
+            },
         }
     }
 }
@@ -996,14 +1022,15 @@ fn terms_shared<R: Fast>(
 
 /// Stage 3, [`crate::model::step::fuse::fuse`]: the commanded velocity.
 #[inline(always)]
-fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R> {
+fn fuse<R: Fast>(p: &Params<R>, dv: &Derived<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R> {
     // Here and in the orders and the integration, a case that is rare in flight (saturation,
     // a non-empty NSB row under the default active set, a limit that binds) is computed only in
-    // a group where some lane is in it: an `if` on all lanes, each side branch-free.
-    let n = norm3(t.vt);
-    let vt = if n.le(splat(p.v_sat)).all() {
+    // a group where some lane is in it: an `if` on all lanes, each side branch-free. A test on
+    // a norm is taken on its square (`Derived`), so the root is taken only in such a group.
+    let vt = if dot3(t.vt, t.vt).le(splat(dv.v_sat_sq)).all() {
         t.vt
     } else {
+        let n = norm3(t.vt);
         select3(n.gt(splat(p.v_sat)), scale3(t.vt, splat(p.v_sat) / n), t.vt)
     };
     let f = scale3(t.af, splat(p.tau));
@@ -1025,12 +1052,35 @@ fn fuse<R: Fast>(p: &Params<R>, nsb: bool, vel: V3<R>, t: &LaneTerms<R>) -> V3<R
 /// The orders (32) of [`crate::model::step::integrate::orders`] without trigonometry: the direction
 /// (cos θ cos ψ, cos θ sin ψ, sin θ) of v_cmd is v_cmd / ‖v_cmd‖; where the pitch limit binds
 /// (|v_z| > tan θ_max · ‖v_h‖) it is (cos θ_max v_x/‖v_h‖, cos θ_max v_y/‖v_h‖, ± sin θ_max).
-/// v_cmd = 0 gives ψ = θ = 0 as atan2(0, 0) does. The lengths are taken of v_cmd divided by its
+/// v_cmd = 0 gives ψ = θ = 0 as atan2(0, 0) does. In flight ‖v_cmd‖² is a normal number and is
+/// taken as it is; elsewhere ([`orders_general`]) the lengths are taken of v_cmd divided by its
 /// largest component, so that they cannot overflow where atan2 and hypot would not (a v_cmd of
 /// 1e19 m/s has a direction too). A v_cmd outside the finite range (a component beyond
 /// ±f32::MAX, or NaN) gives NaN orders, as the plain step's.
 #[inline(always)]
 fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
+    // The common case, where every lane's ‖v_cmd‖² is within [n2_lo, n2_hi] (normal, every
+    // component finite and in range) and the pitch limit does not bind (v_z² ≤ tan² θ_max ‖v_h‖²):
+    // the direction is v_cmd / ‖v_cmd‖, so the order is v_cmd · speed/‖v_cmd‖, one root and one
+    // division where the general case below takes two and three. A lane in the common case
+    // takes that order in every group, so that its numbers do not depend on its neighbours.
+    let n2 = dot3(vcmd, vcmd);
+    let h2 = vcmd[0] * vcmd[0] + vcmd[1] * vcmd[1];
+    let common = splat(dv.n2_lo)
+        .le(n2)
+        .and(n2.le(splat(dv.n2_hi)))
+        .and((vcmd[2] * vcmd[2]).le(h2 * dv.tan2_theta));
+    let n = n2.sqrt();
+    let common_order = scale3(vcmd, n.max(splat(p.v_min)).min(splat(p.v_max)) / n);
+    if common.all() {
+        return common_order;
+    }
+    select3(common, common_order, orders_general(p, dv, vcmd))
+}
+
+/// [`orders`] in any lane: ratios of v_cmd scaled by its largest component.
+#[inline(always)]
+fn orders_general<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
     let one = splat(R::one());
     let mx = vcmd[0].abs().max(vcmd[1].abs()).max(vcmd[2].abs());
     let scaled = scale3(vcmd, one / mx);
@@ -1075,10 +1125,10 @@ fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut
     let vh = scale3(*vel, splat(R::one()) / s);
     let at = dot3(a, vh);
     let an = sub3(a, scale3(vh, at));
-    let an_norm = norm3(an);
-    let an = if an_norm.le(splat(p.a_n_max)).all() {
+    let an = if dot3(an, an).le(splat(dv.a_n_max_sq)).all() {
         an
     } else {
+        let an_norm = norm3(an);
         select3(
             an_norm.gt(splat(p.a_n_max)),
             scale3(an, splat(p.a_n_max) / an_norm),
@@ -1098,11 +1148,11 @@ fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut
     };
     // semi-implicit Euler with the speed band
     let v = add3(*vel, scale3(a, splat(p.dt)));
-    let sv = norm3(v);
-    let v = if sv.le(splat(p.v_max)).all() && splat(p.v_min).le(sv).all() {
+    let sv2 = dot3(v, v);
+    let v = if sv2.le(splat(dv.v_max_sq)).all() && splat(dv.v_min_sq).le(sv2).all() {
         v
     } else {
-        speed_band(p, v, sv, order)
+        speed_band(p, v, sv2.sqrt(), order)
     };
     *vel = v;
     *pos = add3(*pos, scale3(v, splat(p.dt)));
@@ -1155,7 +1205,7 @@ pub fn step<R: Fast>(
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
             let t = terms_shared(m, dv, env, s, scratch, i);
-            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, s.vel[i], &t);
+            scratch.vcmd[i] = fuse(&m.params, dv, m.switches.nsb, s.vel[i], &t);
         }
     } else if !env.link_active && held.is_none() && delayed.is_none_or(|h| h.varying.is_none()) {
         let sent = delayed.map_or(&*s, |h| h.sent(k));
@@ -1163,13 +1213,13 @@ pub fn step<R: Fast>(
         for i in 0..s.pos.len() {
             let me = own.map_or((s.pos[i], s.vel[i]), |o| (o.pos[i], o.vel[i]));
             let t = terms_arrived(m, dv, env, sent, age, me, i);
-            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, me.1, &t);
+            scratch.vcmd[i] = fuse(&m.params, dv, m.switches.nsb, me.1, &t);
         }
     } else {
         for i in 0..s.pos.len() {
             let t = terms(m, dv, env, k as u32, s, delayed, own, held.as_deref_mut(), i);
             let vel = own.map_or(s.vel[i], |o| o.vel[i]);
-            scratch.vcmd[i] = fuse(&m.params, m.switches.nsb, vel, &t);
+            scratch.vcmd[i] = fuse(&m.params, dv, m.switches.nsb, vel, &t);
         }
     }
     if let Some(v) = vehicle {
