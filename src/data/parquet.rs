@@ -112,7 +112,7 @@ pub fn traces_schema() -> Schema {
 }
 
 /// The `rollouts/` rows as a batch: a non-finite rollout's metrics null.
-pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
+pub fn rollouts_batch(rows: &[&RolloutRecord]) -> RecordBatch {
     let ok = |r: &RolloutRecord| r.status == Status::Ok;
     let f = |get: fn(&RolloutRecord) -> f64| -> ArrayRef {
         Arc::new(
@@ -175,7 +175,7 @@ pub fn rollouts_batch(rows: &[RolloutRecord]) -> RecordBatch {
 }
 
 /// The `uavs/` rows as a batch (metrics null for a rollout that went non-finite).
-pub fn uavs_batch(rows: &[UavRecord]) -> RecordBatch {
+pub fn uavs_batch(rows: &[&UavRecord]) -> RecordBatch {
     let f = |get: fn(&UavRecord) -> f64| -> ArrayRef {
         Arc::new(
             rows.iter()
@@ -236,13 +236,22 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
     // Measured values are all but unique: a dictionary of them is hashed value by value and
     // ends larger than the values. Their bytes split into planes (sign and exponent apart from
     // the mantissa) are what zstd can shorten.
+    // Integers are counters and indices: runs of one value (a point, an event count that is
+    // mostly 0) or steps of one (rollout and replicate indices, unique in a file). Deltas
+    // bit-packed store both in a few bits a value without hashing each one into a dictionary,
+    // which cost the writer more than any other encoding.
     for field in batch.schema().fields() {
-        if matches!(field.data_type(), DataType::Float32 | DataType::Float64) {
-            let col = ColumnPath::from(field.name().as_str());
-            props = props
-                .set_column_dictionary_enabled(col.clone(), false)
-                .set_column_encoding(col, Encoding::BYTE_STREAM_SPLIT);
-        }
+        let col = ColumnPath::from(field.name().as_str());
+        let encoding = match field.data_type() {
+            DataType::Float32 | DataType::Float64 => Encoding::BYTE_STREAM_SPLIT,
+            DataType::Int32 | DataType::Int64 | DataType::UInt32 | DataType::UInt64 => {
+                Encoding::DELTA_BINARY_PACKED
+            }
+            _ => continue,
+        };
+        props = props
+            .set_column_dictionary_enabled(col.clone(), false)
+            .set_column_encoding(col, encoding);
     }
     let props = props.build();
     write_atomic(path, |f| {
@@ -330,41 +339,77 @@ mod tests {
     use parquet::file::reader::{FileReader, SerializedFileReader};
 
     #[test]
-    fn float_columns_are_byte_stream_split_without_a_dictionary_and_read_back_exactly() {
+    fn columns_are_encoded_by_type_and_read_back_exactly() {
         let dir = std::env::temp_dir().join(format!("fmc-parquet-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("t.parquet");
         let values: Vec<f64> = (0..5000).map(|i| (f64::from(i) * 0.37).sin() * 1e3).collect();
+        let n = values.len() as u32;
+        // Indices that step by one, a constant, counts that are mostly 0, seeds across the
+        // whole u64 range (their deltas wrap), and a string.
+        let rollout: Vec<u32> = (0..n).map(|i| 1_000_000 + i).collect();
+        let count: Vec<u32> = (0..n).map(|i| if i % 97 == 0 { i % 5 } else { 0 }).collect();
+        let seed: Vec<u64> = (0..u64::from(n))
+            .map(|i| i.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (u64::MAX - i))
+            .collect();
         let schema = Schema::new(vec![
             Field::new("x", DataType::Float64, false),
             Field::new("point", DataType::UInt32, false),
+            Field::new("rollout", DataType::UInt32, false),
+            Field::new("count", DataType::UInt32, false),
+            Field::new("seed", DataType::UInt64, false),
+            Field::new("status", DataType::Utf8, false),
         ]);
         let cols: Vec<ArrayRef> = vec![
             Arc::new(Float64Array::from(values.clone())),
             Arc::new(UInt32Array::from(vec![7u32; values.len()])),
+            Arc::new(UInt32Array::from(rollout.clone())),
+            Arc::new(UInt32Array::from(count.clone())),
+            Arc::new(UInt64Array::from(seed.clone())),
+            Arc::new(StringArray::from(vec!["ok"; values.len()])),
         ];
         let batch = RecordBatch::try_new(Arc::new(schema), cols).unwrap();
         write_parquet(&path, &batch, &[]).unwrap();
         let reader = SerializedFileReader::new(std::fs::File::open(&path).unwrap()).unwrap();
         let group = reader.metadata().row_group(0);
-        let (x, point) = (group.column(0), group.column(1));
+        let has = |c: usize, e: Encoding| group.column(c).encodings().any(|x| x == e);
         assert!(
-            x.encodings().any(|e| e == Encoding::BYTE_STREAM_SPLIT),
-            "{:?}",
-            x.encodings().collect::<Vec<_>>()
+            has(0, Encoding::BYTE_STREAM_SPLIT),
+            "the floats are split into byte planes"
         );
-        assert_eq!(x.dictionary_page_offset(), None);
+        for c in 1..=4 {
+            assert!(
+                has(c, Encoding::DELTA_BINARY_PACKED),
+                "column {c}: {:?}",
+                group.column(c).encodings().collect::<Vec<_>>()
+            );
+        }
+        for c in 0..=4 {
+            assert_eq!(
+                group.column(c).dictionary_page_offset(),
+                None,
+                "column {c} has a dictionary"
+            );
+        }
         assert!(
-            point.dictionary_page_offset().is_some(),
-            "the other columns keep their dictionary"
+            group.column(5).dictionary_page_offset().is_some(),
+            "strings keep their dictionary"
+        );
+        // A run of indices takes well under a byte a value.
+        assert!(
+            group.column(2).compressed_size() < i64::from(n) / 4,
+            "rollout: {} bytes for {n} values",
+            group.column(2).compressed_size()
         );
         let back = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&path).unwrap())
             .unwrap()
+            .with_batch_size(values.len())
             .build()
             .unwrap()
             .next()
             .unwrap()
             .unwrap();
+        assert_eq!(back.num_rows(), values.len());
         let got = back.column(0).as_any().downcast_ref::<Float64Array>().unwrap();
         assert!(
             got.values()
@@ -372,6 +417,19 @@ mod tests {
                 .zip(&values)
                 .all(|(a, b)| a.to_bits() == b.to_bits())
         );
+        let u32s = |c: usize| {
+            back.column(c)
+                .as_any()
+                .downcast_ref::<UInt32Array>()
+                .unwrap()
+                .values()
+                .to_vec()
+        };
+        assert!(u32s(1) == vec![7u32; values.len()], "point");
+        assert!(u32s(2) == rollout, "rollout");
+        assert!(u32s(3) == count, "count");
+        let got_seed = back.column(4).as_any().downcast_ref::<UInt64Array>().unwrap();
+        assert!(got_seed.values().to_vec() == seed, "seed");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -333,8 +333,18 @@ struct Done {
     files: u64,
 }
 
+/// Finished units waiting for the writer, at most: the executor runs the next unit while the
+/// writer encodes and writes this one, and stops to wait when the writer falls this far behind.
+const WRITE_QUEUE: usize = 1;
+
 /// Runs the work: every finished unit is written, counted in the manifest's executions (the
 /// manifest is rewritten when another backend takes over), tallied and shown as progress.
+///
+/// The writing runs on a thread of its own, beside the executor, so that encoding and writing
+/// one unit's part files overlaps running the next. Units are written in the order they finish,
+/// each one whole. Where the executor fails, the writer still writes every unit handed to it
+/// before it stopped, so an error loses no finished unit. Where the writer fails, its error is
+/// the one returned and the executor stops at its next unit.
 fn execute(
     plan: &RunPlan,
     work: &Work,
@@ -343,31 +353,50 @@ fn execute(
     manifest: &mut Manifest,
 ) -> Result<Done> {
     let study = &plan.study;
-    let mut writer = ChunkWriter::new(dataset, study);
-    let mut tally = Tally::new(study);
-    let mut progress = Progress::new(work.rollouts, study.points.len() as u64, work.skipped, plan.quiet);
     let started = Instant::now();
-    let mut written = Instant::now();
-    executor.execute(study, &work.todo, &mut |out: UnitOutput| {
-        writer.write(&out)?;
-        if count_unit(&mut manifest.executions, &out) || written.elapsed() >= MANIFEST_EVERY {
-            manifest.summarize_executions();
-            dataset.write_manifest(&plan.manifest_name(), manifest)?;
-            written = Instant::now();
-        }
-        tally.add(study, &out);
-        let u = out.unit;
-        progress.advance(
-            u64::from(u.rollouts()),
-            u.end == study.points[u.point as usize].plan.rollouts(),
-        );
-        Ok(())
-    })?;
-    progress.finish();
-    Ok(Done {
-        tally,
-        elapsed_s: started.elapsed().as_secs_f64(),
-        files: writer.files,
+    let (queue, finished) = std::sync::mpsc::sync_channel::<UnitOutput>(WRITE_QUEUE);
+    std::thread::scope(|scope| {
+        let writer = scope.spawn(move || -> Result<(Tally, u64)> {
+            let mut writer = ChunkWriter::new(dataset, study);
+            let mut tally = Tally::new(study);
+            let mut progress =
+                Progress::new(work.rollouts, study.points.len() as u64, work.skipped, plan.quiet);
+            let mut written = Instant::now();
+            for out in finished {
+                writer.write(&out)?;
+                if count_unit(&mut manifest.executions, &out) || written.elapsed() >= MANIFEST_EVERY {
+                    manifest.summarize_executions();
+                    dataset.write_manifest(&plan.manifest_name(), manifest)?;
+                    written = Instant::now();
+                }
+                tally.add(study, &out);
+                let u = out.unit;
+                progress.advance(
+                    u64::from(u.rollouts()),
+                    u.end == study.points[u.point as usize].plan.rollouts(),
+                );
+            }
+            progress.finish();
+            Ok((tally, writer.files))
+        });
+        let ran = executor.execute(study, &work.todo, &mut |out: UnitOutput| {
+            // A closed queue means the writer stopped on an error: that error is returned below.
+            queue.send(out).map_err(|_| Error::Write {
+                path: dataset.dir.clone(),
+                message: "the writer stopped".into(),
+            })
+        });
+        drop(queue);
+        let (tally, files) = match writer.join() {
+            Ok(written) => written?,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
+        ran?;
+        Ok(Done {
+            tally,
+            elapsed_s: started.elapsed().as_secs_f64(),
+            files,
+        })
     })
 }
 

@@ -66,12 +66,12 @@ impl<'a> ChunkWriter<'a> {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        let mut rows: Vec<RolloutRecord> = Vec::with_capacity(out.results.len());
-        let mut uavs: Vec<UavRecord> = Vec::with_capacity(out.results.len() * plan.n);
+        let mut rows: Vec<&RolloutRecord> = Vec::with_capacity(out.results.len());
+        let mut uavs: Vec<&UavRecord> = Vec::with_capacity(out.results.len() * plan.n);
         let mut trace = Trace::default();
         for r in &out.results {
-            rows.push(r.rollout.clone());
-            uavs.extend_from_slice(&r.uavs);
+            rows.push(&r.rollout);
+            uavs.extend(&r.uavs);
             if let Some(t) = &r.trace {
                 trace.extend_from(t);
             }

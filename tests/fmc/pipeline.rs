@@ -314,3 +314,60 @@ fn a_dataset_holds_one_precision_and_a_resume_that_differs_is_refused_naming_it(
     // Both invocations are on record.
     assert_eq!(m["executions"].as_array().unwrap().len(), 2, "{m}");
 }
+
+#[test]
+fn a_write_that_fails_part_way_keeps_every_unit_written_before_it() {
+    // The writer runs beside the executor (docs/architecture.md, "Executors"). A run resumes
+    // two deleted units, and the second of them cannot be written (a directory stands where its
+    // temporary file goes): the run fails naming that file, with exit code 1, and the first is
+    // written whole before it.
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let file = write(
+        tmp.path(),
+        "w.toml",
+        "name = \"w\"\n[run]\nduration_s = 1.0\nrollouts = 6\n[formation]\npreset = \"paper\"\n\
+         [randomize]\ninitial_position_sigma_m = 0.3\n",
+    );
+    let out = tmp.path().join("d");
+    let run = |extra: &[&str]| {
+        let mut a = vec![
+            "run",
+            file.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--chunk-rollouts",
+            "2",
+            "--backend",
+            "cpu",
+            "-q",
+        ];
+        a.extend_from_slice(extra);
+        fmc_env(&a, &[])
+    };
+    ok(&run(&[]));
+    let whole = who_ran(&out).0;
+    let part = |table: &str, start: u32| out.join(table).join(format!("part-p00000-r{start:010}.parquet"));
+    for start in [2, 4] {
+        for table in ["rollouts", "uavs"] {
+            std::fs::remove_file(part(table, start)).unwrap();
+        }
+    }
+    let blocker = out.join("uavs").join(".part-p00000-r0000000004.parquet.tmp");
+    std::fs::create_dir(&blocker).unwrap();
+    let r = run(&["--resume"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{err}");
+    assert!(err.contains("part-p00000-r0000000004.parquet"), "{err}");
+    // Unit 2 is back, whole; unit 4 is not there at all.
+    assert!(part("rollouts", 2).is_file() && part("uavs", 2).is_file());
+    assert!(!part("rollouts", 4).exists() && !part("uavs", 4).exists());
+    let rows = who_ran(&out).0;
+    assert_eq!(
+        rows,
+        whole.iter().filter(|r| r.1 < 4).cloned().collect::<Vec<_>>()
+    );
+    // With the way clear, a resume finishes the dataset as the first run wrote it.
+    std::fs::remove_dir(&blocker).unwrap();
+    ok(&run(&["--resume"]));
+    assert_eq!(who_ran(&out).0, whole);
+}
