@@ -1691,8 +1691,16 @@ impl RunConfig {
     /// The keys the resolved TOML leaves out at their defaults ([`is_zero`], an all-default
     /// `[links]`), by section, with their values: sweepable like any other key.
     pub fn defaulted_keys(&self) -> Vec<(String, toml::Table)> {
-        let links = toml::Table::try_from(&self.links).expect("serializes");
+        // Keys whose absence stands for a value derived from others are listed with that value.
+        let mut links = toml::Table::try_from(&self.links).expect("serializes");
+        links
+            .entry("delay_max_s")
+            .or_insert(toml::Value::Float(self.links.delay_s));
         let mut randomize = toml::Table::new();
+        randomize.insert(
+            "min_initial_separation_m".into(),
+            toml::Value::Float(self.min_initial_separation_m()),
+        );
         randomize.insert(
             "own_position_sigma_m".into(),
             toml::Value::Float(self.randomize.own_position_sigma_m),

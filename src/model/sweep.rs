@@ -614,6 +614,27 @@ mod tests {
     }
 
     #[test]
+    fn keys_absent_for_a_derived_default_are_sweepable() {
+        // randomize.min_initial_separation_m (absent: the collision distance) and
+        // links.delay_max_s (absent: delay_s), neither written in BASE.
+        let s = study(
+            "\"randomize.min_initial_separation_m\" = [0.0, 0.5]\n\"links.delay_max_s\" = [0.04, 0.1]\n",
+        );
+        assert_eq!(s.points.len(), 4);
+        let got: Vec<(Option<f64>, Option<f64>)> = s
+            .points
+            .iter()
+            .map(|p| {
+                let c = &p.plan.config;
+                (c.randomize.min_initial_separation_m, c.links.delay_max_s)
+            })
+            .collect();
+        for want in [(0.0, 0.04), (0.0, 0.1), (0.5, 0.04), (0.5, 0.1)] {
+            assert!(got.contains(&(Some(want.0), Some(want.1))), "{got:?}");
+        }
+    }
+
+    #[test]
     fn grids_multiply_samples_and_expansion_is_reproducible() {
         let text = "sample = \"random\"\nsamples = 3\n\"consensus.gamma\" = { min = 1.0, max = 3.0 }\n\"obstacle_field.aux\" = [true, false]\n";
         let (a, b) = (study(text), study(text));
