@@ -10,7 +10,7 @@
 //! `crate::model::step::metrics`).
 
 use super::step::{LaneObstacle, LaneState};
-use super::wide::{L, Mask, W, dot3, norm3, sub3};
+use super::wide::{L, Mask, W, dot3, norm3, splat3, sub3};
 use crate::model::step::metrics::{
     self, CellGrid, EventCounts, PairMethod, RolloutAcc, UavAcc, Windows, dist2, nearest_bound,
 };
@@ -350,7 +350,7 @@ impl<R: Real> LaneAcc<R> {
     pub fn new(n: usize, obstacles: &[LaneObstacle<R>], pairs: PairMethod, p: &Params<R>) -> Self {
         let m = obstacles.len();
         let inf = W::splat(R::infinity());
-        let below = |radius: W<R>, c: R| W(radius.0.map(|r| sq_at_most(sub_at_most(r, c))));
+        let below = |radius: W<R>, c: R| radius.map(|r| sq_at_most(sub_at_most(r, c)));
         let grid = pairs == PairMethod::Grid;
         let pairs = n * n.saturating_sub(1) / 2;
         Self {
@@ -582,7 +582,7 @@ pub fn observe<R: Real>(
             let j = g.src[e] as usize;
             let rel = sub3(s.pos[i], s.pos[j]);
             nearest = nearest.min(dot3(rel, rel));
-            let off = g.edge[e].rel_offset.map(W::splat);
+            let off = splat3(g.edge[e].rel_offset);
             let dev = sub3(rel, off);
             sum += dot3(dev, dev);
         }

@@ -7,7 +7,9 @@
 //! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
 
 use super::metrics::{sq_at_most, sq_below};
-use super::wide::{Fast, Mask, V3, W, add3, dot3, norm3, scale3, select, select3, sub3};
+use super::wide::{
+    Fast, Mask, V3, W, add3, build, dot3, each, neg3, norm3, of_f64, scale3, select, select3, splat3, sub3,
+};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
 use crate::model::rng::{threefry2x32_20, threefry2x32_20_lanes};
@@ -262,20 +264,19 @@ impl<R: Real> LaneOwn<R> {
     #[inline(always)]
     fn estimate(&mut self, step: u32, s: &LaneState<R>) {
         const LANES: usize = super::wide::L;
-        let key0: [u32; LANES] = std::array::from_fn(|l| self.envs[l].nav_key[0]);
-        let key1: [u32; LANES] = std::array::from_fn(|l| self.envs[l].nav_key[1]);
+        let key0: [u32; LANES] = build(|l| self.envs[l].nav_key[0]);
+        let key1: [u32; LANES] = build(|l| self.envs[l].nav_key[1]);
         let (sp, sv) = (
             W::splat(self.world.own_pos_sigma),
             W::splat(self.world.own_vel_sigma),
         );
-        let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
         for i in 0..s.pos.len() {
             // Counter [step, i << 2 | d], d = 0..2: (pos x, y), (pos z, vel x), (vel y, z).
             let w = ((i as u32) << 2, step);
             let (a0, a1) = lane_normal_pair([w.1, w.0], &key0, &key1);
             let (b0, b1) = lane_normal_pair([w.1, w.0 | 1], &key0, &key1);
             let (c0, c1) = lane_normal_pair([w.1, w.0 | 2], &key0, &key1);
-            let [a0, a1, b0, b1, c0, c1] = [a0, a1, b0, b1, c0, c1].map(to_r);
+            let [a0, a1, b0, b1, c0, c1] = each([a0, a1, b0, b1, c0, c1], of_f64);
             let (p, v) = (s.pos[i], s.vel[i]);
             self.pos[i] = [p[0] + sp * a0, p[1] + sp * a1, p[2] + sp * b0];
             self.vel[i] = [v[0] + sv * b1, v[1] + sv * c0, v[2] + sv * c1];
@@ -413,7 +414,6 @@ impl<R: Fast> LaneWind<R> {
             return;
         }
         std::mem::swap(&mut self.before, &mut self.now);
-        let to_r = |x: W<f64>| W(std::array::from_fn(|l| R::of(x.0[l])));
         let shared = (w.mix[0] != R::zero()).then(|| self.normals(k, 0));
         // One shared field (`Wind::shared_only`): UAV 0's gust is every UAV's (the same
         // arithmetic, the same bits) and is stepped once.
@@ -421,11 +421,15 @@ impl<R: Fast> LaneWind<R> {
         let n = w.stepped_gusts(self.gust.len());
         for i in 0..n {
             let z: [W<R>; 6] = match (shared, !uniform) {
-                (Some(sh), false) => sh.map(to_r),
-                (None, _) => self.normals(k, i as u32 + 1).map(to_r),
+                (Some(sh), false) => each(sh, of_f64),
+                (None, _) => each(self.normals(k, i as u32 + 1), of_f64),
                 (Some(sh), true) => {
                     let own = self.normals(k, i as u32 + 1);
-                    std::array::from_fn(|c| splat(w.mix[0]) * to_r(sh[c]) + splat(w.mix[1]) * to_r(own[c]))
+                    let mut z = [W::zero(); 6];
+                    for c in 0..6 {
+                        z[c] = splat(w.mix[0]) * of_f64(sh[c]) + splat(w.mix[1]) * of_f64(own[c]);
+                    }
+                    z
                 }
             };
             let g = &mut self.gust[i];
@@ -442,9 +446,12 @@ impl<R: Fast> LaneWind<R> {
             let u = g[0];
             let v = splat(w.vw[0][12]) * g[1] + splat(w.vw[0][13]) * g[2];
             let up = splat(w.vw[1][12]) * g[3] + splat(w.vw[1][13]) * g[4];
-            self.now[i] = std::array::from_fn(|c| {
-                self.steady[c] + u * splat(w.axes[0][c]) + v * splat(w.axes[1][c]) + up * splat(w.axes[2][c])
-            });
+            for c in 0..3 {
+                self.now[i][c] = self.steady[c]
+                    + u * splat(w.axes[0][c])
+                    + v * splat(w.axes[1][c])
+                    + up * splat(w.axes[2][c]);
+            }
         }
         if uniform && let Some((first, rest)) = self.now.split_first_mut() {
             rest.fill(*first);
@@ -922,7 +929,7 @@ fn edge_terms<R: Fast>(
     }
     let pj = add3(t.p, scale3(u, splat(ep.weight)));
     t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
-    let off = ep.rel_offset.map(splat);
+    let off = splat3(ep.rel_offset);
     let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
     t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
 }
@@ -999,11 +1006,7 @@ fn terms_shared<R: Fast>(
         let geo = &sc.geometry[sc.table.pair_of[e] as usize];
         let rel = sub3(me_p, s.pos[j]);
         let d = geo.d;
-        let u = if sc.table.flipped[e] {
-            geo.u.map(|w| -w)
-        } else {
-            geo.u
-        };
+        let u = if sc.table.flipped[e] { neg3(geo.u) } else { geo.u };
         if sw.iapf {
             t.vt = add3(
                 t.vt,
@@ -1012,7 +1015,7 @@ fn terms_shared<R: Fast>(
         }
         // Outside the active set the row adds u · 0 (u is finite wherever the state is).
         t.p = add3(t.p, scale3(u, active_weight(d, p, sw.active_set, ep.weight)));
-        let off = ep.rel_offset.map(splat);
+        let off = splat3(ep.rel_offset);
         let err = add3(sub3(rel, off), scale3(sub3(me_v, s.vel[j]), splat(p.gamma)));
         t.af = sub3(t.af, scale3(err, splat(ep.weight)));
     }

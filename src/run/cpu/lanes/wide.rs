@@ -219,6 +219,50 @@ impl<R: Real> Neg for W<R> {
 /// A 3-vector of lanes.
 pub type V3<R> = [W<R>; 3];
 
+// The kernel maps and builds its small arrays with the helpers below, not with `[T; N]::map`
+// or `std::array::from_fn`: those reach the closure through several generic layers, and
+// whether LLVM inlines them all changes with how the crate happens to fall into codegen
+// units. Once, a change elsewhere in the crate left `map` out of line in the per-edge loop,
+// a call for each edge and step, and the paper step ran 17% slower.
+
+/// `a.map(f)`, always inlined.
+#[inline(always)]
+pub fn each<T: Copy, U: Copy + Default, const N: usize>(a: [T; N], f: impl Fn(T) -> U) -> [U; N] {
+    let mut o = [U::default(); N];
+    for i in 0..N {
+        o[i] = f(a[i]);
+    }
+    o
+}
+/// `std::array::from_fn(f)`, always inlined.
+#[inline(always)]
+pub fn build<U: Copy + Default, const N: usize>(f: impl Fn(usize) -> U) -> [U; N] {
+    let mut o = [U::default(); N];
+    for (i, x) in o.iter_mut().enumerate() {
+        *x = f(i);
+    }
+    o
+}
+/// Every lane of an f64 value in precision R.
+#[inline(always)]
+pub fn of_f64<R: Real>(x: W<f64>) -> W<R> {
+    let mut o = W::zero();
+    for l in 0..L {
+        o.0[l] = R::of(x.0[l]);
+    }
+    o
+}
+/// A constant 3-vector in every lane.
+#[inline(always)]
+pub fn splat3<R: Real>(a: [R; 3]) -> V3<R> {
+    [W::splat(a[0]), W::splat(a[1]), W::splat(a[2])]
+}
+/// −a.
+#[inline(always)]
+pub fn neg3<R: Real>(a: V3<R>) -> V3<R> {
+    [-a[0], -a[1], -a[2]]
+}
+
 /// a + b.
 #[inline(always)]
 pub fn add3<R: Real>(a: V3<R>, b: V3<R>) -> V3<R> {
