@@ -8,7 +8,8 @@ pub const Z95: f64 = 1.959_963_984_540_054;
 /// Sorted copy of `v` without NaNs (±∞ kept: they order correctly).
 pub fn sorted(v: &[f64]) -> Vec<f64> {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| !x.is_nan()).collect();
-    s.sort_by(f64::total_cmp);
+    // Values equal in the total order are the same bits, so an unstable sort gives the same.
+    s.sort_unstable_by(f64::total_cmp);
     s
 }
 

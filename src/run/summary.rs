@@ -9,7 +9,7 @@ use crate::data::manifest::{Execution, Shard};
 use crate::data::records::{RolloutRecord, Status};
 use crate::model::sweep::Study;
 use crate::run::executor::UnitOutput;
-use crate::statistics::{quantile, wilson};
+use crate::statistics::{quantile, quantile_sorted, sorted, wilson};
 
 /// Rollouts of a study kept for the summary's quantiles (split over its points).
 const KEEP_ROWS: usize = 200_000;
@@ -222,13 +222,15 @@ pub fn num(x: f64, decimals: usize) -> String {
 }
 
 fn spread(label: &str, unit: &str, v: &[f64], d: usize) -> String {
+    let s = sorted(v);
+    let q = |q: f64| num(quantile_sorted(&s, q), d);
     format!(
         "{label:<22}min {} · p5 {} · p50 {} · p95 {} · max {} {unit}\n",
-        num(quantile(v, 0.0), d),
-        num(quantile(v, 0.05), d),
-        num(quantile(v, 0.5), d),
-        num(quantile(v, 0.95), d),
-        num(quantile(v, 1.0), d)
+        q(0.0),
+        q(0.05),
+        q(0.5),
+        q(0.95),
+        q(1.0)
     )
 }
 
