@@ -213,6 +213,7 @@ pub struct RolloutResult {
     pub rollout: RolloutRecord,
     /// The `uavs/` rows.
     pub uavs: Vec<UavRecord>,
-    /// Sampled trace, when this rollout is traced.
-    pub trace: Option<Trace>,
+    /// Sampled trace, when this rollout is traced. Boxed: a trace is fifteen vectors, and
+    /// a unit's results are moved a few times on their way to the writer.
+    pub trace: Option<Box<Trace>>,
 }

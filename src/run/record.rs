@@ -115,7 +115,7 @@ pub fn finish<R: Real>(
     RolloutResult {
         rollout: rollout_rec,
         uavs,
-        trace,
+        trace: trace.map(Box::new),
     }
 }
 
