@@ -114,7 +114,13 @@ pub fn traces_schema() -> Schema {
 /// The `rollouts/` rows as a batch: a non-finite rollout's metrics null.
 pub fn rollouts_batch(rows: &[&RolloutRecord]) -> RecordBatch {
     let ok = |r: &RolloutRecord| r.status == Status::Ok;
+    // Where every rollout is finite (nearly always), the metric columns have no nulls and are
+    // written without a validity buffer.
+    let all_ok = rows.iter().all(|r| ok(r));
     let f = |get: fn(&RolloutRecord) -> f64| -> ArrayRef {
+        if all_ok {
+            return f64_col(rows.iter().map(|r| get(r)));
+        }
         Arc::new(
             rows.iter()
                 .map(|r| ok(r).then(|| get(r)))
@@ -122,6 +128,9 @@ pub fn rollouts_batch(rows: &[&RolloutRecord]) -> RecordBatch {
         )
     };
     let u = |get: fn(&RolloutRecord) -> u32| -> ArrayRef {
+        if all_ok {
+            return u32_col(rows.iter().map(|r| get(r)));
+        }
         Arc::new(
             rows.iter()
                 .map(|r| ok(r).then(|| get(r)))
@@ -176,7 +185,11 @@ pub fn rollouts_batch(rows: &[&RolloutRecord]) -> RecordBatch {
 
 /// The `uavs/` rows as a batch (metrics null for a rollout that went non-finite).
 pub fn uavs_batch(rows: &[&UavRecord]) -> RecordBatch {
+    let all_finite = rows.iter().all(|r| r.finite);
     let f = |get: fn(&UavRecord) -> f64| -> ArrayRef {
+        if all_finite {
+            return f64_col(rows.iter().map(|r| get(r)));
+        }
         Arc::new(
             rows.iter()
                 .map(|r| r.finite.then(|| get(r)))
@@ -217,6 +230,21 @@ pub fn traces_batch(t: &Trace) -> RecordBatch {
     RecordBatch::try_new(Arc::new(traces_schema()), cols).expect("columns match the schema")
 }
 
+/// Whether nearly every value of an integer column (15 in 16) repeats the one before.
+fn mostly_runs(array: &ArrayRef) -> bool {
+    fn runs<T: PartialEq>(v: &[T]) -> bool {
+        16 * v.windows(2).filter(|w| w[0] == w[1]).count() >= 15 * v.len().saturating_sub(1)
+    }
+    let any = array.as_any();
+    if let Some(a) = any.downcast_ref::<UInt32Array>() {
+        runs(a.values())
+    } else if let Some(a) = any.downcast_ref::<UInt64Array>() {
+        runs(a.values())
+    } else {
+        false
+    }
+}
+
 /// Writes one batch as a zstd-compressed Parquet file with key-value metadata, atomically.
 pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, String)]) -> Result<()> {
     let werr = |e: parquet::errors::ParquetError| Error::Write {
@@ -237,16 +265,16 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
     // ends larger than the values. Their bytes split into planes (sign and exponent apart from
     // the mantissa) are what zstd can shorten.
     // Integers are counters and indices: runs of one value (a point, an event count that is
-    // mostly 0) or steps of one (rollout and replicate indices, unique in a file). Deltas
-    // bit-packed store both in a few bits a value without hashing each one into a dictionary,
-    // which cost the writer more than any other encoding.
-    for field in batch.schema().fields() {
+    // mostly 0) or steps of one (rollout and replicate indices, unique in a file). Neither is
+    // worth a dictionary, which hashes every value. Runs are left plain for zstd, which
+    // shortens a run for less than bit-packing its deltas costs; indices that change from row
+    // to row take deltas bit-packed, a few bits a value where zstd would keep about half.
+    for (field, array) in batch.schema().fields().iter().zip(batch.columns()) {
         let col = ColumnPath::from(field.name().as_str());
         let encoding = match field.data_type() {
             DataType::Float32 | DataType::Float64 => Encoding::BYTE_STREAM_SPLIT,
-            DataType::Int32 | DataType::Int64 | DataType::UInt32 | DataType::UInt64 => {
-                Encoding::DELTA_BINARY_PACKED
-            }
+            DataType::UInt32 | DataType::UInt64 if mostly_runs(array) => Encoding::PLAIN,
+            DataType::UInt32 | DataType::UInt64 => Encoding::DELTA_BINARY_PACKED,
             _ => continue,
         };
         props = props
@@ -338,6 +366,111 @@ mod tests {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     use parquet::file::reader::{FileReader, SerializedFileReader};
 
+    fn record(rollout: u32, status: Status) -> RolloutRecord {
+        RolloutRecord {
+            point: 0,
+            rollout,
+            seed: 1,
+            backend: crate::data::records::Backend::Cpu,
+            precision: crate::model::Precision::F64,
+            status,
+            steps_completed: 50,
+            min_separation_m: 1.5 + f64::from(rollout),
+            collisions: rollout % 2,
+            safety_violations: 3,
+            min_obstacle_clearance_m: rollout.is_multiple_of(3).then_some(2.0),
+            obstacle_hits: 0,
+            obstacle_violations: 0,
+            at_start: Default::default(),
+            initial_redraws: 0,
+            obstacle_redraws: 0,
+            recovery_time_s: Some(0.5),
+            formation_error_final_m: 0.1,
+            formation_error_rms_m: 0.2,
+            formation_error_max_m: 0.3,
+            control_effort: 4.0,
+            weighting: crate::data::records::Weighting::plain(rollout),
+        }
+    }
+
+    #[test]
+    fn metric_columns_are_null_exactly_where_a_rollout_is_not_finite() {
+        let col = |b: &RecordBatch, name: &str| b.column(b.schema().index_of(name).unwrap()).clone();
+        // All finite: no nulls, and no validity buffer, except where a value is absent.
+        let rows: Vec<RolloutRecord> = (0..6).map(|r| record(r, Status::Ok)).collect();
+        let b = rollouts_batch(&rows.iter().collect::<Vec<_>>());
+        for name in [
+            "min_separation_m",
+            "collisions",
+            "formation_error_rms_m",
+            "collisions_at_start",
+        ] {
+            let c = col(&b, name);
+            assert!(
+                c.nulls().is_none(),
+                "{name}: no validity buffer where every row is finite"
+            );
+        }
+        let clearance = col(&b, "min_obstacle_clearance_m");
+        let valid: Vec<bool> = (0..6).map(|i| clearance.is_valid(i)).collect();
+        assert_eq!(
+            valid,
+            [true, false, false, true, false, false],
+            "clearance null where absent"
+        );
+        let sep = col(&b, "min_separation_m");
+        let sep = sep.as_any().downcast_ref::<Float64Array>().unwrap();
+        assert_eq!(
+            sep.values().to_vec(),
+            (0..6).map(|r| 1.5 + f64::from(r)).collect::<Vec<_>>()
+        );
+        // One non-finite rollout: its metrics are null, the others' are kept.
+        let mut rows = rows;
+        rows[4].status = Status::Nonfinite;
+        let b = rollouts_batch(&rows.iter().collect::<Vec<_>>());
+        for name in [
+            "min_separation_m",
+            "collisions",
+            "recovery_time_s",
+            "control_effort",
+            "obstacle_hits_at_start",
+        ] {
+            let c = col(&b, name);
+            let valid: Vec<bool> = (0..6).map(|i| c.is_valid(i)).collect();
+            assert_eq!(valid, [true, true, true, true, false, true], "{name}");
+        }
+        let c = col(&b, "collisions");
+        let c = c.as_any().downcast_ref::<UInt32Array>().unwrap();
+        assert_eq!(
+            (c.value(3), c.value(5)),
+            (1, 1),
+            "the finite rows keep their values"
+        );
+        for name in ["rollout", "steps_completed", "weight"] {
+            assert_eq!(col(&b, name).null_count(), 0, "{name} is never null");
+        }
+        // The uavs table likewise.
+        let uav = |rollout: u32, finite: bool| UavRecord {
+            point: 0,
+            rollout,
+            uav: 1,
+            min_separation_m: 2.0,
+            control_effort: 1.0,
+            max_speed_deviation_mps: 0.5,
+            finite,
+        };
+        let all: Vec<UavRecord> = (0..4).map(|r| uav(r, true)).collect();
+        let b = uavs_batch(&all.iter().collect::<Vec<_>>());
+        assert!(col(&b, "control_effort").nulls().is_none());
+        let mixed: Vec<UavRecord> = (0..4).map(|r| uav(r, r != 2)).collect();
+        let b = uavs_batch(&mixed.iter().collect::<Vec<_>>());
+        let c = col(&b, "max_speed_deviation_mps");
+        assert_eq!(
+            (0..4).map(|i| c.is_valid(i)).collect::<Vec<_>>(),
+            [true, true, false, true]
+        );
+    }
+
     #[test]
     fn columns_are_encoded_by_type_and_read_back_exactly() {
         let dir = std::env::temp_dir().join(format!("fmc-parquet-{}", std::process::id()));
@@ -377,10 +510,17 @@ mod tests {
             has(0, Encoding::BYTE_STREAM_SPLIT),
             "the floats are split into byte planes"
         );
-        for c in 1..=4 {
+        // Runs (the constant point, the mostly-0 count) are left plain for zstd; values that
+        // change from row to row (the indices, the seeds) take deltas.
+        for (c, e) in [
+            (1, Encoding::PLAIN),
+            (2, Encoding::DELTA_BINARY_PACKED),
+            (3, Encoding::PLAIN),
+            (4, Encoding::DELTA_BINARY_PACKED),
+        ] {
             assert!(
-                has(c, Encoding::DELTA_BINARY_PACKED),
-                "column {c}: {:?}",
+                has(c, e),
+                "column {c}, {e:?} expected: {:?}",
                 group.column(c).encodings().collect::<Vec<_>>()
             );
         }
@@ -395,12 +535,14 @@ mod tests {
             group.column(5).dictionary_page_offset().is_some(),
             "strings keep their dictionary"
         );
-        // A run of indices takes well under a byte a value.
-        assert!(
-            group.column(2).compressed_size() < i64::from(n) / 4,
-            "rollout: {} bytes for {n} values",
-            group.column(2).compressed_size()
-        );
+        // A run of indices, and runs of one value, take well under a byte a value.
+        for c in 1..=3 {
+            assert!(
+                group.column(c).compressed_size() < i64::from(n) / 4,
+                "column {c}: {} bytes for {n} values",
+                group.column(c).compressed_size()
+            );
+        }
         let back = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&path).unwrap())
             .unwrap()
             .with_batch_size(values.len())
