@@ -240,6 +240,10 @@ fn mostly_runs(array: &ArrayRef) -> bool {
         runs(a.values())
     } else if let Some(a) = any.downcast_ref::<UInt64Array>() {
         runs(a.values())
+    } else if let Some(a) = any.downcast_ref::<arrow_array::Int32Array>() {
+        runs(a.values())
+    } else if let Some(a) = any.downcast_ref::<arrow_array::Int64Array>() {
+        runs(a.values())
     } else {
         false
     }
@@ -273,8 +277,13 @@ pub fn write_parquet(path: &Path, batch: &RecordBatch, metadata: &[(String, Stri
         let col = ColumnPath::from(field.name().as_str());
         let encoding = match field.data_type() {
             DataType::Float32 | DataType::Float64 => Encoding::BYTE_STREAM_SPLIT,
-            DataType::UInt32 | DataType::UInt64 if mostly_runs(array) => Encoding::PLAIN,
-            DataType::UInt32 | DataType::UInt64 => Encoding::DELTA_BINARY_PACKED,
+            DataType::Int32 | DataType::Int64 | DataType::UInt32 | DataType::UInt64 => {
+                if mostly_runs(array) {
+                    Encoding::PLAIN
+                } else {
+                    Encoding::DELTA_BINARY_PACKED
+                }
+            }
             _ => continue,
         };
         props = props
