@@ -57,6 +57,32 @@ pub fn threefry2x32_20_lanes<const N: usize>(
     key0: &[u32; N],
     key1: &[u32; N],
 ) -> ([u32; N], [u32; N]) {
+    if N <= CHUNK || N % CHUNK != 0 {
+        return threefry_block(ctr, key0, key1);
+    }
+    let (mut x0, mut x1) = ([0u32; N], [0u32; N]);
+    for c in (0..N).step_by(CHUNK) {
+        let (mut k0, mut k1) = ([0u32; CHUNK], [0u32; CHUNK]);
+        for l in 0..CHUNK {
+            (k0[l], k1[l]) = (key0[c + l], key1[c + l]);
+        }
+        let (a, b) = threefry_block(ctr, &k0, &k1);
+        for l in 0..CHUNK {
+            (x0[c + l], x1[c + l]) = (a[l], b[l]);
+        }
+    }
+    (x0, x1)
+}
+
+/// Lanes per block of [`threefry2x32_20_lanes`]: eight 32-bit words, one 256-bit register.
+/// Sixteen lanes at once left LLVM's vectorizer splitting the rounds into vector and scalar
+/// parts (three or four lanes in general registers, their keys spilled); blocks of eight compile
+/// to vector code throughout (docs/performance.md).
+const CHUNK: usize = 8;
+
+/// [`threefry2x32_20_lanes`] of one block of lanes.
+#[inline(always)]
+fn threefry_block<const N: usize>(ctr: [u32; 2], key0: &[u32; N], key1: &[u32; N]) -> ([u32; N], [u32; N]) {
     let mut ks2 = [0u32; N];
     let (mut x0, mut x1) = ([0u32; N], [0u32; N]);
     for l in 0..N {

@@ -414,7 +414,12 @@ impl<R: Fast> LaneWind<R> {
             return;
         }
         std::mem::swap(&mut self.before, &mut self.now);
-        let shared = (w.mix[0] != R::zero()).then(|| self.normals(k, 0));
+        // An `if`, not `bool::then` with a closure (see `step`).
+        let shared = if w.mix[0] != R::zero() {
+            Some(self.normals(k, 0))
+        } else {
+            None
+        };
         // One shared field (`Wind::shared_only`): UAV 0's gust is every UAV's (the same
         // arithmetic, the same bits) and is stepped once.
         let uniform = w.shared_only();
@@ -638,6 +643,9 @@ pub struct Scratch<R> {
     pub table: PairTable,
     /// Per pair, this step.
     geometry: Vec<PairGeometry<R>>,
+    /// Per sender, its delayed position dead-reckoned to now (`terms_arrived`): once a sender,
+    /// not once an edge.
+    reckoned: Vec<V3<R>>,
     /// Whether to share a pair's geometry between its edges where no link model is active
     /// (true; tests turn it off to compare with the per-edge computation).
     pub share_pairs: bool,
@@ -658,6 +666,7 @@ impl<R: Real> Scratch<R> {
                 };
                 table.pairs.len()
             ],
+            reckoned: vec![[W::zero(); 3]; m.graph.n],
             table,
             share_pairs: true,
         }
@@ -862,17 +871,16 @@ fn terms<R: Fast>(
 }
 
 /// [`terms`] where every message arrives (no link model, no held messages) and every lane's
-/// messages are equally old (no delay, or one uniform delay): the senders' states read straight
-/// from `sent` (the state itself, or the history's slot), dead-reckoned over `age`. The same
-/// numbers as [`terms`]; without its per-lane paths, whose joins made LLVM split the messages'
-/// vectors into lanes (docs/performance.md).
+/// messages are equally old (no delay, or one uniform delay): the senders' positions `op` (the
+/// state's, or the history slot's dead-reckoned to now, once a sender) and velocities `ov` read
+/// straight from their arrays. The same numbers as [`terms`]; without its per-lane paths, whose
+/// joins made LLVM split the messages' vectors into lanes (docs/performance.md).
 #[inline(always)]
 fn terms_arrived<R: Fast>(
     m: &Model<R>,
     dv: &Derived<R>,
     env: &LaneEnv<R>,
-    sent: &LaneState<R>,
-    age: Option<W<R>>,
+    (op, ov): (&[V3<R>], &[V3<R>]),
     (me_p, me_v): (V3<R>, V3<R>),
     i: usize,
 ) -> LaneTerms<R> {
@@ -880,11 +888,7 @@ fn terms_arrived<R: Fast>(
     let mut t = LaneTerms::default();
     for e in gr.row(i) {
         let j = gr.src[e] as usize;
-        let (sp, ov) = (sent.pos[j], sent.vel[j]);
-        let op = match age {
-            Some(a) => add3(sp, scale3(ov, a)),
-            None => sp,
-        };
+        let (op, ov) = (op[j], ov[j]);
         edge_terms(
             m,
             dv,
@@ -1200,10 +1204,15 @@ pub fn step<R: Fast>(
     own: Option<&mut LaneOwn<R>>,
     mut held: Option<&mut LaneHeld<R>>,
 ) {
-    let own = own.map(|o| {
-        o.estimate(k as u32, s);
-        &*o
-    });
+    // Not `Option::map` with a closure: one LLVM leaves out of line is compiled without the
+    // group loop's target features (docs/performance.md, "A trap in the kernel's code generation").
+    let own = match own {
+        Some(o) => {
+            o.estimate(k as u32, s);
+            Some(&*o)
+        }
+        None => None,
+    };
     if scratch.share_pairs && !env.link_active && delayed.is_none() && own.is_none() && held.is_none() {
         pair_geometry(m, dv, s, scratch);
         for i in 0..s.pos.len() {
@@ -1211,11 +1220,27 @@ pub fn step<R: Fast>(
             scratch.vcmd[i] = fuse(&m.params, dv, m.switches.nsb, s.vel[i], &t);
         }
     } else if !env.link_active && held.is_none() && delayed.is_none_or(|h| h.varying.is_none()) {
-        let sent = delayed.map_or(&*s, |h| h.sent(k));
-        let age = delayed.and_then(|h| h.extrapolate.then_some(W::splat(h.age)));
+        let sent = match delayed {
+            Some(h) => h.sent(k),
+            None => &*s,
+        };
+        // Dead reckoning (p + age v, the same operations as per edge) once a sender.
+        let op: &[V3<R>] = match delayed {
+            Some(h) if h.extrapolate => {
+                let age = W::splat(h.age);
+                for (r, (p, v)) in scratch.reckoned.iter_mut().zip(sent.pos.iter().zip(&sent.vel)) {
+                    *r = add3(*p, scale3(*v, age));
+                }
+                &scratch.reckoned
+            }
+            _ => &sent.pos,
+        };
         for i in 0..s.pos.len() {
-            let me = own.map_or((s.pos[i], s.vel[i]), |o| (o.pos[i], o.vel[i]));
-            let t = terms_arrived(m, dv, env, sent, age, me, i);
+            let me = match own {
+                Some(o) => (o.pos[i], o.vel[i]),
+                None => (s.pos[i], s.vel[i]),
+            };
+            let t = terms_arrived(m, dv, env, (op, &sent.vel), me, i);
             scratch.vcmd[i] = fuse(&m.params, dv, m.switches.nsb, me.1, &t);
         }
     } else {
