@@ -7,9 +7,7 @@
 //! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
 
 use super::metrics::{sq_at_most, sq_below};
-use super::wide::{
-    Fast, Mask, V3, W, add3, build, dot3, each, neg3, norm3, of_f64, scale3, select, select3, splat3, sub3,
-};
+use super::wide::{Fast, Mask, V3, W, add3, build, dot3, neg3, norm3, scale3, select, select3, splat3, sub3};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
 use crate::model::rng::{threefry2x32_20, threefry2x32_20_lanes};
@@ -245,8 +243,8 @@ impl<R: Real> LaneHeld<R> {
 }
 
 /// The own-state error on the lanes (docs/model.md §11): the plain step's draws
-/// ([`crate::model::step::world::own_estimate`]: the same Threefry words, the normals by [`super::wide::normal_pairs`] within
-/// a few ulp of f64) for every lane at once, the estimates of the step in `pos` and `vel`.
+/// ([`crate::model::step::world::own_estimate`]: the same Threefry words, the normals by [`super::wide::normal_pairs`] in the
+/// lanes' precision, within a few ulp) for every lane at once, the estimates of the step in `pos` and `vel`.
 #[derive(Clone, Debug)]
 pub struct LaneOwn<R> {
     /// The run's world (its σ).
@@ -259,7 +257,7 @@ pub struct LaneOwn<R> {
     pub vel: Vec<V3<R>>,
 }
 
-impl<R: Real> LaneOwn<R> {
+impl<R: Fast> LaneOwn<R> {
     /// Draws every lane's estimates of step `step` from the true states `s`.
     #[inline(always)]
     fn estimate(&mut self, step: u32, s: &LaneState<R>) {
@@ -276,7 +274,6 @@ impl<R: Real> LaneOwn<R> {
             let (a0, a1) = lane_normal_pair([w.1, w.0], &key0, &key1);
             let (b0, b1) = lane_normal_pair([w.1, w.0 | 1], &key0, &key1);
             let (c0, c1) = lane_normal_pair([w.1, w.0 | 2], &key0, &key1);
-            let [a0, a1, b0, b1, c0, c1] = each([a0, a1, b0, b1, c0, c1], of_f64);
             let (p, v) = (s.pos[i], s.vel[i]);
             self.pos[i] = [p[0] + sp * a0, p[1] + sp * a1, p[2] + sp * b0];
             self.vel[i] = [v[0] + sv * b1, v[1] + sv * c0, v[2] + sv * c1];
@@ -343,22 +340,24 @@ impl<R: Real> LaneVehicle<R> {
     }
 }
 
-/// `rng::normal_pair(threefry2x32_20(ctr, key))` of every lane's key, lane-wise. A function,
+/// `rng::normal_pair(threefry2x32_20(ctr, key))` of every lane's key, lane-wise, in the lanes'
+/// precision ([`Fast::normal_pair_words`]). A function,
 /// not a closure: a closure the compiler does not inline is compiled without the group loop's
 /// target features (the first version spent 76% of an own-state-error step in one).
 #[inline(always)]
-fn lane_normal_pair(
+fn lane_normal_pair<R: Fast>(
     ctr: [u32; 2],
     key0: &[u32; super::wide::L],
     key1: &[u32; super::wide::L],
-) -> (W<f64>, W<f64>) {
+) -> (W<R>, W<R>) {
     let (a, b) = threefry2x32_20_lanes(ctr, key0, key1);
     super::wide::normal_pairs(&a, &b)
 }
 
 /// Every lane's wind (docs/model.md §12) at once: the plain step's [`WindState`] lane-wise, its
-/// per-step draws computed for all lanes together ([`threefry2x32_20_lanes`], then Box–Muller in
-/// f64 by [`super::wide::normal_pairs`]: the plain step's normals to a few ulp of f64), the gust
+/// per-step draws computed for all lanes together ([`threefry2x32_20_lanes`], then Box–Muller by
+/// [`super::wide::normal_pairs`]: the plain step's normals to a few ulp of f64, or of f32 in
+/// f32), the gust
 /// filters stepped lane-wise. The stationary start is each lane's `WindState::new`.
 #[derive(Clone, Debug)]
 pub struct LaneWind<R> {
@@ -399,7 +398,7 @@ impl<R: Fast> LaneWind<R> {
 
     /// The six standard normals of process s in step k of every lane (`wind::normals`).
     #[inline(always)]
-    fn normals(&self, k: u32, s: u32) -> [W<f64>; 6] {
+    fn normals(&self, k: u32, s: u32) -> [W<R>; 6] {
         let (a0, a1) = lane_normal_pair([k, s << 3], &self.key0, &self.key1);
         let (b0, b1) = lane_normal_pair([k, (s << 3) | 1], &self.key0, &self.key1);
         let (c0, c1) = lane_normal_pair([k, (s << 3) | 2], &self.key0, &self.key1);
@@ -426,13 +425,13 @@ impl<R: Fast> LaneWind<R> {
         let n = w.stepped_gusts(self.gust.len());
         for i in 0..n {
             let z: [W<R>; 6] = match (shared, !uniform) {
-                (Some(sh), false) => each(sh, of_f64),
-                (None, _) => each(self.normals(k, i as u32 + 1), of_f64),
+                (Some(sh), false) => sh,
+                (None, _) => self.normals(k, i as u32 + 1),
                 (Some(sh), true) => {
                     let own = self.normals(k, i as u32 + 1);
                     let mut z = [W::zero(); 6];
                     for c in 0..6 {
-                        z[c] = splat(w.mix[0]) * of_f64(sh[c]) + splat(w.mix[1]) * of_f64(own[c]);
+                        z[c] = splat(w.mix[0]) * sh[c] + splat(w.mix[1]) * own[c];
                     }
                     z
                 }

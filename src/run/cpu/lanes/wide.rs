@@ -329,6 +329,12 @@ pub trait Fast: Real {
     fn round_split(x: Self) -> (Self, u32);
     /// π/2 in three parts (Cody–Waite: q·P1 exact for the q [`Fast::fast_sin_cos`] meets).
     const PIO2: [Self; 3];
+    /// [`crate::model::rng::normal_pair`] of two Threefry words in this precision: Box–Muller,
+    /// (r cos θ, r sin θ) with r = √(−2 ln u1), θ = 2π u2, the uniforms of the words' top 24
+    /// bits. In f64 with [`fast_ln64`] and [`Fast::fast_sin_cos`]; in f32 with an f32 logarithm
+    /// and θ reduced to its quarter turn in integers (exact), so the f32 lanes draw at the f32
+    /// width. Both within a few ulp of the scalar normals (a test).
+    fn normal_pair_words(w0: u32, w1: u32) -> (Self, Self);
     /// atan(y/x) over (−π, π] with the quadrant of (x, y), as `f64::atan2` (0 at the origin):
     /// branch-free, within a few ulp (tests below).
     #[inline(always)]
@@ -408,6 +414,28 @@ impl Fast for f32 {
     }
 
     #[inline(always)]
+    fn normal_pair_words(w0: u32, w1: u32) -> (f32, f32) {
+        // u1 ∈ [2^−24, 1], exact.
+        let u1 = 1.0 - (w0 >> 8) as f32 * (1.0 / 16_777_216.0);
+        let r = (-2.0 * ln32(u1)).sqrt();
+        // θ = 2π u2 = (k + f)·π/2: t = (w1 >> 8)·2^−22 quarter turns, k = t rounded (half up),
+        // f = t − k ∈ [−1/2, 1/2) in integers, so φ = f·π/2 ∈ [−π/4, π/4) is rounded once.
+        let m = w1 >> 8;
+        let k = (m + (1 << 21)) >> 22;
+        let f = (m as i32 - (k << 22) as i32) as f32 * (1.0 / 4_194_304.0);
+        let (s, c) = f32::sin_cos_kernel(f * std::f32::consts::FRAC_PI_2);
+        // k mod 4: (cos θ, sin θ) = 0 (c, s), 1 (−s, c), 2 (−c, −s), 3 (s, −c).
+        let swap = k & 1 != 0;
+        let (cq, sq) = (Self::blend(mask(swap), s, c), Self::blend(mask(swap), c, s));
+        let neg_c = (k.wrapping_add(1)) & 2 != 0;
+        let neg_s = k & 2 != 0;
+        (
+            r * Self::blend(mask(neg_c), -cq, cq),
+            r * Self::blend(mask(neg_s), -sq, sq),
+        )
+    }
+
+    #[inline(always)]
     fn round_split(x: f32) -> (f32, u32) {
         const MAGIC: f32 = 12_582_912.0;
         let t = x + MAGIC;
@@ -449,6 +477,15 @@ impl Fast for f32 {
 // The polynomial coefficients keep their published digits.
 #[allow(clippy::excessive_precision)]
 impl Fast for f64 {
+    #[inline(always)]
+    fn normal_pair_words(w0: u32, w1: u32) -> (f64, f64) {
+        let u1 = 1.0 - f64::from(w0 >> 8) * (1.0 / 16_777_216.0);
+        let u2 = f64::from(w1 >> 8) * (1.0 / 16_777_216.0);
+        let r = (-2.0 * fast_ln64(u1)).sqrt();
+        let (s, c) = f64::fast_sin_cos(std::f64::consts::TAU * u2);
+        (r * c, r * s)
+    }
+
     const PIO2: [f64; 3] = [
         1.570_796_251_296_997_070_31,
         7.549_789_415_861_596_353_36e-8,
@@ -591,17 +628,31 @@ pub fn fast_ln64(x: f64) -> f64 {
     e * std::f64::consts::LN_2 + (2.0 * s + s * r)
 }
 
-/// [`crate::model::rng::normal_pair`] of every lane's two words (Box–Muller in f64 with
-/// [`fast_ln64`] and [`Fast::fast_sin_cos`]: the same normals to a few ulp of f64).
+/// ln x for a normal positive f32 x ([`fast_ln64`]'s form: x = 2^e m, m ∈ [√½, √2), ln m =
+/// 2s + s R(s²) with s = (m − 1)/(m + 1) and R of degree 4, FreeBSD's `e_logf.c` minimax
+/// coefficients, error below 2^−34).
 #[inline(always)]
-pub fn normal_pairs(w0: &[u32; L], w1: &[u32; L]) -> (W<f64>, W<f64>) {
-    let (mut a, mut b) = ([0.0; L], [0.0; L]);
+pub fn ln32(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let e = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000);
+    let big = m > std::f32::consts::SQRT_2;
+    let m = f32::blend(mask(big), m * 0.5, m);
+    let e = (e + i32::from(big)) as f32;
+    const LG: [f32; 4] = [0.666_666_627, 0.400_009_722, 0.284_987_867, 0.242_790_788];
+    let s = (m - 1.0) / (m + 1.0);
+    let z = s * s;
+    let r = z * (LG[0] + z * (LG[1] + z * (LG[2] + z * LG[3])));
+    e * std::f32::consts::LN_2 + (2.0 * s + s * r)
+}
+
+/// [`crate::model::rng::normal_pair`] of every lane's two words in the lanes' precision
+/// ([`Fast::normal_pair_words`]: the scalar normals to a few ulp of f64, or of f32).
+#[inline(always)]
+pub fn normal_pairs<R: Fast>(w0: &[u32; L], w1: &[u32; L]) -> (W<R>, W<R>) {
+    let (mut a, mut b) = ([R::zero(); L], [R::zero(); L]);
     for l in 0..L {
-        let u1 = 1.0 - f64::from(w0[l] >> 8) * (1.0 / 16_777_216.0);
-        let u2 = f64::from(w1[l] >> 8) * (1.0 / 16_777_216.0);
-        let r = (-2.0 * fast_ln64(u1)).sqrt();
-        let (s, c) = f64::fast_sin_cos(std::f64::consts::TAU * u2);
-        (a[l], b[l]) = (r * c, r * s);
+        (a[l], b[l]) = R::normal_pair_words(w0[l], w1[l]);
     }
     (W(a), W(b))
 }
@@ -887,30 +938,72 @@ mod tests {
     #[test]
     fn lane_normals_are_the_scalar_normals_to_a_few_ulp() {
         use crate::model::rng::{normal_pair, threefry2x32_20};
-        let mut worst = 0.0f64;
+        let (mut worst, mut worst32) = (0.0f64, 0.0f64);
         for c in 0..4000u32 {
             let w0: [u32; L] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [9, 9])[0]);
             let w1: [u32; L] = std::array::from_fn(|l| threefry2x32_20([c, l as u32], [9, 9])[1]);
-            let (a, b) = normal_pairs(&w0, &w1);
+            let (a, b) = normal_pairs::<f64>(&w0, &w1);
+            let (a32, b32) = normal_pairs::<f32>(&w0, &w1);
             for l in 0..L {
                 let want = normal_pair([w0[l], w1[l]]);
                 for (g, w) in [(a.0[l], want[0]), (b.0[l], want[1])] {
                     worst = worst.max((g - w).abs() / (f64::EPSILON * w.abs().max(1.0)));
                 }
+                for (g, w) in [(a32.0[l], want[0]), (b32.0[l], want[1])] {
+                    let e = (f64::from(g) - w).abs() / (f64::from(f32::EPSILON) * w.abs().max(1.0));
+                    worst32 = worst32.max(e);
+                }
+            }
+        }
+        // Every quarter turn's ends and middle (the f32 reduction's k and f), and u1 = 1.
+        for m in [
+            0u32,
+            1,
+            (1 << 21) - 1,
+            1 << 21,
+            1 << 22,
+            3 << 21,
+            (1 << 23) + 5,
+            (1 << 24) - 1,
+        ] {
+            let w1 = [m << 8; L];
+            let w0 = [0x1234_5600; L];
+            let (a32, b32) = normal_pairs::<f32>(&w0, &w1);
+            let want = normal_pair([w0[0], w1[0]]);
+            for (g, w) in [(a32.0[0], want[0]), (b32.0[0], want[1])] {
+                let e = (f64::from(g) - w).abs() / (f64::from(f32::EPSILON) * w.abs().max(1.0));
+                assert!(e <= 4.0, "f32 normal at m = {m}: {g} vs {w} ({e} ulp)");
             }
         }
         // The extremes: u1 = 1 (r = 0) and the smallest u1 (r ≈ 5.77).
-        let (a, _) = normal_pairs(&[0; L], &[0; L]);
+        let (a, _) = normal_pairs::<f64>(&[0; L], &[0; L]);
         assert_eq!(a.0[0], 0.0);
-        let (a, _) = normal_pairs(&[u32::MAX; L], &[0; L]);
+        let (a32, _) = normal_pairs::<f32>(&[0; L], &[0; L]);
+        assert_eq!(a32.0[0], 0.0);
+        let (a32, _) = normal_pairs::<f32>(&[u32::MAX; L], &[0; L]);
+        let want = normal_pair([u32::MAX, 0])[0];
+        assert!(
+            (f64::from(a32.0[0]) - want).abs() < 4.0 * f64::from(f32::EPSILON) * want.abs(),
+            "{} vs {want}",
+            a32.0[0]
+        );
+        let (a, _) = normal_pairs::<f64>(&[u32::MAX; L], &[0; L]);
         let want = normal_pair([u32::MAX, 0])[0];
         assert!(
             (a.0[0] - want).abs() < 8.0 * f64::EPSILON * want.abs(),
             "{} vs {want}",
             a.0[0]
         );
-        println!("lane normals: worst {worst} ulp of max(|z|, 1)");
+        println!("lane normals: worst {worst} ulp of max(|z|, 1) in f64, {worst32} in f32");
         assert!(worst <= 8.0, "{worst}");
+        assert!(worst32 <= 4.0, "{worst32}");
+        for x in [5.960_464_5e-8f32, 1e-6, 0.3, 0.707, 0.708, 0.999_999_94, 1.0] {
+            let (g, w) = (f64::from(ln32(x)), f64::from(x).ln());
+            assert!(
+                (g - w).abs() <= 2.0 * f64::from(f32::EPSILON) * w.abs().max(1.0),
+                "ln32 {x}: {g} vs {w}"
+            );
+        }
         for x in [1e-300, 1e-8, 0.3, 0.999_999, 1.0, 1.5, 7.0, 1e12] {
             let (g, w) = (fast_ln64(x), x.ln());
             assert!(
