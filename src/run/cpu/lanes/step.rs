@@ -783,16 +783,6 @@ fn active_weight<R: Fast>(d: W<R>, p: &Params<R>, set: ActiveSet, weight: R) -> 
     }
 }
 
-/// [`crate::model::step::pair_terms::in_active_set`].
-#[inline(always)]
-fn in_active_set<R: Real>(d: W<R>, p: &Params<R>, set: ActiveSet) -> Mask {
-    match set {
-        ActiveSet::Repulsive => d.le(splat(p.r1)),
-        ActiveSet::Domain => d.le(splat(p.r1)).or(d.gt(splat(p.r2)).and(d.le(splat(p.d_max)))),
-        ActiveSet::All => Mask::splat(true),
-    }
-}
-
 /// Stage 0 for one edge and all lanes: the sender's state as received, and which lanes got it.
 #[inline(always)]
 fn received<R: Real>(env: &LaneEnv<R>, e: u32, step: u32, pos: V3<R>, vel: V3<R>) -> (V3<R>, V3<R>, Mask) {
@@ -930,8 +920,11 @@ fn edge_terms<R: Fast>(
         let vt = add3(t.vt, scale3(u, iapf_magnitude(d, p, dv, ep.k, ep.weight)));
         t.vt = select3(ok, vt, t.vt);
     }
-    let pj = add3(t.p, scale3(u, splat(ep.weight)));
-    t.p = select3(ok.and(in_active_set(d, p, sw.active_set)), pj, t.p);
+    // Outside the active set the row adds u · 0, as in `terms_shared`: a select on the and/or
+    // of comparisons (`pair_terms::in_active_set` lane-wise) compiled to scalar and byte-wise
+    // code (docs/performance.md).
+    let pj = add3(t.p, scale3(u, active_weight(d, p, sw.active_set, ep.weight)));
+    t.p = select3(ok, pj, t.p);
     let off = splat3(ep.rel_offset);
     let err = add3(sub3(rel, off), scale3(sub3(me_v, ov), splat(p.gamma)));
     t.af = select3(ok, sub3(t.af, scale3(err, splat(ep.weight))), t.af);
