@@ -57,7 +57,7 @@ pub fn threefry2x32_20_lanes<const N: usize>(
     key0: &[u32; N],
     key1: &[u32; N],
 ) -> ([u32; N], [u32; N]) {
-    if N <= CHUNK || N % CHUNK != 0 {
+    if N <= CHUNK || !N.is_multiple_of(CHUNK) {
         return threefry_block(ctr, key0, key1);
     }
     let (mut x0, mut x1) = ([0u32; N], [0u32; N]);

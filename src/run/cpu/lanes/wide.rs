@@ -639,6 +639,8 @@ pub fn ln32(x: f32) -> f32 {
     let big = m > std::f32::consts::SQRT_2;
     let m = f32::blend(mask(big), m * 0.5, m);
     let e = (e + i32::from(big)) as f32;
+    // The published digits of e_logf.c's hex constants (each exactly an f32).
+    #[allow(clippy::excessive_precision)]
     const LG: [f32; 4] = [0.666_666_627, 0.400_009_722, 0.284_987_867, 0.242_790_788];
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
