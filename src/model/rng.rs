@@ -48,8 +48,9 @@ fn inject<const N: usize>(x0: &mut [u32; N], x1: &mut [u32; N], a: &[u32; N], b:
 }
 
 /// [`threefry2x32_20`] of one counter under N keys at once, the words of each as arrays (the
-/// lane kernel's form: a loop over the keys LLVM turns into vector instructions). The same bits.
-/// The 20 rounds are written out: the eight rotations in turn, and after rounds 4s − 1 (s =
+/// lane kernel's form: loops over the keys LLVM turns into vector instructions, in blocks of
+/// `CHUNK` lanes when N is a larger multiple of it). The same bits. The 20 rounds are written
+/// out (`threefry_block`): the eight rotations in turn, and after rounds 4s − 1 (s =
 /// 1..=5) the key-schedule words s mod 3 and (s + 1) mod 3 with s added to x1.
 #[inline(always)]
 pub fn threefry2x32_20_lanes<const N: usize>(

@@ -243,8 +243,9 @@ impl<R: Real> LaneHeld<R> {
 }
 
 /// The own-state error on the lanes (docs/model.md §11): the plain step's draws
-/// ([`crate::model::step::world::own_estimate`]: the same Threefry words, the normals by [`super::wide::normal_pairs`] in the
-/// lanes' precision, within a few ulp) for every lane at once, the estimates of the step in `pos` and `vel`.
+/// ([`crate::model::step::world::own_estimate`]: the same Threefry words, the normals by
+/// [`super::wide::normal_pairs`] in the lanes' precision, within a few ulp) for every lane at
+/// once, the estimates of the step in `pos` and `vel`.
 #[derive(Clone, Debug)]
 pub struct LaneOwn<R> {
     /// The run's world (its σ).
@@ -341,9 +342,9 @@ impl<R: Real> LaneVehicle<R> {
 }
 
 /// `rng::normal_pair(threefry2x32_20(ctr, key))` of every lane's key, lane-wise, in the lanes'
-/// precision ([`Fast::normal_pair_words`]). A function,
-/// not a closure: a closure the compiler does not inline is compiled without the group loop's
-/// target features (the first version spent 76% of an own-state-error step in one).
+/// precision ([`Fast::normal_pair_words`]). A function, not a closure: a closure the compiler
+/// does not inline is compiled without the group loop's target features (the first version
+/// spent 76% of an own-state-error step in one).
 #[inline(always)]
 fn lane_normal_pair<R: Fast>(
     ctr: [u32; 2],
@@ -357,8 +358,7 @@ fn lane_normal_pair<R: Fast>(
 /// Every lane's wind (docs/model.md §12) at once: the plain step's [`WindState`] lane-wise, its
 /// per-step draws computed for all lanes together ([`threefry2x32_20_lanes`], then Box–Muller by
 /// [`super::wide::normal_pairs`]: the plain step's normals to a few ulp of f64, or of f32 in
-/// f32), the gust
-/// filters stepped lane-wise. The stationary start is each lane's `WindState::new`.
+/// f32), the gust filters stepped lane-wise. The stationary start is each lane's `WindState::new`.
 #[derive(Clone, Debug)]
 pub struct LaneWind<R> {
     w: Wind<R>,
