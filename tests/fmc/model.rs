@@ -786,15 +786,16 @@ type BankCase<R> = (UavState<R>, R, [R; 3], [R; 3], [R; 3]);
 fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::plan::Plan) -> f64 {
     use fmc::model::rng::{normal_pair, threefry2x32_20, uniform};
     use fmc::model::step::bank::{BankToTurn, integrate_bank};
-    use fmc::run::cpu::lanes::step::integrate_bank_lanes;
+    use fmc::run::cpu::lanes::step::{LaneBank, integrate_bank_lanes};
     use fmc::run::cpu::lanes::wide::{L, W};
     // Tolerance, derived before measuring: the two compute the airspeed with the same
     // operations; the angles differ by the lane kernel's atan2 and sin/cos (within 2 ulp of
-    // libm, against libm's 1) and by the heading kept as a unit vector rather than an angle (a
-    // few ulp), so the new air velocity by a few ulp of V ≤ v_max: we allow 8 ε v_max, as for
+    // libm, against libm's 1) and by the heading and flight path kept as unit vectors rather
+    // than angles (a few ulp), so the new air velocity by a few ulp of V ≤ v_max: we allow 8 ε v_max, as for
     // the kinematic orders; positions that times dt plus 2 ulp; ‖a‖ = ‖Δv_air‖/dt that over dt.
     let m = p.model::<R>();
     let b = BankToTurn::<R>::of(&p.config).expect("bank-to-turn");
+    let lane_b = LaneBank::new(&b, &m.params);
     let eps = R::epsilon().f64();
     let (dt, v_max) = (p.config.run.dt_s, p.config.uav.v_max_mps);
     let tol_v = 8.0 * eps * v_max;
@@ -807,17 +808,35 @@ fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::p
             let z = |d: u32| normal_pair(threefry2x32_20([g * L as u32 + l, d], key));
             let u = |d: u32| uniform(threefry2x32_20([g * L as u32 + l, 100 + d], key)[0]);
             let (a, bb, c, d, e) = (z(0), z(1), z(2), z(3), z(4));
+            // Every other group climbs and dives beyond θ_max = 30° (flight paths to ±80°,
+            // commands to about ±60°), so that the pitch limit binds on both the order and the
+            // state.
+            let steep = g % 2 == 1;
             let speed = 32.0 + 24.0 * u(0);
-            let (psi, gam) = (std::f64::consts::TAU * u(1), 0.3 * (u(2) - 0.5));
-            let air = [
+            let gam = if steep { 2.8 } else { 0.3 } * (u(2) - 0.5);
+            let psi = std::f64::consts::TAU * u(1);
+            let mut air = [
                 speed * gam.cos() * psi.cos(),
                 speed * gam.cos() * psi.sin(),
                 speed * gam.sin(),
             ];
             let wind = [5.0 * a[0], 5.0 * a[1], 0.5 * bb[0]];
             let now = [wind[0] + 0.3 * bb[1], wind[1] + 0.3 * c[0], wind[2] + 0.3 * c[1]];
+            let climb = if steep { 30.0 } else { 3.0 };
+            // The first group's first lanes: at rest in the air, flying straight up, ordered
+            // to hold the wind (no commanded air velocity), ordered straight down.
+            match (g, l) {
+                (0, 0) => air = [0.0; 3],
+                (0, 1) => air = [0.0, 0.0, 35.0],
+                _ => {}
+            }
             let vel: [f64; 3] = std::array::from_fn(|k| air[k] + wind[k]);
-            let vcmd = [vel[0] + 15.0 * d[0], vel[1] + 15.0 * d[1], vel[2] + 3.0 * e[0]];
+            let mut vcmd = [vel[0] + 15.0 * d[0], vel[1] + 15.0 * d[1], vel[2] + climb * e[0]];
+            match (g, l) {
+                (0, 2) => vcmd = wind,
+                (0, 3) => vcmd = [wind[0], wind[1], wind[2] - 40.0],
+                _ => {}
+            }
             let bank = (u(3) - 0.5) * 1.5;
             let s = UavState {
                 pos: [1000.0 * e[1], 500.0, 1000.0].map(R::of),
@@ -832,7 +851,7 @@ fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::p
         let mut bank = W(std::array::from_fn(|l| lanes[l].1));
         let effort = integrate_bank_lanes(
             &m.params,
-            &b,
+            &lane_b,
             &mut pos,
             &mut vel,
             &mut bank,

@@ -24,8 +24,8 @@ use rayon::prelude::*;
 
 use self::metrics::LaneAcc;
 use self::step::{
-    Derived, LaneDelays, LaneEnv, LaneHeld, LaneHistory, LaneObstacle, LaneOwn, LaneState, LaneVehicle,
-    LaneWind, Scratch,
+    Derived, LaneBank, LaneDelays, LaneEnv, LaneHeld, LaneHistory, LaneObstacle, LaneOwn, LaneState,
+    LaneVehicle, LaneWind, Scratch,
 };
 use self::wide::{Fast, L, V3, W};
 use crate::data::records::Backend;
@@ -224,7 +224,7 @@ pub fn run_group<R: Fast>(
                     .collect();
                 LaneWind::new(wind, &lanes)
             }),
-            bank: w.bank.map(|b| (b, vec![W::zero(); n])),
+            bank: w.bank.map(|b| (LaneBank::new(&b, &m.params), vec![W::zero(); n])),
         })
     });
     let mut acc = LaneAcc::new(n, &env.obstacles, pairs, &m.params);

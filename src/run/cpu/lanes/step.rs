@@ -290,7 +290,7 @@ pub struct LaneVehicle<R> {
     /// Each lane's wind.
     pub wind: Option<LaneWind<R>>,
     /// The bank-to-turn constants and each UAV's bank angle in every lane.
-    pub bank: Option<(BankToTurn<R>, Vec<W<R>>)>,
+    pub bank: Option<(LaneBank<R>, Vec<W<R>>)>,
 }
 
 impl<R: Real> LaneVehicle<R> {
@@ -463,17 +463,59 @@ impl<R: Fast> LaneWind<R> {
     }
 }
 
+/// The bank-to-turn constants as [`integrate_bank_lanes`] uses them: [`BankToTurn`]'s and the
+/// vehicle's, each division by a constant as a product with its reciprocal, the pitch limit as
+/// a direction (cos θ_max, sin θ_max) with its tangent.
+#[derive(Clone, Copy, Debug)]
+pub struct LaneBank<R> {
+    inv_tau: R,
+    inv_dt: R,
+    inv_v_min: R,
+    /// 1/(τ_ψ g): the bank command's tangent is V times the heading error times this.
+    rate_to_tan: R,
+    inv_tau_roll: R,
+    g_dt: R,
+    bank_max: R,
+    roll_rate_max: R,
+    cos_theta: R,
+    sin_theta: R,
+    tan_theta: R,
+}
+
+impl<R: Real> LaneBank<R> {
+    /// From the vehicle's constants and the step's parameters.
+    pub fn new(b: &BankToTurn<R>, p: &Params<R>) -> Self {
+        let (sin_theta, cos_theta) = p.theta_max.sin_cos();
+        Self {
+            inv_tau: R::one() / p.tau,
+            inv_dt: R::one() / p.dt,
+            inv_v_min: R::one() / p.v_min,
+            rate_to_tan: R::one() / (b.tau_heading * b.g),
+            inv_tau_roll: R::one() / b.tau_roll,
+            g_dt: b.g * p.dt,
+            bank_max: b.bank_max,
+            roll_rate_max: b.roll_rate_max,
+            cos_theta,
+            sin_theta,
+            tan_theta: p.theta_max.tan(),
+        }
+    }
+}
+
 /// Stage 4 of the bank-to-turn vehicle lane-wise, [`crate::model::step::bank::integrate_bank`]
 /// (docs/model.md §13) with the lane kernel's branch-free trigonometry ([`Fast::fast_atan2`],
-/// [`Fast::fast_sin_cos`], within 2 ulp): the heading is kept as the unit vector of the horizontal
-/// air velocity, the heading error as the angle between it and the command's (one atan2 instead
-/// of two and a wrap), and the turn as a rotation of that vector by (g/V) tan φ · dt. The same
-/// quantities as the plain step up to rounding. Returns ‖a‖ of the air velocity.
+/// [`Fast::fast_sin_cos`], within 2 ulp) and its angles kept as directions. The heading is the
+/// unit vector of the horizontal air velocity and the flight path the unit vector (cos γ, sin γ);
+/// each loop's error is the angle between the state's direction and the order's (one atan2
+/// each, where the plain step takes two and a difference), and each loop turns its direction
+/// by a rotation. The pitch limit is a bound on sin γ. Divisions by constants are products with
+/// their reciprocals ([`LaneBank`]). The same quantities as the plain step up to rounding.
+/// Returns ‖a‖ of the air velocity.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn integrate_bank_lanes<R: Fast>(
     p: &Params<R>,
-    b: &BankToTurn<R>,
+    b: &LaneBank<R>,
     pos: &mut V3<R>,
     vel: &mut V3<R>,
     bank: &mut W<R>,
@@ -484,58 +526,74 @@ pub fn integrate_bank_lanes<R: Fast>(
     let (zero, one) = (W::zero(), splat(R::one()));
     let clamp = |x: W<R>, lo: R, hi: R| x.max(splat(lo)).min(splat(hi));
     let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.max(lo).min(hi);
-    let dt = p.dt;
+    let dt = splat(p.dt);
+    let (sin_theta, cos_theta) = (splat(b.sin_theta), splat(b.cos_theta));
     let air = sub3(*vel, before);
     let c = sub3(vcmd, before);
     let lim = splat(R::of(crate::model::step::FINITE_LIMIT));
     let in_range = c[0].abs().le(lim).and(c[1].abs().le(lim)).and(c[2].abs().le(lim));
-    let speed = norm3(air);
-    let h = (air[0] * air[0] + air[1] * air[1]).sqrt();
-    // Heading as a unit vector (ψ = 0 without a horizontal part), flight path γ.
+    let h2 = air[0] * air[0] + air[1] * air[1];
+    let (h, speed) = (h2.sqrt(), (h2 + air[2] * air[2]).sqrt());
+    // Heading as a unit vector (ψ = 0 without a horizontal part); flight path as (cos γ, sin γ)
+    // (γ = 0 at rest).
+    let (inv_h, inv_speed) = (one / h, one / speed);
     let has_h = h.gt(zero);
-    let hx = select(has_h, air[0] / h, one);
-    let hy = select(has_h, air[1] / h, zero);
-    let gamma = air[2].atan2(h);
-    // 1. Orders.
-    let speed_c = clamp(norm3(c), p.v_min, p.v_max);
-    let ch = (c[0] * c[0] + c[1] * c[1]).sqrt();
+    let hx = select(has_h, air[0] * inv_h, one);
+    let hy = select(has_h, air[1] * inv_h, zero);
+    let moving = speed.gt(zero);
+    let fc = select(moving, h * inv_speed, one);
+    let fs = select(moving, air[2] * inv_speed, zero);
+    // 1. Orders: the commanded heading, and the commanded flight path within ±θ_max (its
+    // direction (c_h, c_z) up to scale, (cos θ_max, ±sin θ_max) beyond the limit, level for no
+    // command at all).
+    let ch2 = c[0] * c[0] + c[1] * c[1];
+    let ch = ch2.sqrt();
+    let speed_c = clamp((ch2 + c[2] * c[2]).sqrt(), p.v_min, p.v_max);
+    let inv_ch = one / ch;
     let has_ch = ch.gt(zero);
-    let cx = select(has_ch, c[0] / ch, hx);
-    let cy = select(has_ch, c[1] / ch, hy);
-    let gamma_c = clamp(c[2].atan2(ch), -p.theta_max, p.theta_max);
+    let cx = select(has_ch, c[0] * inv_ch, hx);
+    let cy = select(has_ch, c[1] * inv_ch, hy);
+    let steep = c[2].abs().gt(ch * splat(b.tan_theta));
+    let gc = select(steep, cos_theta, select(has_ch, ch, one));
+    let gs = select(steep, select(c[2].lt(zero), -sin_theta, sin_theta), c[2]);
     // 2. Airspeed.
     let v = clamp(
-        speed + clamp((speed_c - speed) / splat(p.tau), -p.a_t_max, p.a_t_max) * splat(dt),
+        speed + clamp((speed_c - speed) * splat(b.inv_tau), -p.a_t_max, p.a_t_max) * dt,
         p.v_min,
         p.v_max,
     );
-    // 3. Flight path, its rate limited by the normal acceleration.
-    let gamma_rate = splat(p.a_n_max) / speed.max(splat(p.v_min));
-    let gamma = clamp(
-        gamma + clampw((gamma_c - gamma) / splat(p.tau), -gamma_rate, gamma_rate) * splat(dt),
-        -p.theta_max,
-        p.theta_max,
-    );
+    // 3. Flight path, its rate limited by the normal acceleration (a_n / max(‖air‖, v_min)),
+    // the error γ_c − γ in (−π, π) as the angle from (cos γ, sin γ) to the order's direction.
+    let gamma_rate = splat(p.a_n_max) * inv_speed.min(splat(b.inv_v_min));
+    let error = (fc * gs - fs * gc).atan2(fc * gc + fs * gs);
+    let turn = clampw(error * splat(b.inv_tau), -gamma_rate, gamma_rate) * dt;
+    let (st, ct) = turn.sin_cos();
+    let (fc, fs) = (fc * ct - fs * st, fs * ct + fc * st);
+    let beyond = fs.abs().gt(sin_theta);
+    let fc = select(beyond, cos_theta, fc);
+    let fs = select(beyond, select(fs.lt(zero), -sin_theta, sin_theta), fs);
     // 4. Roll towards the bank that turns at the rate asked for: the heading error in (−π, π].
-    let turn = (hx * cy - hy * cx).atan2(hx * cx + hy * cy);
-    let rate = turn / splat(b.tau_heading);
-    let bank_c = clamp((v * rate / splat(b.g)).atan2(one), -b.bank_max, b.bank_max);
+    let error = (hx * cy - hy * cx).atan2(hx * cx + hy * cy);
+    let bank_c = clamp(
+        (v * error * splat(b.rate_to_tan)).atan2(one),
+        -b.bank_max,
+        b.bank_max,
+    );
     let roll = clamp(
-        (bank_c - *bank) / splat(b.tau_roll),
+        (bank_c - *bank) * splat(b.inv_tau_roll),
         -b.roll_rate_max,
         b.roll_rate_max,
     );
-    *bank = clamp(*bank + roll * splat(dt), -b.bank_max, b.bank_max);
+    *bank = clamp(*bank + roll * dt, -b.bank_max, b.bank_max);
     // 5. Coordinated turn: the heading vector rotated by (g/V) tan φ · dt.
     let (sb, cb) = bank.sin_cos();
-    let (sd, cd) = (splat(b.g) / v * (sb / cb) * splat(dt)).sin_cos();
+    let (sd, cd) = (splat(b.g_dt) * sb / (v * cb)).sin_cos();
     let (hx, hy) = (hx * cd - hy * sd, hx * sd + hy * cd);
     // 6. Air velocity, then over the ground.
-    let (sg, cg) = gamma.sin_cos();
-    let new_air = [v * cg * hx, v * cg * hy, v * sg];
-    let a = scale3(sub3(new_air, air), one / splat(dt));
+    let new_air = [v * fc * hx, v * fc * hy, v * fs];
+    let a = scale3(sub3(new_air, air), splat(b.inv_dt));
     let ground = add3(new_air, now);
-    let moved = add3(*pos, scale3(ground, splat(dt)));
+    let moved = add3(*pos, scale3(ground, dt));
     let nan = [splat(R::nan()); 3];
     if in_range.all() {
         *vel = ground;

@@ -693,7 +693,8 @@ impl<R: Fast> W<R> {
     /// (|x·2/π| ≤ 0.5, which the reduction's round-to-nearest-even maps to q = 0), the reduction
     /// is x itself and the quadrant's swaps and signs pass the kernel's values through, so the
     /// kernel alone gives the same bits (a test holds both paths to each other). A bank-to-turn
-    /// step's bank, flight path and heading change are there whenever the limits are below 45°.
+    /// step's bank and its turns of flight path and heading are there whenever the limits are
+    /// below 45°.
     #[inline(always)]
     pub fn sin_cos(self) -> (Self, Self) {
         let v = self * Self::splat(R::of(std::f64::consts::FRAC_2_PI));
