@@ -323,12 +323,17 @@ pub fn summarize(rows: &[RolloutRecord], uav_effort: &[f64], has_obstacles: bool
         &col(&|r| r.formation_error_final_m),
         3,
     ));
-    out.push_str(&spread(
-        "formation error max",
-        "m",
-        &col(&|r| r.formation_error_max_m),
-        3,
-    ));
+    let fe_max = col(&|r| r.formation_error_max_m);
+    if !fe_max.is_empty() && fe_max.iter().all(|x| x.is_nan()) {
+        // Taken over t ≥ metrics.settle_s: a shorter flight has none (NaN in the dataset).
+        let _ = writeln!(
+            out,
+            "{:<22}none: the flights end before metrics.settle_s (NaN in the dataset)",
+            "formation error max"
+        );
+    } else {
+        out.push_str(&spread("formation error max", "m", &fe_max, 3));
+    }
     let effort: Vec<f64> = col(&|r| r.control_effort / n_uavs as f64);
     let mean = effort.iter().sum::<f64>() / effort.len().max(1) as f64;
     let _ = writeln!(out, "{:<22}{} m/s per UAV (mean)", "control effort", num(mean, 1));

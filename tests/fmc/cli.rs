@@ -81,6 +81,11 @@ fn end_to_end_paper_run_reads_back() {
     ] {
         assert!(stdout.contains(needle), "summary lacks {needle:?}:\n{stdout}");
     }
+    // 20 s reaches metrics.settle_s: the formation error has a maximum after it.
+    assert!(
+        stdout.contains("formation error max   min "),
+        "no maximum formation error after settling:\n{stdout}"
+    );
 
     let manifest: serde_json::Value =
         serde_json::from_reader(File::open(out.join("manifest.json")).unwrap()).unwrap();
@@ -175,6 +180,12 @@ fn same_seed_gives_identical_parquet_rows_with_one_and_two_threads() {
             "99",
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // 10 s ends before metrics.settle_s (20 s): the summary says why there is no maximum.
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            stdout.contains("formation error max   none: the flights end before metrics.settle_s"),
+            "{stdout}"
+        );
         tables.push((read_table(&out, "rollouts").0, read_table(&out, "uavs").0));
     }
     assert_eq!(tables[0], tables[1]);
