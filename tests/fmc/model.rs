@@ -902,9 +902,9 @@ fn the_lane_wise_bank_to_turn_step_equals_the_plain_one_within_the_lane_toleranc
 fn lane_wise_gusts_are_each_lanes_plain_gusts_to_rounding() {
     // 16 lanes' winds over 500 steps of moderate turbulence with one shared field, a partly
     // shared one and independent gusts: the lane-wise filters (their normals drawn lane-wise in
-    // f64, within a few ulp of the plain step's) against each lane's plain `WindState`. The
-    // filters contract, so rounding does not grow: within 1e-12 m/s in f64 and 1e-5 m/s in f32
-    // (an f32 normal may round the other way: one ulp of a few m/s).
+    // the lanes' precision, within a few ulp of the plain step's) against each lane's plain
+    // `WindState`. The filters contract, so rounding does not grow: within 1e-12 m/s in f64 and
+    // 1e-5 m/s in f32 (an f32 normal may differ by a few f32 ulp: a few ulp of a few m/s).
     use fmc::model::step::wind::{Wind, WindState};
     use fmc::run::cpu::lanes::step::LaneWind;
     use fmc::run::cpu::lanes::wide::{Fast, L};
