@@ -786,7 +786,7 @@ type BankCase<R> = (UavState<R>, R, [R; 3], [R; 3], [R; 3]);
 fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::plan::Plan) -> f64 {
     use fmc::model::rng::{normal_pair, threefry2x32_20, uniform};
     use fmc::model::step::bank::{BankToTurn, integrate_bank};
-    use fmc::run::cpu::lanes::step::{LaneBank, integrate_bank_lanes};
+    use fmc::run::cpu::lanes::step::{Derived, LaneBank, integrate_bank_lanes};
     use fmc::run::cpu::lanes::wide::{L, W};
     // Tolerance, derived before measuring: the two compute the airspeed with the same
     // operations; the angles differ by the lane kernel's atan2 and sin/cos (within 2 ulp of
@@ -795,7 +795,7 @@ fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::p
     // the kinematic orders; positions that times dt plus 2 ulp; ‖a‖ = ‖Δv_air‖/dt that over dt.
     let m = p.model::<R>();
     let b = BankToTurn::<R>::of(&p.config).expect("bank-to-turn");
-    let lane_b = LaneBank::new(&b, &m.params);
+    let (dv, lane_b) = (Derived::new(&m.params), LaneBank::new(&b, &m.params));
     let eps = R::epsilon().f64();
     let (dt, v_max) = (p.config.run.dt_s, p.config.uav.v_max_mps);
     let tol_v = 8.0 * eps * v_max;
@@ -851,6 +851,7 @@ fn bank_lanes_match_plain<R: fmc::run::cpu::lanes::wide::Fast>(p: &fmc::model::p
         let mut bank = W(std::array::from_fn(|l| lanes[l].1));
         let effort = integrate_bank_lanes(
             &m.params,
+            &dv,
             &lane_b,
             &mut pos,
             &mut vel,

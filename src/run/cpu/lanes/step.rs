@@ -319,6 +319,7 @@ impl<R: Real> LaneVehicle<R> {
                 Some((b, banks)) => {
                     effort[i] = integrate_bank_lanes(
                         p,
+                        dv,
                         b,
                         &mut s.pos[i],
                         &mut s.vel[i],
@@ -464,11 +465,10 @@ impl<R: Fast> LaneWind<R> {
 }
 
 /// The bank-to-turn constants as [`integrate_bank_lanes`] uses them: [`BankToTurn`]'s and the
-/// vehicle's, each division by a constant as a product with its reciprocal, the pitch limit as
-/// a direction (cos θ_max, sin θ_max) with its tangent.
+/// step's, each division by a constant as a product with its reciprocal (1/τ and the pitch
+/// limit's (cos θ_max, sin θ_max, tan θ_max) are [`Derived`]'s).
 #[derive(Clone, Copy, Debug)]
 pub struct LaneBank<R> {
-    inv_tau: R,
     inv_dt: R,
     inv_v_min: R,
     /// 1/(τ_ψ g): the bank command's tangent is V times the heading error times this.
@@ -477,17 +477,12 @@ pub struct LaneBank<R> {
     g_dt: R,
     bank_max: R,
     roll_rate_max: R,
-    cos_theta: R,
-    sin_theta: R,
-    tan_theta: R,
 }
 
 impl<R: Real> LaneBank<R> {
     /// From the vehicle's constants and the step's parameters.
     pub fn new(b: &BankToTurn<R>, p: &Params<R>) -> Self {
-        let (sin_theta, cos_theta) = p.theta_max.sin_cos();
         Self {
-            inv_tau: R::one() / p.tau,
             inv_dt: R::one() / p.dt,
             inv_v_min: R::one() / p.v_min,
             rate_to_tan: R::one() / (b.tau_heading * b.g),
@@ -495,9 +490,6 @@ impl<R: Real> LaneBank<R> {
             g_dt: b.g * p.dt,
             bank_max: b.bank_max,
             roll_rate_max: b.roll_rate_max,
-            cos_theta,
-            sin_theta,
-            tan_theta: p.theta_max.tan(),
         }
     }
 }
@@ -515,6 +507,7 @@ impl<R: Real> LaneBank<R> {
 #[inline(always)]
 pub fn integrate_bank_lanes<R: Fast>(
     p: &Params<R>,
+    dv: &Derived<R>,
     b: &LaneBank<R>,
     pos: &mut V3<R>,
     vel: &mut V3<R>,
@@ -527,7 +520,7 @@ pub fn integrate_bank_lanes<R: Fast>(
     let clamp = |x: W<R>, lo: R, hi: R| x.max(splat(lo)).min(splat(hi));
     let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.max(lo).min(hi);
     let dt = splat(p.dt);
-    let (sin_theta, cos_theta) = (splat(b.sin_theta), splat(b.cos_theta));
+    let (sin_theta, cos_theta) = (splat(dv.sin_theta), splat(dv.cos_theta));
     let air = sub3(*vel, before);
     let c = sub3(vcmd, before);
     let lim = splat(R::of(crate::model::step::FINITE_LIMIT));
@@ -553,12 +546,12 @@ pub fn integrate_bank_lanes<R: Fast>(
     let has_ch = ch.gt(zero);
     let cx = select(has_ch, c[0] * inv_ch, hx);
     let cy = select(has_ch, c[1] * inv_ch, hy);
-    let steep = c[2].abs().gt(ch * splat(b.tan_theta));
+    let steep = c[2].abs().gt(ch * splat(dv.tan_theta));
     let gc = select(steep, cos_theta, select(has_ch, ch, one));
     let gs = select(steep, select(c[2].lt(zero), -sin_theta, sin_theta), c[2]);
     // 2. Airspeed.
     let v = clamp(
-        speed + clamp((speed_c - speed) * splat(b.inv_tau), -p.a_t_max, p.a_t_max) * dt,
+        speed + clamp((speed_c - speed) * splat(dv.inv_tau), -p.a_t_max, p.a_t_max) * dt,
         p.v_min,
         p.v_max,
     );
@@ -566,7 +559,7 @@ pub fn integrate_bank_lanes<R: Fast>(
     // the error γ_c − γ in (−π, π) as the angle from (cos γ, sin γ) to the order's direction.
     let gamma_rate = splat(p.a_n_max) * inv_speed.min(splat(b.inv_v_min));
     let error = (fc * gs - fs * gc).atan2(fc * gc + fs * gs);
-    let turn = clampw(error * splat(b.inv_tau), -gamma_rate, gamma_rate) * dt;
+    let turn = clampw(error * splat(dv.inv_tau), -gamma_rate, gamma_rate) * dt;
     let (st, ct) = turn.sin_cos();
     let (fc, fs) = (fc * ct - fs * st, fs * ct + fc * st);
     let beyond = fs.abs().gt(sin_theta);
