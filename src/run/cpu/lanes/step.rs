@@ -7,7 +7,10 @@
 //! components, see [`orders`]). Every `if` of the plain step is both sides and a select.
 
 use super::metrics::{sq_at_most, sq_below};
-use super::wide::{Fast, Mask, V3, W, add3, build, dot3, neg3, norm3, scale3, select, select3, splat3, sub3};
+use super::wide::{
+    Fast, Mask, V3, W, add3, build, dot3, exp_expm1_nonpos_each, exp_nonpos_each, neg3, norm3, scale3,
+    select, select3, splat3, sub3,
+};
 use crate::model::config::ActiveSet;
 use crate::model::plan::Model;
 use crate::model::rng::{threefry2x32_20, threefry2x32_20_lanes};
@@ -793,6 +796,20 @@ fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
     q * e_min / (m * m)
 }
 
+/// [`g`] of N distances, the exponentials in one loop (their chains overlap): the same bits.
+#[inline(always)]
+fn g_each<R: Fast, const N: usize>(d: [W<R>; N], d_min: R, inv_c: R, e_min: R) -> [W<R>; N] {
+    let mut x = d;
+    for j in 0..N {
+        x[j] = (splat(d_min) - d[j]) * inv_c;
+    }
+    let (mut q, m) = exp_expm1_nonpos_each(x);
+    for j in 0..N {
+        q[j] = q[j] * e_min / (m[j] * m[j]);
+    }
+    q
+}
+
 /// [`crate::model::step::potential::iapf_magnitude`].
 #[inline(always)]
 fn iapf_magnitude<R: Fast>(d: W<R>, p: &Params<R>, dv: &Derived<R>, k: R, weight: R) -> W<R> {
@@ -982,6 +999,10 @@ fn edge_terms<R: Fast>(
 }
 
 /// Stage 2 for UAV i at (me_p, me_v): [`crate::model::step::obstacle_terms::obstacle_terms`] into `t`.
+///
+/// In f32 two obstacles at a time ([`obstacle_pushes`], [`Fast::SIDE_BY_SIDE`]), added
+/// to `t.vt` in the obstacles' order: the same operations and sums as one at a time, so the same
+/// bits.
 #[inline(always)]
 fn obstacle_terms<R: Fast>(
     m: &Model<R>,
@@ -991,28 +1012,69 @@ fn obstacle_terms<R: Fast>(
     me_v: V3<R>,
     t: &mut LaneTerms<R>,
 ) {
+    let mut rest = &env.obstacles[..];
+    if R::SIDE_BY_SIDE {
+        let mut two = rest.chunks_exact(2);
+        for o in &mut two {
+            for push in obstacle_pushes(m, dv, me_p, me_v, [&o[0], &o[1]]) {
+                t.vt = add3(t.vt, push);
+            }
+        }
+        rest = two.remainder();
+    }
+    for o in rest {
+        let [push] = obstacle_pushes(m, dv, me_p, me_v, [o]);
+        t.vt = add3(t.vt, push);
+    }
+}
+
+/// The push u · magnitude of each of N obstacles on a UAV at (me_p, me_v), computed stage by
+/// stage for all N (each stage's N values side by side, the exponentials in one loop), so
+/// that their chains of latency overlap.
+#[inline(always)]
+fn obstacle_pushes<R: Fast, const N: usize>(
+    m: &Model<R>,
+    dv: &Derived<R>,
+    me_p: V3<R>,
+    me_v: V3<R>,
+    obs: [&LaneObstacle<R>; N],
+) -> [V3<R>; N] {
     let (p, sw) = (&m.params, &m.switches);
     let one = splat(R::one());
-    for o in &env.obstacles {
+    let zero = W::zero();
+    // Plain loops over j, not `build` with a closure: LLVM left those closures out of line.
+    let (mut u, mut d_o, mut v_close) = ([[zero; 3]; N], [zero; N], [zero; N]);
+    for j in 0..N {
         // `now` is the centre at t_prev: the sample of step k − 1 moved it there.
-        let rel = sub3(me_p, o.now);
+        let rel = sub3(me_p, obs[j].now);
         let r = norm3(rel);
-        let u = select3(r.gt(W::zero()), scale3(rel, one / r), [W::zero(), W::zero(), one]);
-        let d_o = r - o.radius;
-        let v_close = -dot3(sub3(me_v, o.vel), u);
-        let k = if sw.aux {
-            select(v_close.gt(W::zero()), (-one / v_close).exp_nonpos(), W::zero())
-        } else {
-            W::zero()
-        };
-        let field = (one + k) * p.ob_over_c * g(d_o, p.od_min, dv.inv_oc, dv.oe_min);
-        let mag = select(
-            d_o.le(splat(p.od_min)),
-            splat(p.v_sat),
-            select(d_o.le(splat(p.od_max)), field, W::zero()),
-        );
-        t.vt = add3(t.vt, scale3(u, mag));
+        u[j] = select3(r.gt(zero), scale3(rel, one / r), [zero, zero, one]);
+        d_o[j] = r - obs[j].radius;
+        v_close[j] = -dot3(sub3(me_v, obs[j].vel), u[j]);
     }
+    let mut k = [zero; N];
+    if sw.aux {
+        let mut x = [zero; N];
+        for j in 0..N {
+            x[j] = -one / v_close[j];
+        }
+        let e = exp_nonpos_each(x);
+        for j in 0..N {
+            k[j] = select(v_close[j].gt(zero), e[j], zero);
+        }
+    }
+    let gd = g_each(d_o, p.od_min, dv.inv_oc, dv.oe_min);
+    let mut push = [[zero; 3]; N];
+    for j in 0..N {
+        let field = (one + k[j]) * p.ob_over_c * gd[j];
+        let mag = select(
+            d_o[j].le(splat(p.od_min)),
+            splat(p.v_sat),
+            select(d_o[j].le(splat(p.od_max)), field, zero),
+        );
+        push[j] = scale3(u[j], mag);
+    }
+    push
 }
 
 /// The geometry of every pair from the state of the previous step (for [`terms_shared`]).

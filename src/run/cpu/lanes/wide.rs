@@ -243,6 +243,30 @@ pub fn build<U: Copy + Default, const N: usize>(f: impl Fn(usize) -> U) -> [U; N
     }
     o
 }
+/// e^x per lane of each of N values for x ≤ 0 ([`Fast::fast_exp_nonpos`]) in one loop over
+/// the lanes, so that the N polynomials' chains interleave: the same bits as N calls.
+#[inline(always)]
+pub fn exp_nonpos_each<R: Fast, const N: usize>(x: [W<R>; N]) -> [W<R>; N] {
+    let mut o = x;
+    for l in 0..L {
+        for j in 0..N {
+            o[j].0[l] = R::fast_exp_nonpos(x[j].0[l]);
+        }
+    }
+    o
+}
+/// (e^x, e^x − 1) per lane of each of N values ([`Fast::exp_expm1_nonpos`]), in one loop as
+/// [`exp_nonpos_each`].
+#[inline(always)]
+pub fn exp_expm1_nonpos_each<R: Fast, const N: usize>(x: [W<R>; N]) -> ([W<R>; N], [W<R>; N]) {
+    let (mut e, mut m) = (x, x);
+    for l in 0..L {
+        for j in 0..N {
+            (e[j].0[l], m[j].0[l]) = R::exp_expm1_nonpos(x[j].0[l]);
+        }
+    }
+    (e, m)
+}
 /// Every lane of an f64 value in precision R.
 #[inline(always)]
 pub fn of_f64<R: Real>(x: W<f64>) -> W<R> {
@@ -300,6 +324,12 @@ pub fn select3<R: Fast>(c: Mask, a: V3<R>, b: V3<R>) -> V3<R> {
 
 /// Branch-free selection and the exponential, per precision.
 pub trait Fast: Real {
+    /// Whether the step computes two obstacles side by side (`step::obstacle_pushes`). A 16-lane
+    /// f32 value is two AVX2 registers, so one obstacle's chain of latency (a root, two
+    /// divisions, two exponentials) leaves the pipes idle and a second one fills them; an f64
+    /// value is four, already enough side by side, and a second obstacle only adds spills
+    /// (docs/performance.md, "Two obstacles side by side").
+    const SIDE_BY_SIDE: bool;
     /// `if m { a } else { b }` for a mask word m (all ones or all zeros), written as
     /// `(a & m) | (b & !m)` on the bits. An `if` would let LLVM sink the computation of one side
     /// into a branch, which keeps the whole chain scalar; a blend stays a `select` and vectorizes.
@@ -390,6 +420,7 @@ fn mask(b: bool) -> u32 {
 // The polynomial coefficients keep their published digits.
 #[allow(clippy::excessive_precision)]
 impl Fast for f32 {
+    const SIDE_BY_SIDE: bool = true;
     const PIO2: [f32; 3] = [1.570_312_5, 4.837_513e-4, 7.549_79e-8];
 
     #[inline(always)]
@@ -477,6 +508,7 @@ impl Fast for f32 {
 // The polynomial coefficients keep their published digits.
 #[allow(clippy::excessive_precision)]
 impl Fast for f64 {
+    const SIDE_BY_SIDE: bool = false;
     #[inline(always)]
     fn normal_pair_words(w0: u32, w1: u32) -> (f64, f64) {
         let u1 = 1.0 - f64::from(w0 >> 8) * (1.0 / 16_777_216.0);
