@@ -790,10 +790,8 @@ fn splat<R: Real>(x: R) -> W<R> {
 /// q = e^{(d_min − d)/c}, e^{−d/c} = q · e^{−d_min/c} (`e_min`) and expm1 is q − 1 or its series.
 #[inline(always)]
 fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
-    let x = (splat(d_min) - d) * inv_c;
-    // x > 0 (d < d_min) only where the caller selects v_sat instead.
-    let (q, m) = x.exp_expm1_nonpos();
-    q * e_min / (m * m)
+    let [g] = g_each([d], d_min, inv_c, e_min);
+    g
 }
 
 /// [`g`] of N distances, the exponentials in one loop (their chains overlap): the same bits.
@@ -801,6 +799,7 @@ fn g<R: Fast>(d: W<R>, d_min: R, inv_c: R, e_min: R) -> W<R> {
 fn g_each<R: Fast, const N: usize>(d: [W<R>; N], d_min: R, inv_c: R, e_min: R) -> [W<R>; N] {
     let mut x = d;
     for j in 0..N {
+        // x > 0 (d < d_min) only where the caller selects v_sat instead.
         x[j] = (splat(d_min) - d[j]) * inv_c;
     }
     let (mut q, m) = exp_expm1_nonpos_each(x);

@@ -692,16 +692,6 @@ pub fn normal_pairs<R: Fast>(w0: &[u32; L], w1: &[u32; L]) -> (W<R>, W<R>) {
 }
 
 impl<R: Fast> W<R> {
-    /// e^x per lane for x ≤ 0 ([`Fast::fast_exp_nonpos`]).
-    #[inline(always)]
-    pub fn exp_nonpos(self) -> Self {
-        self.map(R::fast_exp_nonpos)
-    }
-    /// (e^x, e^x − 1) per lane for x ≤ 0 ([`Fast::exp_expm1_nonpos`]).
-    #[inline(always)]
-    pub fn exp_expm1_nonpos(self) -> (Self, Self) {
-        self.map2(R::exp_expm1_nonpos)
-    }
     /// atan2(self, x) per lane ([`Fast::fast_atan2`]). Where every lane's (x, y) lies within
     /// π/8 of the positive x axis (x > 0, |y| ≤ tan(π/8)·x, as `fast_atan2` decides it), the
     /// octant and quadrant fix-ups all pass their input through, so only the kernel on |y|/x and
