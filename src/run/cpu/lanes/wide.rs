@@ -244,7 +244,9 @@ pub fn build<U: Copy + Default, const N: usize>(f: impl Fn(usize) -> U) -> [U; N
     o
 }
 /// e^x per lane of each of N values for x ≤ 0 ([`Fast::fast_exp_nonpos`]) in one loop over
-/// the lanes, so that the N polynomials' chains interleave: the same bits as N calls.
+/// the lanes, so that the N polynomials' chains interleave: the same bits as N calls. Its own
+/// loop, not `exp_expm1_nonpos_each(x).0`: that form gave the f32 group loop 46 more
+/// instructions and measured 2-4% slower (the same bits).
 #[inline(always)]
 pub fn exp_nonpos_each<R: Fast, const N: usize>(x: [W<R>; N]) -> [W<R>; N] {
     let mut o = x;
