@@ -133,6 +133,15 @@ impl RunSummary {
             self.elapsed_s,
             self.tally.agent_steps / self.elapsed_s.max(1e-9)
         );
+        if self.skipped > 0 && self.ran > 0 {
+            let _ = writeln!(
+                text,
+                "(the figures below are of the {} rollouts this invocation ran; `fmc stats {}` covers all {} in the dataset)",
+                self.ran,
+                self.dir.display(),
+                self.ran + self.skipped
+            );
+        }
         text.push_str(&point_summaries(&self.study, &self.tally.points));
         let _ = writeln!(
             text,
@@ -175,7 +184,23 @@ fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
     } else {
         let _ = writeln!(
             o,
-            "\n{:>6} {:>9} {:>13} {:>16} {:>13}  values",
+            "\nP(collision): rollouts with a collision after the start, non-finite ones counted in,\n\
+             [95% Wilson interval]; min sep and final e: medians of the finite rollouts"
+        );
+        if ran
+            .iter()
+            .any(|&i| (tallies[i].rows.len() as u64) < tallies[i].ran)
+        {
+            // Every point keeps the same number of rows at most (`Tally`'s cap).
+            let kept = ran.iter().map(|&i| tallies[i].rows.len()).max().unwrap_or(0);
+            let _ = writeln!(
+                o,
+                "(the figures of a point that ran more than {kept} rollouts are of its first {kept})"
+            );
+        }
+        let _ = writeln!(
+            o,
+            "{:>6} {:>9} {:>21} {:>14} {:>12}  values",
             "point", "rollouts", "P(collision)", "min sep p50 m", "final e p50"
         );
         for &i in ran.iter().take(60) {
@@ -184,18 +209,20 @@ fn point_summaries(study: &Study, tallies: &[PointTally]) -> String {
                 .rows
                 .iter()
                 .filter(|r| r.status != Status::Ok || r.collisions > 0)
-                .count();
+                .count() as u64;
+            let n = t.rows.len() as u64;
+            let (lo, hi) = wilson(coll, n);
             let ok = t.rows.iter().filter(|r| r.status == Status::Ok);
             let ms: Vec<f64> = ok.clone().map(|r| r.min_separation_m).collect();
             let fe: Vec<f64> = ok.map(|r| r.formation_error_final_m).collect();
             let _ = writeln!(
                 o,
-                "{:>6} {:>9} {:>13.3} {:>16.3} {:>13.3}  {}",
+                "{:>6} {:>9} {:>21} {:>14} {:>12}  {}",
                 i,
                 t.ran,
-                coll as f64 / t.rows.len().max(1) as f64,
-                quantile(&ms, 0.5),
-                quantile(&fe, 0.5),
+                format!("{:.3} [{lo:.3},{hi:.3}]", coll as f64 / n.max(1) as f64),
+                num(quantile(&ms, 0.5), 3),
+                num(quantile(&fe, 0.5), 3),
                 label(i)
             );
         }

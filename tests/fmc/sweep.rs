@@ -270,6 +270,50 @@ fn gpu_rows_do_not_depend_on_chunk_size_though_one_gpu_call_runs_several_chunks(
 }
 
 #[test]
+fn the_run_summary_of_many_points_gives_each_rate_with_the_interval_fmc_stats_gives() {
+    let tmp = crate::tempdir::tempdir().unwrap();
+    // 6 points (more than the 4 summarized in full): one line each, with the rate's interval.
+    let text = "name = \"m\"\n[run]\nduration_s = 4.0\nrollouts = 40\n[formation]\npreset = \"paper\"\n[randomize]\ninitial_position_sigma_m = 0.5\n[sweep]\n\"consensus.gamma\" = [0.5, 1.0, 1.5, 2.0, 3.0, 4.0]\n";
+    let file = write(tmp.path(), "m.toml", text);
+    let out = tmp.path().join("m");
+    let o = out.to_str().unwrap();
+    let summary = ok(&fmc_env(&["run", file.to_str().unwrap(), "--out", o, "-q"], &[]));
+    assert!(
+        summary
+            .contains("P(collision): rollouts with a collision after the start, non-finite ones counted in"),
+        "{summary}"
+    );
+    let stats: serde_json::Value =
+        serde_json::from_slice(&fmc_env(&["stats", o, "--format", "json"], &[]).stdout).unwrap();
+    let mut seen = 0;
+    let mut collided = 0;
+    for g in stats["groups"].as_array().unwrap() {
+        let point = g["group"]["point"].as_u64().unwrap();
+        let line = summary
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(&point.to_string()))
+            .unwrap_or_else(|| panic!("no line for point {point}: {summary}"));
+        let f: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(f[1], "40", "{line}");
+        let c = &g["p_collision"];
+        let (lo, hi) = (c["lo"].as_f64().unwrap(), c["hi"].as_f64().unwrap());
+        assert_eq!(f[2], format!("{:.3}", c["p"].as_f64().unwrap()), "{line}");
+        assert_eq!(f[3], format!("[{lo:.3},{hi:.3}]"), "{line}");
+        collided += c["count"].as_u64().unwrap();
+        seen += 1;
+    }
+    assert_eq!(seen, 6);
+    println!("6 points, {collided} rollouts with a collision in all");
+    // A resumed run that ran nothing has no figures to qualify.
+    let again = ok(&fmc_env(
+        &["run", file.to_str().unwrap(), "--out", o, "--resume", "-q"],
+        &[],
+    ));
+    assert!(again.contains("0 rollouts run, 240 already finished"), "{again}");
+    assert!(!again.contains("this invocation ran"), "nothing ran: {again}");
+}
+
+#[test]
 fn a_run_killed_part_way_resumes_to_the_same_dataset() {
     let tmp = crate::tempdir::tempdir().unwrap();
     // 40 chunks of 2 rollouts × 300 s on one thread: about a second, so the kill lands mid-run.
@@ -344,6 +388,10 @@ fn a_run_killed_part_way_resumes_to_the_same_dataset() {
     let text = ok(&fmc_env(&["run", f, "--out", o, "--resume", "-q"], &[]));
     assert!(text.contains("already finished"), "{text}");
     assert!(!text.contains(" 0 already finished"), "nothing was kept: {text}");
+    assert!(
+        text.contains("rollouts this invocation ran; `fmc stats"),
+        "a resumed run's summary must say it covers only what it ran: {text}"
+    );
     assert_eq!(dataset(&whole), dataset(&out));
     assert!(
         !out.join("rollouts")
