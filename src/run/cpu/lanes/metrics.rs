@@ -563,7 +563,7 @@ pub fn observe<R: Real>(
             // `now`: the centre at this sample's time, set by the caller.
             let rel = sub3(s.pos[i], o.now);
             let x = dot3(rel, rel);
-            nearest = nearest.min(x);
+            nearest = x.at_most(nearest);
             let f = &mut acc.obstacle_flags[i * m + k];
             events(
                 f,
@@ -581,7 +581,7 @@ pub fn observe<R: Real>(
         for e in g.row(i) {
             let j = g.src[e] as usize;
             let rel = sub3(s.pos[i], s.pos[j]);
-            nearest = nearest.min(dot3(rel, rel));
+            nearest = dot3(rel, rel).at_most(nearest);
             let off = splat3(g.edge[e].rel_offset);
             let dev = sub3(rel, off);
             sum += dot3(dev, dev);

@@ -520,8 +520,9 @@ pub fn integrate_bank_lanes<R: Fast>(
     now: V3<R>,
 ) -> W<R> {
     let (zero, one) = (W::zero(), splat(R::one()));
-    let clamp = |x: W<R>, lo: R, hi: R| x.max(splat(lo)).min(splat(hi));
-    let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.max(lo).min(hi);
+    // The bounds are never NaN (constants, and a rate from `at_most` of one).
+    let clamp = |x: W<R>, lo: R, hi: R| x.at_least(splat(lo)).at_most(splat(hi));
+    let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.at_least(lo).at_most(hi);
     let dt = splat(p.dt);
     let (sin_theta, cos_theta) = (splat(dv.sin_theta), splat(dv.cos_theta));
     let air = sub3(*vel, before);
@@ -560,7 +561,7 @@ pub fn integrate_bank_lanes<R: Fast>(
     );
     // 3. Flight path, its rate limited by the normal acceleration (a_n / max(‖air‖, v_min)),
     // the error γ_c − γ in (−π, π) as the angle from (cos γ, sin γ) to the order's direction.
-    let gamma_rate = splat(p.a_n_max) * inv_speed.min(splat(b.inv_v_min));
+    let gamma_rate = splat(p.a_n_max) * inv_speed.at_most(splat(b.inv_v_min));
     let error = (fc * gs - fs * gc).atan2(fc * gc + fs * gs);
     let turn = clampw(error * splat(dv.inv_tau), -gamma_rate, gamma_rate) * dt;
     let (st, ct) = turn.sin_cos();
@@ -1182,7 +1183,7 @@ fn orders<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R> {
         .and(n2.le(splat(dv.n2_hi)))
         .and((vcmd[2] * vcmd[2]).le(h2 * dv.tan2_theta));
     let n = n2.sqrt();
-    let common_order = scale3(vcmd, n.max(splat(p.v_min)).min(splat(p.v_max)) / n);
+    let common_order = scale3(vcmd, n.at_least(splat(p.v_min)).at_most(splat(p.v_max)) / n);
     if common.all() {
         return common_order;
     }
@@ -1207,8 +1208,8 @@ fn orders_general<R: Fast>(p: &Params<R>, dv: &Derived<R>, vcmd: V3<R>) -> V3<R>
     let nw = norm3(w);
     let has_v = mx.gt(W::zero());
     let speed = select(has_v, nw * mx, W::zero())
-        .max(splat(p.v_min))
-        .min(splat(p.v_max));
+        .at_least(splat(p.v_min))
+        .at_most(splat(p.v_max));
     let has_h = h.gt(W::zero());
     let inv_h = one / h;
     let cp = select(has_h, w[0] * inv_h, one);
@@ -1246,7 +1247,10 @@ fn integrate<R: Fast>(p: &Params<R>, dv: &Derived<R>, pos: &mut V3<R>, vel: &mut
             an,
         )
     };
-    let moving = add3(scale3(vh, at.max(splat(-p.a_t_max)).min(splat(p.a_t_max))), an);
+    let moving = add3(
+        scale3(vh, at.at_least(splat(-p.a_t_max)).at_most(splat(p.a_t_max))),
+        an,
+    );
     // A UAV at rest (‖v‖ = 0, or a non-finite state) is rare in flight: its limit is computed
     // only in a group that has one.
     let is_moving = s.gt(W::zero());

@@ -84,6 +84,19 @@ impl<R: Real> W<R> {
     pub fn max(self, b: Self) -> Self {
         self.zip(b, R::max)
     }
+    /// max(self, b) per lane for a b that is never NaN: `self > b ? self : b`, one `maxps`
+    /// (`max` adds a NaN test and a blend, since either side may be NaN there). A NaN in self
+    /// gives b, as `max` does; of two equal values, b.
+    #[inline(always)]
+    pub fn at_least(self, b: Self) -> Self {
+        self.zip(b, |x, y| if x > y { x } else { y })
+    }
+    /// min(self, b) per lane for a b that is never NaN: `self < b ? self : b`, one `minps`, as
+    /// [`W::at_least`].
+    #[inline(always)]
+    pub fn at_most(self, b: Self) -> Self {
+        self.zip(b, |x, y| if x < y { x } else { y })
+    }
     /// |x|.
     #[inline(always)]
     pub fn abs(self) -> Self {
@@ -1058,5 +1071,56 @@ mod tests {
         inf.0[5] = f32::NAN;
         let f = inf.finite();
         assert!(f.get(0) && f.get(1) && !f.get(2) && f.get(3) && !f.get(5) && f.get(6));
+    }
+
+    #[test]
+    fn at_least_and_at_most_are_max_and_min_for_a_bound_that_is_never_nan() {
+        // self: values below, at and above the bounds, ±∞ and NaN; bounds: finite and ±∞.
+        let xs = [
+            -7.5f64,
+            -1.0,
+            -0.0,
+            0.0,
+            0.25,
+            1.0,
+            3.0,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            -f64::NAN,
+            2.0,
+            -2.0,
+            5e-324,
+            -1e-310,
+        ];
+        let x = W::<f64>(xs);
+        let mut checked = 0;
+        for b in [-2.0f64, -1.0, 0.25, 1.0, 3.0, f64::INFINITY, f64::NEG_INFINITY] {
+            let (lo, hi) = (x.at_least(W::splat(b)), x.at_most(W::splat(b)));
+            for l in 0..L {
+                // No bound is ±0: of two zeros of opposite signs max and min may give either,
+                // at_least and at_most give the bound.
+                assert_eq!(lo.0[l].to_bits(), xs[l].max(b).to_bits(), "max({}, {b})", xs[l]);
+                assert_eq!(hi.0[l].to_bits(), xs[l].min(b).to_bits(), "min({}, {b})", xs[l]);
+                checked += 2;
+            }
+        }
+        assert_eq!(checked, 2 * 7 * L);
+        // In f32 too, the bound as the step uses it (a speed band).
+        let y = W::<f32>(std::array::from_fn(|l| {
+            if l == 3 { f32::NAN } else { l as f32 * 4.0 }
+        }));
+        let band = y.at_least(W::splat(10.0)).at_most(W::splat(50.0));
+        for l in 0..L {
+            // max then min, not clamp: clamp passes a NaN through, max gives the bound.
+            #[allow(clippy::manual_clamp)]
+            let want = y.0[l].max(10.0).min(50.0);
+            assert_eq!(band.0[l], want, "lane {l}");
+        }
+        assert_eq!(
+            band.0[3], 10.0,
+            "a NaN speed is held at the band's floor, as before"
+        );
     }
 }
