@@ -479,6 +479,8 @@ fn fold_pair<R: Real>(acc: &mut LaneAcc<R>, s: &LaneState<R>, i: usize, j: usize
     let sq = acc.squares;
     let rel = sub3(s.pos[i], s.pos[j]);
     let x = dot3(rel, rel);
+    // `min`, not `W::at_most`: of a running minimum kept in memory LLVM makes a masked store,
+    // slow here (docs/performance.md, "Bounds as one max or min"); the locals below take it.
     acc.min_separation_sq = acc.min_separation_sq.min(x);
     acc.uav[i].min_separation_sq = acc.uav[i].min_separation_sq.min(x);
     acc.uav[j].min_separation_sq = acc.uav[j].min_separation_sq.min(x);

@@ -86,7 +86,8 @@ impl<R: Real> W<R> {
     }
     /// max(self, b) per lane for a b that is never NaN: `self > b ? self : b`, one `maxps`
     /// (`max` adds a NaN test and a blend, since either side may be NaN there). A NaN in self
-    /// gives b, as `max` does; of two equal values, b.
+    /// gives b, as `max` does; of two equal values, b. For values in registers: an accumulator
+    /// in memory updated by it becomes a masked store (`vmaskmovps`), slower than `max`.
     #[inline(always)]
     pub fn at_least(self, b: Self) -> Self {
         self.zip(b, |x, y| if x > y { x } else { y })
