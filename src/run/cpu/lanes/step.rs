@@ -520,7 +520,8 @@ pub fn integrate_bank_lanes<R: Fast>(
     now: V3<R>,
 ) -> W<R> {
     let (zero, one) = (W::zero(), splat(R::one()));
-    // The bounds are never NaN (constants, and a rate from `at_most` of one).
+    // The bounds are never NaN: the run file's limits are checked finite (exit 2 otherwise),
+    // and the flight-path rate bound is `at_most` of one of them, so finite whatever the state.
     let clamp = |x: W<R>, lo: R, hi: R| x.at_least(splat(lo)).at_most(splat(hi));
     let clampw = |x: W<R>, lo: W<R>, hi: W<R>| x.at_least(lo).at_most(hi);
     let dt = splat(p.dt);
