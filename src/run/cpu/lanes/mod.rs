@@ -8,7 +8,9 @@
 //! the spare lanes and drops their results). On x86-64 the group loop is compiled three times,
 //! for the baseline, for AVX2 + FMA and for AVX-512 (F, VL, DQ, BW: a 16-lane f32 value in one
 //! register, 32 registers), and the best the CPU has is picked at run time ([`Isa::detect`]);
-//! Rust never fuses a multiply and an add on its own, so all give the same bits.
+//! Rust never fuses a multiply and an add on its own, and the polynomials' explicit `mul_add`
+//! ([`wide::Fast`]) rounds once in every build (the FMA instruction, or libm's correctly
+//! rounded `fma` in the baseline build), so all give the same bits.
 //!
 //! It is equivalent to the plain step within a stated tolerance, not bit for bit: exp and
 //! expm1 are polynomials here ([`wide::Fast`]) and the orders (32) skip the trigonometry
@@ -475,11 +477,15 @@ mod tests {
             if avx512 {
                 builds.push(("avx512", run_group_avx512, run_group_avx512));
             }
-            // Obstacles 10-30 m ahead (the obstacle terms' general path), and the preset's
-            // alone, 3 and 8 km ahead (beyond d_max,o: every step takes the far shortcut).
+            // Obstacles 10-30 m ahead (the obstacle terms' general path); the preset's alone,
+            // 3 and 8 km ahead (beyond d_max,o: every step takes the far shortcut); and the
+            // world of docs/model.md §11-13 (the bank-to-turn step's atan2 and sin/cos, the
+            // gusts' and the own-state error's Box–Muller logarithms and sines, each UAV its
+            // own draws), so that every polynomial's fused multiply-adds are compared.
             for extra in [
                 "[randomize.random_obstacles]\ncount = 2\nalong_min_m = 10.0\nalong_max_m = 30.0\ncorridor_radius_m = 5.0\n",
                 "",
+                "own_position_sigma_m = 0.3\n[uav]\nmodel = \"bank-to-turn\"\n[wind]\nturbulence = \"moderate\"\ngust_correlation = 0.5\n[links]\ndelay_s = 0.1\n",
             ] {
                 let p = plan(extra);
                 let (m32, m64) = (p.model::<f32>(), p.model::<f64>());

@@ -339,6 +339,12 @@ pub fn select3<R: Fast>(c: Mask, a: V3<R>, b: V3<R>) -> V3<R> {
 }
 
 /// Branch-free selection and the exponential, per precision.
+///
+/// Every polynomial here (the exponential, the atan and sin/cos kernels, the logarithms) and
+/// the sin/cos reduction are evaluated with `mul_add`, one rounding per multiply and add: the
+/// FMA instruction in the AVX2 and AVX-512 builds and on aarch64, libm's correctly rounded
+/// `fma` in the x86-64 baseline build (slower there, but the same bits; docs/performance.md,
+/// "Fused multiply-adds in the polynomials").
 pub trait Fast: Real {
     /// Whether the step computes two obstacles side by side (`step::obstacle_pushes`). A 16-lane
     /// f32 value is two AVX2 registers, so one obstacle's chain of latency (a root, two
@@ -413,7 +419,10 @@ pub trait Fast: Real {
     #[inline(always)]
     fn fast_sin_cos(x: Self) -> (Self, Self) {
         let (q, qi) = Self::round_split(x * Self::of(std::f64::consts::FRAC_2_PI));
-        let r = x - q * Self::PIO2[0] - q * Self::PIO2[1] - q * Self::PIO2[2];
+        let r = (-q).mul_add(
+            Self::PIO2[2],
+            (-q).mul_add(Self::PIO2[1], (-q).mul_add(Self::PIO2[0], x)),
+        );
         let (s, c) = Self::sin_cos_kernel(r);
         let swap = qi & 1 != 0;
         let (s1, c1) = (Self::blend(mask(swap), c, s), Self::blend(mask(swap), s, c));
@@ -446,7 +455,11 @@ impl Fast for f32 {
     fn atan_kernel(x: f32) -> f32 {
         // Cephes atanf, |x| ≤ tan(π/8).
         let z = x * x;
-        (((8.053_744_5e-2 * z - 1.387_768_6e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * x + x
+        let p = 8.053_744_5e-2f32
+            .mul_add(z, -1.387_768_6e-1)
+            .mul_add(z, 1.997_771_1e-1)
+            .mul_add(z, -3.333_295e-1);
+        (p * z).mul_add(x, x)
     }
 
     #[inline(always)]
@@ -454,13 +467,13 @@ impl Fast for f32 {
         // Cephes sinf and cosf on |r| ≤ π/4: r + r³ S(r²) and 1 − r²/2 + r⁴ C(r²), each of
         // degree 2 (a Taylor series needs degree 5 and 6 for the same error).
         let z = r * r;
-        let s = ((-1.951_529_589_1e-4 * z + 8.332_160_873_6e-3) * z - 1.666_665_461_1e-1) * z * r + r;
-        let c = ((2.443_315_711_809_948e-5 * z - 1.388_731_625_493_765e-3) * z + 4.166_664_568_298_827e-2)
-            * z
-            * z
-            - 0.5 * z
-            + 1.0;
-        (s, c)
+        let ps = (-1.951_529_589_1e-4f32)
+            .mul_add(z, 8.332_160_873_6e-3)
+            .mul_add(z, -1.666_665_461_1e-1);
+        let pc = 2.443_315_711_809_948e-5f32
+            .mul_add(z, -1.388_731_625_493_765e-3)
+            .mul_add(z, 4.166_664_568_298_827e-2);
+        ((ps * z).mul_add(r, r), (pc * z).mul_add(z, -0.5 * z) + 1.0)
     }
 
     #[inline(always)]
@@ -505,24 +518,24 @@ impl Fast for f32 {
         const MAGIC: f32 = 12_582_912.0;
         // NaN stays NaN through clamp; below −103.97 the biased exponent is ≤ 0 anyway.
         let xc = x.clamp(-103.972_08, 0.0);
-        let t = xc * std::f32::consts::LOG2_E + MAGIC;
+        let t = xc.mul_add(std::f32::consts::LOG2_E, MAGIC);
         let n = t - MAGIC;
         let ni = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-        let r = xc - n * 0.693_359_4 - n * -2.121_944_4e-4;
+        let r = (-n).mul_add(-2.121_944_4e-4, (-n).mul_add(0.693_359_4, xc));
         // Cephes expf polynomial 1 + r + r² P(r), P of degree 5 evaluated by Estrin's scheme
         // (three independent pairs, then two levels) rather than Horner's: the step is bound by
         // the latency of such chains, not by the number of operations.
         let r2 = r * r;
         let r4 = r2 * r2;
-        let p01 = 0.5 + 1.666_666_5e-1 * r;
-        let p23 = 4.166_579_6e-2 + 8.333_452e-3 * r;
-        let p45 = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
-        let poly = (p01 + r2 * p23) + r4 * p45;
-        let p = (1.0 + r) + r2 * poly;
+        let p01 = 1.666_666_5e-1f32.mul_add(r, 0.5);
+        let p23 = 8.333_452e-3f32.mul_add(r, 4.166_579_6e-2);
+        let p45 = 1.987_569_1e-4f32.mul_add(r, 1.398_199_9e-3);
+        let poly = r4.mul_add(p45, r2.mul_add(p23, p01));
+        let p = r2.mul_add(poly, 1.0 + r);
         // 2^n for n ≥ −126; a biased exponent ≤ 0 (n < −126, a subnormal result) gives 0.
         let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
-        let em1_r = r + r2 * poly;
-        (p * scale, scale * em1_r + (scale - 1.0))
+        let em1_r = r2.mul_add(poly, r);
+        (p * scale, scale.mul_add(em1_r, scale - 1.0))
     }
 }
 
@@ -564,8 +577,16 @@ impl Fast for f64 {
             896.785_974_036_638_619_624_811_62,
         ];
         let z = x * x;
-        let p = (((P[0] * z + P[1]) * z + P[2]) * z + P[3]) * z + P[4];
-        let q = ((((z + Q[0]) * z + Q[1]) * z + Q[2]) * z + Q[3]) * z + Q[4];
+        let p = P[0]
+            .mul_add(z, P[1])
+            .mul_add(z, P[2])
+            .mul_add(z, P[3])
+            .mul_add(z, P[4]);
+        let q = (z + Q[0])
+            .mul_add(z, Q[1])
+            .mul_add(z, Q[2])
+            .mul_add(z, Q[3])
+            .mul_add(z, Q[4]);
         x * (p / q)
     }
 
@@ -590,9 +611,19 @@ impl Fast for f64 {
             -1.135_964_755_778_819_482_65e-11,
         ];
         let z = r * r;
-        let ps = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * S[5]))));
-        let pc = C[0] + z * (C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * C[5]))));
-        (r + r * z * ps, 1.0 - 0.5 * z + z * z * pc)
+        let ps = S[5]
+            .mul_add(z, S[4])
+            .mul_add(z, S[3])
+            .mul_add(z, S[2])
+            .mul_add(z, S[1])
+            .mul_add(z, S[0]);
+        let pc = C[5]
+            .mul_add(z, C[4])
+            .mul_add(z, C[3])
+            .mul_add(z, C[2])
+            .mul_add(z, C[1])
+            .mul_add(z, C[0]);
+        ((r * z).mul_add(ps, r), (z * z).mul_add(pc, 1.0 - 0.5 * z))
     }
 
     #[inline(always)]
@@ -619,10 +650,10 @@ impl Fast for f64 {
         const LN2_HI: f64 = 6.931_471_803_691_238e-1;
         const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
         let xc = x.clamp(-745.2, 0.0);
-        let t = xc * std::f64::consts::LOG2_E + MAGIC;
+        let t = xc.mul_add(std::f64::consts::LOG2_E, MAGIC);
         let n = t - MAGIC;
         let ni = (t.to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64);
-        let r = xc - n * LN2_HI - n * LN2_LO;
+        let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, xc));
         // e^r − 1 = r · P(r), P of degree 10 near-minimax for (e^r − 1)/r on |r| ≤ ln2/2
         // (Chebyshev fit, relative error 2.4e-17 with the coefficients rounded to f64; the
         // Taylor series needed degree 12 for the same).
@@ -641,17 +672,17 @@ impl Fast for f64 {
         // Estrin's scheme (pairs, then r², r⁴, r⁸ levels): the chain is 5 deep, not 11.
         let (r2, r4) = (r * r, r * r * (r * r));
         let r8 = r4 * r4;
-        let q0 = 1.0 + P[0] * r;
-        let q1 = P[1] + P[2] * r;
-        let q2 = P[3] + P[4] * r;
-        let q3 = P[5] + P[6] * r;
-        let q4 = P[7] + P[8] * r;
-        let s0 = q0 + q1 * r2;
-        let s1 = q2 + q3 * r2;
-        let s2 = q4 + P[9] * r2;
-        let em1_r = r * ((s0 + s1 * r4) + s2 * r8);
+        let q0 = P[0].mul_add(r, 1.0);
+        let q1 = P[2].mul_add(r, P[1]);
+        let q2 = P[4].mul_add(r, P[3]);
+        let q3 = P[6].mul_add(r, P[5]);
+        let q4 = P[8].mul_add(r, P[7]);
+        let s0 = q1.mul_add(r2, q0);
+        let s1 = q3.mul_add(r2, q2);
+        let s2 = P[9].mul_add(r2, q4);
+        let em1_r = r * s2.mul_add(r8, s1.mul_add(r4, s0));
         let scale = f64::from_bits(((ni + 1023).max(0) as u64) << 52);
-        ((1.0 + em1_r) * scale, scale * em1_r + (scale - 1.0))
+        ((1.0 + em1_r) * scale, scale.mul_add(em1_r, scale - 1.0))
     }
 }
 
@@ -679,8 +710,14 @@ pub fn fast_ln64(x: f64) -> f64 {
     ];
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
-    let r = z * (LG[0] + z * (LG[1] + z * (LG[2] + z * (LG[3] + z * (LG[4] + z * (LG[5] + z * LG[6]))))));
-    e * std::f64::consts::LN_2 + (2.0 * s + s * r)
+    let r = z * LG[6]
+        .mul_add(z, LG[5])
+        .mul_add(z, LG[4])
+        .mul_add(z, LG[3])
+        .mul_add(z, LG[2])
+        .mul_add(z, LG[1])
+        .mul_add(z, LG[0]);
+    e.mul_add(std::f64::consts::LN_2, s.mul_add(r, 2.0 * s))
 }
 
 /// ln x for a normal positive f32 x ([`fast_ln64`]'s form: x = 2^e m, m ∈ [√½, √2), ln m =
@@ -699,8 +736,8 @@ pub fn ln32(x: f32) -> f32 {
     const LG: [f32; 4] = [0.666_666_627, 0.400_009_722, 0.284_987_867, 0.242_790_788];
     let s = (m - 1.0) / (m + 1.0);
     let z = s * s;
-    let r = z * (LG[0] + z * (LG[1] + z * (LG[2] + z * LG[3])));
-    e * std::f32::consts::LN_2 + (2.0 * s + s * r)
+    let r = z * LG[3].mul_add(z, LG[2]).mul_add(z, LG[1]).mul_add(z, LG[0]);
+    e.mul_add(std::f32::consts::LN_2, s.mul_add(r, 2.0 * s))
 }
 
 /// [`crate::model::rng::normal_pair`] of every lane's two words in the lanes' precision
@@ -802,6 +839,22 @@ mod tests {
         }
         assert_eq!(<f64 as Fast>::fast_exp_nonpos(3.0), 1.0);
         assert!(<f64 as Fast>::fast_exp_nonpos(f64::NAN).is_nan());
+    }
+
+    /// The polynomials' `mul_add` rounds once, in this (baseline) build as in the AVX2 and
+    /// AVX-512 ones: (1 + 2^−k)² − (1 + 2^−(k−1)) is exactly 2^−2k fused and 0 as a product
+    /// rounded before the add. Unfused anywhere, the builds' bits would part (the ISA test in
+    /// `lanes` compares them where the CPU has them).
+    #[test]
+    fn mul_add_rounds_once() {
+        let a32 = 1.0 + 2f32.powi(-12);
+        let (a32, c32) = (std::hint::black_box(a32), -(1.0 + 2f32.powi(-11)));
+        assert_eq!(a32 * a32 + c32, 0.0, "f32 product rounded first");
+        assert_eq!(a32.mul_add(a32, c32), 2f32.powi(-24), "f32 mul_add fused");
+        let a64 = std::hint::black_box(1.0 + 2f64.powi(-27));
+        let c64 = -(1.0 + 2f64.powi(-26));
+        assert_eq!(a64 * a64 + c64, 0.0, "f64 product rounded first");
+        assert_eq!(a64.mul_add(a64, c64), 2f64.powi(-54), "f64 mul_add fused");
     }
 
     /// Every x ≤ EXP_IS_ZERO_AT_MOST gives exactly (+0, −1), and the bound is not far below
