@@ -161,15 +161,35 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
     }
     let precision = wanted.unwrap_or(Precision::F64);
     let cpu = CpuExecutor::new(plan.threads, precision, plan.cpu_kernel)?;
+    let kernels = cpu.kernels(study);
+    let isa = if kernels.contains("lanes") {
+        baseline_note()
+    } else {
+        ""
+    };
     Ok(Opened {
         line: format!(
-            "backend: cpu ({precision}, {} kernel, {} threads{note})",
-            cpu.kernels(study),
+            "backend: cpu ({precision}, {kernels} kernel, {} threads{note}{isa})",
             cpu.threads
         ),
         planned: planned(Backend::Cpu, precision, cpu.kernels(study), None),
         executor: Box::new(cpu),
     })
+}
+
+/// What the backend line says where the lane kernel runs its x86-64 baseline build: several
+/// times slower than the AVX2 one, above all since its polynomials' fused multiply-adds are
+/// libm calls there (docs/performance.md, "Fused multiply-adds in the polynomials"). Empty
+/// where an AVX2 or AVX-512 build runs, and off x86-64 (where the baseline is the only build).
+fn baseline_note() -> &'static str {
+    if !cfg!(target_arch = "x86_64") || cpu::lanes::Isa::detect() != cpu::lanes::Isa::Baseline {
+        return "";
+    }
+    if std::env::var("FMC_CPU_ISA").is_ok_and(|v| v == "baseline") {
+        "; lanes in the baseline build (FMC_CPU_ISA=baseline): several times slower than the AVX2 build"
+    } else {
+        "; lanes in the baseline build: this CPU has no AVX2 + FMA, several times slower than a CPU with them"
+    }
 }
 
 /// Creates the output folder or joins the dataset there, under its open lock: what the folder

@@ -191,6 +191,50 @@ fn same_seed_gives_identical_parquet_rows_with_one_and_two_threads() {
     assert_eq!(tables[0], tables[1]);
 }
 
+/// The backend line says when the lane kernel runs its x86-64 baseline build (several times
+/// slower), and that build writes the same rows as the best one the CPU has.
+#[test]
+fn the_backend_line_names_the_baseline_build_and_its_rows_are_the_same() {
+    let tmp = crate::tempdir::tempdir().unwrap();
+    let file = short_paper(tmp.path(), 2.0, 4);
+    let mut tables = Vec::new();
+    for isa in [None, Some("baseline")] {
+        let out = tmp.path().join(format!("isa-{}", isa.unwrap_or("auto")));
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_fmc"));
+        cmd.args(["run", file.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .args(["--backend", "cpu", "--cpu-kernel", "lanes", "--precision", "f32"]);
+        match isa {
+            Some(v) => cmd.env("FMC_CPU_ISA", v),
+            None => cmd.env_remove("FMC_CPU_ISA"),
+        };
+        let o = cmd.output().expect("run fmc");
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with("backend: cpu"))
+            .unwrap_or_else(|| panic!("{stdout}"));
+        let x86 = cfg!(target_arch = "x86_64");
+        let capped = "lanes in the baseline build (FMC_CPU_ISA=baseline)";
+        match isa {
+            Some(_) => assert_eq!(line.contains(capped), x86, "{line}"),
+            None => {
+                #[cfg(target_arch = "x86_64")]
+                let has = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+                #[cfg(not(target_arch = "x86_64"))]
+                let has = true;
+                assert_eq!(line.contains("baseline build"), !has, "{line}");
+            }
+        }
+        tables.push((read_table(&out, "rollouts").0, read_table(&out, "uavs").0));
+    }
+    assert_eq!(tables[0], tables[1]);
+}
+
 /// Runs `fmc run` on `text`, expects exit 2 with `needle` in stderr and no output folder.
 fn rejects(text: &str, needle: &str) {
     let tmp = crate::tempdir::tempdir().unwrap();
