@@ -172,7 +172,7 @@ pub fn open_executor(plan: &BackendAsk<'_>, dataset_precision: Option<Precision>
             "backend: cpu ({precision}, {kernels} kernel, {} threads{note}{isa})",
             cpu.threads
         ),
-        planned: planned(Backend::Cpu, precision, cpu.kernels(study), None),
+        planned: planned(Backend::Cpu, precision, kernels, None),
         executor: Box::new(cpu),
     })
 }
