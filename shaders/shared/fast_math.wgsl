@@ -7,6 +7,9 @@
 // Waite), Cephes' degree-5 polynomial for e^r − 1 − r, 2^n from the exponent bits; e^x − 1 is
 // kept relative-accurate near 0 as r + r²P(r) and scaled without cancellation. Below −103.97 the
 // result is 0 and −1 (no subnormal is formed, so a flush to zero changes nothing); NaN stays NaN.
+// The lane kernel evaluates the same operations with fused multiply-adds (`mul_add`); here each
+// is a·b + c, which an adapter may contract into an FMA or not (WGSL's `fma` promises no more),
+// so the GPU test allows half an ULP per rounding either way.
 fn exp_expm1_nonpos(x: f32) -> vec2<f32> {
     let xc = clamp(x, -103.97208, 0.0);
     let n = round(xc * 1.442695040888963);
